@@ -1,0 +1,36 @@
+# Fresh machine: `make test` (installs everything into .venv, then runs the whole suite).
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install system-deps test lint serve build-ext bench clean
+
+$(STAMP): pyproject.toml setup.py
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0   # CPU build from local disk; pinned so pip never resolves a CUDA torch
+	$(BIN)/pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+install: system-deps $(STAMP)
+
+system-deps:
+	bash scripts/install-system-deps.sh
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: install
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest
+
+serve: install
+	$(BIN)/plana3r serve
+
+build-ext: install
+	$(BIN)/plana3r build-ext
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,70 @@
+"""The `plana3r` command line.
+
+Each subcommand lives in its own module, imported only when that subcommand runs, so `plana3r --help` stays
+fast and no subcommand pays for another's imports (torch, the native extension, FastAPI...). A command
+module provides two functions:
+
+    configure(parser: argparse.ArgumentParser) -> None    # add its arguments
+    run(args: argparse.Namespace) -> int                  # do the work, return the exit code
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+# command path -> (module, one-line help)
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("build-ext",): ("plana3r_ext.build", "compile the native splatting extension ahead of time"),
+    ("reconstruct",): ("plana3r_core.commands.reconstruct", "reconstruct planes from images, write artifacts"),
+    ("train",): ("plana3r_core.train.command", "train a Plana3R model"),
+    ("eval",): ("plana3r_core.evaluation.command", "evaluate a model against baselines"),
+    ("serve",): ("service.serve", "start Redis (if needed), workers and the API on this machine"),
+    ("worker",): ("worker.command", "run one RQ worker process (scale-out)"),
+    ("submit",): ("service.client", "submit images to a running server and download the results"),
+    ("bench", "render"): ("plana3r_core.bench.render", "renderer speed: reference vs compiled"),
+    ("bench", "model"): ("plana3r_core.bench.model", "per-stage model/pipeline timings"),
+    ("bench", "planes"): ("plana3r_core.bench.planes", "merge + segmentation + export timings"),
+    ("bench", "service"): ("service.bench", "API submit latency and overhead"),
+}
+
+
+def _usage() -> str:
+    width = max(len(" ".join(k)) for k in COMMANDS)
+    lines = ["usage: plana3r COMMAND [options]", "", "commands:"]
+    lines += [f"  {' '.join(k):<{width}}  {h}" for k, (_, h) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]] | None:
+    for length in (2, 1):
+        key = tuple(argv[:length])
+        if key in COMMANDS:
+            return key, argv[length:]
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    found = _resolve(argv)
+    if found is None:
+        print(f"plana3r: unknown command {' '.join(argv[:2])!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    key, rest = found
+    module_name, help_text = COMMANDS[key]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog="plana3r " + " ".join(key), description=help_text)
+    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    module.configure(parser)
+    args = parser.parse_args(rest)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

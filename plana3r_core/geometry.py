@@ -1,0 +1,87 @@
+"""Rigid-body and camera geometry (OpenCV camera frame, quaternions as [w, x, y, z]).
+
+All functions take and return torch tensors and broadcast over leading dimensions.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def quat_normalize(q: Tensor, eps: float = 1e-12) -> Tensor:
+    """Unit quaternion q / max(|q|, eps).  q: [..., 4] (w, x, y, z)."""
+    return q / q.norm(dim=-1, keepdim=True).clamp_min(eps)
+
+
+def quat_canonical(q: Tensor) -> Tensor:
+    """The same rotation with w >= 0 (JSON convention).  q: [..., 4] unit."""
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def quat_to_rotmat(q: Tensor) -> Tensor:
+    """Rotation matrix of a (not necessarily unit) quaternion.  q: [..., 4] -> [..., 3, 3]."""
+    w, x, y, z = quat_normalize(q).unbind(-1)
+    rows = (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def rotmat_to_quat(R: Tensor) -> Tensor:
+    """Unit quaternion (w >= 0) of a rotation matrix, robust for all angles.  R: [..., 3, 3] -> [..., 4]."""
+    m = R.reshape(*R.shape[:-2], 9)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m.unbind(-1)
+    # Four candidate (unnormalised) quaternions; pick the best-conditioned one per element.
+    cands = torch.stack(
+        [
+            torch.stack([1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], -1),
+            torch.stack([m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20], -1),
+            torch.stack([m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21], -1),
+            torch.stack([m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22], -1),
+        ],
+        dim=-2,
+    )
+    diag = torch.stack([m00 + m11 + m22, m00, m11, m22], -1)
+    best = diag.argmax(-1, keepdim=True)
+    q = torch.gather(cands, -2, best[..., None].expand(*best.shape, 4)).squeeze(-2)
+    return quat_canonical(quat_normalize(q))
+
+
+def quat_mul(a: Tensor, b: Tensor) -> Tensor:
+    """Hamilton product a ⊗ b (rotation b first, then a).  [..., 4] x [..., 4] -> [..., 4]."""
+    w1, x1, y1, z1 = a.unbind(-1)
+    w2, x2, y2, z2 = b.unbind(-1)
+    return torch.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        dim=-1,
+    )
+
+
+def make_pose(R: Tensor, t: Tensor) -> Tensor:
+    """4x4 rigid transform from R [..., 3, 3] and t [..., 3]."""
+    T = torch.zeros(*R.shape[:-2], 4, 4, dtype=R.dtype, device=R.device)
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1
+    return T
+
+
+def invert_pose(T: Tensor) -> Tensor:
+    """Inverse of a rigid 4x4 transform (exact, no general matrix inverse).  [..., 4, 4]."""
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    Rt = R.transpose(-1, -2)
+    return make_pose(Rt, -(Rt @ t[..., None])[..., 0])
+
+
+def transform_points(T: Tensor, X: Tensor) -> Tensor:
+    """Apply a 4x4 transform to points.  T: [4, 4], X: [..., 3] -> [..., 3]."""
+    return X @ T[:3, :3].T + T[:3, 3]

@@ -1,0 +1,35 @@
+"""Typed options of one reconstruction job (shared by the pipeline, the CLI and the service's `options`)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Output = Literal["glb", "glb_textured", "ply", "views", "json"]
+
+
+class MergeOptions(BaseModel):
+    """Thresholds of the two-pass plane merge (published defaults)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    normal_angle_deg: float = Field(25.0, gt=0, le=90, description="coarse pass: max normal angle")
+    distance_m: float = Field(0.1, gt=0, le=2.0, description="coarse pass: max point-to-plane distance")
+    fine_normal_angle_deg: float = Field(15.0, gt=0, le=90, description="fine pass: max normal angle")
+    fine_distance_m: float = Field(0.05, gt=0, le=2.0, description="fine pass: max point-to-plane distance")
+    min_area_m2: float = Field(0.01, ge=0, description="instances smaller than this are dropped")
+
+
+class ReconstructOptions(BaseModel):
+    """What to run and what to produce."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    model: str = Field("tiny", description="registered model name")
+    g_th: float = Field(0.5, gt=0, le=100, description="HPPA normal-gradient threshold")
+    merge: MergeOptions = Field(default_factory=MergeOptions)
+    min_mask_px: int = Field(
+        2500, ge=0, description="segments smaller than this (pixels at 512x384, scaled to the view) are unlabeled"
+    )
+    outputs: list[Output] = Field(default_factory=lambda: ["glb", "ply", "views", "json"])

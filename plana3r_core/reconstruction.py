@@ -1,0 +1,40 @@
+"""What `pipeline.reconstruct` returns: per-view results at the uploaded resolution, plus the scene."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from plana3r_core.primitives import Primitives
+
+
+@dataclass
+class ViewResult:
+    """One input view, at the resolution it was uploaded in."""
+
+    index: int  # 0-based
+    width: int
+    height: int
+    K: np.ndarray  # [3, 3] intrinsics used, in uploaded pixels (given, or predicted by a FoV model)
+    T_1_from_k: np.ndarray  # [4, 4] camera-k -> camera-1, metres
+    image: np.ndarray  # [H, W, 3] uint8 RGB as uploaded
+    depth: np.ndarray  # [H, W] float32 rendered z-depth (metres, 0 = nothing rendered)
+    normal: np.ndarray  # [H, W, 3] float32 camera-frame unit normals (0 where nothing rendered)
+    alpha: np.ndarray  # [H, W] float32 rendered coverage
+    num_primitives: int = 0  # primitives predicted from this view
+    labels: np.ndarray | None = None  # [H, W] uint16 plane-instance labels (0 = non-planar), after segmentation
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Reconstruction:
+    """The scene in view 1's camera frame (OpenCV axes, metres)."""
+
+    model: str
+    views: list[ViewResult]
+    primitives: Primitives  # all selected primitives, frame 0
+    planes: list[Any] = field(default_factory=list)  # plane instances (plana3r_core.merge.PlaneInstance)
+    primitive_plane: np.ndarray | None = None  # [P] int64 instance id per primitive (0 = none)
+    timings_ms: dict[str, float] = field(default_factory=dict)
