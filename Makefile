@@ -6,11 +6,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install system-deps test lint serve build-ext bench clean
 
-$(STAMP): pyproject.toml setup.py
+$(STAMP): pyproject.toml setup.py $(wildcard tools/package-lock.json)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0   # CPU build from local disk; pinned so pip never resolves a CUDA torch
 	$(BIN)/pip install -q -e ".[dev]"
+	if [ -f tools/package-lock.json ]; then npm ci --silent --prefix tools; fi   # gltf-validator (tests)
 	touch $(STAMP)
 
 install: system-deps $(STAMP)
