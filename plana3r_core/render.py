@@ -1,0 +1,146 @@
+"""Public render API: draw planar primitives (rectangles) into a pinhole view.
+
+    out = render_primitives(centers, quats_wxyz, radii, K, T_cam_from_world, H, W)
+    out.depth, out.alpha, out.median_depth   # [H, W]
+    out.normal                               # [3, H, W] camera frame, sum of w * n (not renormalised)
+    out.prim_id                              # [H, W] int64, max-weight contributor, -1 where none
+    out.features                             # [C, H, W] when `features` [P, C] is given
+
+Backends: "compiled" (the native op in `plana3r_ext`, CPU/OpenMP or CUDA, built on first use) and
+"reference" (pure PyTorch, the test oracle).  `backend=None` means compiled; when it cannot be built the
+call raises `plana3r_ext.loader.ExtensionBuildError` (there is no silent slow fallback).
+
+Importing this module does not build or load the native extension.  Semantics, deviations from the
+published PlanarSplatting kernel and the gradient convention are in docs/renderer.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+Backend = Literal["reference", "compiled"]
+
+
+@dataclass
+class RenderOutput:
+    """Rendered maps of one view (H x W pixels)."""
+
+    depth: Tensor  # [H, W] sum of w * z (camera z-depth, metres; not divided by alpha)
+    alpha: Tensor  # [H, W] accumulated opacity 1 - T_final
+    normal: Tensor  # [3, H, W] camera-frame sum of w * n (not renormalised)
+    median_depth: Tensor  # [H, W] depth of the last contributor with T > 0.5 (0 where none)
+    prim_id: Tensor  # [H, W] int64 index of the max-weight contributor (-1 where none)
+    features: Tensor | None = None  # [C, H, W] soft: sum of w * f; hard: f of the max-weight contributor
+
+
+def _check_tensor(name: str, t: object, shape: tuple[int | None, ...]) -> Tensor:
+    if not isinstance(t, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    if t.dim() != len(shape) or any(s is not None and s != g for s, g in zip(shape, t.shape, strict=True)):
+        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+        raise ValueError(f"{name} must have shape {want}, got {list(t.shape)}")
+    if not t.is_floating_point():
+        raise TypeError(f"{name} must be a floating-point tensor, got {t.dtype}")
+    return t
+
+
+def render_primitives(
+    centers: Tensor,  # [P, 3] world frame, metres
+    quats_wxyz: Tensor,  # [P, 4] (w, x, y, z); normalised inside
+    radii: Tensor,  # [P, 2] half-extents along the local x and y axes (metres, >= 0)
+    K: Tensor,  # [3, 3] pinhole intrinsics, pixels; pixel centres at integer coordinates
+    T_cam_from_world: Tensor,  # [4, 4] maps world points into the OpenCV camera frame
+    height: int,
+    width: int,
+    *,
+    lambda_edge: float = 1500.0,
+    features: Tensor | None = None,  # [P, C] per-primitive features
+    hard: bool = False,
+    backend: Backend | None = None,
+) -> RenderOutput:
+    """Render P rectangles (centre, orientation, half-extents) into an H x W view.
+
+    Differentiable in `centers`, `quats_wxyz`, `radii` and `features` (and in `T_cam_from_world`, which
+    is applied in torch before the op).  float32 and float64 are supported; all tensors must share one
+    device.  `hard=True` makes `features` the features of the max-weight contributor (an id render) instead
+    of the weighted blend; it changes nothing else.
+    """
+    P = centers.shape[0] if isinstance(centers, Tensor) and centers.dim() == 2 else None
+    _check_tensor("centers", centers, (None, 3))
+    _check_tensor("quats_wxyz", quats_wxyz, (P, 4))
+    _check_tensor("radii", radii, (P, 2))
+    _check_tensor("K", K, (3, 3))
+    _check_tensor("T_cam_from_world", T_cam_from_world, (4, 4))
+    if features is not None:
+        _check_tensor("features", features, (P, None))
+        if features.shape[1] == 0:
+            raise ValueError("features must have at least one channel, got shape [P, 0]")
+    dtype, device = centers.dtype, centers.device
+    if dtype not in (torch.float32, torch.float64):
+        raise TypeError(f"centers must be float32 or float64, got {dtype}")
+    others = {"quats_wxyz": quats_wxyz, "radii": radii, "features": features}
+    for name, t in others.items():
+        if t is not None and (t.dtype != dtype or t.device != device):
+            raise ValueError(f"{name} must match centers' dtype/device ({dtype}, {device}), got ({t.dtype}, {t.device})")
+    for name, t in (("K", K), ("T_cam_from_world", T_cam_from_world)):
+        if t.device != device:
+            raise ValueError(f"{name} must be on {device}, got {t.device}")
+    for name, v in (("height", height), ("width", width)):
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise ValueError(f"{name} must be a positive int, got {v!r}")
+    if not (isinstance(lambda_edge, (int, float)) and math.isfinite(lambda_edge) and lambda_edge > 0):
+        raise ValueError(f"lambda_edge must be a finite positive number, got {lambda_edge!r}")
+    if not isinstance(hard, bool):
+        raise TypeError(f"hard must be a bool, got {type(hard).__name__}")
+    if backend not in (None, "reference", "compiled"):
+        raise ValueError(f"backend must be 'reference', 'compiled' or None, got {backend!r}")
+    _check_values(centers, quats_wxyz, radii, K, T_cam_from_world)
+
+    args = (centers, quats_wxyz, radii, K, T_cam_from_world, height, width)
+    kwargs = {"lambda_edge": float(lambda_edge), "features": features, "hard": hard}
+    if backend == "reference":
+        from plana3r_ext.reference import rasterize_reference
+
+        out = rasterize_reference(*args, **kwargs)
+    else:
+        from plana3r_ext.ops import rasterize
+
+        out = rasterize(*args, **kwargs)
+    return RenderOutput(
+        depth=out.depth,
+        alpha=out.alpha,
+        normal=out.normal,
+        median_depth=out.median_depth,
+        prim_id=out.prim_id,
+        features=out.features,
+    )
+
+
+@torch.no_grad()
+def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: Tensor) -> None:
+    """Finite inputs, non-negative radii, non-degenerate quaternions and a usable K (one host sync)."""
+    fx, fy = K[0, 0], K[1, 1]
+    flags = torch.stack(
+        [
+            torch.isfinite(centers).all() & torch.isfinite(quats).all() & torch.isfinite(radii).all(),
+            (radii >= 0).all(),
+            (quats.norm(dim=-1) > 1e-8).all() if quats.numel() else quats.new_ones((), dtype=torch.bool),
+            torch.isfinite(K).all() & (fx > 0) & (fy > 0),
+            torch.isfinite(T).all(),
+        ]
+    ).cpu()
+    problems = [
+        "centers, quats_wxyz and radii must be finite",
+        "radii must be >= 0",
+        "every quaternion must have a non-zero norm",
+        "K must be finite with fx > 0 and fy > 0",
+        "T_cam_from_world must be finite",
+    ]
+    bad = [msg for ok, msg in zip(flags.tolist(), problems, strict=True) if not ok]
+    if bad:
+        raise ValueError("render_primitives: " + "; ".join(bad))
