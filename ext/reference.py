@@ -23,8 +23,6 @@ without autograd to find each pixel's contributors (the discrete decisions), the
 from __future__ import annotations
 
 import torch
-from torch import Tensor
-
 from plana3r_ext.common import (
     ALPHA_MIN,
     EDGE_SUPPORT,
@@ -34,6 +32,7 @@ from plana3r_ext.common import (
     RasterOutput,
     to_camera_frame,
 )
+from torch import Tensor
 
 _BAND_ROWS = 8
 _PAIR_BUDGET = 1 << 21  # (primitive, pixel) pairs evaluated at once in the decision pass
@@ -137,13 +136,14 @@ def rasterize_reference(
     def rows_to_image(parts: list[Tensor], lead: tuple[int, ...] = ()) -> Tensor:
         return torch.cat(parts, dim=-1).reshape(*lead, H, W) + anchor
 
+    C = 0 if features is None else features.shape[1]
     return RasterOutput(
         depth=rows_to_image(depth),
         alpha=rows_to_image(alpha),
         normal=rows_to_image(normal, (3,)),
         median_depth=rows_to_image(median),
         prim_id=torch.cat(prim_id).reshape(H, W),
-        features=None if features is None else rows_to_image(feats, (features.shape[1],)) + 0.0 * features.sum(),
+        features=None if features is None else rows_to_image(feats, (C,)) + 0 * features.sum(),
     )
 
 

@@ -86,7 +86,7 @@ def render_primitives(
     others = {"quats_wxyz": quats_wxyz, "radii": radii, "features": features}
     for name, t in others.items():
         if t is not None and (t.dtype != dtype or t.device != device):
-            raise ValueError(f"{name} must match centers' dtype/device ({dtype}, {device}), got ({t.dtype}, {t.device})")
+            raise ValueError(f"{name} must match centers ({dtype}, {device}), got ({t.dtype}, {t.device})")
     for name, t in (("K", K), ("T_cam_from_world", T_cam_from_world)):
         if t.device != device:
             raise ValueError(f"{name} must be on {device}, got {t.device}")
