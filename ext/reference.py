@@ -79,9 +79,11 @@ def _row_ranges(c: Tensor, axes: Tensor, radii: Tensor, K: Tensor, lam: float, H
     grow = EDGE_SUPPORT / lam * 1.001 + 1e-6
     ext = radii + grow  # [P, 2]
     signs = torch.tensor([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=c.dtype, device=c.device)
-    corners = c[:, None, :] + (signs[None, :, 0:1] * ext[:, None, 0:1]) * axes[:, None, :, 0] + (
-        signs[None, :, 1:2] * ext[:, None, 1:2]
-    ) * axes[:, None, :, 1]  # [P, 4, 3]
+    corners = (
+        c[:, None, :]
+        + (signs[None, :, 0:1] * ext[:, None, 0:1]) * axes[:, None, :, 0]
+        + (signs[None, :, 1:2] * ext[:, None, 1:2]) * axes[:, None, :, 1]
+    )  # [P, 4, 3]
     z = corners[..., 2]
     fy, cy = K[1, 1], K[1, 2]
     y = fy * corners[..., 1] / z.clamp_min(NEAR_Z) + cy
