@@ -85,3 +85,39 @@ def invert_pose(T: Tensor) -> Tensor:
 def transform_points(T: Tensor, X: Tensor) -> Tensor:
     """Apply a 4x4 transform to points.  T: [4, 4], X: [..., 3] -> [..., 3]."""
     return X @ T[:3, :3].T + T[:3, 3]
+
+
+def grid_rays(K: Tensor, h: int, w: int, stride: int) -> Tensor:
+    """Unit-depth rays K^-1 (s*i, s*j, 1) of an h x w grid of stride s.
+
+    Cell (row j, column i) looks through the full-resolution pixel (s*i, s*j), the cell's *top-left* pixel.
+    This is the published Plana3R convention, baked into its weights (no +s/2 offset).
+    K: [B, 3, 3] (network pixels) -> [B, h, w, 3] with z = 1.
+    """
+    ys = torch.arange(h, device=K.device, dtype=K.dtype) * stride
+    xs = torch.arange(w, device=K.device, dtype=K.dtype) * stride
+    pix = torch.stack([xs[None, :].expand(h, w), ys[:, None].expand(h, w), torch.ones(h, w, dtype=K.dtype,
+                      device=K.device)], dim=-1)  # [h, w, 3]
+    rays = torch.einsum("bij,hwj->bhwi", torch.linalg.inv(K), pix)
+    return rays / rays[..., 2:3]
+
+
+def fov_to_intrinsics(fov: Tensor, height: int, width: int) -> Tensor:
+    """K from (fov_h, fov_w) radians [..., 2]: fy = (H/2)/tan(fov_h/2), fx = (W/2)/tan(fov_w/2), principal point
+    at (W/2, H/2) (the published convention).  -> [..., 3, 3]."""
+    fy = (height / 2) / torch.tan(fov[..., 0] / 2)
+    fx = (width / 2) / torch.tan(fov[..., 1] / 2)
+    K = torch.zeros(*fov.shape[:-1], 3, 3, dtype=fov.dtype, device=fov.device)
+    K[..., 0, 0] = fx
+    K[..., 1, 1] = fy
+    K[..., 0, 2] = width / 2
+    K[..., 1, 2] = height / 2
+    K[..., 2, 2] = 1
+    return K
+
+
+def intrinsics_to_fov(K: Tensor, height: int, width: int) -> Tensor:
+    """(fov_h, fov_w) radians [..., 2] of K [..., 3, 3] for an image of the given size (training targets)."""
+    fov_h = 2 * torch.atan((height / 2) / K[..., 1, 1])
+    fov_w = 2 * torch.atan((width / 2) / K[..., 0, 0])
+    return torch.stack([fov_h, fov_w], dim=-1)
