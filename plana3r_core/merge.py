@@ -1,0 +1,374 @@
+"""Merge planar primitives (rectangles) into plane instances.
+
+Two passes over a symmetric graph, so the result is a function of the *set* of primitives, not of their
+order (the published greedy merge is order-dependent):
+
+1. Coarse pass.  Candidate neighbours come from a KD-tree on the centres (bounding-sphere test).  Two
+   primitives i, j are linked when they are spatially adjacent (the two rectangles, grown by
+   `ADJACENCY_GAP_M` in-plane and `distance_m` along the normals, overlap: a separating-axis test),
+   their normals differ by less than `normal_angle_deg` (signed: normals face the camera that predicted
+   them, so the two sides of a thin wall stay apart), and each centre lies within
+   `distance_m` of the other's plane.  Connected components of that graph are the coarse groups.
+   Against chaining (a slowly curving surface linking up), each group's plane is refit and the members
+   further than `distance_m` / `normal_angle_deg` from it are split off; the graph is then cut along the
+   split and its components taken again (one deterministic round).
+2. Fine pass.  Groups are nodes; two groups are linked when some pair of their members is adjacent, their
+   refit normals differ by less than `fine_normal_angle_deg`, and the area-weighted mean distance of one
+   group's centres to the other's plane is below `fine_distance_m` (either direction).  Components again.
+
+Each instance's plane is refit with area weights: n = normalise(sum a_i n_i), offset from the weighted
+centroid.  Plane convention: n·X + offset = 0 in view 1's camera frame (OpenCV, metres); with the normal
+facing the cameras, offset > 0 is the distance of camera 1 from the plane.  Instances whose union area (the
+member rectangles rasterised in the plane at <= 1 cm) is below `min_area_m2` are dropped (id 0).
+
+Instance ids are 1..M, by decreasing area; ties by the smallest member key (view, level, cell row, cell
+col).  Colours come from `plana3r_core.palette`, keyed by id.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from plana3r_core import palette
+from plana3r_core.geometry import rotmat_to_quat
+from plana3r_core.options import MergeOptions
+from plana3r_core.primitives import Primitives
+
+log = logging.getLogger(__name__)
+
+ADJACENCY_GAP_M = 0.05  # in-plane slack of the adjacency test (the published "dev" merge uses 0.05 m)
+_RASTER_MAX_PX = 512  # union-area raster: at most this many cells along an instance's long side
+_RASTER_MIN_RES_M = 0.01
+
+# Corners of a rectangle in units of its radii, counter-clockwise seen from the normal side.
+_CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+
+
+@dataclass
+class PlaneInstance:
+    """One merged plane (frame: view 1's OpenCV camera frame, metres)."""
+
+    id: int  # 1..M
+    normal: np.ndarray  # [3] unit, n·X + offset = 0
+    offset: float  # metres
+    area_m2: float  # area of the union of the member rectangles
+    colour: tuple[int, int, int]  # palette colour of the id (RGB 0..255)
+    members: np.ndarray  # [m] int64 indices into the primitive set
+    boundary: np.ndarray  # [B, 3] outer boundary polygon of the union (largest part), in the plane
+    centroid: np.ndarray  # [3] area-weighted centroid of the member centres, projected on the plane
+    pixel_counts: dict[int, int] = field(default_factory=dict)  # view index -> labelled pixels
+
+    def distance(self, X: np.ndarray) -> np.ndarray:
+        """Signed distances of points [..., 3] to the plane."""
+        return X @ self.normal + self.offset
+
+
+@dataclass
+class MergeResult:
+    planes: list[PlaneInstance]
+    primitive_plane: np.ndarray  # [P] int64 instance id per primitive (0 = none)
+    flattened: Primitives  # the primitives snapped onto their instance planes (unassigned ones unchanged)
+    plane_params: np.ndarray  # [P, 4] (n, offset) per primitive: its instance plane, or its own plane
+
+
+@dataclass
+class _Geometry:
+    C: np.ndarray  # [P, 3]
+    R: np.ndarray  # [P, 3, 3]
+    N: np.ndarray  # [P, 3]
+    r: np.ndarray  # [P, 2]
+    d: np.ndarray  # [P] own offsets
+    area: np.ndarray  # [P]
+    keys: np.ndarray  # [P, 4] (view, level, row, col)
+    axes: list[np.ndarray]  # 3 x [P, 3] contiguous copies of R's columns
+
+
+def _geometry(prims: Primitives) -> _Geometry:
+    C = prims.centers.detach().cpu().double().numpy()
+    R = prims.rotations.detach().cpu().double().numpy()
+    r = prims.radii.detach().cpu().double().numpy().clip(min=0)
+    N = R[:, :, 2]
+    keys = np.concatenate(
+        [prims.view.cpu().numpy()[:, None], prims.level.cpu().numpy()[:, None], prims.cell.cpu().numpy()], 1
+    ).astype(np.int64)
+    axes = [np.ascontiguousarray(R[:, :, k]) for k in range(3)]
+    area = 4 * r[:, 0] * r[:, 1]
+    return _Geometry(C=C, R=R, N=axes[2], r=r, d=-(N * C).sum(1), area=area, keys=keys, axes=axes)
+
+
+def _candidate_pairs(g: _Geometry, gap: float) -> np.ndarray:
+    """[E, 2] pairs i < j whose bounding spheres (grown by gap) overlap.
+
+    Primitives are bucketed by bounding radius (powers of two) and each pair of buckets is queried with
+    its own search radius, so a few large rectangles do not inflate the search among many small ones.
+    """
+    P = len(g.C)
+    if P < 2:
+        return np.zeros((0, 2), np.int64)
+    rho = np.linalg.norm(g.r, axis=1)
+    cls = np.floor(np.log2(np.maximum(rho, 1e-3))).astype(np.int64)
+    buckets = [np.flatnonzero(cls == c) for c in np.unique(cls)]
+    trees = [cKDTree(g.C[idx]) for idx in buckets]
+    rmax = [float(rho[idx].max()) for idx in buckets]
+    pairs = []
+    for a, (ia, ta) in enumerate(zip(buckets, trees, strict=True)):
+        pa = ta.query_pairs(2 * rmax[a] + gap, output_type="ndarray")
+        pairs.append(np.stack([ia[pa[:, 0]], ia[pa[:, 1]]], 1))
+        for b in range(a + 1, len(buckets)):
+            m = ta.sparse_distance_matrix(trees[b], rmax[a] + rmax[b] + gap, output_type="ndarray")
+            pairs.append(np.stack([ia[m["i"]], buckets[b][m["j"]]], 1))
+    e = np.sort(np.concatenate(pairs).astype(np.int64), axis=1)
+    dist = np.linalg.norm(g.C[e[:, 0]] - g.C[e[:, 1]], axis=1)
+    return e[(dist <= rho[e[:, 0]] + rho[e[:, 1]] + gap) & (e[:, 0] != e[:, 1])]
+
+
+def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: float) -> np.ndarray:
+    """Whether rectangles a and b (grown by gap in-plane) overlap, and lie within off_plane of each other.
+
+    Separating-axis test on the four in-plane axes of the two rectangles (exact for coplanar ones) plus
+    the two normals (with off_plane slack).
+    """
+    d = g.C[a] - g.C[b]  # [E, 3]
+    A = [g.axes[k][a] for k in range(3)]  # a's axes x, y, n  ([E, 3] each, contiguous)
+    B = [g.axes[k][b] for k in range(3)]
+    ra, rb = g.r[a], g.r[b]
+
+    def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1] + x[:, 2] * y[:, 2]
+
+    # |B_k · A_l| for k in 0..2, l in 0..2
+    M = [[np.abs(dot(B[k], A[l])) for l in range(3)] for k in range(3)]
+    ok = np.ones(len(a), bool)
+    for k in range(3):
+        # along b's axis k: a's extent + b's (its radius, or off_plane along the normal)
+        ext = M[k][0] * ra[:, 0] + M[k][1] * ra[:, 1] + (rb[:, k] + gap if k < 2 else off_plane)
+        ok &= np.abs(dot(d, B[k])) <= ext
+        # along a's axis k
+        ext = M[0][k] * rb[:, 0] + M[1][k] * rb[:, 1] + (ra[:, k] + gap if k < 2 else off_plane)
+        ok &= np.abs(dot(d, A[k])) <= ext
+    return ok
+
+
+def _components(n: int, edges: np.ndarray) -> np.ndarray:
+    if len(edges) == 0:
+        return np.arange(n)
+    graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _refit(g: _Geometry, labels: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area-weighted plane per group: normals [G, 3], offsets [G], centroids [G, 3]."""
+    w = np.maximum(g.area, 1e-12)
+    wsum = np.bincount(labels, w, n_groups)
+    n = np.stack([np.bincount(labels, w * g.N[:, k], n_groups) for k in range(3)], 1)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(norm > 1e-9, n / np.maximum(norm, 1e-12), np.array([0.0, 0.0, -1.0]))
+    cen = np.stack([np.bincount(labels, w * g.C[:, k], n_groups) for k in range(3)], 1) / wsum[:, None]
+    return n, -(n * cen).sum(1), cen
+
+
+def _relabel(labels: np.ndarray) -> tuple[np.ndarray, int]:
+    uniq, inv = np.unique(labels, return_inverse=True)
+    return inv.astype(np.int64), len(uniq)
+
+
+def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> MergeResult:
+    """Merge primitives (any frame; typically frame 0) into plane instances.  See the module docstring."""
+    opt = options or MergeOptions()
+    g = _geometry(prims)
+    P = len(g.C)
+    if P == 0:
+        return MergeResult([], np.zeros(0, np.int64), prims, np.zeros((0, 4)))
+    if not (np.isfinite(g.C).all() and np.isfinite(g.R).all() and np.isfinite(g.r).all()):
+        raise ValueError("primitives contain non-finite centres, rotations or radii")
+
+    cos1 = np.cos(np.deg2rad(opt.normal_angle_deg))
+    cos2 = np.cos(np.deg2rad(opt.fine_normal_angle_deg))
+
+    # --- candidate neighbours and the adjacency test (shared by both passes)
+    e = _candidate_pairs(g, ADJACENCY_GAP_M)
+    i, j = e[:, 0], e[:, 1]
+    ncos = (g.N[i] * g.N[j]).sum(1)
+    keep = ncos > min(cos1, cos2)
+    e, ncos = e[keep], ncos[keep]
+    i, j = e[:, 0], e[:, 1]
+    adj = _touches(g, i, j, ADJACENCY_GAP_M, opt.distance_m)
+    e, ncos = e[adj], ncos[adj]
+    i, j = e[:, 0], e[:, 1]
+
+    # --- coarse pass
+    pd = np.maximum(np.abs((g.N[j] * g.C[i]).sum(1) + g.d[j]), np.abs((g.N[i] * g.C[j]).sum(1) + g.d[i]))
+    coarse = e[(ncos > cos1) & (pd < opt.distance_m)]
+    labels, G = _relabel(_components(P, coarse))
+
+    # anti-chaining split: members far from their group's refit plane leave it
+    n_g, d_g, _ = _refit(g, labels, G)
+    dist = np.abs((n_g[labels] * g.C).sum(1) + d_g[labels])
+    outlier = ((g.N * n_g[labels]).sum(1) <= cos1) | (dist >= opt.distance_m)
+    if outlier.any():
+        a, b = coarse[:, 0], coarse[:, 1]
+        coarse = coarse[(labels[a] == labels[b]) & (outlier[a] == outlier[b])]
+        labels, G = _relabel(_components(P, coarse))
+
+    # --- fine pass over groups
+    n_g, d_g, _ = _refit(g, labels, G)
+    la, lb = labels[i], labels[j]
+    cross = la != lb
+    ga, gb = np.minimum(la[cross], lb[cross]), np.maximum(la[cross], lb[cross])
+    code = np.unique(ga * G + gb)
+    gpairs = np.stack(np.divmod(code, G), 1)
+    if len(gpairs):
+        w = np.maximum(g.area, 1e-12)
+        wsum = np.bincount(labels, w, G)
+
+        order = np.argsort(labels, kind="stable")
+        starts = np.searchsorted(labels[order], np.arange(G + 1))
+        sizes = np.diff(starts)
+
+        def mean_dist(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+            # area-weighted mean |distance| of group src's member centres to group dst's plane
+            cnt = sizes[src]
+            pair = np.repeat(np.arange(len(src)), cnt)
+            offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            m = order[starts[src][pair] + offs]
+            t_ = dst[pair]
+            vals = w[m] * np.abs((g.C[m] * n_g[t_]).sum(1) + d_g[t_])
+            return np.bincount(pair, vals, len(src)) / wsum[src]
+
+        s, t = gpairs[:, 0], gpairs[:, 1]
+        gcos = (n_g[s] * n_g[t]).sum(1)
+        ok = gcos > cos2
+        dist_st = np.full(len(gpairs), np.inf)
+        dist_ts = np.full(len(gpairs), np.inf)
+        if ok.any():
+            dist_st[ok] = mean_dist(s[ok], t[ok])
+            dist_ts[ok] = mean_dist(t[ok], s[ok])
+        fine = gpairs[ok & (np.minimum(dist_st, dist_ts) < opt.fine_distance_m)]
+        glabels = _components(G, fine)
+        labels, G = _relabel(glabels[labels])
+
+    return _finish(prims, g, labels, G, opt)
+
+
+def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.eye(3)[int(np.argmin(np.abs(n)))]
+    u = np.cross(n, a)
+    u /= np.linalg.norm(u)
+    return u, np.cross(n, u)
+
+
+def _union(
+    g: _Geometry, members: np.ndarray, R_flat: np.ndarray, C_flat: np.ndarray, n: np.ndarray, cen: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """Union area and outer boundary polygon [B, 3] of the (flattened) member rectangles.
+
+    The rectangles are filled into a grid in the plane (cell <= 1 cm, <= 512 cells along the long side);
+    each is shrunk by half a cell first, because the fill includes every cell its outline touches.
+    """
+    u, v = _plane_basis(n)
+    axes = np.einsum("mij,ik->mjk", R_flat[members][:, :, :2], np.stack([u, v], 1))  # [m, 2(local), 2(uv)]
+    c_uv = np.stack([(C_flat[members] - cen) @ u, (C_flat[members] - cen) @ v], 1)  # [m, 2]
+    half = np.abs(axes) * g.r[members][:, :, None]  # extents of each rectangle along u, v
+    ext = half.sum(1)
+    lo, hi = (c_uv - ext).min(0), (c_uv + ext).max(0)
+    res = max(_RASTER_MIN_RES_M, float((hi - lo).max()) / _RASTER_MAX_PX)
+    r = np.maximum(g.r[members] - 0.5 * res, 0.0)
+    uv = c_uv[:, None, :] + np.einsum("msl,mlk->msk", _CORNERS[None] * r[:, None, :], axes)  # [m, 4, 2]
+    shape = np.ceil((hi - lo) / res).astype(int) + 3
+    px = np.round(((uv - lo) / res + 1) * 4).astype(np.int32)  # 2 fractional bits
+    mask = np.zeros((shape[1], shape[0]), np.uint8)
+    for poly in px:  # one call each: fillPoly on a list would XOR overlapping rectangles (even-odd rule)
+        cv2.fillConvexPoly(mask, poly, 1, shift=2)
+    area = float(np.count_nonzero(mask)) * res * res
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return area, np.zeros((0, 3))
+    big = max(contours, key=cv2.contourArea)
+    big = cv2.approxPolyDP(big, 1.0, True)[:, 0, :].astype(np.float64)
+    b = (big - 1) * res + lo
+    return area, cen + b[:, :1] * u + b[:, 1:2] * v
+
+
+def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """[P, 3, 3] rotations taking unit vectors a -> b (Rodrigues; identity when already aligned)."""
+    v = np.cross(a, b)
+    c = (a * b).sum(1)
+    Vx = np.zeros((len(a), 3, 3))
+    Vx[:, 0, 1], Vx[:, 0, 2], Vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    Vx[:, 1, 0], Vx[:, 2, 0], Vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    k = 1.0 / np.maximum(1.0 + c, 1e-9)
+    R = np.eye(3)[None] + Vx + (Vx @ Vx) * k[:, None, None]
+    flip = c < -1 + 1e-9  # opposite vectors: half turn about an axis perpendicular to a
+    if flip.any():
+        for idx in np.flatnonzero(flip):
+            axis = np.cross(a[idx], np.eye(3)[int(np.argmin(np.abs(a[idx])))])
+            axis /= np.linalg.norm(axis)
+            R[idx] = 2 * np.outer(axis, axis) - np.eye(3)
+    return R
+
+
+def _finish(prims: Primitives, g: _Geometry, labels: np.ndarray, G: int, opt: MergeOptions) -> MergeResult:
+    P = len(labels)
+    n_g, d_g, cen_g = _refit(g, labels, G)
+    # snap every primitive onto its group plane: centre projected, orientation turned n_i -> n_group
+    # (groups are never merged across opposite normals, so 1 + n_i·n_g > 0)
+    nl = n_g[labels]
+    C_flat = g.C - ((nl * g.C).sum(1) + d_g[labels])[:, None] * nl
+    R_flat = _min_rotation(g.N, nl) @ g.R
+    cen_g = cen_g - ((n_g * cen_g).sum(1) + d_g)[:, None] * n_g
+
+    order = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order], np.arange(G + 1))
+    groups = []
+    for k in range(G):
+        members = np.sort(order[starts[k] : starts[k + 1]])
+        area, boundary = _union(g, members, R_flat, C_flat, n_g[k], cen_g[k])
+        if area < opt.min_area_m2:
+            continue
+        key = tuple(g.keys[members].min(0)) if len(members) else ()
+        groups.append((-round(area, 9), key, k, members, area, boundary))
+    groups.sort(key=lambda x: (x[0], x[1]))
+
+    primitive_plane = np.zeros(P, np.int64)
+    planes = []
+    for new_id, (_, _, k, members, area, boundary) in enumerate(groups, start=1):
+        primitive_plane[members] = new_id
+        planes.append(
+            PlaneInstance(
+                id=new_id,
+                normal=n_g[k].copy(),
+                offset=float(d_g[k]),
+                area_m2=area,
+                colour=palette.colour(new_id),
+                members=members,
+                boundary=boundary,
+                centroid=cen_g[k].copy(),
+            )
+        )
+
+    assigned = primitive_plane > 0
+    C_out = np.where(assigned[:, None], C_flat, g.C)
+    R_out = np.where(assigned[:, None, None], R_flat, g.R)
+    plane_params = np.concatenate([g.N, g.d[:, None]], 1)
+    plane_params[assigned] = np.concatenate([nl, d_g[labels][:, None]], 1)[assigned]
+
+    dev, dt = prims.centers.device, prims.centers.dtype
+    flattened = Primitives(
+        centers=torch.as_tensor(C_out, dtype=dt, device=dev),
+        quats=rotmat_to_quat(torch.as_tensor(R_out, dtype=torch.float64)).to(dev, dt),
+        radii=prims.radii.detach().clone(),
+        view=prims.view.clone(),
+        cell=prims.cell.clone(),
+        level=prims.level.clone(),
+        frame=prims.frame,
+    )
+    log.debug("merged %d primitives into %d instances (%d unassigned)", P, len(planes), (~assigned).sum())
+    return MergeResult(planes, primitive_plane, flattened, plane_params)

@@ -1,0 +1,144 @@
+"""Plane merging: known answers on synthetic primitive sets, order independence, refit, dropping."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from plana3r_core import palette
+from plana3r_core.bench import scenes
+from plana3r_core.merge import merge_primitives
+from plana3r_core.options import MergeOptions
+from plana3r_core.primitives import Primitives
+
+
+def _partition(prims: Primitives, ids: np.ndarray) -> set[frozenset[tuple[int, ...]]]:
+    """The merge result as a set of member sets, members named by (view, level, row, col)."""
+    keys = torch.cat([prims.view[:, None], prims.level[:, None], prims.cell], 1).numpy()
+    out: dict[int, set] = {}
+    for k, i in zip(keys, ids, strict=True):
+        out.setdefault(int(i), set()).add(tuple(int(x) for x in k))
+    return {frozenset(v) for i, v in out.items() if i > 0}
+
+
+def test_room_corner_gives_three_instances_in_any_order():
+    prims = scenes.room_scene((8, 6), views=2, offset_m=0.01, tilt_deg=3.0, seed=1)
+    ref = merge_primitives(prims)
+    assert len(ref.planes) == 3
+    normals = np.array([p.normal for p in ref.planes])
+    expected = {(0, -1, 0): 1.2, (1, 0, 0): 2.0, (0, 0, -1): 5.0}
+    for n, off in expected.items():
+        k = int(np.argmax(normals @ np.array(n, float)))
+        assert np.degrees(np.arccos(min(1.0, normals[k] @ np.array(n, float)))) < 2.0
+        assert ref.planes[k].offset == pytest.approx(off, abs=0.02)
+    # largest first: floor 12 m², back wall 9.6 m², left wall 7.2 m²
+    assert [round(p.area_m2, 1) for p in ref.planes] == pytest.approx([12.0, 9.6, 7.2], abs=0.15)
+    part = _partition(prims, ref.primitive_plane)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        perm = torch.randperm(len(prims), generator=gen)
+        shuffled = prims.select(perm)
+        res = merge_primitives(shuffled)
+        assert _partition(shuffled, res.primitive_plane) == part
+        # same ids, same planes (up to float summation order)
+        for a, b in zip(ref.planes, res.planes, strict=True):
+            assert a.id == b.id and a.colour == b.colour
+            np.testing.assert_allclose(a.normal, b.normal, atol=1e-9)
+            assert a.offset == pytest.approx(b.offset, abs=1e-9)
+            assert a.area_m2 == pytest.approx(b.area_m2, rel=1e-6)
+
+
+def test_one_plane_split_into_20_primitives_is_one_instance():
+    patch = scenes.Patch(center=(0.3, -0.2, 3.0), u=(1, 0, 0), v=(0, -1, 0), width=2.0, height=1.0)
+    parts = scenes.tile_patch(patch, 5, 4)
+    scenes.perturb(parts, np.random.default_rng(3), offset_m=0.005, tilt_deg=2.0)
+    prims = scenes.to_primitives([parts])
+    assert len(prims) == 20
+    res = merge_primitives(prims)
+    assert len(res.planes) == 1
+    plane = res.planes[0]
+    assert (res.primitive_plane == 1).all()
+    assert sorted(plane.members.tolist()) == list(range(20))
+    assert np.degrees(np.arccos(plane.normal @ np.array([0, 0, -1.0]))) < 1.5
+    assert plane.offset == pytest.approx(3.0, abs=0.01)
+    assert plane.area_m2 == pytest.approx(2.0, rel=0.03)
+    assert plane.colour == palette.colour(1)
+    # the boundary polygon is (close to) the 2 m x 1 m outline, lying in the plane
+    assert np.abs(plane.distance(plane.boundary)).max() < 1e-9
+    b = plane.boundary
+    assert np.ptp(b[:, 0]) == pytest.approx(2.0, abs=0.05) and np.ptp(b[:, 1]) == pytest.approx(1.0, abs=0.05)
+
+
+def test_area_weighted_refit_and_flattening():
+    # two coplanar-ish rectangles side by side: a big one tilted 0°, a small one tilted 10° about x
+    big = scenes.tile_patch(scenes.Patch((0, 0, 2.0), (1, 0, 0), (0, -1, 0), 1.0, 1.0), 1, 1)
+    small = scenes.tile_patch(scenes.Patch((0.75, 0, 2.0), (1, 0, 0), (0, -1, 0), 0.5, 0.5), 1, 1, cell0=1)
+    ang = np.deg2rad(10)
+    Rx = np.array([[1, 0, 0], [0, np.cos(ang), -np.sin(ang)], [0, np.sin(ang), np.cos(ang)]])
+    small["R"] = Rx @ small["R"]
+    prims = scenes.to_primitives([big, small], dtype=torch.float64)
+    res = merge_primitives(prims)
+    assert len(res.planes) == 1
+    n_big, n_small = prims.normals.numpy()
+    expected = 1.0 * n_big + 0.25 * n_small
+    expected /= np.linalg.norm(expected)
+    np.testing.assert_allclose(res.planes[0].normal, expected, atol=1e-9)
+    # flattened primitives all have the instance normal and centres on the plane
+    np.testing.assert_allclose(res.flattened.normals.numpy(), np.stack([expected] * 2), atol=1e-9)
+    assert np.abs(res.planes[0].distance(res.flattened.centers.numpy())).max() < 1e-9
+    np.testing.assert_allclose(res.plane_params[:, :3], np.stack([expected] * 2), atol=1e-9)
+
+
+def test_parallel_offset_planes_and_opposite_normals_stay_apart():
+    floor = scenes.tile_patch(scenes.Patch((0, 1.2, 3), (1, 0, 0), (0, 0, 1), 2, 2), 4, 4)
+    step = scenes.tile_patch(scenes.Patch((0, 1.0, 3), (1, 0, 0), (0, 0, 1), 1, 1), 2, 2, cell0=10)  # +20 cm
+    back = scenes.tile_patch(scenes.Patch((0, 1.0, 3), (-1, 0, 0), (0, 0, 1), 1, 1), 2, 2, cell0=20)  # flip
+    res = merge_primitives(scenes.to_primitives([floor, step, back]))
+    assert len(res.planes) == 3
+    assert len(set(res.primitive_plane.tolist())) == 3
+
+
+def test_fine_pass_thresholds_follow_options():
+    # two adjacent 20 cm patches whose normals differ by 20°: linked (< 25°, centres 7 cm off-plane)
+    # with the published thresholds, not with 10°
+    a = scenes.tile_patch(scenes.Patch((0, 0, 3), (1, 0, 0), (0, -1, 0), 0.2, 0.2), 1, 1)
+    b = scenes.tile_patch(scenes.Patch((0.2, 0, 3), (1, 0, 0), (0, -1, 0), 0.2, 0.2), 1, 1, cell0=1)
+    ang = np.deg2rad(20)
+    b["R"] = np.array([[np.cos(ang), 0, np.sin(ang)], [0, 1, 0], [-np.sin(ang), 0, np.cos(ang)]]) @ b["R"]
+    prims = scenes.to_primitives([a, b])
+    assert len(merge_primitives(prims, MergeOptions()).planes) == 1
+    strict = MergeOptions(normal_angle_deg=10, fine_normal_angle_deg=10)
+    assert len(merge_primitives(prims, strict).planes) == 2
+
+
+def test_tiny_instances_are_dropped():
+    wall = scenes.tile_patch(scenes.Patch((0, 0, 3), (1, 0, 0), (0, -1, 0), 2, 2), 4, 4)
+    speck = scenes.tile_patch(scenes.Patch((0, 0, 1.0), (0, 0, 1), (0, -1, 0), 0.05, 0.05), 1, 1, cell0=9)
+    prims = scenes.to_primitives([wall, speck])
+    res = merge_primitives(prims, MergeOptions(min_area_m2=0.01))
+    assert len(res.planes) == 1
+    assert res.primitive_plane[-1] == 0 and (res.primitive_plane[:-1] == 1).all()
+    # an unassigned primitive keeps its own geometry and plane
+    np.testing.assert_allclose(res.flattened.centers[-1].numpy(), prims.centers[-1].numpy())
+    np.testing.assert_allclose(res.plane_params[-1, :3], prims.normals[-1].numpy(), atol=1e-6)
+    assert len(merge_primitives(prims, MergeOptions(min_area_m2=0.0)).planes) == 2
+
+
+def test_empty_and_bad_input():
+    res = merge_primitives(Primitives.empty())
+    assert res.planes == [] and res.primitive_plane.shape == (0,)
+    prims = scenes.room_scene((2, 2))
+    prims.centers[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        merge_primitives(prims)
+
+
+def test_palette_is_fixed_and_distinct():
+    assert palette.colour(0) == (0, 0, 0)
+    table = palette.lookup_table(500)
+    assert tuple(table[7]) == palette.colour(7) == palette.BASE[6]
+    assert len({tuple(c) for c in table[1:200]}) == 199  # no repeats among the first 199 ids
+    np.testing.assert_array_equal(palette.colours(np.array([[0, 3], [30, 1]])), table[[[0, 3], [30, 1]]])
+    with pytest.raises(ValueError):
+        palette.colour(-1)
