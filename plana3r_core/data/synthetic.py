@@ -1,0 +1,153 @@
+"""Synthetic two-view indoor pairs with exact ground truth, deterministic by seed.
+
+`generate_pair(seed)` builds a room (scene.py), a capture pair (cameras.py), ray casts both views
+(raycast.py) and shades them (shading.py).  Everything is a function of the seed only.
+
+Seed ranges: training draws seeds in [0, TRAIN_SEED_LIMIT); held-out evaluation uses seeds from
+HELDOUT_SEED_BASE upwards, which training never touches.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from plana3r_core.data.cameras import CameraConfig, intrinsics, sample_first, sample_second
+from plana3r_core.data.raycast import raycast
+from plana3r_core.data.scene import SceneConfig, generate_scene
+from plana3r_core.data.shading import albedo, photograph, shading
+
+log = logging.getLogger(__name__)
+
+TRAIN_SEED_LIMIT = 1_000_000_000
+HELDOUT_SEED_BASE = 2_000_000_000
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    min_depth: float = 0.3  # views with more than max_near_fraction of pixels closer than this are redrawn
+    max_near_fraction: float = 0.1
+    max_depth: float = 10.0
+
+
+def overlap_fraction(
+    depth1: torch.Tensor,
+    K1: torch.Tensor,
+    depth2: torch.Tensor,
+    K2: torch.Tensor,
+    T_2_from_1: torch.Tensor,
+    step: int = 4,
+    rel_tol: float = 0.02,
+) -> float:
+    """Fraction of view-1 pixels (grid every `step`) visible in view 2 with agreeing depth."""
+    H, W = depth1.shape
+    v, u = torch.meshgrid(torch.arange(0, H, step), torch.arange(0, W, step), indexing="ij")
+    z = depth1[v, u]
+    ok = z > 0
+    X = torch.stack([(u - K1[0, 2]) / K1[0, 0] * z, (v - K1[1, 2]) / K1[1, 1] * z, z], -1)
+    Y = X @ T_2_from_1[:3, :3].T + T_2_from_1[:3, 3]
+    zz = Y[..., 2]
+    front = zz > 1e-3
+    pu = torch.round(K2[0, 0] * Y[..., 0] / zz.clamp_min(1e-3) + K2[0, 2]).long()
+    pv = torch.round(K2[1, 1] * Y[..., 1] / zz.clamp_min(1e-3) + K2[1, 2]).long()
+    inside = front & (pu >= 0) & (pu < W) & (pv >= 0) & (pv < H)
+    d2 = depth2[pv.clamp(0, H - 1), pu.clamp(0, W - 1)]
+    agree = inside & ((d2 - zz).abs() <= rel_tol * zz)
+    return float((agree & ok).sum()) / max(int(ok.sum()), 1)
+
+
+def render_view(
+    scene, K: np.ndarray, T_world_from_cam: np.ndarray, H: int, W: int, rng: np.random.Generator
+) -> dict[str, torch.Tensor]:
+    hits = raycast(scene, K, T_world_from_cam, H, W)
+    lin = albedo(scene, hits) * shading(scene, hits, T_world_from_cam)[..., None]
+    rgb = photograph(lin, rng)
+    plane = torch.where(hits.rect >= 0, torch.as_tensor(scene.plane_id)[hits.rect.clamp_min(0)], 0)
+    return {
+        "rgb": rgb,  # [3, H, W] float32 in [0, 1]
+        "depth": hits.depth,  # [H, W] metres
+        "normal": hits.normal_cam.permute(2, 0, 1).contiguous(),  # [3, H, W]
+        "plane_id": plane,  # [H, W] int64, 0 = none
+    }
+
+
+def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, torch.Tensor]:
+    """One pair.  Keys (view axis first): rgb [2,3,H,W], depth [2,H,W], normal [2,3,H,W], plane_id [2,H,W],
+    K [2,3,3], T_world_from_cam [2,4,4], T_1_from_2 [4,4] (camera 2 → camera 1), overlap [], has_depth [2],
+    seed []."""
+    cfg = cfg or SyntheticConfig()
+    rng = np.random.Generator(np.random.PCG64(int(seed)))
+    H, W = cfg.camera.height, cfg.camera.width
+    for _attempt in range(20):
+        scene = generate_scene(rng, cfg.scene)
+        views = []
+        poses = []
+        Ks = []
+        T1 = sample_first(scene, rng, cfg.camera)
+        if T1 is None:
+            continue
+        K1 = intrinsics(rng, cfg.camera)
+        v1 = render_view(scene, K1, T1, H, W, rng)
+        if not _usable(v1["depth"], cfg):
+            continue
+        centre = v1["depth"][H // 2, W // 2].item()
+        ray = np.linalg.inv(K1) @ np.array([(W - 1) / 2, (H - 1) / 2, 1.0])
+        fixation = T1[:3, :3] @ (ray * centre) + T1[:3, 3]
+        T2 = sample_second(scene, T1, fixation, rng, cfg.camera)
+        if T2 is None:
+            continue
+        K2 = intrinsics(rng, cfg.camera) if rng.random() < 0.3 else K1.copy()
+        v2 = render_view(scene, K2, T2, H, W, rng)
+        if not _usable(v2["depth"], cfg):
+            continue
+        views, poses, Ks = [v1, v2], [T1, T2], [K1, K2]
+        break
+    else:
+        raise RuntimeError(f"synthetic generator found no usable pair for seed {seed}")
+    T = torch.as_tensor(np.stack(poses), dtype=torch.float64)
+    T_1_from_2 = torch.linalg.inv(T[0]) @ T[1]
+    K = torch.as_tensor(np.stack(Ks), dtype=torch.float32)
+    out = {k: torch.stack([v[k] for v in views]) for k in views[0]}
+    out["K"] = K
+    out["T_world_from_cam"] = T.float()
+    out["T_1_from_2"] = T_1_from_2.float()
+    out["overlap"] = torch.tensor(
+        overlap_fraction(out["depth"][0], K[0], out["depth"][1], K[1], torch.linalg.inv(T_1_from_2).float())
+    )
+    out["has_depth"] = torch.tensor([True, True])
+    out["seed"] = torch.tensor(int(seed))
+    return out
+
+
+def _usable(depth: torch.Tensor, cfg: SyntheticConfig) -> bool:
+    valid = depth > 0
+    if valid.float().mean() < 0.999:
+        return False
+    near = (depth < cfg.min_depth).float().mean().item()
+    far = (depth > cfg.max_depth).float().mean().item()
+    return near <= cfg.max_near_fraction and far <= 0.02
+
+
+class SyntheticPairs(Dataset):
+    """Map-style dataset: item i is `generate_pair(seed_base + i)`."""
+
+    def __init__(self, length: int, seed_base: int = 0, cfg: SyntheticConfig | None = None) -> None:
+        if seed_base < 0 or length <= 0:
+            raise ValueError("SyntheticPairs needs length > 0 and seed_base >= 0")
+        self.length = length
+        self.seed_base = seed_base
+        self.cfg = cfg or SyntheticConfig()
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        if not 0 <= i < self.length:
+            raise IndexError(i)
+        return generate_pair(self.seed_base + i, self.cfg)

@@ -1,0 +1,120 @@
+"""Loss values on hand-made cases."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from plana3r_core.geometry import make_pose, quat_to_rotmat
+from plana3r_core.train.losses import (
+    LossWeights,
+    metric_depth_loss,
+    normal_loss,
+    patch_losses,
+    pose_losses,
+    render_losses,
+    sample_grid,
+    tv_loss,
+    weighted_total,
+)
+
+
+def test_metric_depth_loss_masks_invalid_and_far() -> None:
+    gt = torch.tensor([[1.0, 2.0], [0.0, 12.0]])
+    pred = torch.tensor([[1.5, 1.0], [5.0, 5.0]])
+    assert metric_depth_loss(pred, gt) == pytest.approx((0.5 + 1.0) / 2)
+    mask = torch.tensor([[True, False], [True, True]])
+    assert metric_depth_loss(pred, gt, mask) == pytest.approx(0.5)
+    zero = metric_depth_loss(pred, torch.zeros(2, 2))
+    assert zero.item() == 0.0
+
+
+def test_normal_loss_values() -> None:
+    gt = torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]])
+    pred = torch.tensor([[0.0, 0.0, -2.0], [1.0, 0.0, 0.0], [1.0, 1.0, 1.0]])  # same dir (unnormalised), 90°
+    l1, cos = normal_loss(pred, gt)
+    assert l1.item() == pytest.approx((0 + 2) / 2)  # |(1,0,0) − (0,0,−1)|_1 = 2; third pixel has no GT
+    assert cos.item() == pytest.approx((0 + 1) / 2)
+
+
+def test_tv_loss_of_ramp() -> None:
+    x = torch.arange(4.0)[None, :].expand(3, 4)  # d/du = 1, d/dv = 0
+    assert tv_loss(x, weight=0.5).item() == pytest.approx(0.5 * (1 + 0) / 2)
+
+
+def test_sample_grid_uses_top_left_pixels() -> None:
+    depth = torch.arange(32 * 48, dtype=torch.float32).reshape(1, 32, 48)
+    normal = torch.zeros(1, 3, 32, 48)
+    normal[:, 2] = depth
+    d, n = sample_grid(depth, normal, 2, 3, 16)
+    assert d[0, 1, 2].item() == depth[0, 16, 32].item()
+    assert n[0, 1, 2, 2].item() == depth[0, 16, 32].item() and n.shape == (1, 2, 3, 3)
+    with pytest.raises(ValueError):
+        sample_grid(depth, normal, 3, 3, 16)
+
+
+def test_patch_losses_zero_when_perfect_and_weighted() -> None:
+    w = LossWeights()
+    gd = {"low": torch.full((2, 3, 4), 2.0), "high": torch.full((2, 6, 8), 2.0)}
+    gn = {k: torch.tensor([0.0, 0.0, -1.0]).expand(*v.shape, 3).clone() for k, v in gd.items()}
+    terms = patch_losses(gd, gn, gd, gn, w)
+    assert all(v.item() == pytest.approx(0.0, abs=1e-7) for v in terms.values())
+    pd = {k: v + 0.5 for k, v in gd.items()}  # both levels off by 0.5 -> per view 0.5 + 0.5
+    terms = patch_losses(pd, gn, gd, gn, w)
+    assert terms["patch_depth"].item() == pytest.approx(1.0)
+    assert weighted_total(terms, w).item() == pytest.approx(20.0)
+
+
+def test_render_losses_each_view_counted_once() -> None:
+    """The published accumulation re-added running sums of the normal terms; ours averages each view once.
+
+    Views with render-normal errors (1 − cos) = 0, 1, 0, 0 must give 1/4 whatever their order."""
+    w = LossWeights()
+    V, H, W = 4, 5, 6
+    gt_depth = torch.full((V, H, W), 3.0)
+    gt_normal = torch.zeros(V, 3, H, W)
+    gt_normal[:, 2] = -1
+    normal = gt_normal.clone()
+    normal[1] = 0
+    normal[1, 0] = 1  # 90° off
+    r = {"depth": gt_depth.clone(), "alpha": torch.ones(V, H, W), "normal": normal}
+    a = render_losses([r], gt_depth, gt_normal, w)
+    assert a["render_normal_cos"].item() == pytest.approx(0.25)
+    perm = torch.tensor([3, 2, 1, 0])
+    rb = {k: v[perm] for k, v in r.items()}
+    b = render_losses([rb], gt_depth[perm], gt_normal[perm], w)
+    assert b["render_normal_cos"].item() == pytest.approx(0.25)
+    # averaged over renders: a second, perfect render halves it
+    perfect = {"depth": gt_depth.clone(), "alpha": torch.ones(V, H, W), "normal": gt_normal.clone()}
+    c = render_losses([r, perfect], gt_depth, gt_normal, w)
+    assert c["render_normal_cos"].item() == pytest.approx(0.125)
+    # pixels with no coverage do not count
+    r2 = dict(r, alpha=torch.zeros(V, H, W))
+    assert render_losses([r2], gt_depth, gt_normal, w)["render_depth"].item() == 0.0
+
+
+def test_pose_losses_values() -> None:
+    ang = math.radians(30)
+    q = torch.tensor([[math.cos(ang / 2), 0.0, math.sin(ang / 2), 0.0]])
+    T = make_pose(quat_to_rotmat(q), torch.tensor([[0.3, 0.0, 0.4]]))
+    terms = pose_losses(q.clone(), torch.tensor([[0.3, 0.0, 0.4]]), T)
+    assert all(v.item() == pytest.approx(0.0, abs=1e-6) for v in terms.values())
+    terms = pose_losses(2 * q, torch.tensor([[-0.3, 0.0, -0.4]]), T)
+    assert terms["pose_rot"].item() == pytest.approx(1 / 4, rel=1e-5)  # |q|^2 / 4 components
+    assert terms["pose_trans"].item() == pytest.approx((0.36 + 0.64) / 3, rel=1e-5)
+    assert terms["pose_rte"].item() == pytest.approx(2.0, rel=1e-5)
+    # a non-finite pair is skipped, the other counts
+    qb = torch.cat([q, torch.full((1, 4), float("nan"))])
+    Tb = torch.cat([T, T])
+    terms = pose_losses(qb, torch.tensor([[0.3, 0.0, 0.4], [0.0, 0.0, 0.0]]), Tb)
+    assert terms["pose_rot"].item() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_weighted_total_ignores_nan_terms() -> None:
+    w = LossWeights()
+    t = weighted_total({"pose_trans": torch.tensor(1.0), "pose_rte": torch.tensor(float("nan"))}, w)
+    assert t.item() == pytest.approx(10.0)
+    with pytest.raises(ValueError):
+        weighted_total({}, w)
