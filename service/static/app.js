@@ -1,0 +1,616 @@
+// The Plana3R web page: pick photos, enter intrinsics, submit, follow progress, look at the result.
+import * as api from './api.js';
+
+const $ = (id) => document.getElementById(id);
+const TERMINAL = new Set(['succeeded', 'failed', 'canceled']);
+const POLL_MS = 700;
+const DEFAULT_MODELS = ['tiny'];
+const DEFAULT_FOV_MODELS = ['plana3r-v2'];
+const STAGE_WORDS = {
+  queued: 'Waiting for a free worker',
+  preprocess: 'Preparing the photos',
+  encode: 'Encoding the photos',
+  decode: 'Relating the views',
+  primitives: 'Predicting planar primitives',
+  merge: 'Merging primitives into planes',
+  segment: 'Segmenting each view',
+  export: 'Writing the 3D scene and images',
+  done: 'Done',
+};
+
+const state = {
+  files: [], // [{file, width, height, url}]
+  fovModels: new Set(DEFAULT_FOV_MODELS),
+  job: null,
+  jobFiles: [],
+  result: null,
+  pollTimer: null,
+  viewer: null, // created on first result (three.js loads lazily)
+  glbCache: new Map(),
+};
+
+// ---------------------------------------------------------------- set-up
+
+async function init() {
+  wireFiles();
+  wireIntrinsics();
+  $('job-form').addEventListener('submit', onSubmit);
+  $('cancel').addEventListener('click', onCancel);
+  $('refresh-recent').addEventListener('click', loadRecent);
+  $('api-key').value = api.getKey();
+  $('api-key').addEventListener('change', () => {
+    api.setKey($('api-key').value.trim());
+    loadRecent();
+  });
+  for (const radio of document.querySelectorAll('input[name="colours"]')) {
+    radio.addEventListener('change', () => showScene());
+  }
+  $('show-cameras').addEventListener('change', () => state.viewer?.setCamerasVisible($('show-cameras').checked));
+  $('reset-view').addEventListener('click', () => state.viewer?.resetView());
+
+  const config = await api.getConfig();
+  const authOn = config && typeof config.auth_enabled === 'boolean' ? config.auth_enabled : await api.probeAuth();
+  $('key-row').hidden = !authOn;
+  const models = config?.models?.length ? config.models : DEFAULT_MODELS;
+  if (config?.fov_models) state.fovModels = new Set(config.fov_models);
+  const select = $('model');
+  for (const name of models) select.add(new Option(name + (state.fovModels.has(name) ? ' (predicts FoV)' : ''), name));
+  if (config?.default_model && models.includes(config.default_model)) select.value = config.default_model;
+  select.addEventListener('change', onModelChange);
+  onModelChange();
+
+  document.body.dataset.ready = 'true';
+  await loadRecent();
+  const fromHash = new URLSearchParams(location.hash.slice(1)).get('job');
+  if (fromHash) openJob(fromHash);
+}
+
+// ---------------------------------------------------------------- photos
+
+function wireFiles() {
+  const zone = $('drop-zone');
+  $('file-input').addEventListener('change', (e) => {
+    addFiles([...e.target.files]);
+    e.target.value = '';
+  });
+  zone.addEventListener('click', (e) => {
+    if (e.target === zone || e.target.tagName === 'P') $('file-input').click();
+  });
+  zone.addEventListener('keydown', (e) => {
+    if (e.key === 'Enter' || e.key === ' ') $('file-input').click();
+  });
+  for (const type of ['dragenter', 'dragover']) {
+    zone.addEventListener(type, (e) => {
+      e.preventDefault();
+      zone.classList.add('over');
+    });
+  }
+  for (const type of ['dragleave', 'drop']) {
+    zone.addEventListener(type, (e) => {
+      e.preventDefault();
+      zone.classList.remove('over');
+    });
+  }
+  zone.addEventListener('drop', (e) => addFiles([...(e.dataTransfer?.files || [])]));
+}
+
+/** Read each image's size in the browser (to prefill intrinsics); keep files it cannot read, the server decides. */
+async function addFiles(files) {
+  for (const file of files) {
+    const entry = { file, width: 0, height: 0, url: URL.createObjectURL(file) };
+    try {
+      const bitmap = await createImageBitmap(file);
+      entry.width = bitmap.width;
+      entry.height = bitmap.height;
+      bitmap.close();
+    } catch {
+      entry.unreadable = true;
+    }
+    state.files.push(entry);
+  }
+  renderFiles();
+  renderIntrinsics();
+}
+
+function renderFiles() {
+  const list = $('file-list');
+  list.replaceChildren();
+  state.files.forEach((entry, i) => {
+    const li = document.createElement('li');
+    if (!entry.unreadable) {
+      const img = document.createElement('img');
+      img.src = entry.url;
+      img.alt = entry.file.name;
+      li.append(img);
+    }
+    const text = document.createElement('span');
+    text.textContent = `${i + 1}. ${entry.file.name} — ${
+      entry.unreadable ? 'this browser cannot read it as an image' : `${entry.width}×${entry.height}`
+    }`;
+    const remove = document.createElement('button');
+    remove.type = 'button';
+    remove.textContent = 'remove';
+    remove.addEventListener('click', () => {
+      URL.revokeObjectURL(entry.url);
+      state.files.splice(i, 1);
+      renderFiles();
+      renderIntrinsics();
+    });
+    li.append(text, remove);
+    list.append(li);
+  });
+}
+
+// ---------------------------------------------------------------- intrinsics
+
+function wireIntrinsics() {
+  $('k-shared').addEventListener('change', renderIntrinsics);
+  $('k-unknown').addEventListener('change', renderIntrinsics);
+  $('fov').addEventListener('change', () => renderIntrinsics({ refill: true }));
+}
+
+function onModelChange() {
+  const predicts = state.fovModels.has($('model').value);
+  $('k-unknown').disabled = !predicts;
+  $('k-unknown').checked = predicts;
+  $('unknown-row').classList.toggle('disabled', !predicts);
+  renderIntrinsics();
+}
+
+/** Pinhole K from the image size and a horizontal field of view; principal point at the image centre. */
+export function typicalK(width, height, fovDeg) {
+  const f = width / 2 / Math.tan((fovDeg * Math.PI) / 360);
+  return { fx: round(f), fy: round(f), cx: round((width - 1) / 2), cy: round((height - 1) / 2) };
+}
+
+function round(x) {
+  return Math.round(x * 100) / 100;
+}
+
+function intrinsicsRows() {
+  if (!state.files.length) return [];
+  if ($('k-shared').checked) {
+    const first = state.files.find((f) => !f.unreadable) || state.files[0];
+    return [{ label: 'all', entry: first }];
+  }
+  return state.files.map((entry, i) => ({ label: String(i + 1), entry }));
+}
+
+function renderIntrinsics({ refill = false } = {}) {
+  const body = $('k-table').querySelector('tbody');
+  const unknown = $('k-unknown').checked;
+  const old = new Map([...body.querySelectorAll('tr')].map((tr) => [tr.dataset.key, readRow(tr)]));
+  body.replaceChildren();
+  const fov = Number($('fov').value) || 60;
+  $('fov').disabled = unknown;
+  for (const { label, entry } of intrinsicsRows()) {
+    const tr = document.createElement('tr');
+    tr.dataset.key = `${label}:${entry.file.name}:${entry.width}x${entry.height}`;
+    const prior = refill ? null : old.get(tr.dataset.key);
+    const k = prior || (entry.width ? typicalK(entry.width, entry.height, fov) : {});
+    const th = document.createElement('th');
+    th.textContent = label;
+    tr.append(th);
+    for (const name of ['fx', 'fy', 'cx', 'cy']) {
+      const td = document.createElement('td');
+      const input = document.createElement('input');
+      input.type = unknown ? 'text' : 'number';
+      input.step = 'any';
+      input.name = name;
+      input.setAttribute('aria-label', `${name} of photo ${label}`);
+      input.disabled = unknown;
+      input.value = unknown ? 'unknown' : (k[name] ?? '');
+      td.append(input);
+      tr.append(td);
+    }
+    body.append(tr);
+  }
+}
+
+function readRow(tr) {
+  const out = {};
+  for (const input of tr.querySelectorAll('input')) {
+    if (input.value === '' || input.value === 'unknown') return null;
+    out[input.name] = Number(input.value);
+  }
+  return out;
+}
+
+/** The `intrinsics` form field: one object for all photos, a list (one per photo), or null (unknown). */
+function collectIntrinsics() {
+  if ($('k-unknown').checked) return null;
+  const rows = [...$('k-table').querySelectorAll('tbody tr')].map(readRow);
+  rows.forEach((k, i) => {
+    if (!k || !Object.values(k).every((v) => Number.isFinite(v))) {
+      throw new api.ApiError(`Please fill in fx, fy, cx and cy (numbers, in pixels) for photo ${i + 1}.`);
+    }
+    if (k.fx <= 0 || k.fy <= 0) throw new api.ApiError('Focal lengths fx and fy must be positive.');
+  });
+  return $('k-shared').checked ? rows[0] : rows;
+}
+
+// ---------------------------------------------------------------- submit and progress
+
+async function onSubmit(event) {
+  event.preventDefault();
+  hideError();
+  if ($('api-key').value.trim() !== api.getKey()) api.setKey($('api-key').value.trim());
+  try {
+    if (state.files.length < 2) throw new api.ApiError('Please choose at least two photos of the same room.');
+    const intrinsics = collectIntrinsics();
+    const outputs = ['glb', 'ply', 'views', 'json'];
+    if ($('want-textured').checked) outputs.push('glb_textured');
+    const options = { model: $('model').value, g_th: Number($('g-th').value) || 0.5, outputs };
+    $('submit').disabled = true;
+    setStage('Uploading…', 0);
+    $('status-panel').hidden = false;
+    const job = await api.submitJob(
+      state.files.map((f) => f.file),
+      intrinsics,
+      options,
+    );
+    followJob(job, state.files.slice());
+    loadRecent();
+  } catch (err) {
+    showError(err);
+    $('status-panel').hidden = !state.job;
+  } finally {
+    $('submit').disabled = false;
+  }
+}
+
+/** Follow a job until it ends; `localFiles` are the photos picked for it here (shown beside the overlays). */
+function followJob(job, localFiles = []) {
+  clearTimeout(state.pollTimer);
+  state.job = job;
+  state.jobFiles = localFiles;
+  state.result = null;
+  state.glbCache.clear();
+  history.replaceState(null, '', `#job=${encodeURIComponent(job.id)}`);
+  $('result-panel').hidden = true;
+  $('status-panel').hidden = false;
+  onJobUpdate(job);
+}
+
+async function openJob(id) {
+  hideError();
+  try {
+    followJob(await api.getJson(`v1/jobs/${encodeURIComponent(id)}`));
+  } catch (err) {
+    showError(err);
+  }
+}
+
+function jobUrl(job) {
+  return `v1/jobs/${encodeURIComponent(job.id)}`;
+}
+
+function onJobUpdate(job) {
+  if (!state.job || job.id !== state.job.id) return;
+  state.job = job;
+  $('job-line').textContent = `Job ${job.id} — ${job.status}`;
+  document.body.dataset.jobStatus = job.status;
+  $('cancel').hidden = TERMINAL.has(job.status);
+  const progress = job.progress || {};
+  if (job.status === 'succeeded') {
+    setStage('Done', 1);
+    showResult(job);
+    loadRecent();
+  } else if (job.status === 'failed') {
+    setStage('Failed', progress.fraction ?? 0);
+    showError(new api.ApiError(api.problemMessage(job.error, job.error?.status || 500)));
+    loadRecent();
+  } else if (job.status === 'canceled') {
+    setStage('Canceled', progress.fraction ?? 0);
+    loadRecent();
+  } else {
+    const stage = job.status === 'queued' ? 'queued' : progress.stage;
+    setStage(STAGE_WORDS[stage] || stage || 'Starting', progress.fraction ?? 0);
+    state.pollTimer = setTimeout(poll, POLL_MS);
+  }
+}
+
+async function poll() {
+  const job = state.job;
+  try {
+    onJobUpdate(await api.getJson(jobUrl(job)));
+  } catch (err) {
+    if (err.status === 0) {
+      // the server may be restarting: keep trying, quietly
+      state.pollTimer = setTimeout(poll, POLL_MS * 4);
+    } else {
+      showError(err);
+    }
+  }
+}
+
+function setStage(words, fraction) {
+  $('progress').value = Math.max(0, Math.min(1, fraction));
+  $('stage').textContent = `${words} — ${Math.round(Math.max(0, Math.min(1, fraction)) * 100)} %`;
+}
+
+async function onCancel() {
+  try {
+    await api.cancelJob(state.job.id);
+    poll();
+  } catch (err) {
+    showError(err);
+  }
+}
+
+// ---------------------------------------------------------------- result
+
+/** Every artifact of a job, as [label, url] pairs, from its `links` (nested objects and lists flattened). */
+export function artifactLinks(job) {
+  const out = [];
+  const walk = (value, label) => {
+    if (typeof value === 'string') {
+      if (!/^(self|job|cancel)$/i.test(label)) out.push([label, value]);
+    } else if (Array.isArray(value)) {
+      value.forEach((v, i) => walk(v, `${label} ${i + 1}`));
+    } else if (value && typeof value === 'object') {
+      if (typeof value.href === 'string') walk(value.href, label);
+      else for (const [k, v] of Object.entries(value)) walk(v, label ? `${label} ${k}` : k);
+    }
+  };
+  walk(job.links || {}, '');
+  return out;
+}
+
+function findLink(links, pattern) {
+  return links.find(([, url]) => pattern.test(url))?.[1];
+}
+
+async function showResult(job) {
+  const links = artifactLinks(job);
+  const base = jobUrl(job);
+  try {
+    state.result = await api.getJson(findLink(links, /\/result$/) || `${base}/result`);
+  } catch (err) {
+    showError(err);
+    return;
+  }
+  const result = state.result;
+  $('result-panel').hidden = false;
+  renderPose(result);
+  renderCounts(result);
+  state.viewBase = viewBase(links);
+  renderDownloads(links);
+  renderViews(job, result, links);
+  const texturedUrl = findLink(links, /textured[^/]*\.glb$/);
+  $('textured-toggle').hidden = !texturedUrl;
+  state.sceneUrls = {
+    segmentation: findLink(links, /\/scene\.glb$/) || `${base}/scene.glb`,
+    textured: texturedUrl,
+  };
+  document.querySelector('input[name="colours"][value="segmentation"]').checked = true;
+  await showScene();
+}
+
+async function showScene() {
+  if (!state.sceneUrls) return;
+  const mode = document.querySelector('input[name="colours"]:checked').value;
+  const url = state.sceneUrls[mode] || state.sceneUrls.segmentation;
+  const canvas = $('viewer');
+  canvas.dataset.state = 'loading';
+  try {
+    if (!state.viewer) {
+      const { SceneViewer } = await import('./viewer.js');
+      state.viewer = new SceneViewer(canvas);
+    }
+    if (!state.glbCache.has(url)) state.glbCache.set(url, await api.getArrayBuffer(url));
+    const info = await state.viewer.show(state.glbCache.get(url).slice(0), viewsOf(state.result));
+    state.viewer.setCamerasVisible($('show-cameras').checked);
+    canvas.dataset.meshes = String(info.meshes);
+    canvas.dataset.state = 'ready';
+    canvas.dataset.colours = mode;
+  } catch (err) {
+    canvas.dataset.state = 'error';
+    showError(err instanceof api.ApiError ? err : new api.ApiError(`The 3D scene could not be shown: ${err.message}`));
+  }
+}
+
+function viewsOf(result) {
+  return Array.isArray(result?.views) ? result.views : [];
+}
+
+/** Rotation angle (degrees) of a unit quaternion [w, x, y, z], or of a 3x3/4x4 rotation matrix. */
+export function rotationDeg(view) {
+  const q = view.quaternion_wxyz;
+  if (Array.isArray(q) && q.length === 4) {
+    return (2 * Math.acos(Math.min(1, Math.abs(q[0]))) * 180) / Math.PI;
+  }
+  const T = view.T_1_from_k;
+  const trace = T[0][0] + T[1][1] + T[2][2];
+  return (Math.acos(Math.max(-1, Math.min(1, (trace - 1) / 2))) * 180) / Math.PI;
+}
+
+function translationOf(view) {
+  if (Array.isArray(view.translation_m)) return view.translation_m;
+  const T = view.T_1_from_k;
+  return [T[0][3], T[1][3], T[2][3]];
+}
+
+function renderPose(result) {
+  const body = $('pose-table').querySelector('tbody');
+  body.replaceChildren();
+  viewsOf(result).forEach((view, i) => {
+    if (i === 0) return; // view 1 is the frame itself
+    const t = translationOf(view);
+    const baseline = Math.hypot(...t);
+    const cells = [
+      `${i + 1} → 1`,
+      t.map((v) => v.toFixed(3)).join(', '),
+      rotationDeg(view).toFixed(1),
+      baseline.toFixed(3),
+    ];
+    const tr = document.createElement('tr');
+    for (const text of cells) {
+      const td = document.createElement('td');
+      td.textContent = text;
+      tr.append(td);
+    }
+    body.append(tr);
+  });
+}
+
+function renderCounts(result) {
+  const counts = result.counts || {};
+  const planes = counts.planes ?? (Array.isArray(result.planes) ? result.planes.length : undefined);
+  const parts = [];
+  if (planes !== undefined) parts.push(`${planes} plane${planes === 1 ? '' : 's'}`);
+  if (counts.primitives !== undefined) parts.push(`${counts.primitives} primitives`);
+  if (result.model) parts.push(`model ${typeof result.model === 'string' ? result.model : result.model.id || result.model.name}`);
+  $('plane-count').textContent = parts.join(' · ') || 'no planes found';
+}
+
+function renderDownloads(links) {
+  const list = $('downloads');
+  list.replaceChildren();
+  for (const [label, url] of links) {
+    const li = document.createElement('li');
+    const a = document.createElement('a');
+    a.href = url;
+    a.textContent = artifactName(url) || label.trim();
+    a.title = url;
+    a.download = artifactName(url).replace(' · ', '_').replaceAll(' ', '');
+    a.addEventListener('click', (e) => downloadWithKey(e, a));
+    li.append(a);
+    list.append(li);
+  }
+}
+
+/** `views/0/segmentation.png` -> `view 1 · segmentation.png`; other artifacts by their file name. */
+function artifactName(url) {
+  const path = url.split('?')[0];
+  const view = path.match(/\/views\/(\d+)\/([^/]+)$/);
+  if (view) return `view ${Number(view[1]) + (state.viewBase === 0 ? 1 : 0)} · ${view[2]}`;
+  return path.split('/').pop() === 'result' ? 'result.json' : path.split('/').pop();
+}
+
+/** Links cannot carry the Authorization header: fetch with it and hand the browser a blob. */
+async function downloadWithKey(event, a) {
+  if (!api.getKey()) return;
+  event.preventDefault();
+  try {
+    const blob = await api.getBlob(a.href);
+    const tmp = document.createElement('a');
+    tmp.href = URL.createObjectURL(blob);
+    tmp.download = a.download;
+    tmp.click();
+    setTimeout(() => URL.revokeObjectURL(tmp.href), 10000);
+  } catch (err) {
+    showError(err);
+  }
+}
+
+function viewImageUrl(job, links, k, name) {
+  return (
+    findLink(links, new RegExp(`/views/${k}/${name}\\.png$`)) ||
+    `${jobUrl(job)}/views/${k}/${name}.png`
+  );
+}
+
+/** Do the API's view folders count from 0 (the default) or from 1? Its links tell. */
+function viewBase(links) {
+  const keys = links.map(([, url]) => url.match(/\/views\/(\d+)\//)?.[1]).filter(Boolean).map(Number);
+  return keys.length ? Math.min(...keys) : 0;
+}
+
+function renderViews(job, result, links) {
+  const box = $('views');
+  box.replaceChildren();
+  const views = viewsOf(result);
+  views.forEach((view, i) => {
+    const k = i + state.viewBase;
+    const figure = document.createElement('figure');
+    const input = document.createElement('img');
+    input.alt = `photo ${i + 1}`;
+    input.className = 'input';
+    const local = state.jobFiles[i]?.url;
+    if (local && state.jobFiles.length === views.length) input.src = local;
+    const overlay = document.createElement('img');
+    overlay.alt = `plane segmentation of photo ${i + 1}`;
+    overlay.className = 'overlay';
+    setAuthorizedSrc(overlay, viewImageUrl(job, links, k, 'segmentation'));
+    if (!input.src) input.hidden = true;
+    const caption = document.createElement('figcaption');
+    const w = view.width ? ` · ${view.width}×${view.height}` : '';
+    caption.textContent = `View ${i + 1}${w}${view.num_planes !== undefined ? ` · ${view.num_planes} planes` : ''}`;
+    const pair = document.createElement('div');
+    pair.className = 'pair';
+    pair.append(input, overlay);
+    figure.append(pair, caption);
+    box.append(figure);
+  });
+}
+
+/** <img> cannot send the key either: load through fetch into a blob URL. */
+async function setAuthorizedSrc(img, url) {
+  try {
+    const blob = await api.getBlob(url);
+    img.src = URL.createObjectURL(blob);
+  } catch (err) {
+    img.alt = `${img.alt} (not available: ${err.message})`;
+    img.classList.add('missing');
+  }
+}
+
+// ---------------------------------------------------------------- recent jobs
+
+async function loadRecent() {
+  const list = $('recent');
+  let page;
+  try {
+    page = await api.getJson('v1/jobs?limit=10');
+  } catch (err) {
+    list.replaceChildren(item(err.status === 401 ? 'Enter your API key to see your jobs.' : err.message));
+    return;
+  }
+  const jobs = Array.isArray(page) ? page : page.jobs || page.items || page.data || [];
+  list.replaceChildren();
+  if (!jobs.length) list.append(item('No jobs yet.'));
+  for (const job of jobs) {
+    const li = document.createElement('li');
+    const a = document.createElement('a');
+    a.href = `#job=${encodeURIComponent(job.id)}`;
+    const when = formatTime(job.created_at);
+    a.textContent = `${when} · ${job.status} · ${job.id}`;
+    a.addEventListener('click', (e) => {
+      e.preventDefault();
+      openJob(job.id);
+    });
+    li.append(a);
+    li.className = `status-${job.status}`;
+    list.append(li);
+  }
+}
+
+/** Job times come as unix seconds or ISO strings. */
+function formatTime(value) {
+  if (value === undefined || value === null || value === '') return '';
+  const date = typeof value === 'number' ? new Date(value < 1e12 ? value * 1000 : value) : new Date(value);
+  return Number.isNaN(date.getTime()) ? String(value) : date.toLocaleString();
+}
+
+function item(text) {
+  const li = document.createElement('li');
+  li.textContent = text;
+  return li;
+}
+
+// ---------------------------------------------------------------- errors
+
+function showError(err) {
+  const box = $('error');
+  box.textContent = err?.message || String(err);
+  box.hidden = false;
+  document.body.dataset.error = 'true';
+}
+
+function hideError() {
+  $('error').hidden = true;
+  delete document.body.dataset.error;
+}
+
+init();

@@ -1,0 +1,306 @@
+"""A tiny stand-in for the Plana3R API (ARCHITECTURE.md section 4): page tests without model or Redis.
+
+It serves `service/static/` exactly as the real app lays it out (`/` = index.html, `/static/...`), checks the
+bearer key when one is configured, accepts multipart uploads (decoding every image with Pillow, answering
+problem+json for a bad one), walks a job through the pipeline stages, and serves a real GLB (coloured planes
+in glTF axes), segmentation PNGs and a result JSON shaped like the real one.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import mimetypes
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from email.parser import BytesParser
+from email.policy import default as default_policy
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+from PIL import Image
+
+STATIC = Path(__file__).resolve().parents[2] / "service" / "static"
+STAGES = ["preprocess", "encode", "decode", "primitives", "merge", "segment", "export"]
+PLANE_COLOURS = [(230, 80, 60), (60, 160, 230), (90, 200, 90), (240, 200, 60)]
+
+
+@dataclass
+class FakeJob:
+    id: str
+    created_at: float
+    n_images: int
+    sizes: list[tuple[int, int]]
+    intrinsics: Any
+    options: dict[str, Any]
+    polls: int = 0
+    status: str = "queued"
+    artifacts: dict[str, bytes] = field(default_factory=dict)
+
+
+def _rot_y(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+
+def scene_glb(textured: bool = False) -> bytes:
+    """Four coloured quads (floor, back wall, side wall, table) in glTF axes, metres, one node each."""
+    scene = trimesh.Scene()
+    quads = [
+        ("plane_1_floor", [[-1.5, -1.2, -0.5], [1.5, -1.2, -0.5], [1.5, -1.2, -4.0], [-1.5, -1.2, -4.0]]),
+        ("plane_2_wall", [[-1.5, -1.2, -4.0], [1.5, -1.2, -4.0], [1.5, 1.3, -4.0], [-1.5, 1.3, -4.0]]),
+        ("plane_3_wall", [[1.5, -1.2, -0.5], [1.5, -1.2, -4.0], [1.5, 1.3, -4.0], [1.5, 1.3, -0.5]]),
+        ("plane_4_table", [[-0.6, -0.45, -2.0], [0.4, -0.45, -2.0], [0.4, -0.45, -2.8], [-0.6, -0.45, -2.8]]),
+    ]
+    for i, (name, corners) in enumerate(quads):
+        colour = (200, 190, 170) if textured else PLANE_COLOURS[i % len(PLANE_COLOURS)]
+        mesh = trimesh.Trimesh(vertices=np.array(corners, float), faces=[[0, 1, 2], [0, 2, 3]], process=False)
+        mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=np.tile([*colour, 255], (2, 1)))
+        scene.add_geometry(mesh, node_name=name, geom_name=name)
+    return scene.export(file_type="glb")
+
+
+def overlay_png(width: int, height: int, k: int) -> bytes:
+    img = np.zeros((height, width, 3), np.uint8)
+    img[: height // 2] = PLANE_COLOURS[(k + 1) % 4]
+    img[height // 2 :] = PLANE_COLOURS[k % 4]
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def result_json(job: FakeJob) -> dict[str, Any]:
+    views = []
+    for k, (w, h) in enumerate(job.sizes):
+        T = np.eye(4)
+        T[:3, :3] = _rot_y(-10.0 * k)
+        T[:3, 3] = [0.25 * k, 0.0, 0.05 * k]
+        half = math.radians(-10.0 * k) / 2
+        q = [math.cos(half), 0.0, math.sin(half), 0.0]
+        if q[0] < 0:
+            q = [-v for v in q]
+        f = w / 2 / math.tan(math.radians(30))
+        views.append(
+            {
+                "index": k,
+                "width": w,
+                "height": h,
+                "K": [[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]],
+                "T_1_from_k": T.tolist(),
+                "quaternion_wxyz": q,
+                "translation_m": T[:3, 3].tolist(),
+                "num_planes": 4,
+            }
+        )
+    return {
+        "model": job.options.get("model", "tiny"),
+        "views": views,
+        "planes": [{"id": i + 1, "colour": list(c)} for i, c in enumerate(PLANE_COLOURS)],
+        "counts": {"planes": 4, "primitives": 37},
+    }
+
+
+class FakeApi:
+    """`with FakeApi(api_key=...) as api: api.url` — a threaded HTTP server on a free loopback port."""
+
+    def __init__(self, api_key: str | None = None, fov_models: tuple[str, ...] = ("plana3r-v2",)):
+        self.api_key = api_key
+        self.fov_models = list(fov_models)
+        self.jobs: dict[str, FakeJob] = {}
+        self.requests: list[tuple[str, str, dict[str, str]]] = []
+        self.lock = threading.Lock()
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.server.server_address[1]}"
+
+    def __enter__(self) -> FakeApi:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+    # ------------------------------------------------------------------ request handling
+    def _handler(self) -> type[BaseHTTPRequestHandler]:
+        api = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: object) -> None:  # keep pytest output quiet
+                pass
+
+            def do_GET(self) -> None:
+                api.dispatch(self, "GET")
+
+            def do_POST(self) -> None:
+                api.dispatch(self, "POST")
+
+            def do_DELETE(self) -> None:
+                api.dispatch(self, "DELETE")
+
+        return Handler
+
+    def send(self, h: BaseHTTPRequestHandler, status: int, body: bytes, ctype: str, **headers: str) -> None:
+        h.send_response(status)
+        h.send_header("Content-Type", ctype)
+        h.send_header("Content-Length", str(len(body)))
+        for k, v in headers.items():
+            h.send_header(k.replace("_", "-"), v)
+        h.end_headers()
+        h.wfile.write(body)
+
+    def json(self, h: BaseHTTPRequestHandler, status: int, obj: Any, **headers: str) -> None:
+        self.send(h, status, json.dumps(obj).encode(), "application/json", **headers)
+
+    def problem(self, h: BaseHTTPRequestHandler, status: int, slug: str, title: str, detail: str) -> None:
+        body = {
+            "type": f"https://plana3r.dev/problems/{slug}",
+            "title": title,
+            "status": status,
+            "detail": detail,
+            "instance": h.path,
+        }
+        self.send(h, status, json.dumps(body).encode(), "application/problem+json")
+
+    def dispatch(self, h: BaseHTTPRequestHandler, method: str) -> None:
+        path = h.path.split("?")[0]
+        with self.lock:
+            self.requests.append((method, path, dict(h.headers)))
+        if method == "GET" and path == "/":
+            return self.send(h, 200, (STATIC / "index.html").read_bytes(), "text/html; charset=utf-8")
+        if method == "GET" and path.startswith("/static/"):
+            return self.static(h, path[len("/static/") :])
+        if not path.startswith("/v1/"):
+            return self.problem(h, 404, "not-found", "Not found", f"no route {path}")
+        if self.api_key and h.headers.get("Authorization") != f"Bearer {self.api_key}":
+            return self.problem(
+                h, 401, "unauthorized", "Missing or invalid API key", "a valid API key is needed"
+            )
+        parts = path.strip("/").split("/")[1:]  # after v1
+        if parts == ["config"] and method == "GET":
+            return self.json(
+                h,
+                200,
+                {
+                    "auth_enabled": bool(self.api_key),
+                    "models": ["tiny", "plana3r-v2"],
+                    "fov_models": self.fov_models,
+                    "default_model": "tiny",
+                },
+            )
+        if parts == ["jobs"] and method == "POST":
+            return self.submit(h)
+        if parts == ["jobs"] and method == "GET":
+            jobs = sorted(self.jobs.values(), key=lambda j: -j.created_at)
+            return self.json(h, 200, {"jobs": [self.body(j) for j in jobs], "next_cursor": None})
+        job = self.jobs.get(parts[1]) if len(parts) >= 2 and parts[0] == "jobs" else None
+        if job is None:
+            return self.problem(h, 404, "job-not-found", "Job not found", "no such job")
+        rest = "/".join(parts[2:])
+        if not rest and method == "GET":
+            self.advance(job)
+            return self.json(h, 200, self.body(job))
+        if not rest and method == "DELETE":
+            job.status = "canceled"
+            return self.json(h, 200, self.body(job))
+        if job.status != "succeeded":
+            return self.problem(h, 409, "job-not-finished", "Job has no result yet", f"job is {job.status}")
+        if rest == "result":
+            return self.json(h, 200, result_json(job))
+        if rest in job.artifacts:
+            ctype = "model/gltf-binary" if rest.endswith(".glb") else mimetypes.guess_type(rest)[0] or "x"
+            return self.send(h, 200, job.artifacts[rest], ctype)
+        return self.problem(h, 404, "artifact-not-found", "Artifact not found", f"no artifact {rest}")
+
+    def static(self, h: BaseHTTPRequestHandler, rel: str) -> None:
+        target = (STATIC / rel).resolve()
+        if STATIC.resolve() not in target.parents or not target.is_file():
+            return self.problem(h, 404, "not-found", "Not found", rel)
+        ctype = {".js": "text/javascript", ".css": "text/css", ".html": "text/html"}.get(
+            target.suffix, "text/plain"
+        )
+        self.send(h, 200, target.read_bytes(), ctype)
+
+    def submit(self, h: BaseHTTPRequestHandler) -> None:
+        raw = h.rfile.read(int(h.headers.get("Content-Length", 0)))
+        msg = BytesParser(policy=default_policy).parsebytes(
+            f"Content-Type: {h.headers['Content-Type']}\r\n\r\n".encode() + raw
+        )
+        fields: dict[str, list[Any]] = {}
+        for part in msg.iter_parts():
+            name = part.get_param("name", header="content-disposition")
+            fields.setdefault(name, []).append(part)
+        images = fields.get("images", [])
+        if not 2 <= len(images) <= 16:
+            return self.problem(
+                h,
+                422,
+                "invalid-image-count",
+                "Wrong number of images",
+                f"{len(images)} images given; 2 to 16 are needed",
+            )
+        sizes = []
+        for i, part in enumerate(images):
+            try:
+                with Image.open(io.BytesIO(part.get_payload(decode=True))) as img:
+                    img.load()
+                    sizes.append(img.size)
+            except Exception:
+                return self.problem(
+                    h,
+                    422,
+                    "invalid-image",
+                    "Image cannot be used",
+                    f"image {i} ({part.get_filename()}) is not a readable JPEG, PNG or WebP image",
+                )
+        options = json.loads(fields["options"][0].get_content()) if "options" in fields else {}
+        intrinsics = json.loads(fields["intrinsics"][0].get_content()) if "intrinsics" in fields else None
+        job = FakeJob(secrets.token_urlsafe(18), time.time(), len(images), sizes, intrinsics, options)
+        job.artifacts["scene.glb"] = scene_glb()
+        if "glb_textured" in options.get("outputs", []):
+            job.artifacts["scene_textured.glb"] = scene_glb(textured=True)
+        job.artifacts["primitives.ply"] = b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"
+        for k, (w, hh) in enumerate(sizes):
+            for name in ("segmentation", "labels", "depth", "normal"):
+                job.artifacts[f"views/{k}/{name}.png"] = overlay_png(w // 4, hh // 4, k)
+        self.jobs[job.id] = job
+        self.json(h, 202, self.body(job), Location=f"/v1/jobs/{job.id}")
+
+    def advance(self, job: FakeJob) -> None:
+        """Each poll moves the job one stage on."""
+        if job.status in ("succeeded", "canceled"):
+            return
+        job.polls += 1
+        job.status = "running" if job.polls <= len(STAGES) else "succeeded"
+
+    def body(self, job: FakeJob) -> dict[str, Any]:
+        base = f"/v1/jobs/{job.id}"
+        running = job.status == "running"
+        stage = (
+            STAGES[min(job.polls, len(STAGES)) - 1]
+            if running
+            else ("done" if job.status == "succeeded" else "queued")
+        )
+        body: dict[str, Any] = {
+            "id": job.id,
+            "status": job.status,
+            "created_at": job.created_at,
+            "progress": {"stage": stage, "fraction": min(job.polls, len(STAGES)) / len(STAGES)},
+            "links": {"self": base},
+        }
+        if job.status == "succeeded":
+            links = {"result": f"{base}/result"}
+            links.update(
+                {name.replace("/", "_").replace(".", "_"): f"{base}/{name}" for name in job.artifacts}
+            )
+            body["links"].update(links)
+        return body

@@ -1,0 +1,155 @@
+"""The web page against a small fake API (tests/browser/fake_api.py): the page's own logic, in a real browser.
+
+These need no model, Redis or worker, so they pin down the page's behaviour (auth field, intrinsics, the
+multipart it sends, the viewer, overlays, errors) quickly; test_page_service.py runs the page against the
+real `plana3r serve`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from browser_util import canvas_stats
+from fake_api import FakeApi
+
+pytestmark = pytest.mark.browser
+KEY = "test-key-0123456789abcdef"
+
+
+def _pair(real_pair_dir: Path) -> list[str]:
+    return [str(real_pair_dir / "rgb" / "0000.jpg"), str(real_pair_dir / "rgb" / "0001.jpg")]
+
+
+def _block_outside(page: object, origin: str) -> list[str]:
+    """Abort (and record) every request that leaves the test server: the page must need no network."""
+    outside: list[str] = []
+
+    def route(r: object) -> None:
+        url = r.request.url  # type: ignore[attr-defined]
+        if url.startswith(origin) or url.startswith(("blob:", "data:")):
+            r.continue_()  # type: ignore[attr-defined]
+        else:
+            outside.append(url)
+            r.abort()  # type: ignore[attr-defined]
+
+    page.route("**/*", route)  # type: ignore[attr-defined]
+    return outside
+
+
+def test_full_flow_with_key(page, real_pair_dir: Path, artifacts_dir: Path) -> None:
+    with FakeApi(api_key=KEY) as api:
+        outside = _block_outside(page, api.url)
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        assert page.is_visible("#api-key"), "auth is on: the API key field must show"
+        page.fill("#api-key", KEY)
+        page.dispatch_event("#api-key", "change")
+
+        page.set_input_files("#file-input", _pair(real_pair_dir))
+        page.wait_for_selector("#k-table tbody tr")
+        # prefilled from the image size (640x480) and the default 60 degree horizontal field of view
+        assert float(page.input_value("#k-table input[name=fx]")) == pytest.approx(554.26, abs=0.01)
+        assert float(page.input_value("#k-table input[name=cx]")) == pytest.approx(319.5)
+        K = json.loads((real_pair_dir / "scene.json").read_text())["K"]
+        for name, value in {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2]}.items():
+            page.fill(f"#k-table input[name={name}]", str(value))
+        page.click("#submit")
+
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        page.wait_for_selector("#viewer[data-state=ready]")
+        page.wait_for_function(
+            "[...document.querySelectorAll('#views img.overlay')].every(i => i.naturalWidth > 0)"
+        )
+        page.screenshot(path=str(artifacts_dir / "fake_result.png"), full_page=True)
+
+        post = next(r for r in api.requests if r[0] == "POST")
+        assert post[2]["Authorization"] == f"Bearer {KEY}"
+        job = next(iter(api.jobs.values()))
+        assert job.intrinsics == {"fx": 570.0, "fy": 570.0, "cx": 320.0, "cy": 240.0}
+        assert job.options["model"] == "tiny" and "glb_textured" in job.options["outputs"]
+
+        stats = canvas_stats(page)
+        assert stats["fraction"] > 0.05, stats  # the four planes cover a good part of the view
+        assert stats["distinct_colours"] >= 4, stats
+        overlays = page.eval_on_selector_all("#views img.overlay", "els => els.map(e => e.naturalWidth)")
+        assert overlays == [160, 160]
+        inputs = page.eval_on_selector_all("#views img.input", "els => els.map(e => e.naturalWidth)")
+        assert inputs == [640, 640]
+        pose = page.inner_text("#pose-table tbody")
+        assert "0.250, 0.000, 0.050" in pose and "10.0" in pose and "0.255" in pose  # t, angle, baseline
+        assert "4 planes" in page.inner_text("#plane-count")
+        hrefs = page.eval_on_selector_all("#downloads a", "els => els.map(e => e.getAttribute('href'))")
+        assert any(h.endswith("/scene.glb") for h in hrefs) and any(
+            h.endswith("/primitives.ply") for h in hrefs
+        )
+        assert sum("/views/" in h for h in hrefs) == 8
+        assert job.id in page.inner_text("#recent")
+
+        # textured colours: the other GLB is loaded and the picture changes
+        before = page.locator("#viewer").screenshot()
+        page.check("input[name=colours][value=textured]")
+        page.wait_for_selector("#viewer[data-colours=textured][data-state=ready]")
+        assert page.locator("#viewer").screenshot() != before
+        page.screenshot(path=str(artifacts_dir / "fake_result_textured.png"))
+        # downloads carry the key too (fetched, then handed over as a blob)
+        with page.expect_download() as dl:
+            page.click("#downloads a[href$='/scene.glb']")
+        assert Path(dl.value.path()).read_bytes()[:4] == b"glTF"
+
+        assert outside == [], f"the page reached outside the server: {outside}"
+        # the only console errors: the 401s of the auth probe and job list before the key was entered
+        assert page.log.unexpected(allowed=("status of 401",)) == []
+
+
+def test_bad_image_shows_problem_detail(
+    page, real_pair_dir: Path, artifacts_dir: Path, tmp_path: Path
+) -> None:
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"\xff\xd8\xff\xe0 this is not really a JPEG")
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        assert not page.is_visible("#api-key"), "auth is off: no key field"
+        page.set_input_files("#file-input", [_pair(real_pair_dir)[0], str(bad)])
+        page.wait_for_selector("#file-list li:nth-child(2)")
+        assert "cannot read" in page.inner_text("#file-list")
+        page.click("#submit")
+        page.wait_for_selector("#error:not([hidden])")
+        text = page.inner_text("#error")
+        page.screenshot(path=str(artifacts_dir / "fake_bad_image.png"))
+        assert "broken.jpg" in text and "not a readable JPEG" in text
+        assert api.jobs == {}
+
+
+def test_fov_model_sends_no_intrinsics(page, real_pair_dir: Path) -> None:
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        page.set_input_files("#file-input", _pair(real_pair_dir))
+        page.wait_for_selector("#k-table tbody tr")
+        assert page.is_disabled("#k-unknown")  # tiny needs intrinsics
+        page.select_option("#model", "plana3r-v2")
+        assert page.is_checked("#k-unknown")
+        assert page.input_value("#k-table input[name=fx]") == "unknown"
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        job = next(iter(api.jobs.values()))
+        assert job.intrinsics is None and job.options["model"] == "plana3r-v2"
+
+
+def test_client_side_checks(page, real_pair_dir: Path) -> None:
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        page.click("#submit")
+        assert "at least two photos" in page.inner_text("#error")
+        page.set_input_files("#file-input", _pair(real_pair_dir))
+        page.wait_for_selector("#k-table tbody tr")
+        page.uncheck("#k-shared")
+        assert page.locator("#k-table tbody tr").count() == 2
+        page.fill("#k-table tbody tr:nth-child(2) input[name=fy]", "")
+        page.click("#submit")
+        assert "photo 2" in page.inner_text("#error")
+        assert not any(r[0] == "POST" for r in api.requests)
