@@ -24,7 +24,9 @@ class ViewResult:
     normal: np.ndarray  # [H, W, 3] float32 camera-frame unit normals (0 where nothing rendered)
     alpha: np.ndarray  # [H, W] float32 rendered coverage
     num_primitives: int = 0  # primitives predicted from this view
-    labels: np.ndarray | None = None  # [H, W] uint16 plane-instance labels (0 = non-planar), after segmentation
+    labels: np.ndarray | None = None  # [H, W] uint16 plane-instance ids (0 = non-planar), from segmentation
+    plane_depth: np.ndarray | None = None  # [H, W] float32 z-depth from the refitted planes (0 = none)
+    plane_normal: np.ndarray | None = None  # [H, W, 3] float32 camera-k normals of those planes (0 = none)
     extras: dict[str, Any] = field(default_factory=dict)
 
 
