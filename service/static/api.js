@@ -73,27 +73,20 @@ export async function getJson(url) {
   return (await request(url, { headers: { Accept: 'application/json' } })).json();
 }
 
-/** Does this server want an API key? An unauthenticated GET of the job list answers 401 when it does. */
-export async function probeAuth() {
+/**
+ * What this server runs: GET /v1/models -> {data: [{name, predicts_fov}], auth}.
+ * Returns {auth, models: [{name, predicts_fov}] | null}; a 401 means auth is on and the key is missing or wrong.
+ */
+export async function getModels() {
   try {
-    const response = await fetch('v1/jobs?limit=1', { headers: { Accept: 'application/json' } });
-    return response.status === 401;
+    const response = await fetch('v1/models', { headers: headers({ Accept: 'application/json' }) });
+    if (response.status === 401) return { auth: true, models: null };
+    if (!response.ok) return { auth: false, models: null };
+    const body = await response.json();
+    return { auth: Boolean(body.auth), models: Array.isArray(body.data) ? body.data : null };
   } catch {
-    return false;
+    return { auth: false, models: null };
   }
-}
-
-/** The server's page configuration (models, which predict FoV, auth) if it offers one, else null. */
-export async function getConfig() {
-  for (const url of ['v1/config']) {
-    try {
-      const response = await fetch(url, { headers: headers({ Accept: 'application/json' }) });
-      if (response.ok) return await response.json();
-    } catch {
-      /* not offered */
-    }
-  }
-  return null;
 }
 
 /** POST /v1/jobs: images (File[]), intrinsics (object, list, or null), options (object). */

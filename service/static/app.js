@@ -38,8 +38,9 @@ async function init() {
   $('cancel').addEventListener('click', onCancel);
   $('refresh-recent').addEventListener('click', loadRecent);
   $('api-key').value = api.getKey();
-  $('api-key').addEventListener('change', () => {
+  $('api-key').addEventListener('change', async () => {
     api.setKey($('api-key').value.trim());
+    await loadModels();
     loadRecent();
   });
   for (const radio of document.querySelectorAll('input[name="colours"]')) {
@@ -48,21 +49,26 @@ async function init() {
   $('show-cameras').addEventListener('change', () => state.viewer?.setCamerasVisible($('show-cameras').checked));
   $('reset-view').addEventListener('click', () => state.viewer?.resetView());
 
-  const config = await api.getConfig();
-  const authOn = config && typeof config.auth_enabled === 'boolean' ? config.auth_enabled : await api.probeAuth();
-  $('key-row').hidden = !authOn;
-  const models = config?.models?.length ? config.models : DEFAULT_MODELS;
-  if (config?.fov_models) state.fovModels = new Set(config.fov_models);
-  const select = $('model');
-  for (const name of models) select.add(new Option(name + (state.fovModels.has(name) ? ' (predicts FoV)' : ''), name));
-  if (config?.default_model && models.includes(config.default_model)) select.value = config.default_model;
-  select.addEventListener('change', onModelChange);
-  onModelChange();
-
+  await loadModels();
+  $('model').addEventListener('change', onModelChange);
   document.body.dataset.ready = 'true';
   await loadRecent();
   const fromHash = new URLSearchParams(location.hash.slice(1)).get('job');
   if (fromHash) openJob(fromHash);
+}
+
+/** Fill the model list from the server (GET /v1/models), and show the key field when auth is on. */
+async function loadModels() {
+  const { auth, models } = await api.getModels();
+  if (auth) $('key-row').hidden = false; // once shown, keep it (the user may want to change the key)
+  const list = models || DEFAULT_MODELS.map((name) => ({ name, predicts_fov: DEFAULT_FOV_MODELS.includes(name) }));
+  state.fovModels = new Set(list.filter((m) => m.predicts_fov).map((m) => m.name));
+  const select = $('model');
+  const previous = select.value;
+  select.replaceChildren();
+  for (const m of list) select.add(new Option(m.name + (m.predicts_fov ? ' (predicts FoV)' : ''), m.name));
+  if (list.some((m) => m.name === previous)) select.value = previous;
+  onModelChange();
 }
 
 // ---------------------------------------------------------------- photos

@@ -59,8 +59,12 @@ export class SceneViewer {
     this.model.traverse((node) => {
       if (node !== this.model && CAMERA_NODE.test(node.name || '')) cameraNodes.push(node);
       if (node.isMesh) {
-        // planes are thin: draw both faces, and keep unlit-looking colours readable
-        for (const m of [node.material].flat()) m.side = THREE.DoubleSide;
+        // planes are thin: draw both faces. glTF's default material is fully metallic, which renders
+        // nearly black without an environment map: keep the plane colours readable instead.
+        for (const m of [node.material].flat()) {
+          m.side = THREE.DoubleSide;
+          if ('metalness' in m) m.metalness = Math.min(m.metalness, 0.1);
+        }
       }
     });
     this.scene.add(this.model);

@@ -16,6 +16,7 @@ import secrets
 import threading
 import time
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from email.parser import BytesParser
 from email.policy import default as default_policy
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -186,22 +187,14 @@ class FakeApi:
                 h, 401, "unauthorized", "Missing or invalid API key", "a valid API key is needed"
             )
         parts = path.strip("/").split("/")[1:]  # after v1
-        if parts == ["config"] and method == "GET":
-            return self.json(
-                h,
-                200,
-                {
-                    "auth_enabled": bool(self.api_key),
-                    "models": ["tiny", "plana3r-v2"],
-                    "fov_models": self.fov_models,
-                    "default_model": "tiny",
-                },
-            )
+        if parts == ["models"] and method == "GET":
+            models = [{"name": m, "predicts_fov": m in self.fov_models} for m in ("tiny", "plana3r-v2")]
+            return self.json(h, 200, {"data": models, "auth": bool(self.api_key)})
         if parts == ["jobs"] and method == "POST":
             return self.submit(h)
         if parts == ["jobs"] and method == "GET":
             jobs = sorted(self.jobs.values(), key=lambda j: -j.created_at)
-            return self.json(h, 200, {"jobs": [self.body(j) for j in jobs], "next_cursor": None})
+            return self.json(h, 200, {"data": [self.body(j) for j in jobs], "next_cursor": None})
         job = self.jobs.get(parts[1]) if len(parts) >= 2 and parts[0] == "jobs" else None
         if job is None:
             return self.problem(h, 404, "job-not-found", "Job not found", "no such job")
@@ -293,14 +286,19 @@ class FakeApi:
         body: dict[str, Any] = {
             "id": job.id,
             "status": job.status,
-            "created_at": job.created_at,
+            "created_at": datetime.fromtimestamp(job.created_at, tz=UTC).isoformat(),
             "progress": {"stage": stage, "fraction": min(job.polls, len(STAGES)) / len(STAGES)},
             "links": {"self": base},
         }
-        if job.status == "succeeded":
-            links = {"result": f"{base}/result"}
+        if job.status == "succeeded":  # the shape of service/schemas.py JobLinks
+            links = body["links"]
             links.update(
-                {name.replace("/", "_").replace(".", "_"): f"{base}/{name}" for name in job.artifacts}
+                result=f"{base}/result",
+                scene_glb=f"{base}/scene.glb",
+                primitives_ply=f"{base}/primitives.ply",
             )
-            body["links"].update(links)
+            if "scene_textured.glb" in job.artifacts:
+                links["scene_textured_glb"] = f"{base}/scene_textured.glb"
+            names = ("segmentation", "labels", "depth", "normal")
+            links["views"] = [{n: f"{base}/views/{k}/{n}.png" for n in names} for k in range(job.n_images)]
         return body
