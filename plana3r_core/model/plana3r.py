@@ -57,6 +57,7 @@ class Plana3R(nn.Module):
         d1: Tensor,
         d2: Tensor,
         grid: tuple[int, int],
+        grid2: tuple[int, int] | None = None,
         K1: Tensor | None = None,
         K2: Tensor | None = None,
         T_1_from_2: Tensor | None = None,
@@ -67,12 +68,12 @@ class Plana3R(nn.Module):
     ) -> dict:
         """All heads on the decoder tokens; see the module docstring and docs/model.md for the outputs.
 
+        grid, grid2: token grids (h, w) of view 1 and view 2 (grid2 = None: the same as view 1's).
+
         K1, K2: [B, 3, 3] in network pixels; None (v2 only) uses the predicted FoV. T_1_from_2: [B, 4, 4] pose
         used to place view 2's centres (training passes the ground truth); None uses the predicted pose.
         """
         cfg = self.config
-        h, w = grid
-        H, W = h * cfg.patch_size, w * cfg.patch_size
         q_raw, t = self.camera_head(torch.cat([d1, d2], dim=1))
         q = quat_normalize(q_raw)
         T_pred = make_pose(quat_to_rotmat(q), t)
@@ -81,11 +82,15 @@ class Plana3R(nn.Module):
         eye = torch.eye(4, dtype=T_pred.dtype, device=T_pred.device).expand_as(T_pred)
 
         views = []
-        for v, (tokens, K, c2w) in enumerate(((d1, K1, eye), (d2, K2, T_used))):
+        per_view = ((d1, grid, K1, eye), (d2, grid2 or grid, K2, T_used))
+        for v, (tokens, (h, w), K, c2w) in enumerate(per_view):
+            if tokens.shape[1] != h * w:
+                raise ValueError(f"view {v + 1}: {tokens.shape[1]} tokens do not fill a {h}x{w} grid")
+            H, W = h * cfg.patch_size, w * cfg.patch_size
             out: dict = {}
             if cfg.predicts_fov:
                 out["fov"] = self.camera_head_fov(tokens)
-                out["pts3d"], out["conf"] = self.points3d_head(tokens, grid)
+                out["pts3d"], out["conf"] = self.points3d_head(tokens, (h, w))
                 if K is None:
                     K = fov_to_intrinsics(out["fov"], H, W)
             if K is None:
@@ -94,8 +99,8 @@ class Plana3R(nn.Module):
                 )
             K = K.to(tokens)
             out["K"] = K
-            levels = {"low": (tokens, grid, cfg.patch_size)}
-            high_tokens = self.upsample_head(tokens, grid)
+            levels = {"low": (tokens, (h, w), cfg.patch_size)}
+            high_tokens = self.upsample_head(tokens, (h, w))
             levels["high"] = (high_tokens, (2 * h, 2 * w), cfg.high_stride)
             for level, (tok, (gh, gw), stride) in levels.items():
                 out[level] = self._plane_level(tok, gh, gw, stride, K, c2w, clamp_depth)
@@ -170,6 +175,7 @@ class Plana3R(nn.Module):
             d1,
             d2,
             grid,
+            None,
             K1,
             K2,
             T_1_from_2,
