@@ -1,0 +1,130 @@
+"""The FastAPI app factory.
+
+    uvicorn --factory service.app:create_app      (settings from PLANA3R_* variables)
+
+The API process never loads the model: it validates uploads, writes them to the result store, records and
+queues jobs, and serves status and artifacts. It is stateless (everything is in Redis and the result
+store), so any number of replicas can run behind a load balancer.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from prometheus_client import CollectorRegistry
+
+from service import lifecycle
+from service.deps import AppState
+from service.jobstore import JobStore
+from service.limits import BodyLimitMiddleware, BodyTooLargeError, MetricsMiddleware
+from service.metrics import RedisJobCollector, RequestMetrics
+from service.problems import install_handlers, problem_response
+from service.resultstore import ResultStore
+from service.routes_health import router as health_router
+from service.routes_jobs import router as jobs_router
+from service.settings import Settings, get_settings
+
+logger = logging.getLogger(__name__)
+
+STATIC_DIR = Path(__file__).resolve().parent / "static"
+
+DESCRIPTION = """Metric planar 3D reconstruction of indoor scenes from 2-16 photos.
+
+Submit images and intrinsics with `POST /v1/jobs` (multipart), poll `GET /v1/jobs/{id}` until the status is
+`succeeded`, then download `result`, `scene.glb`, `primitives.ply` and per-view PNGs. Every error is
+`application/problem+json` with a stable `type`. Routes under `/v1` need `Authorization: Bearer <key>`
+unless the server runs with auth off on loopback.
+"""
+
+
+def create_app(settings: Settings | None = None, *, housekeeping: bool = True) -> FastAPI:
+    settings = settings or get_settings()
+    settings.check_auth_binding()
+    text, raw = lifecycle.connect(settings.redis_url)
+    results = ResultStore(settings.data_dir)
+    results.ensure()
+    registry = CollectorRegistry()
+    metrics = RequestMetrics(registry)
+    store = JobStore(text, settings.queue_prefix)
+    state = AppState(
+        settings=settings,
+        text=text,
+        raw=raw,
+        store=store,
+        results=results,
+        metrics=metrics,
+        key_hashes=settings.key_hashes,
+    )
+    registry.register(
+        RedisJobCollector(
+            lambda: text,
+            settings.queue_prefix,
+            lambda: [lifecycle.queue_name(settings, m) for m in settings.models],
+            lambda: len(store.live_workers()),
+        )
+    )
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        keeper = lifecycle.Housekeeper(settings, results) if housekeeping else None
+        if keeper:
+            keeper.start()
+        logger.info(
+            "API ready: redis %s, data dir %s, auth %s",
+            _redact(settings.redis_url),
+            settings.data_dir,
+            "on" if settings.auth_enabled else "OFF (loopback)",
+        )
+        try:
+            yield
+        finally:
+            if keeper:
+                keeper.stop()
+            text.close()
+            raw.close()
+
+    app = FastAPI(
+        title="Plana3R",
+        version="1.0.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        openapi_url="/openapi.json",
+        docs_url="/docs",
+        redoc_url=None,
+    )
+    app.state.plana3r = state
+    app.state.registry = registry
+    install_handlers(app)
+
+    @app.exception_handler(BodyTooLargeError)
+    def _too_large(request: Request, exc: BodyTooLargeError) -> JSONResponse:
+        return problem_response("payload-too-large", str(exc), request.url.path)
+
+    app.include_router(jobs_router)
+    app.include_router(health_router)
+
+    @app.get("/", include_in_schema=False)
+    def index() -> Response:
+        page = STATIC_DIR / "index.html"
+        if page.is_file():
+            return FileResponse(page, media_type="text/html", headers={"Cache-Control": "no-cache"})
+        return JSONResponse({"service": "plana3r", "docs": "/docs", "openapi": "/openapi.json"})
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR, check_dir=False), name="static")
+    app.add_middleware(BodyLimitMiddleware, limit=settings.max_request_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    return app
+
+
+def _redact(url: str) -> str:
+    """Hide a password in a Redis URL before logging it."""
+    if "@" not in url:
+        return url
+    scheme, _, rest = url.partition("://")
+    return f"{scheme}://***@{rest.split('@', 1)[1]}"

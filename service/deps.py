@@ -1,0 +1,81 @@
+"""Shared state of one app instance and the dependencies routes take (auth, stores)."""
+
+from __future__ import annotations
+
+import hmac
+import time
+from dataclasses import dataclass
+from typing import Annotated
+
+import redis
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from service.jobstore import JobStore
+from service.metrics import RequestMetrics
+from service.problems import ProblemError
+from service.resultstore import ResultStore
+from service.settings import Settings, hash_key
+
+ANONYMOUS = "anonymous"  # owner of every job when auth is off (loopback only)
+
+
+@dataclass
+class AppState:
+    settings: Settings
+    text: redis.Redis  # decoded strings: our records
+    raw: redis.Redis  # bytes: RQ
+    store: JobStore
+    results: ResultStore
+    metrics: RequestMetrics
+    key_hashes: frozenset[str]
+
+
+def get_state(request: Request) -> AppState:
+    return request.app.state.plana3r
+
+
+StateDep = Annotated[AppState, Depends(get_state)]
+
+_bearer = HTTPBearer(auto_error=False, description="an API key from PLANA3R_API_KEYS")
+
+
+def get_owner(
+    state: StateDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> str:
+    """The caller's identity: the hash of its API key (keys are never stored or logged in clear)."""
+    if not state.settings.auth_enabled:
+        return ANONYMOUS
+    if credentials is None or credentials.scheme.lower() != "bearer" or not credentials.credentials:
+        raise ProblemError(
+            "unauthorized", "send 'Authorization: Bearer <API key>'", headers={"WWW-Authenticate": "Bearer"}
+        )
+    digest = hash_key(credentials.credentials.strip())
+    found = False
+    for known in state.key_hashes:  # compare against every key, in constant time each
+        found |= hmac.compare_digest(digest, known)
+    if not found:
+        raise ProblemError("unauthorized", "unknown API key", headers={"WWW-Authenticate": "Bearer"})
+    return digest
+
+
+OwnerDep = Annotated[str, Depends(get_owner)]
+
+
+def check_rate(state: AppState, owner: str) -> None:
+    """Fixed one-minute window per key, counted in Redis (shared by every API replica)."""
+    limit = state.settings.rate_limit_per_minute
+    now = time.time()
+    window = int(now // 60)
+    key = f"{state.settings.queue_prefix}:rate:{owner}:{window}"
+    with state.text.pipeline() as pipe:
+        pipe.incr(key)
+        pipe.expire(key, 120)
+        count = pipe.execute()[0]
+    if count > limit:
+        retry = max(1, int(60 - now % 60) + 1)
+        raise ProblemError(
+            "rate-limited",
+            f"more than {limit} submissions per minute with this key",
+            headers={"Retry-After": str(retry)},
+        )

@@ -1,0 +1,141 @@
+"""RFC 9457 problem details: one stable `type` URI per error kind, and the FastAPI handlers that emit them."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+logger = logging.getLogger(__name__)
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+TYPE_BASE = "https://plana3r.dev/problems/"
+
+
+@dataclass(frozen=True)
+class ProblemKind:
+    slug: str
+    status: int
+    title: str
+
+    @property
+    def type(self) -> str:
+        return TYPE_BASE + self.slug
+
+
+KINDS: dict[str, ProblemKind] = {
+    k.slug: k
+    for k in [
+        ProblemKind("unauthorized", 401, "Missing or invalid API key"),
+        ProblemKind("job-not-found", 404, "Job not found"),
+        ProblemKind("artifact-not-found", 404, "Artifact not found"),
+        ProblemKind("not-found", 404, "Not found"),
+        ProblemKind("method-not-allowed", 405, "Method not allowed"),
+        ProblemKind("job-not-finished", 409, "Job has no result yet"),
+        ProblemKind(
+            "idempotency-in-progress", 409, "A request with this Idempotency-Key is still being handled"
+        ),
+        ProblemKind("payload-too-large", 413, "Upload too large"),
+        ProblemKind("image-too-large", 413, "Image has too many pixels"),
+        ProblemKind("unsupported-media-type", 415, "Unsupported media type"),
+        ProblemKind("invalid-image", 422, "Image cannot be used"),
+        ProblemKind("invalid-image-count", 422, "Wrong number of images"),
+        ProblemKind("invalid-intrinsics", 422, "Invalid intrinsics"),
+        ProblemKind("invalid-options", 422, "Invalid options"),
+        ProblemKind("invalid-request", 422, "Invalid request"),
+        ProblemKind("invalid-cursor", 422, "Invalid pagination cursor"),
+        ProblemKind("idempotency-key-reused", 422, "Idempotency-Key reused with a different payload"),
+        ProblemKind("rate-limited", 429, "Too many requests"),
+        ProblemKind("internal-error", 500, "Internal server error"),
+        ProblemKind("queue-full", 503, "Queue is full"),
+        ProblemKind("service-unavailable", 503, "Service unavailable"),
+        # failures of a job (in the job body's `error`, never an HTTP response)
+        ProblemKind("job-failed", 500, "Reconstruction failed"),
+        ProblemKind("worker-lost", 500, "The worker running this job stopped"),
+        ProblemKind("job-timeout", 500, "Reconstruction took too long"),
+        ProblemKind("inputs-missing", 500, "The job's inputs are gone"),
+    ]
+}
+
+_BY_STATUS = {
+    401: "unauthorized",
+    404: "not-found",
+    405: "method-not-allowed",
+    413: "payload-too-large",
+    415: "unsupported-media-type",
+    422: "invalid-request",
+    429: "rate-limited",
+    503: "service-unavailable",
+}
+
+
+class ProblemError(Exception):
+    """Raise anywhere in a request to answer with a problem+json body."""
+
+    def __init__(self, slug: str, detail: str, *, headers: dict[str, str] | None = None, **extra: Any):
+        super().__init__(detail)
+        self.kind = KINDS[slug]
+        self.detail = detail
+        self.headers = headers or {}
+        self.extra = extra
+
+
+def problem_body(slug: str, detail: str, instance: str | None = None, **extra: Any) -> dict[str, Any]:
+    kind = KINDS[slug]
+    body: dict[str, Any] = {"type": kind.type, "title": kind.title, "status": kind.status, "detail": detail}
+    if instance:
+        body["instance"] = instance
+    body.update(extra)
+    return body
+
+
+def problem_response(
+    slug: str, detail: str, instance: str | None = None, headers: dict[str, str] | None = None, **extra: Any
+) -> JSONResponse:
+    body = problem_body(slug, detail, instance, **extra)
+    return JSONResponse(body, status_code=body["status"], headers=headers, media_type=PROBLEM_MEDIA_TYPE)
+
+
+def install_handlers(app: FastAPI) -> None:
+    """Turn every error the app can raise into problem+json."""
+
+    @app.exception_handler(ProblemError)
+    def _problem(request: Request, exc: ProblemError) -> JSONResponse:
+        return problem_response(exc.kind.slug, exc.detail, request.url.path, exc.headers, **exc.extra)
+
+    @app.exception_handler(RequestValidationError)
+    def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [
+            {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", ""))} for e in exc.errors()
+        ]
+        detail = "; ".join(f"{'.'.join(e['loc'])}: {e['msg']}" for e in errors) or "invalid request"
+        return problem_response("invalid-request", detail, request.url.path, errors=errors)
+
+    @app.exception_handler(StarletteHTTPException)
+    def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        slug = _BY_STATUS.get(exc.status_code)
+        if slug is None:
+            body = {
+                "type": "about:blank",
+                "title": str(exc.detail),
+                "status": exc.status_code,
+                "detail": str(exc.detail),
+                "instance": request.url.path,
+            }
+            return JSONResponse(
+                body,
+                status_code=exc.status_code,
+                media_type=PROBLEM_MEDIA_TYPE,
+                headers=getattr(exc, "headers", None),
+            )
+        return problem_response(slug, str(exc.detail), request.url.path, getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        logger.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+        return problem_response("internal-error", "an unexpected error occurred", request.url.path)

@@ -1,0 +1,63 @@
+"""Liveness, readiness and Prometheus metrics (no API key needed)."""
+
+from __future__ import annotations
+
+import redis
+from fastapi import APIRouter, Request, Response
+from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from service.deps import get_state
+from service.schemas import Health, Ready
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", response_model=Health, summary="Liveness")
+def healthz() -> Health:
+    """The API process is up (says nothing about Redis or workers)."""
+    return Health()
+
+
+@router.get(
+    "/readyz",
+    response_model=Ready,
+    summary="Readiness",
+    responses={503: {"model": Ready, "description": "Redis unreachable or no worker ready"}},
+)
+def readyz(request: Request) -> JSONResponse:
+    """Ready = Redis reachable and at least one live worker that loaded the model and the extension."""
+    state = get_state(request)
+    try:
+        state.text.ping()
+        workers = [w for w in state.store.live_workers() if w.get("ext_loaded") == "1"]
+    except redis.RedisError as exc:
+        body = Ready(ready=False, redis=False, workers=0, detail=f"Redis unreachable ({type(exc).__name__})")
+        return JSONResponse(body.model_dump(), status_code=503)
+    ok = bool(workers)
+    body = Ready(
+        ready=ok,
+        redis=True,
+        workers=len(workers),
+        detail=None if ok else "no live worker with the extension loaded",
+    )
+    return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
+
+
+@router.get(
+    "/metrics",
+    summary="Prometheus metrics",
+    responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}},
+)
+def metrics(request: Request) -> Response:
+    """Requests, latencies, queue depth, live workers, job durations by stage, failures by type."""
+    state = get_state(request)
+    return (
+        Response(
+            generate_latest(request.app.state.registry),
+            media_type=CONTENT_TYPE_LATEST,
+            headers={"Cache-Control": "no-store"},
+        )
+        if state
+        else Response(status_code=503)
+    )

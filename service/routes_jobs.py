@@ -1,0 +1,438 @@
+"""`/v1/jobs`: submit, read, list, cancel/delete, and download artifacts."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import hashlib
+import json
+import logging
+import time
+from enum import StrEnum
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Path, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, JSONResponse
+from starlette.datastructures import UploadFile
+from starlette.formparsers import MultiPartException
+
+from service import lifecycle
+from service.deps import AppState, OwnerDep, StateDep, check_rate, get_state
+from service.jobstore import FINISHED, JobRecord, new_job_id
+from service.limits import BodyTooLargeError
+from service.problems import ProblemError
+from service.schemas import JobList, JobPublic, ModelInfo, ModelList, problem_responses
+from service.uploads import ImageIn, check_image, parse_intrinsics, parse_options, read_limited
+
+logger = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/v1", tags=["jobs"])
+
+JobId = Annotated[
+    str,
+    Path(
+        min_length=20,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_-]+$",
+        description="the job id returned by POST /v1/jobs",
+    ),
+]
+
+MULTIPART_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["images"],
+                    "properties": {
+                        "images": {
+                            "type": "array",
+                            "items": {"type": "string", "format": "binary"},
+                            "description": "2-16 JPEG/PNG/WebP files (repeat the field), in view order",
+                        },
+                        "intrinsics": {
+                            "type": "string",
+                            "description": (
+                                'JSON: one {"fx","fy","cx","cy"} object for all images, or a list with one '
+                                "per "
+                                "image, in pixels of the uploaded images. Optional only for a model that "
+                                "predicts its field of view."
+                            ),
+                        },
+                        "options": {
+                            "type": "string",
+                            "description": ('JSON ReconstructOptions, e.g. {"model": "tiny", "g_th": 0.5}'),
+                        },
+                    },
+                },
+                "encoding": {"images": {"contentType": "image/jpeg, image/png, image/webp"}},
+            }
+        },
+    }
+}
+
+
+def _job_response(state: AppState, rec: JobRecord, status_code: int = 200, **headers: str) -> JSONResponse:
+    artifacts = state.results.list_artifacts(rec.id) if rec.status == "succeeded" else None
+    body = JobPublic.from_record(rec, artifacts).model_dump(mode="json")
+    return JSONResponse(body, status_code=status_code, headers=headers or None)
+
+
+@router.post(
+    "/jobs",
+    status_code=202,
+    response_model=JobPublic,
+    summary="Submit a reconstruction job",
+    openapi_extra=MULTIPART_BODY,
+    responses={
+        202: {
+            "description": "Accepted; poll the `Location`",
+            "headers": {"Location": {"schema": {"type": "string"}, "description": "the job's URL"}},
+        },
+        200: {"model": JobPublic, "description": "Idempotent replay: the job created earlier with this key"},
+        **problem_responses(401, 409, 413, 415, 422, 429, 503),
+    },
+)
+async def submit_job(
+    request: Request,
+    owner: OwnerDep,
+    idempotency_key: Annotated[
+        str | None,
+        Header(
+            max_length=255,
+            description=("same key + same payload returns the same job; same key + another payload is 422"),
+        ),
+    ] = None,
+) -> JSONResponse:
+    """Validate the upload, store it and queue a reconstruction."""
+    state = get_state(request)
+    settings = state.settings
+    await run_in_threadpool(check_rate, state, owner)
+    ctype = request.headers.get("content-type", "")
+    if not ctype.lower().startswith("multipart/form-data"):
+        raise ProblemError("unsupported-media-type", "send multipart/form-data with 'images' file fields")
+    try:
+        form = await request.form(max_files=settings.max_images + 1, max_fields=16, max_part_size=1024 * 1024)
+    except BodyTooLargeError as exc:
+        raise ProblemError("payload-too-large", str(exc)) from None
+    except MultiPartException as exc:
+        raise ProblemError("invalid-request", f"malformed multipart body: {exc.message}") from None
+    try:
+        files = form.getlist("images")
+        unknown = set(form.keys()) - {"images", "intrinsics", "options"}
+        if unknown:
+            raise ProblemError("invalid-request", f"unknown form fields: {sorted(unknown)}")
+        if any(not isinstance(f, UploadFile) for f in files):
+            raise ProblemError("invalid-request", "'images' must be file fields")
+        fields: dict[str, str | None] = {}
+        for name in ("intrinsics", "options"):
+            vals = form.getlist(name)
+            if len(vals) > 1 or any(not isinstance(v, str) for v in vals):
+                raise ProblemError("invalid-request", f"'{name}' must be one text field")
+            fields[name] = vals[0] if vals else None  # type: ignore[assignment]
+        return await run_in_threadpool(_submit, state, owner, files, fields, idempotency_key)
+    finally:
+        await form.close()
+
+
+def _submit(
+    state: AppState, owner: str, files: list[UploadFile], fields: dict[str, str | None], idem_key: str | None
+) -> JSONResponse:
+    settings = state.settings
+    n = len(files)
+    if not settings.min_images <= n <= settings.max_images:
+        raise ProblemError(
+            "invalid-image-count", f"{n} images sent; send {settings.min_images} to {settings.max_images}"
+        )
+    options = parse_options(fields["options"], settings)
+    images: list[ImageIn] = []
+    for k, f in enumerate(files):
+        data = read_limited(f.file, settings.max_image_bytes, k)
+        images.append(check_image(data, f.content_type, k, settings))
+    intrinsics = parse_intrinsics(fields["intrinsics"], images, options.model in settings.fov_models)
+    opts = options.model_dump(mode="json")
+
+    fp = hashlib.sha256()
+    for img in images:
+        fp.update(hashlib.sha256(img.data).digest())
+    fp.update(json.dumps([intrinsics, opts], sort_keys=True).encode())
+    fingerprint = fp.hexdigest()
+
+    job_id = new_job_id()
+    key_sha = hashlib.sha256(idem_key.encode()).hexdigest() if idem_key else None
+    if key_sha:
+        earlier = state.store.idem_claim(owner, key_sha, job_id, fingerprint, settings.idempotency_ttl_s)
+        if earlier is not None:
+            if earlier["fingerprint"] != fingerprint:
+                raise ProblemError(
+                    "idempotency-key-reused", "this Idempotency-Key was used with a different payload"
+                )
+            rec = state.store.get_owned(earlier["job_id"], owner)
+            if rec is None:
+                raise ProblemError(
+                    "idempotency-in-progress",
+                    "the first request with this key is still being handled; retry shortly",
+                    headers={"Retry-After": "1"},
+                )
+            return _job_response(
+                state, rec, 200, Location=f"/v1/jobs/{rec.id}", **{"Idempotent-Replayed": "true"}
+            )
+    try:
+        if lifecycle.queue_length(state.raw, settings) >= settings.max_queue_length:
+            state.metrics.rejections.labels("queue-full").inc()
+            raise ProblemError(
+                "queue-full",
+                f"{settings.max_queue_length} jobs are waiting; retry later",
+                headers={"Retry-After": str(settings.retry_after_s)},
+            )
+        state.results.write_inputs(
+            job_id,
+            [(img.data, img.ext) for img in images],
+            {"intrinsics": intrinsics, "options": opts, "sizes": [[img.width, img.height] for img in images]},
+        )
+        rec = JobRecord(
+            id=job_id,
+            owner=owner,
+            status="queued",
+            created_at=time.time(),
+            model=options.model,
+            n_images=n,
+            options=opts,
+            fingerprint=fingerprint,
+            stage="queued",
+        )
+        state.store.create(rec, settings.result_ttl_s + settings.job_timeout_s)
+        try:
+            lifecycle.enqueue(state.raw, settings, job_id, options.model, attempt=1)
+        except Exception:
+            state.store.delete(job_id, owner)
+            state.results.remove(job_id)
+            raise
+    except BaseException:
+        if key_sha:
+            state.store.idem_release(owner, key_sha)
+        raise
+    state.metrics.submissions.inc()
+    logger.info("job %s queued: %d images, model %s", job_id, n, options.model)
+    return _job_response(state, rec, 202, Location=f"/v1/jobs/{job_id}")
+
+
+def _encode_cursor(rec: JobRecord) -> str:
+    raw = f"{int(rec.created_at * 1000)}:{rec.id}".encode()
+    return base64.urlsafe_b64encode(raw).decode().rstrip("=")
+
+
+def _decode_cursor(cursor: str) -> tuple[int, str]:
+    try:
+        raw = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
+        score, job_id = raw.split(":", 1)
+        return int(score), job_id
+    except (ValueError, binascii.Error, UnicodeDecodeError):
+        raise ProblemError("invalid-cursor", "the cursor is not one this server gave out") from None
+
+
+@router.get(
+    "/jobs",
+    response_model=JobList,
+    summary="List your jobs, newest first",
+    responses=problem_responses(401, 422),
+)
+def list_jobs(
+    state: StateDep,
+    owner: OwnerDep,
+    response: Response,
+    limit: Annotated[int, Query(ge=1, le=100, description="page size")] = 20,
+    cursor: Annotated[
+        str | None, Query(max_length=200, description="`next_cursor` of the previous page")
+    ] = None,
+) -> JobList:
+    """The caller's jobs, newest first, with cursor pagination (also as an RFC 8288 `Link` header)."""
+    before = _decode_cursor(cursor) if cursor else None
+    recs, more = state.store.list_owned(owner, min(limit, state.settings.page_size_max), before)
+    page = [
+        JobPublic.from_record(r, state.results.list_artifacts(r.id) if r.status == "succeeded" else None)
+        for r in recs
+    ]
+    nxt = _encode_cursor(recs[-1]) if more and recs else None
+    if nxt:
+        response.headers["Link"] = f'</v1/jobs?limit={limit}&cursor={nxt}>; rel="next"'
+    return JobList(data=page, next_cursor=nxt)
+
+
+def _owned(state: AppState, job_id: str, owner: str) -> JobRecord:
+    rec = state.store.get_owned(job_id, owner)
+    if rec is None:
+        raise ProblemError("job-not-found", "no such job (or it expired, or it is not yours)")
+    if rec.status == "running":
+        rec = lifecycle.abandon_if_dead(state.store, state.raw, state.settings, rec)
+    return rec
+
+
+@router.get(
+    "/jobs/{job_id}",
+    response_model=JobPublic,
+    summary="Job status, progress and links",
+    responses=problem_responses(401, 404),
+)
+def get_job(state: StateDep, owner: OwnerDep, job_id: JobId) -> JSONResponse:
+    """Status (queued, running, succeeded, failed, canceled), progress, timestamps, error and links."""
+    return _job_response(state, _owned(state, job_id, owner))
+
+
+@router.delete(
+    "/jobs/{job_id}",
+    summary="Cancel a job, or delete a finished one",
+    responses={
+        202: {
+            "model": JobPublic,
+            "description": "Cancel accepted (queued jobs are canceled at once, running ones between stages)",
+        },
+        204: {"description": "Finished job and its artifacts deleted"},
+        **problem_responses(401, 404),
+    },
+    status_code=202,
+    response_model=JobPublic,
+)
+def delete_job(state: StateDep, owner: OwnerDep, job_id: JobId) -> Response:
+    """Cancel a queued/running job (cooperative, between stages) or delete a finished one's artifacts."""
+    rec = _owned(state, job_id, owner)
+    if rec.status in FINISHED:
+        state.store.delete(job_id, owner)
+        state.results.remove(job_id)
+        logger.info("job %s deleted", job_id)
+        return Response(status_code=204)
+    if rec.status == "queued":
+        if state.store.transition(job_id, "canceled", ("queued",), finished_at=time.time(), stage="canceled"):
+            lifecycle.cancel_queued_rq(state.raw, state.settings, rec)
+            state.store.set_ttl(job_id, state.settings.result_ttl_s)
+            logger.info("job %s canceled while queued", job_id)
+            return _job_response(state, _owned(state, job_id, owner), 202)
+        rec = _owned(state, job_id, owner)  # it started meanwhile
+    if rec.status == "running":
+        state.store.request_cancel(job_id)
+        logger.info("job %s: cancel requested while running", job_id)
+    return _job_response(state, _owned(state, job_id, owner), 202)
+
+
+def _finished_artifact(state: AppState, owner: str, job_id: str) -> JobRecord:
+    rec = _owned(state, job_id, owner)
+    if rec.status != "succeeded":
+        raise ProblemError(
+            "job-not-finished",
+            f"the job is {rec.status}; artifacts exist once it succeeded",
+            status_now=rec.status,
+        )
+    return rec
+
+
+_CACHE = {"Cache-Control": "private, max-age=3600"}
+
+
+@router.get(
+    "/jobs/{job_id}/result",
+    summary="JSON summary of a finished job",
+    responses={
+        200: {
+            "content": {"application/json": {}},
+            "description": ("poses (T_1_from_k), intrinsics used, planes, counts, timings, model id"),
+        },
+        **problem_responses(401, 404, 409),
+    },
+)
+def get_result(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
+    """The result summary (`result.json`)."""
+    _finished_artifact(state, owner, job_id)
+    path = state.results.artifact(job_id, "result.json")
+    if path is None:
+        raise ProblemError("artifact-not-found", "this job produced no result.json")
+    return FileResponse(path, media_type="application/json", headers=_CACHE)
+
+
+@router.get(
+    "/jobs/{job_id}/scene.glb",
+    summary="The scene as GLB",
+    responses={
+        200: {"content": {"model/gltf-binary": {}}, "description": "binary glTF, metres"},
+        **problem_responses(401, 404, 409),
+    },
+)
+def get_scene(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
+    """One mesh node per plane instance plus camera frusta (glTF axes, metric)."""
+    _finished_artifact(state, owner, job_id)
+    path = state.results.artifact(job_id, "scene.glb")
+    if path is None:
+        raise ProblemError("artifact-not-found", "this job produced no scene.glb (not in options.outputs)")
+    return FileResponse(path, media_type="model/gltf-binary", headers=_CACHE)
+
+
+@router.get(
+    "/jobs/{job_id}/primitives.ply",
+    summary="Raw primitives as PLY",
+    responses={
+        200: {"content": {"application/octet-stream": {}}, "description": "PLY mesh"},
+        **problem_responses(401, 404, 409),
+    },
+)
+def get_primitives(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
+    """The selected primitives, two triangles each, in view 1's camera frame."""
+    _finished_artifact(state, owner, job_id)
+    path = state.results.artifact(job_id, "primitives.ply")
+    if path is None:
+        raise ProblemError(
+            "artifact-not-found", "this job produced no primitives.ply (not in options.outputs)"
+        )
+    return FileResponse(
+        path, media_type="application/octet-stream", filename=f"{job_id}-primitives.ply", headers=_CACHE
+    )
+
+
+class ViewFile(StrEnum):
+    segmentation = "segmentation.png"
+    labels = "labels.png"
+    depth = "depth.png"
+    normal = "normal.png"
+
+
+@router.get(
+    "/jobs/{job_id}/views/{k}/{name}",
+    summary="Per-view image",
+    responses={
+        200: {
+            "content": {"image/png": {}},
+            "description": (
+                "segmentation: colour overlay; labels: uint16 plane ids (0 = none); depth: uint16 mm "
+                "(0 = invalid); normal: RGB-encoded camera-frame normals"
+            ),
+        },
+        **problem_responses(401, 404, 409),
+    },
+)
+def get_view(
+    state: StateDep,
+    owner: OwnerDep,
+    job_id: JobId,
+    k: Annotated[int, Path(ge=0, le=63, description="view index, from 0")],
+    name: ViewFile,
+) -> FileResponse:
+    """One per-view PNG."""
+    rec = _finished_artifact(state, owner, job_id)
+    if k >= rec.n_images:
+        raise ProblemError("artifact-not-found", f"the job has {rec.n_images} views (0..{rec.n_images - 1})")
+    path = state.results.view_artifact(job_id, k, name.value.removesuffix(".png"))
+    if path is None:
+        raise ProblemError("artifact-not-found", f"this job produced no views/{k}/{name.value}")
+    return FileResponse(path, media_type="image/png", headers=_CACHE)
+
+
+@router.get(
+    "/models", response_model=ModelList, summary="Models this server runs", responses=problem_responses(401)
+)
+def list_models(state: StateDep, owner: OwnerDep) -> ModelList:
+    """The model names `options.model` accepts, and whether each needs intrinsics."""
+    s = state.settings
+    return ModelList(
+        data=[ModelInfo(name=m, predicts_fov=m in s.fov_models) for m in s.models], auth=s.auth_enabled
+    )

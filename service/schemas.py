@@ -1,0 +1,158 @@
+"""Response bodies of the v1 API (what the OpenAPI document describes)."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from service.jobstore import JobRecord
+
+JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
+
+
+class Problem(BaseModel):
+    """RFC 9457 problem details (`application/problem+json`)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str = Field(
+        ...,
+        description="stable URI naming the error kind",
+        examples=["https://plana3r.dev/problems/invalid-intrinsics"],
+    )
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+
+
+class JobProgress(BaseModel):
+    stage: str | None = Field(
+        None, description="queued, preprocess, encode, decode, primitives, merge, segment, export, done"
+    )
+    fraction: float = Field(..., ge=0, le=1, description="overall progress 0..1")
+
+
+class ViewLinks(BaseModel):
+    segmentation: str
+    labels: str
+    depth: str
+    normal: str
+
+
+class JobLinks(BaseModel):
+    self: str
+    result: str | None = None
+    scene_glb: str | None = None
+    primitives_ply: str | None = None
+    views: list[ViewLinks] = Field(default_factory=list)
+
+
+class JobPublic(BaseModel):
+    id: str
+    status: JobStatus
+    model: str
+    n_images: int
+    progress: JobProgress
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    cancel_requested: bool = False
+    attempts: int = Field(
+        0, description="times a worker started this job (a job whose worker died is re-run)"
+    )
+    error: Problem | None = Field(None, description="why the job failed (problem details)")
+    timings_ms: dict[str, float] | None = None
+    links: JobLinks
+
+    @classmethod
+    def from_record(cls, rec: JobRecord, artifacts: list[str] | None = None) -> JobPublic:
+        base = f"/v1/jobs/{rec.id}"
+        links = JobLinks(self=base)
+        if rec.status == "succeeded":
+            have = set(artifacts or [])
+            links.result = f"{base}/result" if "result.json" in have else None
+            links.scene_glb = f"{base}/scene.glb" if "scene.glb" in have else None
+            links.primitives_ply = f"{base}/primitives.ply" if "primitives.ply" in have else None
+            for k in range(rec.n_images):
+                if any(a.startswith(f"views/{k}/") for a in have):
+                    v = f"{base}/views/{k}"
+                    links.views.append(
+                        ViewLinks(
+                            segmentation=f"{v}/segmentation.png",
+                            labels=f"{v}/labels.png",
+                            depth=f"{v}/depth.png",
+                            normal=f"{v}/normal.png",
+                        )
+                    )
+        return cls(
+            id=rec.id,
+            status=rec.status,  # type: ignore[arg-type]
+            model=rec.model,
+            n_images=rec.n_images,
+            progress=JobProgress(stage=rec.stage, fraction=min(max(rec.fraction, 0.0), 1.0)),
+            created_at=_dt(rec.created_at),
+            started_at=_dt(rec.started_at),
+            finished_at=_dt(rec.finished_at),
+            cancel_requested=rec.cancel_requested,
+            attempts=rec.attempts,
+            error=Problem.model_validate(rec.error) if rec.error else None,
+            timings_ms=rec.timings_ms,
+            links=links,
+        )
+
+
+class JobList(BaseModel):
+    data: list[JobPublic]
+    next_cursor: str | None = Field(None, description="pass as `cursor` to get the next (older) page")
+
+
+class ModelInfo(BaseModel):
+    name: str
+    predicts_fov: bool = Field(..., description="intrinsics are optional for this model")
+
+
+class ModelList(BaseModel):
+    data: list[ModelInfo]
+    auth: bool = Field(..., description="whether this server requires an API key")
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class Ready(BaseModel):
+    ready: bool
+    redis: bool
+    workers: int = Field(..., description="live workers with the extension loaded")
+    detail: str | None = None
+
+
+def _dt(ts: float | None) -> Any:
+    return None if ts is None else datetime.fromtimestamp(ts, tz=UTC)
+
+
+def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses=` entries for problem+json errors."""
+    desc = {
+        400: "Bad request",
+        401: "Missing or invalid API key",
+        404: "Not found (or not yours)",
+        409: "Conflict",
+        413: "Upload too large",
+        415: "Unsupported media type",
+        422: "Invalid input",
+        429: "Rate limited (see Retry-After)",
+        500: "Internal error",
+        503: "Unavailable (see Retry-After)",
+    }
+    return {
+        s: {
+            "model": Problem,
+            "description": desc.get(s, "Error"),
+            "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}},
+        }
+        for s in statuses
+    }

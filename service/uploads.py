@@ -1,0 +1,186 @@
+"""Validation of an upload before anything is queued: images (format, size, pixel count, full decode),
+intrinsics (finite, positive focal, principal point inside its image) and options.
+
+Every failure raises `ProblemError` with a stable type; nothing here touches Redis or the filesystem.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any, BinaryIO
+
+from PIL import Image
+from pydantic import ValidationError
+
+from plana3r_core.options import ReconstructOptions
+from service.problems import ProblemError
+from service.settings import Settings
+
+FORMATS = {"JPEG": "jpg", "PNG": "png", "WEBP": "webp"}
+ACCEPTED_CONTENT_TYPES = {"image/jpeg", "image/png", "image/webp", "application/octet-stream", ""}
+CHUNK = 1024 * 1024
+
+
+@dataclass
+class ImageIn:
+    data: bytes
+    ext: str
+    width: int
+    height: int
+
+
+def read_limited(f: BinaryIO, limit: int, index: int) -> bytes:
+    """Read an uploaded part in chunks, stopping as soon as it passes `limit` bytes."""
+    buf = bytearray()
+    while True:
+        chunk = f.read(CHUNK)
+        if not chunk:
+            break
+        buf += chunk
+        if len(buf) > limit:
+            raise ProblemError(
+                "payload-too-large", f"image {index} is larger than {limit} bytes", limit=limit
+            )
+    return bytes(buf)
+
+
+def check_image(data: bytes, content_type: str | None, index: int, settings: Settings) -> ImageIn:
+    """Identify the format from the bytes, check the pixel count from the header, then decode fully."""
+    ctype = (content_type or "").split(";")[0].strip().lower()
+    if ctype not in ACCEPTED_CONTENT_TYPES:
+        raise ProblemError(
+            "unsupported-media-type", f"image {index}: content type {ctype!r} is not JPEG, PNG or WebP"
+        )
+    if not data:
+        raise ProblemError("invalid-image", f"image {index} is empty (0 bytes)", index=index)
+    with warnings.catch_warnings():
+        # our own pixel cap (below) applies; PIL's bomb error (2x its own threshold) stays as a backstop
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        try:
+            img = Image.open(io.BytesIO(data), formats=list(FORMATS))  # reads the header only
+        except Image.DecompressionBombError as exc:
+            raise ProblemError("image-too-large", f"image {index}: {exc}", index=index) from None
+        except Exception:
+            if _sniff(data):  # the bytes claim a format we accept, but the header is broken
+                raise ProblemError(
+                    "invalid-image", f"image {index} is a damaged {_sniff(data)} file", index=index
+                ) from None
+            raise ProblemError(
+                "unsupported-media-type", f"image {index} is not a JPEG, PNG or WebP image", index=index
+            ) from None
+    with img:
+        w, h = img.size
+        if w * h > settings.max_image_pixels:
+            raise ProblemError(
+                "image-too-large",
+                f"image {index} is {w}x{h} = {w * h} pixels, more than {settings.max_image_pixels}",
+                index=index,
+            )
+        if min(w, h) < settings.min_image_side:
+            raise ProblemError(
+                "invalid-image",
+                f"image {index} is {w}x{h}; both sides must be >= {settings.min_image_side}",
+                index=index,
+            )
+        fmt = img.format or ""
+        try:
+            img.load()  # full decode: truncated or corrupt data fails here
+        except Exception as exc:
+            raise ProblemError(
+                "invalid-image", f"image {index} cannot be decoded ({type(exc).__name__})", index=index
+            ) from None
+        if img.mode not in ("RGB", "RGBA", "L", "LA", "P", "I;16", "I", "CMYK", "YCbCr"):
+            raise ProblemError("invalid-image", f"image {index} has unsupported pixel mode {img.mode}")
+    return ImageIn(data=data, ext=FORMATS[fmt], width=w, height=h)
+
+
+def _sniff(data: bytes) -> str:
+    if data[:3] == b"\xff\xd8\xff":
+        return "JPEG"
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "PNG"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "WebP"
+    return ""
+
+
+def parse_intrinsics(raw: str | None, images: list[ImageIn], model_predicts_fov: bool) -> list[dict] | None:
+    """One {fx, fy, cx, cy} object for all images, or a list with one per image, in uploaded pixels."""
+    if raw is None or raw.strip() == "":
+        if model_predicts_fov:
+            return None
+        raise ProblemError("invalid-intrinsics", "intrinsics are required for this model")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise ProblemError("invalid-intrinsics", f"intrinsics is not valid JSON: {exc.msg}") from None
+    if isinstance(value, dict):
+        items = [value] * len(images)
+    elif isinstance(value, list):
+        if len(value) != len(images):
+            raise ProblemError(
+                "invalid-intrinsics",
+                f"{len(value)} intrinsics given for {len(images)} images: "
+                "give one object for all or one per image",
+            )
+        items = value
+    else:
+        raise ProblemError("invalid-intrinsics", "intrinsics must be an object or a list of objects")
+    out = []
+    for k, (item, img) in enumerate(zip(items, images, strict=True)):
+        out.append(_check_k(item, img, k))
+    return out
+
+
+def _check_k(item: Any, img: ImageIn, k: int) -> dict[str, float]:
+    if not isinstance(item, dict):
+        raise ProblemError("invalid-intrinsics", f"intrinsics {k} must be an object {{fx, fy, cx, cy}}")
+    extra = set(item) - {"fx", "fy", "cx", "cy"}
+    if extra:
+        raise ProblemError("invalid-intrinsics", f"intrinsics {k}: unknown fields {sorted(extra)}")
+    vals: dict[str, float] = {}
+    for name in ("fx", "fy", "cx", "cy"):
+        v = item.get(name)
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} must be a number")
+        if not math.isfinite(v):
+            raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} is not finite")
+        vals[name] = float(v)
+    for name in ("fx", "fy"):
+        if vals[name] <= 0:
+            raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} must be positive")
+    # pixel centres are at integer coordinates, so the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]
+    if not (-0.5 <= vals["cx"] <= img.width - 0.5 and -0.5 <= vals["cy"] <= img.height - 0.5):
+        raise ProblemError(
+            "invalid-intrinsics",
+            f"intrinsics {k}: principal point ({vals['cx']}, {vals['cy']}) is outside the "
+            f"{img.width}x{img.height} image",
+        )
+    return vals
+
+
+def parse_options(raw: str | None, settings: Settings) -> ReconstructOptions:
+    if raw is None or raw.strip() == "":
+        opts = ReconstructOptions()
+    else:
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise ProblemError("invalid-options", f"options is not valid JSON: {exc.msg}") from None
+        if not isinstance(value, dict):
+            raise ProblemError("invalid-options", "options must be a JSON object")
+        try:
+            opts = ReconstructOptions.model_validate(value)
+        except ValidationError as exc:
+            msgs = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
+            raise ProblemError("invalid-options", f"options: {msgs}") from None
+    if opts.model not in settings.models:
+        raise ProblemError(
+            "invalid-options",
+            f"model {opts.model!r} is not served here (available: {', '.join(settings.models)})",
+        )
+    return opts

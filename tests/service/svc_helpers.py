@@ -1,0 +1,164 @@
+"""Real processes for service tests: a private redis-server on a free port (never 6379) and workers."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import redis
+from PIL import Image
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class RedisServer:
+    dir: Path
+    port: int = field(default_factory=free_port)
+    proc: subprocess.Popen | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.proc = subprocess.Popen(
+            [
+                "redis-server",
+                "--port",
+                str(self.port),
+                "--bind",
+                "127.0.0.1",
+                "--dir",
+                str(self.dir),
+                "--appendonly",
+                "yes",
+                "--appendfsync",
+                "always",
+                "--save",
+                "",
+                "--daemonize",
+                "no",
+                "--maxmemory-policy",
+                "noeviction",
+                "--loglevel",
+                "warning",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        conn = redis.Redis(port=self.port)
+        deadline = time.time() + 10
+        while True:
+            try:
+                if conn.ping():
+                    break
+            except redis.ConnectionError:
+                if time.time() > deadline:
+                    raise
+                time.sleep(0.05)
+        conn.close()
+
+    def kill(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+def service_env(redis_url: str, data_dir: Path, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PLANA3R_")}
+    env.update(
+        {
+            "PLANA3R_REDIS_URL": redis_url,
+            "PLANA3R_DATA_DIR": str(data_dir),
+            "PLANA3R_PIPELINE": "worker.backends:SimulatedBackend",
+            "PLANA3R_WORKER_HEARTBEAT_S": "0.5",
+            "PLANA3R_WORKER_TTL_S": "2",
+            "PLANA3R_REAPER_INTERVAL_S": "0.5",
+            "PYTHONPATH": str(REPO),
+        }
+    )
+    env.update(extra)
+    return env
+
+
+def start_worker(env: dict[str, str], log: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "plana3r_core.cli", "worker", *args],
+        env=env,
+        cwd=REPO,
+        stdout=open(log, "ab"),
+        stderr=subprocess.STDOUT,
+    )
+
+
+def wait_workers(conn: redis.Redis, n: int, timeout: float = 120.0, prefix: str = "plana3r") -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if len(list(conn.scan_iter(match=f"{prefix}:worker:*"))) >= n:
+            return
+        time.sleep(0.1)
+    raise TimeoutError(f"fewer than {n} workers came up in {timeout} s")
+
+
+def stop_procs(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+
+
+def png_bytes(w: int = 64, h: int = 48, color=(120, 80, 40)) -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", (w, h), color).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def jpeg_bytes(w: int = 64, h: int = 48) -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", (w, h), (10, 200, 30)).save(buf, format="JPEG")
+    return buf.getvalue()
+
+
+def intr(w: int = 64, h: int = 48) -> dict[str, float]:
+    return {"fx": 0.9 * w, "fy": 0.9 * w, "cx": (w - 1) / 2, "cy": (h - 1) / 2}
+
+
+def wait_status(client, job_id: str, statuses: tuple[str, ...], headers=None, timeout: float = 60.0) -> dict:
+    deadline = time.time() + timeout
+    body: dict = {}
+    while time.time() < deadline:
+        r = client.get(f"/v1/jobs/{job_id}", headers=headers or {})
+        assert r.status_code == 200, r.text
+        body = r.json()
+        if body["status"] in statuses:
+            return body
+        time.sleep(0.1)
+    raise TimeoutError(f"job {job_id} still {body.get('status')} after {timeout} s: {body}")

@@ -1,0 +1,308 @@
+"""The API against a real Redis (no worker): submission, validation corpus, auth, idempotency, listing,
+cancel, health, metrics and the OpenAPI document."""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+import zlib
+
+import pytest
+from conftest import AUTH_A, AUTH_B, make_settings
+from fastapi.testclient import TestClient
+from PIL import Image
+from svc_helpers import intr, jpeg_bytes, png_bytes
+
+from service.app import create_app
+
+PROBLEM = "application/problem+json"
+
+
+def files_of(*blobs: bytes, ctype: str = "image/png", name: str = "x.png"):
+    return [("images", (f"{k}-{name}", b, ctype)) for k, b in enumerate(blobs)]
+
+
+def submit(client, blobs=None, intrinsics=None, headers=AUTH_A, options=None, **kw):
+    blobs = blobs if blobs is not None else [png_bytes(), png_bytes()]
+    data = {"intrinsics": json.dumps(intr() if intrinsics is None else intrinsics)}
+    if options is not None:
+        data["options"] = json.dumps(options)
+    return client.post("/v1/jobs", files=files_of(*blobs), data=data, headers=headers, **kw)
+
+
+def queued(rconn) -> int:
+    return int(rconn.llen("rq:queue:plana3r-tiny"))
+
+
+def job_dirs(data_dir) -> set[str]:
+    d = data_dir / "jobs"
+    return {p.name for p in d.iterdir()} if d.exists() else set()
+
+
+def test_submit_returns_202_location_and_queues(client, rconn, data_dir):
+    r = submit(client)
+    assert r.status_code == 202, r.text
+    body = r.json()
+    assert r.headers["location"] == f"/v1/jobs/{body['id']}"
+    assert body["status"] == "queued" and body["n_images"] == 2 and body["model"] == "tiny"
+    assert len(body["id"]) >= 22
+    assert queued(rconn) == 1
+    inputs = data_dir / "jobs" / body["id"] / "inputs"
+    assert sorted(p.name for p in inputs.iterdir()) == ["0.png", "1.png", "request.json"]
+    req = json.loads((inputs / "request.json").read_text())
+    assert req["intrinsics"] == [intr(), intr()]
+    got = client.get(r.headers["location"], headers=AUTH_A)
+    assert got.status_code == 200 and got.json()["status"] == "queued"
+
+
+def test_one_intrinsics_per_image_and_jpeg(client):
+    ks = [intr(64, 48), {"fx": 50.0, "fy": 51.0, "cx": 30.0, "cy": 20.0}, intr(64, 48)]
+    r = submit(client, [jpeg_bytes(), png_bytes(), jpeg_bytes()], intrinsics=ks)
+    assert r.status_code == 202, r.text
+    assert r.json()["n_images"] == 3
+
+
+def _png_header_only(w: int, h: int) -> bytes:
+    def chunk(t: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + t + data + struct.pack(">I", zlib.crc32(t + data) & 0xFFFFFFFF)
+
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(b"\x00" * 64))
+        + chunk(b"IEND", b"")
+    )
+
+
+def _one_by_one() -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", (1, 1)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+GOOD = png_bytes()
+BAD_CASES = {
+    "zero bytes": dict(blobs=[b"", GOOD], status=422, kind="invalid-image"),
+    "truncated jpeg": dict(blobs=[jpeg_bytes(256, 192)[:300], GOOD], status=422, kind="invalid-image"),
+    "half a jpeg": dict(blobs=[jpeg_bytes(256, 192)[:600], GOOD], status=422, kind="invalid-image"),
+    "text named png": dict(
+        blobs=[b"hello, I am not an image\n" * 10, GOOD], status=415, kind="unsupported-media-type"
+    ),
+    "1x1 image": dict(blobs=[_one_by_one(), GOOD], status=422, kind="invalid-image"),
+    "30000x30000 header": dict(
+        blobs=[_png_header_only(30000, 30000), GOOD], status=413, kind="image-too-large"
+    ),
+    "3 images 2 intrinsics": dict(
+        blobs=[GOOD, GOOD, GOOD], intrinsics=[intr(), intr()], status=422, kind="invalid-intrinsics"
+    ),
+    "nan focal": dict(
+        intrinsics_raw='{"fx": NaN, "fy": 10, "cx": 30, "cy": 20}', status=422, kind="invalid-intrinsics"
+    ),
+    "negative focal": dict(
+        intrinsics={"fx": -50.0, "fy": 50.0, "cx": 30.0, "cy": 20.0}, status=422, kind="invalid-intrinsics"
+    ),
+    "principal point outside": dict(
+        intrinsics={"fx": 50.0, "fy": 50.0, "cx": 300.0, "cy": 20.0}, status=422, kind="invalid-intrinsics"
+    ),
+    "17 images": dict(blobs=[GOOD] * 17, status=422, kind="invalid-image-count"),
+    "1 image": dict(blobs=[GOOD], status=422, kind="invalid-image-count"),
+    "intrinsics not json": dict(intrinsics_raw="fx=1", status=422, kind="invalid-intrinsics"),
+    "intrinsics missing": dict(intrinsics_raw="", status=422, kind="invalid-intrinsics"),
+    "unknown option": dict(options={"nope": 1}, status=422, kind="invalid-options"),
+    "unknown model": dict(options={"model": "huge"}, status=422, kind="invalid-options"),
+    "gif": dict(blobs=[None, GOOD], status=415, kind="unsupported-media-type"),
+}
+
+
+def _gif() -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", (64, 48)).save(buf, format="GIF")
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("case", list(BAD_CASES))
+def test_bad_input_corpus_is_4xx_problem_and_nothing_enqueued(client, rconn, data_dir, case):
+    spec = dict(BAD_CASES[case])
+    status, kind = spec.pop("status"), spec.pop("kind")
+    blobs = [(_gif() if b is None else b) for b in spec.pop("blobs", [GOOD, GOOD])]
+    before_dirs = job_dirs(data_dir)
+    data = {}
+    if "intrinsics_raw" in spec:
+        data["intrinsics"] = spec.pop("intrinsics_raw")
+    else:
+        data["intrinsics"] = json.dumps(spec.pop("intrinsics", intr()))
+    if "options" in spec:
+        data["options"] = json.dumps(spec.pop("options"))
+    r = client.post("/v1/jobs", files=files_of(*blobs), data=data, headers=AUTH_A)
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith(PROBLEM)
+    body = r.json()
+    assert body["type"].endswith("/" + kind) and body["status"] == status and body["detail"]
+    assert "Traceback" not in r.text and "/work" not in r.text
+    assert queued(rconn) == 0
+    assert job_dirs(data_dir) == before_dirs
+    assert rconn.zcard("plana3r:expiry") == 0
+
+
+def test_oversize_upload_is_413_without_reading_it(redis_srv, data_dir, rconn):
+    rconn.flushdb()
+    s = make_settings(redis_srv, data_dir, max_image_bytes=50_000, max_images=2)
+    with TestClient(create_app(s)) as c:
+        big = png_bytes(64, 48) + b"\0" * 60_000  # too many bytes for one image, but under the request cap
+        r = c.post(
+            "/v1/jobs", files=files_of(big, GOOD), data={"intrinsics": json.dumps(intr())}, headers=AUTH_A
+        )
+        assert r.status_code == 413 and r.json()["type"].endswith("/payload-too-large")
+        huge = b"\0" * (s.max_request_bytes + 10)  # over the whole-request cap: refused from Content-Length
+        r = c.post(
+            "/v1/jobs", files=files_of(huge, GOOD), data={"intrinsics": json.dumps(intr())}, headers=AUTH_A
+        )
+        assert r.status_code == 413 and r.headers["content-type"].startswith(PROBLEM)
+
+        def chunks():
+            yield b'--x\r\nContent-Disposition: form-data; name="images"; filename="a.png"\r\n\r\n'
+            for _ in range(200):
+                yield b"\0" * 10_000
+
+        r = c.post(
+            "/v1/jobs",
+            content=chunks(),
+            headers={**AUTH_A, "Content-Type": "multipart/form-data; boundary=x"},
+        )
+        assert r.status_code == 413, r.text
+    assert queued(rconn) == 0
+
+
+def test_wrong_content_types(client, rconn):
+    r = client.post("/v1/jobs", json={"images": []}, headers=AUTH_A)
+    assert r.status_code == 415 and r.headers["content-type"].startswith(PROBLEM)
+    r = client.post(
+        "/v1/jobs",
+        files=files_of(GOOD, GOOD, ctype="text/plain"),
+        data={"intrinsics": json.dumps(intr())},
+        headers=AUTH_A,
+    )
+    assert r.status_code == 415 and r.json()["type"].endswith("/unsupported-media-type")
+    assert queued(rconn) == 0
+
+
+def test_auth_required_and_isolated(client):
+    assert submit(client, headers={}).status_code == 401
+    r = submit(client, headers={"Authorization": "Bearer not-a-key-0123456789"})
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    assert r.headers["content-type"].startswith(PROBLEM)
+    job = submit(client).json()
+    for path in ("", "/result", "/scene.glb", "/primitives.ply", "/views/0/depth.png"):
+        rb = client.get(f"/v1/jobs/{job['id']}{path}", headers=AUTH_B)
+        assert rb.status_code == 404, (path, rb.text)
+        assert rb.json()["type"].endswith("/job-not-found")
+    assert client.delete(f"/v1/jobs/{job['id']}", headers=AUTH_B).status_code == 404
+    assert client.get("/v1/jobs", headers=AUTH_B).json()["data"] == []
+    assert [j["id"] for j in client.get("/v1/jobs", headers=AUTH_A).json()["data"]] == [job["id"]]
+    assert client.get(f"/v1/jobs/{job['id']}", headers=AUTH_A).status_code == 200
+
+
+def test_idempotency(client, rconn):
+    h = {**AUTH_A, "Idempotency-Key": "abc-123"}
+    first = submit(client, headers=h)
+    assert first.status_code == 202
+    again = submit(client, headers=h)
+    assert again.status_code == 200 and again.json()["id"] == first.json()["id"]
+    assert again.headers["idempotent-replayed"] == "true"
+    assert queued(rconn) == 1
+    other = submit(client, blobs=[png_bytes(color=(1, 2, 3)), png_bytes()], headers=h)
+    assert other.status_code == 422 and other.json()["type"].endswith("/idempotency-key-reused")
+    # the same key under another API key is another namespace
+    b = submit(client, headers={**AUTH_B, "Idempotency-Key": "abc-123"})
+    assert b.status_code == 202 and b.json()["id"] != first.json()["id"]
+    assert queued(rconn) == 2
+
+
+def test_list_pagination_newest_first(client):
+    ids = [submit(client).json()["id"] for _ in range(5)]
+    seen, cursor = [], None
+    while True:
+        params = {"limit": 2} | ({"cursor": cursor} if cursor else {})
+        r = client.get("/v1/jobs", params=params, headers=AUTH_A)
+        assert r.status_code == 200
+        page = r.json()
+        seen += [j["id"] for j in page["data"]]
+        cursor = page["next_cursor"]
+        if not cursor:
+            break
+        assert 'rel="next"' in r.headers["link"]
+    assert seen == ids[::-1]
+    assert client.get("/v1/jobs", params={"cursor": "!!!"}, headers=AUTH_A).status_code == 422
+
+
+def test_cancel_queued_then_delete(client, rconn, data_dir):
+    job = submit(client).json()
+    r = client.delete(f"/v1/jobs/{job['id']}", headers=AUTH_A)
+    assert r.status_code == 202 and r.json()["status"] == "canceled"
+    assert queued(rconn) == 0
+    r = client.get(f"/v1/jobs/{job['id']}/result", headers=AUTH_A)
+    assert r.status_code == 409 and r.json()["type"].endswith("/job-not-finished")
+    assert client.delete(f"/v1/jobs/{job['id']}", headers=AUTH_A).status_code == 204
+    assert client.get(f"/v1/jobs/{job['id']}", headers=AUTH_A).status_code == 404
+    assert not (data_dir / "jobs" / job["id"]).exists()
+
+
+def test_queue_full_is_503_with_retry_after(redis_srv, data_dir, rconn):
+    rconn.flushdb()
+    s = make_settings(redis_srv, data_dir, max_queue_length=2, retry_after_s=7)
+    with TestClient(create_app(s)) as c:
+        assert submit(c).status_code == 202
+        assert submit(c).status_code == 202
+        r = submit(c)
+        assert r.status_code == 503 and r.headers["retry-after"] == "7"
+        assert r.json()["type"].endswith("/queue-full")
+    assert queued(rconn) == 2
+
+
+def test_rate_limit_is_429(redis_srv, data_dir, rconn):
+    rconn.flushdb()
+    s = make_settings(redis_srv, data_dir, rate_limit_per_minute=3)
+    with TestClient(create_app(s)) as c:
+        codes = [submit(c).status_code for _ in range(4)]
+        assert codes[:3] == [202] * 3 and codes[3] == 429
+        assert submit(c, headers=AUTH_B).status_code == 202  # per key
+
+
+def test_unknown_job_and_bad_ids(client):
+    r = client.get("/v1/jobs/" + "A" * 24, headers=AUTH_A)
+    assert r.status_code == 404 and r.json()["type"].endswith("/job-not-found")
+    for bad in ("..%2F..%2Fetc", "short", "a" * 65):
+        r = client.get(f"/v1/jobs/{bad}", headers=AUTH_A)
+        assert r.status_code in (404, 422) and r.headers["content-type"].startswith(PROBLEM)
+
+
+def test_health_ready_metrics_openapi(client):
+    assert client.get("/healthz").json() == {"status": "ok"}
+    r = client.get("/readyz")
+    assert r.status_code == 503 and r.json()["redis"] is True and r.json()["workers"] == 0
+    submit(client)
+    m = client.get("/metrics")
+    assert m.status_code == 200
+    assert 'plana3r_http_requests_total{method="POST",route="/v1/jobs",status="202"}' in m.text
+    assert 'plana3r_queue_depth{queue="plana3r-tiny"} 1.0' in m.text
+    spec = client.get("/openapi.json").json()
+    post = spec["paths"]["/v1/jobs"]["post"]
+    assert "multipart/form-data" in post["requestBody"]["content"]
+    for code in ("202", "401", "413", "415", "422", "429", "503"):
+        assert code in post["responses"], code
+    for path, ops in spec["paths"].items():
+        for method, op in ops.items():
+            assert op.get("responses"), (method, path)
+            if path.startswith("/v1/"):
+                assert "401" in op["responses"], (method, path)
+    assert "Problem" in spec["components"]["schemas"]
+
+
+def test_auth_off_only_on_loopback(redis_srv, data_dir):
+    s = make_settings(redis_srv, data_dir, api_keys="", bind_host="0.0.0.0")
+    with pytest.raises(ValueError, match="loopback"):
+        create_app(s)
+    s = make_settings(redis_srv, data_dir, api_keys="", bind_host="127.0.0.1")
+    with TestClient(create_app(s)) as c:
+        assert submit(c, headers={}).status_code == 202

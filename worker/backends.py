@@ -1,0 +1,185 @@
+"""What a worker runs a job with. `PLANA3R_PIPELINE` names the backend class as `module:Class`.
+
+- `RealBackend` (the default): the native extension (`plana3r_ext.loader.load`) and the model
+  (`plana3r_core.model.load_model`) are loaded once at start-up; jobs run `plana3r_core.pipeline.reconstruct`
+  and `plana3r_core.export.write_artifacts`.
+- `SimulatedBackend`: no model, a fixed scene and configurable stage delays/faults. Used by the service's
+  load tests and `plana3r bench service` to measure the service's own overhead, and by fault-injection tests
+  (a worker to SIGKILL mid-stage). It is never the default and reports itself as `simulated` in /readyz data.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import os
+import struct
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from plana3r_core.options import ReconstructOptions
+
+logger = logging.getLogger(__name__)
+
+Progress = Callable[..., None]
+
+
+class Backend(Protocol):
+    name: str
+
+    def start(self, model: str, checkpoint: Path | None, device: str) -> dict[str, Any]:
+        """Load everything a job needs; raise if anything is missing. Returns facts for the heartbeat."""
+
+    def reconstruct(
+        self,
+        images: list[np.ndarray],
+        intrinsics: list[np.ndarray] | None,
+        options: ReconstructOptions,
+        progress: Progress,
+    ) -> Any: ...
+
+    def write_artifacts(self, recon: Any, out_dir: Path, options: ReconstructOptions) -> None: ...
+
+
+def load_backend(spec: str) -> Backend:
+    module_name, _, cls_name = spec.partition(":")
+    if not cls_name:
+        raise ValueError(f"PLANA3R_PIPELINE must be 'module:Class', got {spec!r}")
+    cls = getattr(importlib.import_module(module_name), cls_name)
+    return cls()
+
+
+def resolve_device(device: str) -> str:
+    if device != "auto":
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+class RealBackend:
+    name = "real"
+
+    def __init__(self) -> None:
+        self.model: Any = None
+        self.device = "cpu"
+
+    def start(self, model: str, checkpoint: Path | None, device: str) -> dict[str, Any]:
+        from plana3r_ext.loader import load as load_ext
+
+        from plana3r_core.model import load_model
+
+        self.device = resolve_device(device)
+        t0 = time.perf_counter()
+        ext = load_ext()  # builds (or loads the cached build of) the native op; raises if it cannot
+        t1 = time.perf_counter()
+        self.model = load_model(model, checkpoint, self.device)
+        t2 = time.perf_counter()
+        logger.info(
+            "extension ready in %.1f s, model %s on %s in %.1f s", t1 - t0, model, self.device, t2 - t1
+        )
+        return {"ext": _describe(ext), "device": self.device, "load_s": round(t2 - t0, 2)}
+
+    def reconstruct(self, images, intrinsics, options, progress):
+        from plana3r_core.pipeline import reconstruct
+
+        return reconstruct(images, intrinsics, self.model, options, progress=progress)
+
+    def write_artifacts(self, recon, out_dir, options):
+        from plana3r_core.export import write_artifacts
+
+        write_artifacts(recon, out_dir, options)
+
+
+def _describe(ext: Any) -> str:
+    if isinstance(ext, dict):
+        return json.dumps(ext, default=str, sort_keys=True)
+    return getattr(ext, "__name__", None) or type(ext).__name__
+
+
+STAGES = ("preprocess", "encode", "decode", "primitives", "merge", "segment")
+
+
+class SimulatedBackend:
+    """A stand-in pipeline with the real call shape. Env knobs:
+    PLANA3R_SIM_STAGE_S    seconds spent in each stage (default 0)
+    PLANA3R_SIM_FAIL_STAGE raise a RuntimeError in this stage
+    """
+
+    name = "simulated"
+
+    def start(self, model: str, checkpoint: Path | None, device: str) -> dict[str, Any]:
+        self.stage_s = float(os.environ.get("PLANA3R_SIM_STAGE_S", "0") or 0)
+        self.fail_stage = os.environ.get("PLANA3R_SIM_FAIL_STAGE", "")
+        return {"ext": "simulated", "device": "cpu", "load_s": 0.0}
+
+    def reconstruct(self, images, intrinsics, options, progress):
+        for stage in STAGES:
+            progress(stage, 0.0)
+            if self.stage_s:
+                time.sleep(self.stage_s)
+            if stage == self.fail_stage:
+                raise RuntimeError(f"simulated failure in {stage}")
+        return {"images": images, "intrinsics": intrinsics, "model": options.model}
+
+    def write_artifacts(self, recon, out_dir, options):
+        from PIL import Image
+
+        views = []
+        for k, img in enumerate(recon["images"]):
+            h, w = img.shape[:2]
+            K = recon["intrinsics"][k].tolist() if recon["intrinsics"] is not None else None
+            views.append(
+                {
+                    "index": k,
+                    "width": w,
+                    "height": h,
+                    "K": K,
+                    "T_1_from_k": np.eye(4).tolist(),
+                    "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0],
+                    "translation_m": [0.0, 0.0, 0.0],
+                    "num_primitives": 0,
+                }
+            )
+            vdir = out_dir / "views" / str(k)
+            vdir.mkdir(parents=True)
+            small = (max(1, w // 8), max(1, h // 8))
+            for name, mode in (
+                ("segmentation", "RGB"),
+                ("labels", "I;16"),
+                ("depth", "I;16"),
+                ("normal", "RGB"),
+            ):
+                Image.new(mode, small).save(vdir / f"{name}.png")
+        summary = {
+            "model": recon["model"],
+            "simulated": True,
+            "views": views,
+            "planes": [],
+            "counts": {"views": len(views), "planes": 0, "primitives": 0},
+            "timings_ms": {},
+        }
+        (out_dir / "result.json").write_text(json.dumps(summary))
+        (out_dir / "scene.glb").write_bytes(_empty_glb())
+        (out_dir / "primitives.ply").write_text(
+            "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+            "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+        )
+
+
+def _empty_glb() -> bytes:
+    doc = json.dumps(
+        {
+            "asset": {"version": "2.0", "generator": "plana3r simulated backend"},
+            "scene": 0,
+            "scenes": [{"nodes": []}],
+        }
+    ).encode()
+    doc += b" " * (-len(doc) % 4)
+    total = 12 + 8 + len(doc)
+    return struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(doc), b"JSON") + doc

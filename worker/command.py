@@ -1,0 +1,124 @@
+"""`plana3r worker`: one RQ worker process (one per GPU, or a few on a CPU host).
+
+Start-up, in this order, before any job is taken: load the backend (the native extension is built/loaded
+and checked, the model is loaded onto its device) -- any failure exits with status 3 and a clear message;
+register a heartbeat in Redis saying the extension is loaded (what /readyz looks for); then run an RQ
+`SimpleWorker` (jobs run in this process, no fork after the model is loaded) with the JSON serializer on the
+model's queue. A housekeeping thread re-queues or fails jobs of dead workers and removes expired artifacts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", default=None, help="model to load (default PLANA3R_MODEL or tiny)")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="checkpoint file (non-embedded models)")
+    parser.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N (default PLANA3R_DEVICE)")
+    parser.add_argument("--redis-url", default=None, help="default PLANA3R_REDIS_URL")
+    parser.add_argument("--data-dir", type=Path, default=None, help="result store (default PLANA3R_DATA_DIR)")
+    parser.add_argument("--name", default=None, help="worker name (default host.pid.random)")
+    parser.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+    parser.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs (recycling)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rq import SimpleWorker
+    from rq.serializers import JSONSerializer
+
+    from service import lifecycle
+    from service.jobstore import JobStore
+    from service.metrics import JobMetricsWriter
+    from service.resultstore import ResultStore
+    from service.settings import get_settings
+    from worker import runtime
+    from worker.backends import load_backend
+
+    for flag, env in (
+        ("model", "PLANA3R_MODEL"),
+        ("device", "PLANA3R_DEVICE"),
+        ("redis_url", "PLANA3R_REDIS_URL"),
+        ("data_dir", "PLANA3R_DATA_DIR"),
+        ("checkpoint", "PLANA3R_CHECKPOINT"),
+    ):
+        value = getattr(args, flag)
+        if value is not None:
+            os.environ[env] = str(value)
+    get_settings.cache_clear()
+    settings = get_settings()
+
+    try:
+        backend = load_backend(settings.pipeline)
+        info = backend.start(settings.model, settings.checkpoint, settings.device)
+    except Exception as exc:
+        logger.exception("worker start-up failed")
+        msg = f"plana3r worker: cannot start: {type(exc).__name__}: {exc}"
+        print(msg, file=sys.stderr)  # noqa: T201
+        return 3
+
+    text, raw = lifecycle.connect(settings.redis_url)
+    try:
+        text.ping()
+    except Exception as exc:
+        msg = f"plana3r worker: Redis at {settings.redis_url} unreachable: {exc}"
+        print(msg, file=sys.stderr)  # noqa: T201
+        return 4
+    results = ResultStore(settings.data_dir)
+    results.ensure()
+    name = args.name or runtime.worker_name()
+    rt = runtime.Runtime(
+        settings=settings,
+        backend=backend,
+        text=text,
+        raw=raw,
+        store=JobStore(text, settings.queue_prefix),
+        results=results,
+        metrics=JobMetricsWriter(text, settings.queue_prefix),
+        name=name,
+        info={
+            "name": name,
+            "pid": os.getpid(),
+            "model": settings.model,
+            "backend": backend.name,
+            "ext_loaded": True,
+            "ext": info.get("ext", ""),
+            "device": info.get("device", ""),
+            "started_at": time.time(),
+            "queue": lifecycle.queue_name(settings, settings.model),
+        },
+    )
+    runtime.install(rt)
+    heartbeat = runtime.Heartbeat(rt)
+    heartbeat.start()
+    keeper = lifecycle.Housekeeper(settings, results)
+    keeper.start()
+    queue = lifecycle.get_queue(raw, settings, settings.model)
+    worker = SimpleWorker(
+        [queue],
+        connection=raw,
+        serializer=JSONSerializer,
+        name=name,
+        worker_ttl=max(60, int(settings.worker_ttl_s) * 6),
+    )
+    logger.info(
+        "worker %s: model %s (%s) on %s, queue %s",
+        name,
+        settings.model,
+        backend.name,
+        info.get("device"),
+        queue.name,
+    )
+    try:
+        worker.work(burst=args.burst, max_jobs=args.max_jobs, logging_level=args.log_level.upper())
+    finally:
+        keeper.stop()
+        heartbeat.stop()
+    return 0

@@ -1,0 +1,184 @@
+"""The RQ job function: `run_job(job_id, attempt)` (JSON-serializable arguments only).
+
+It claims the job (queued -> running, compare-and-set), loads the inputs from the result store, runs the
+backend with a progress callback that writes `stage`/`fraction` into the job record and checks the cancel
+flag (cooperative cancel: the callback raises between stages), writes the artifacts into a temp folder that
+is renamed into place, and only then marks the job succeeded. Any exception marks it failed with a problem
+body; the traceback goes to the worker log (and RQ's failed registry), never to the client.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+from rq.timeouts import JobTimeoutException
+
+from plana3r_core.options import ReconstructOptions
+from service.problems import problem_body
+from worker import runtime
+
+logger = logging.getLogger(__name__)
+
+STAGES = ("preprocess", "encode", "decode", "primitives", "merge", "segment", "export")
+
+
+class JobCanceledError(Exception):
+    """Raised by the progress callback when the job's cancel flag is set."""
+
+
+class ProgressReporter:
+    """The `progress(stage, fraction=None)` callback handed to the pipeline."""
+
+    def __init__(self, rt: runtime.Runtime, job_id: str):
+        self.rt = rt
+        self.job_id = job_id
+        self.stage: str | None = None
+        self.stage_started = time.perf_counter()
+        self.timings_ms: dict[str, float] = {}
+        self.overall = 0.0
+
+    def __call__(self, stage: str, fraction: float | None = None, *args: Any, **kwargs: Any) -> None:
+        if self.rt.store.cancel_requested(self.job_id):
+            raise JobCanceledError
+        now = time.perf_counter()
+        if stage != self.stage:
+            self._close_stage(now)
+            self.stage = stage
+        f = 0.0 if fraction is None else min(max(float(fraction), 0.0), 1.0)
+        if stage in STAGES:
+            self.overall = max(self.overall, (STAGES.index(stage) + f) / len(STAGES))
+        self.rt.store.update(self.job_id, stage=stage, fraction=round(self.overall, 4))
+
+    def _close_stage(self, now: float) -> None:
+        if self.stage is not None:
+            ms = (now - self.stage_started) * 1000.0
+            self.timings_ms[self.stage] = self.timings_ms.get(self.stage, 0.0) + ms
+        self.stage_started = now
+
+    def finish(self) -> dict[str, float]:
+        self._close_stage(time.perf_counter())
+        self.stage = None
+        return {k: round(v, 2) for k, v in self.timings_ms.items()}
+
+
+def _load_image(path: Path) -> np.ndarray:
+    with Image.open(io.BytesIO(path.read_bytes())) as img:
+        return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
+
+
+def _k_matrix(k: dict[str, float]) -> np.ndarray:
+    return np.array([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]], dtype=np.float64)
+
+
+def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
+    rt = runtime.current()
+    store, results, settings = rt.store, rt.results, rt.settings
+    started = time.time()
+    prev = store.transition(
+        job_id,
+        "running",
+        ("queued",),
+        started_at=started,
+        worker=rt.name,
+        attempts=attempt,
+        stage="preprocess",
+        fraction=0.0,
+    )
+    if prev is None:
+        rec = store.get(job_id)
+        logger.info("job %s: not started (status %s)", job_id, rec.status if rec else "gone")
+        return {"skipped": rec.status if rec else "gone"}
+    store.r.sadd(store.running_key, job_id)
+    rt.current_job = job_id
+    reporter = ProgressReporter(rt, job_id)
+    tmp: Path | None = None
+    t0 = time.perf_counter()
+    try:
+        try:
+            paths, request = results.read_inputs(job_id)
+        except FileNotFoundError:
+            return _fail(rt, job_id, "inputs-missing", "the job's uploaded inputs are no longer in the store")
+        options = ReconstructOptions.model_validate(request["options"])
+        images = [_load_image(p) for p in paths]
+        intrinsics = [_k_matrix(k) for k in request["intrinsics"]] if request.get("intrinsics") else None
+        logger.info("job %s: %d images, model %s (attempt %d)", job_id, len(images), options.model, attempt)
+        recon = rt.backend.reconstruct(images, intrinsics, options, reporter)
+        reporter("export", 0.0)
+        tmp = results.new_artifacts_tmp(job_id)
+        rt.backend.write_artifacts(recon, tmp, options)
+        reporter("export", 1.0)  # last cancel check before publishing
+        results.publish(job_id, tmp)
+        tmp = None
+        compute_ms = (time.perf_counter() - t0) * 1000.0
+        timings = reporter.finish()
+        extra = getattr(recon, "timings_ms", None)
+        if isinstance(extra, dict):
+            timings.update({f"pipeline.{k}": round(float(v), 2) for k, v in extra.items()})
+        ok = store.transition(
+            job_id,
+            "succeeded",
+            ("running",),
+            finished_at=time.time(),
+            stage="done",
+            fraction=1.0,
+            compute_ms=round(compute_ms, 2),
+            timings_ms=timings,
+        )
+        if not ok:
+            logger.warning("job %s finished but was no longer running (reaped?)", job_id)
+        rt.metrics.record("succeeded", timings, None)
+        logger.info("job %s succeeded in %.0f ms", job_id, compute_ms)
+        return {"status": "succeeded", "compute_ms": compute_ms}
+    except JobCanceledError:
+        store.transition(job_id, "canceled", ("running",), finished_at=time.time(), stage="canceled")
+        rt.metrics.record("canceled", reporter.finish(), None)
+        logger.info("job %s canceled during %s", job_id, reporter.stage)
+        return {"status": "canceled"}
+    except JobTimeoutException:
+        logger.error("job %s timed out after %d s", job_id, settings.job_timeout_s)
+        _fail(
+            rt,
+            job_id,
+            "job-timeout",
+            f"the reconstruction took longer than {settings.job_timeout_s} s",
+            reporter,
+        )
+        raise
+    except Exception as exc:
+        logger.exception("job %s failed in stage %s", job_id, reporter.stage)
+        _fail(rt, job_id, "job-failed", _public_message(exc, reporter.stage), reporter)
+        raise
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        store.r.srem(store.running_key, job_id)
+        store.set_ttl(job_id, settings.result_ttl_s)
+        rt.current_job = ""
+        rt.jobs_done += 1
+
+
+def _fail(
+    rt: runtime.Runtime, job_id: str, slug: str, detail: str, reporter: ProgressReporter | None = None
+) -> dict[str, Any]:
+    stage = reporter.stage if reporter else None
+    err = problem_body(slug, detail, instance=f"/v1/jobs/{job_id}", stage=stage)
+    rt.store.transition(job_id, "failed", ("running",), finished_at=time.time(), error=err)
+    rt.metrics.record("failed", reporter.finish() if reporter else None, slug)
+    return {"status": "failed", "type": slug}
+
+
+def _public_message(exc: Exception, stage: str | None) -> str:
+    """What the client may see: the error class and a short message without paths."""
+    msg = str(exc).splitlines()[0] if str(exc) else ""
+    if "/" in msg or "\\" in msg:
+        msg = ""
+    msg = msg[:200]
+    where = f" during {stage}" if stage else ""
+    return f"{type(exc).__name__}{where}" + (f": {msg}" if msg else "")
