@@ -1,0 +1,354 @@
+// Per-primitive and per-pixel math of the planar splatting renderer, shared by the CPU loop
+// (rasterize_cpu.cpp) and the CUDA kernels (rasterize_cuda.cu).  No Torch, no CUDA runtime: plain
+// inline functions over POD structs, compiled as __host__ __device__ under nvcc.
+//
+// Conventions (docs/renderer.md): OpenCV camera frame; pixel (x, y) is evaluated at integer (x, y) with
+// ray d = ((x - cx)/fx, (y - cy)/fy, 1); a primitive is given in the camera frame by its centre c and the
+// rows a_x, a_y, n of its frame; it is hit where n.d < 0 at depth z = (n.c)/(n.d) >= kNearZ, at metric
+// offsets u = z (a_x.d) - a_x.c, v = z (a_y.d) - a_y.c; alpha = phi(lambda (r - |offset|)) of the active
+// axis.  The same operations in the same order are written in plana3r_ext/reference.py.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+#if defined(__CUDACC__)
+#define PLANA3R_HD __host__ __device__ __forceinline__
+#else
+#define PLANA3R_HD inline
+#endif
+
+namespace plana3r {
+
+// Keep in sync with plana3r_ext/common.py (checked by tests/render/test_constants.py).
+constexpr double kNearZ = 0.1;
+constexpr double kAlphaMin = 1e-4;
+constexpr double kTransmittanceMin = 1e-4;
+constexpr int kMaxContributors = 30;
+constexpr int kTileSize = 16;
+// alpha >= kAlphaMin  <=>  Chebyshev distance outside the rectangle <= kEdgeSupport / lambda.
+constexpr double kEdgeSupport = 9.903437657150769;  // log(2 / kAlphaMin - 1)
+
+// Camera and image (host copies; passed by value to kernels).
+struct RasterArgs {
+  int num_prims = 0;     // P
+  int num_channels = 0;  // C (features), 0 = none
+  int height = 0, width = 0;
+  double fx = 1, fy = 1, cx = 0, cy = 0;
+  double lambda_edge = 1500.0;
+  bool hard = false;  // features: max-weight pick instead of blend
+  int num_threads = 1;  // CPU only
+};
+
+// One primitive in the camera frame, with the dot products the per-pixel math needs.
+template <typename T>
+struct Prim {
+  T n[3], nc;    // normal, n.c
+  T ax[3], cax;  // local x axis, a_x.c
+  T ay[3], cay;  // local y axis, a_y.c
+  T rx, ry;      // half-extents
+};
+
+template <typename T>
+PLANA3R_HD Prim<T> load_prim(const T* means, const T* frames, const T* radii, int i) {
+  // means [P, 3]; frames [P, 3, 3] with rows a_x, a_y, n; radii [P, 2].
+  const T* c = means + 3 * i;
+  const T* f = frames + 9 * i;
+  Prim<T> p;
+  for (int k = 0; k < 3; ++k) {
+    p.ax[k] = f[k];
+    p.ay[k] = f[3 + k];
+    p.n[k] = f[6 + k];
+  }
+  p.nc = p.n[0] * c[0] + p.n[1] * c[1] + p.n[2] * c[2];
+  p.cax = p.ax[0] * c[0] + p.ax[1] * c[1] + p.ax[2] * c[2];
+  p.cay = p.ay[0] * c[0] + p.ay[1] * c[1] + p.ay[2] * c[2];
+  p.rx = radii[2 * i];
+  p.ry = radii[2 * i + 1];
+  return p;
+}
+
+template <typename T>
+PLANA3R_HD T phi(T w) {  // 1 inside, 2 sigmoid(w) outside
+  return w >= T(0) ? T(1) : T(2) / (T(1) + exp(-w));
+}
+
+// The evaluation of one primitive at one pixel ray (dx, dy, 1).
+template <typename T>
+struct Hit {
+  T z, alpha;
+  T u, v;      // metric local offsets
+  T dax, day;  // a_x.d, a_y.d
+  T nd;        // n.d (< 0)
+  bool active_x;  // alpha comes from the x edge (phi_x < phi_y strictly), else from y
+};
+
+template <typename T>
+PLANA3R_HD bool eval_hit(const Prim<T>& p, T dx, T dy, T lam, Hit<T>& h) {
+  h.nd = p.n[0] * dx + p.n[1] * dy + p.n[2];
+  if (!(h.nd < T(0))) return false;  // back-facing or edge-on (one-sided primitives)
+  h.z = p.nc / h.nd;
+  if (!(h.z >= T(kNearZ))) return false;
+  h.dax = p.ax[0] * dx + p.ax[1] * dy + p.ax[2];
+  h.day = p.ay[0] * dx + p.ay[1] * dy + p.ay[2];
+  h.u = h.z * h.dax - p.cax;
+  h.v = h.z * h.day - p.cay;
+  const T phx = phi(lam * (p.rx - fabs(h.u)));
+  const T phy = phi(lam * (p.ry - fabs(h.v)));
+  h.active_x = phx < phy;
+  h.alpha = h.active_x ? phx : phy;
+  return h.alpha >= T(kAlphaMin);
+}
+
+// Gradients of one primitive, accumulated over its pixels.
+template <typename T>
+struct PrimGrad {
+  T c[3], ax[3], ay[3], n[3], rx, ry;
+};
+
+template <typename T>
+PLANA3R_HD void zero_grad(PrimGrad<T>& g) {
+  for (int k = 0; k < 3; ++k) g.c[k] = g.ax[k] = g.ay[k] = g.n[k] = T(0);
+  g.rx = g.ry = T(0);
+}
+
+// Chain rule of one hit: upstream d alpha, d z (depth + median) and d n (normal output, direct).
+// c is the primitive's camera-frame centre.
+template <typename T>
+PLANA3R_HD void hit_backward(const Prim<T>& p, const T c[3], const Hit<T>& h, T dx, T dy, T lam, T g_alpha,
+                             T g_z, const T g_n[3], PrimGrad<T>& g) {
+  T du = T(0), dv = T(0);
+  // d alpha / d w = phi (1 - phi / 2) outside the edge (w < 0); zero inside (phi == 1 exactly).
+  if (h.alpha < T(1)) {
+    const T gw = g_alpha * h.alpha * (T(1) - T(0.5) * h.alpha) * lam;
+    if (h.active_x) {
+      du = h.u > T(0) ? -gw : (h.u < T(0) ? gw : T(0));
+      g.rx += gw;
+    } else {
+      dv = h.v > T(0) ? -gw : (h.v < T(0) ? gw : T(0));
+      g.ry += gw;
+    }
+  }
+  const T d[3] = {dx, dy, T(1)};
+  // u = z (a_x.d) - a_x.c,  v = z (a_y.d) - a_y.c
+  const T gz = g_z + du * h.dax + dv * h.day;
+  for (int k = 0; k < 3; ++k) {
+    const T xk = h.z * d[k] - c[k];  // X - c
+    g.ax[k] += du * xk;
+    g.ay[k] += dv * xk;
+    g.c[k] -= du * p.ax[k] + dv * p.ay[k];
+  }
+  // z = (n.c) / (n.d)
+  const T gnc = gz / h.nd;
+  const T gnd = -gz * h.z / h.nd;
+  for (int k = 0; k < 3; ++k) {
+    g.c[k] += gnc * p.n[k];
+    g.n[k] += gnc * c[k] + gnd * d[k] + g_n[k];
+  }
+}
+
+// A pixel's contributors, kept sorted by (z, primitive index), truncated where compositing would stop:
+// after the entry that takes the transmittance below kTransmittanceMin, or after kMaxContributors.
+template <typename T>
+struct PixelList {
+  int n = 0;
+  bool closed = false;  // the last entry is where compositing stops: later (deeper) hits cannot enter
+  T z[kMaxContributors + 1];
+  T a[kMaxContributors + 1];
+  int32_t id[kMaxContributors + 1];
+
+  PLANA3R_HD static bool before(T z0, int32_t i0, T z1, int32_t i1) { return z0 < z1 || (z0 == z1 && i0 < i1); }
+
+  PLANA3R_HD void insert(T zz, T aa, int32_t ii) {
+    if (closed && !before(zz, ii, z[n - 1], id[n - 1])) return;
+    int j = n;
+    while (j > 0 && before(zz, ii, z[j - 1], id[j - 1])) {
+      z[j] = z[j - 1];
+      a[j] = a[j - 1];
+      id[j] = id[j - 1];
+      --j;
+    }
+    z[j] = zz;
+    a[j] = aa;
+    id[j] = ii;
+    ++n;
+    T tr = T(1);
+    closed = false;
+    for (int k = 0; k < n; ++k) {
+      tr = tr * (T(1) - a[k]);
+      if (tr < T(kTransmittanceMin)) {
+        n = k + 1;
+        closed = true;
+        return;
+      }
+    }
+    if (n >= kMaxContributors) {
+      n = kMaxContributors;
+      closed = true;
+    }
+  }
+  // Can a hit whose depth is at least `zmin` still enter the list?
+  PLANA3R_HD bool accepts_from(T zmin) const { return !closed || !(zmin > z[n - 1]); }
+};
+
+// ---------------------------------------------------------------------------------------------- binning
+// Screen footprint of a primitive's support (the rectangle grown by kEdgeSupport / lambda), clipped to
+// z >= kNearZ: an inclusive pixel box and the least camera depth of the support.  Computed in double.
+struct Footprint {
+  int x0, x1, y0, y1;  // inclusive pixel range (empty if x0 > x1 or y0 > y1)
+  double zmin;
+};
+
+PLANA3R_HD bool footprint(const double c[3], const double ax[3], const double ay[3], const double n[3], double rx,
+                          double ry, const RasterArgs& a, Footprint& fp) {
+  const double nc = n[0] * c[0] + n[1] * c[1] + n[2] * c[2];
+  if (!(nc < 0.0)) return false;  // z = nc / nd with nd < 0 is never positive: never drawn
+  const double grow = kEdgeSupport / a.lambda_edge * 1.001 + 1e-6;
+  const double ex = rx + grow, ey = ry + grow;
+  const double sx[4] = {1, 1, -1, -1}, sy[4] = {1, -1, -1, 1};  // corners in polygon order
+  double P[4][3];
+  for (int i = 0; i < 4; ++i)
+    for (int k = 0; k < 3; ++k) P[i][k] = c[k] + sx[i] * ex * ax[k] + sy[i] * ey * ay[k];
+  // Clip the quad against z >= kNearZ (Sutherland-Hodgman, one plane): at most 5 vertices.
+  double Q[5][3];
+  int m = 0;
+  for (int i = 0; i < 4; ++i) {
+    const double* A = P[i];
+    const double* B = P[(i + 1) % 4];
+    const bool ina = A[2] >= kNearZ, inb = B[2] >= kNearZ;
+    if (ina) {
+      for (int k = 0; k < 3; ++k) Q[m][k] = A[k];
+      ++m;
+    }
+    if (ina != inb) {
+      const double t = (kNearZ - A[2]) / (B[2] - A[2]);
+      for (int k = 0; k < 3; ++k) Q[m][k] = A[k] + t * (B[k] - A[k]);
+      Q[m][2] = kNearZ;
+      ++m;
+    }
+  }
+  if (m == 0) return false;
+  double xmin = 1e300, xmax = -1e300, ymin = 1e300, ymax = -1e300, zmin = 1e300;
+  for (int i = 0; i < m; ++i) {
+    const double X = a.fx * Q[i][0] / Q[i][2] + a.cx;
+    const double Y = a.fy * Q[i][1] / Q[i][2] + a.cy;
+    xmin = fmin(xmin, X);
+    xmax = fmax(xmax, X);
+    ymin = fmin(ymin, Y);
+    ymax = fmax(ymax, Y);
+    zmin = fmin(zmin, Q[i][2]);
+  }
+  // Clamp in floating point before converting (huge boxes near the camera plane).
+  xmin = fmax(xmin, -1.0);
+  ymin = fmax(ymin, -1.0);
+  xmax = fmin(xmax, double(a.width));
+  ymax = fmin(ymax, double(a.height));
+  fp.x0 = int(fmax(0.0, floor(xmin)));
+  fp.y0 = int(fmax(0.0, floor(ymin)));
+  fp.x1 = int(fmin(double(a.width - 1), ceil(xmax)));
+  fp.y1 = int(fmin(double(a.height - 1), ceil(ymax)));
+  fp.zmin = fmax(zmin, kNearZ);
+  return fp.x0 <= fp.x1 && fp.y0 <= fp.y1;
+}
+
+// Sort key of a primitive in one tile: a lower bound of its hit depth over the tile's pixels (1/z is
+// linear in the pixel coordinates on a plane, so its maximum is at a corner).  Returns false when the
+// primitive faces away from the whole tile or is nearer than kNearZ over all of it.
+PLANA3R_HD bool tile_key(const double n[3], double nc, double zmin, int px0, int py0, int px1, int py1,
+                         const RasterArgs& a, float& key) {
+  double inv_max = -1e300, inv_min = 1e300;
+  const int xs[2] = {px0, px1}, ys[2] = {py0, py1};
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 2; ++j) {
+      const double dx = (xs[i] - a.cx) / a.fx, dy = (ys[j] - a.cy) / a.fy;
+      const double inv = (n[0] * dx + n[1] * dy + n[2]) / nc;  // 1/z where facing (> 0)
+      inv_max = fmax(inv_max, inv);
+      inv_min = fmin(inv_min, inv);
+    }
+  if (!(inv_max > 0.0)) return false;
+  if (inv_min > 1.0 / kNearZ) return false;
+  const double zt = fmax(zmin, 1.0 / inv_max);
+  key = float(zt * (1.0 - 1e-6));  // round down: a key never exceeds a true hit depth
+  return true;
+}
+
+// ------------------------------------------------------------------------------------ pixel compositing
+// Composite a pixel's list; writes the per-pixel outputs.  normals: the prims' n (via load_prim).
+template <typename T, typename PrimAt>
+PLANA3R_HD void composite(const PixelList<T>& L, PrimAt prim_at, const T* features, int C, bool hard, int pix,
+                          int HW, T* depth, T* alpha, T* normal, T* median, int64_t* prim_id, T* feat_out,
+                          int32_t* n_contrib, int32_t* contrib) {
+  T tr = T(1), D = T(0), N0 = T(0), N1 = T(0), N2 = T(0), med = T(0), best_w = T(-1);
+  int32_t best = -1;
+  for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] = T(0);
+  for (int k = 0; k < L.n; ++k) {
+    const Prim<T>& p = prim_at(L.id[k]);
+    const T w = L.a[k] * tr;
+    D += w * L.z[k];
+    N0 += w * p.n[0];
+    N1 += w * p.n[1];
+    N2 += w * p.n[2];
+    if (tr > T(0.5)) med = L.z[k];
+    if (w > best_w) {
+      best_w = w;
+      best = L.id[k];
+    }
+    if (!hard)
+      for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] += w * features[int64_t(L.id[k]) * C + ch];
+    tr = tr * (T(1) - L.a[k]);
+    contrib[int64_t(k) * HW + pix] = L.id[k];
+  }
+  if (hard && best >= 0)
+    for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] = features[int64_t(best) * C + ch];
+  depth[pix] = D;
+  alpha[pix] = T(1) - tr;
+  normal[pix] = N0;
+  normal[HW + pix] = N1;
+  normal[2 * HW + pix] = N2;
+  median[pix] = med;
+  prim_id[pix] = best;
+  n_contrib[pix] = L.n;
+}
+
+// Reverse pass of one pixel over its stored contributors (ids in `contrib`, plane-major).  Calls
+// accum(id, PrimGrad, w) once per contributor; w is its compositing weight (for soft feature gradients).
+// g_feat: the upstream feature gradient at this pixel (C values, stride HW), used when soft.
+template <typename T, typename PrimAt, typename CenterAt, typename Accum>
+PLANA3R_HD void pixel_backward(int pix, int HW, int n, const int32_t* contrib, T dx, T dy, T lam, PrimAt prim_at,
+                               CenterAt center_at, const T* features, int C, bool hard, T g_depth, T g_alpha,
+                               const T g_normal[3], T g_median, const T* g_feat, Accum accum) {
+  T al[kMaxContributors], tr[kMaxContributors];
+  T t = T(1);
+  int med = -1;
+  for (int k = 0; k < n; ++k) {
+    Hit<T> h;
+    eval_hit(prim_at(contrib[int64_t(k) * HW + pix]), dx, dy, lam, h);
+    al[k] = h.alpha;
+    tr[k] = t;
+    if (t > T(0.5)) med = k;
+    t = t * (T(1) - h.alpha);
+  }
+  T S = T(0);  // what the contributors behind k composite to, in the scalar "upstream . value" space
+  for (int k = n - 1; k >= 0; --k) {
+    const int32_t id = contrib[int64_t(k) * HW + pix];
+    const Prim<T>& p = prim_at(id);
+    Hit<T> h;
+    eval_hit(p, dx, dy, lam, h);
+    T ck = g_depth * h.z + g_alpha + g_normal[0] * p.n[0] + g_normal[1] * p.n[1] + g_normal[2] * p.n[2];
+    if (!hard)
+      for (int ch = 0; ch < C; ++ch) ck += g_feat[int64_t(ch) * HW] * features[int64_t(id) * C + ch];
+    const T w = al[k] * tr[k];
+    const T ga = tr[k] * (ck - S);
+    S = al[k] * ck + (T(1) - al[k]) * S;
+    const T gz = w * g_depth + (k == med ? g_median : T(0));
+    const T gn[3] = {w * g_normal[0], w * g_normal[1], w * g_normal[2]};
+    PrimGrad<T> g;
+    zero_grad(g);
+    T c[3];
+    center_at(id, c);
+    hit_backward(p, c, h, dx, dy, lam, ga, gz, gn, g);
+    accum(id, g, w);
+  }
+}
+
+}  // namespace plana3r

@@ -1,0 +1,152 @@
+"""Build and load the native rasterizer on first use, cached per user and keyed by a hash of the sources.
+
+Nothing here runs at import.  `load()` compiles `csrc/` with `torch.utils.cpp_extension.load` into
+`<cache>/plana3r_ext_<hash>/` (cache = $PLANA3R_EXT_CACHE, else $XDG_CACHE_HOME/plana3r/ext, else
+~/.cache/plana3r/ext), loads the shared library (which registers the `torch.ops.plana3r` ops) and attaches
+autograd.  A later process with unchanged sources, flags and torch finds the library and only loads it.
+A failed build raises `ExtensionBuildError` and the failure is cached for the life of the process, so a
+broken toolchain fails fast instead of recompiling on every call.
+
+CUDA sources are compiled in when torch itself has CUDA and a CUDA toolkit is found (set
+PLANA3R_EXT_CUDA=0 to force a CPU-only build).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+CSRC = Path(__file__).resolve().parent / "csrc"
+CPU_SOURCES = ("ops.cpp", "rasterize_cpu.cpp")
+CUDA_SOURCES = ("rasterize_cuda.cu",)
+HEADERS = ("rasterize.h", "rasterize_math.h")
+CFLAGS = ("-O3", "-DNDEBUG", "-fopenmp", "-ffp-contract=off")
+LDFLAGS = ("-fopenmp",)
+CUDA_CFLAGS = ("-O3", "-DNDEBUG", "-DPLANA3R_WITH_CUDA", "--expt-relaxed-constexpr")
+
+
+class ExtensionBuildError(RuntimeError):
+    """The native extension could not be built or loaded (the message says why and where)."""
+
+
+@dataclass(frozen=True)
+class BuildInfo:
+    """Where the loaded extension lives and what it was built with."""
+
+    name: str
+    directory: Path
+    with_cuda: bool
+    seconds: float  # time spent in this process building/loading
+    source_hash: str
+
+
+_lock = threading.Lock()
+_info: BuildInfo | None = None
+_error: ExtensionBuildError | None = None
+
+
+def cache_root() -> Path:
+    if os.environ.get("PLANA3R_EXT_CACHE"):
+        return Path(os.environ["PLANA3R_EXT_CACHE"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "plana3r" / "ext"
+
+
+def wants_cuda() -> bool:
+    """Compile the CUDA backend: torch has CUDA, a toolkit is found, and PLANA3R_EXT_CUDA is not 0."""
+    if os.environ.get("PLANA3R_EXT_CUDA", "").strip() == "0":
+        return False
+    import torch
+    from torch.utils.cpp_extension import CUDA_HOME
+
+    return torch.version.cuda is not None and CUDA_HOME is not None
+
+
+def source_hash(with_cuda: bool) -> str:
+    """Hash of everything that determines the binary: sources, flags, torch and Python versions."""
+    import torch
+
+    h = hashlib.sha256()
+    files = CPU_SOURCES + HEADERS + (CUDA_SOURCES if with_cuda else ())
+    for name in files:
+        h.update(name.encode())
+        h.update((CSRC / name).read_bytes())
+    extras = [torch.__version__, sys.version, str(with_cuda), *CFLAGS, *LDFLAGS]
+    if with_cuda:
+        extras += [*CUDA_CFLAGS, os.environ.get("TORCH_CUDA_ARCH_LIST", "")]
+    h.update("\0".join(extras).encode())
+    return h.hexdigest()
+
+
+def is_loaded() -> bool:
+    return _info is not None
+
+
+def load(verbose: bool = False) -> BuildInfo:
+    """Build (if needed) and load the native op, attach autograd; raise ExtensionBuildError on failure."""
+    global _info, _error
+    with _lock:
+        if _info is not None:
+            return _info
+        if _error is not None:
+            raise _error
+        try:
+            _info = _build_and_load(verbose)
+        except ExtensionBuildError as e:
+            _error = e
+            raise
+        except Exception as e:  # compiler/linker/loader errors come in many types
+            _error = ExtensionBuildError(f"building the plana3r native extension failed: {e}")
+            raise _error from e
+        return _info
+
+
+def _build_and_load(verbose: bool) -> BuildInfo:
+    import torch
+    from torch.utils import cpp_extension
+
+    with_cuda = wants_cuda()
+    digest = source_hash(with_cuda)
+    name = f"plana3r_ext_{digest[:16]}"
+    directory = cache_root() / name
+    directory.mkdir(parents=True, exist_ok=True)
+    sources = [str(CSRC / s) for s in CPU_SOURCES + (CUDA_SOURCES if with_cuda else ())]
+    fresh = not any(directory.glob(f"{name}*.so"))
+    if fresh:
+        logger.info("compiling the plana3r native extension into %s (takes about a minute)", directory)
+    start = time.perf_counter()
+    try:
+        cpp_extension.load(
+            name=name,
+            sources=sources,
+            extra_cflags=list(CFLAGS) + (["-DPLANA3R_WITH_CUDA"] if with_cuda else []),
+            extra_cuda_cflags=list(CUDA_CFLAGS) if with_cuda else None,
+            extra_ldflags=list(LDFLAGS),
+            extra_include_paths=[str(CSRC)],
+            build_directory=str(directory),
+            with_cuda=with_cuda,
+            is_python_module=False,
+            verbose=verbose,
+        )
+    except Exception as e:
+        raise ExtensionBuildError(
+            f"building the plana3r native extension failed (build folder {directory}; run "
+            f"`plana3r build-ext --verbose` for the full compiler output): {e}"
+        ) from e
+    if not hasattr(torch.ops.plana3r, "rasterize_fwd"):
+        raise ExtensionBuildError(f"{directory}: the library loaded but did not register torch.ops.plana3r")
+    from plana3r_ext import ops
+
+    ops.register_autograd()
+    seconds = time.perf_counter() - start
+    verb = "built" if fresh else "loaded"
+    logger.info("plana3r native extension %s in %.1f s (%s)", verb, seconds, directory)
+    return BuildInfo(name=name, directory=directory, with_cuda=with_cuda, seconds=seconds, source_hash=digest)

@@ -1,0 +1,98 @@
+"""Python face of the compiled rasterizer op (`torch.ops.plana3r.rasterize_fwd` / `rasterize_bwd`).
+
+`rasterize` has the same signature and semantics as `plana3r_ext.reference.rasterize_reference`.  The
+camera-frame transform (quaternion -> axes, world -> camera) runs in torch, so autograd carries gradients
+through it; the op itself takes camera-frame centres and axes, and its backward is attached with
+`torch.library.register_autograd` (so direct `torch.ops.plana3r.rasterize_fwd` callers get gradients too).
+The first call builds/loads the native library (`plana3r_ext.loader.load`).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import torch
+from plana3r_ext.common import RasterOutput, intrinsics_tuple, to_camera_frame
+from torch import Tensor
+
+_registered = False
+_reg_lock = threading.Lock()
+
+
+def rasterize(
+    centers: Tensor,  # [P, 3] world
+    quats_wxyz: Tensor,  # [P, 4]
+    radii: Tensor,  # [P, 2]
+    K: Tensor,  # [3, 3]
+    T_cam_from_world: Tensor,  # [4, 4]
+    height: int,
+    width: int,
+    *,
+    lambda_edge: float = 1500.0,
+    features: Tensor | None = None,  # [P, C]
+    hard: bool = False,
+) -> RasterOutput:
+    """Render with the compiled op (CPU or CUDA by the tensors' device)."""
+    from plana3r_ext.loader import ExtensionBuildError, load
+
+    load()
+    if centers.is_cuda and not torch.ops.plana3r.has_cuda():
+        raise ExtensionBuildError(
+            "the plana3r native extension was built without CUDA (torch without CUDA, or no CUDA toolkit "
+            "found); CUDA tensors cannot be rendered with the compiled backend"
+        )
+    dtype = centers.dtype
+    c, axes = to_camera_frame(centers, quats_wxyz, T_cam_from_world.to(dtype))
+    frames = axes.transpose(-1, -2).contiguous()  # [P, 3, 3] rows a_x, a_y, n
+    feats = features.contiguous() if features is not None else c.new_zeros(c.shape[0], 0)
+    fx, fy, cx, cy = intrinsics_tuple(K)
+    depth, alpha, normal, median, prim_id, feats_out, _, _ = torch.ops.plana3r.rasterize_fwd(
+        c.contiguous(), frames, radii.contiguous(), feats, fx, fy, cx, cy, int(height), int(width),
+        float(lambda_edge), bool(hard),
+    )  # fmt: skip
+    return RasterOutput(depth, alpha, normal, median, prim_id, feats_out if features is not None else None)
+
+
+def _setup_context(ctx, inputs, output) -> None:
+    means, frames, radii, features, fx, fy, cx, cy, height, width, lam, hard = inputs
+    _, _, _, _, prim_id, _, n_contrib, contrib = output
+    ctx.save_for_backward(means, frames, radii, features, n_contrib, contrib, prim_id)
+    ctx.scalars = (fx, fy, cx, cy, height, width, lam, hard)
+
+
+def _backward(ctx, g_depth, g_alpha, g_normal, g_median, _g_id, g_feat, _g_n, _g_c):
+    means, frames, radii, features, n_contrib, contrib, prim_id = ctx.saved_tensors
+    fx, fy, cx, cy, height, width, lam, hard = ctx.scalars
+
+    def dense(g: Tensor | None, shape: tuple[int, ...]) -> Tensor:
+        return means.new_zeros(shape) if g is None else g.contiguous()
+
+    H, W = height, width
+    gm, gf, gr, gfe = torch.ops.plana3r.rasterize_bwd(
+        means, frames, radii, features, fx, fy, cx, cy, H, W, lam, hard, n_contrib, contrib, prim_id,
+        dense(g_depth, (H, W)), dense(g_alpha, (H, W)), dense(g_normal, (3, H, W)), dense(g_median, (H, W)),
+        dense(g_feat, (features.shape[1], H, W)),
+    )  # fmt: skip
+    return gm, gf, gr, gfe, None, None, None, None, None, None, None, None
+
+
+def _fake_fwd(means, frames, radii, features, fx, fy, cx, cy, height, width, lam, hard):
+    from plana3r_ext.common import MAX_CONTRIBUTORS
+
+    H, W = height, width
+    e = lambda *s, dtype=means.dtype: means.new_empty(s, dtype=dtype)  # noqa: E731
+    return (
+        e(H, W), e(H, W), e(3, H, W), e(H, W), e(H, W, dtype=torch.int64), e(features.shape[1], H, W),
+        e(H, W, dtype=torch.int32), e(MAX_CONTRIBUTORS, H, W, dtype=torch.int32),
+    )  # fmt: skip
+
+
+def register_autograd() -> None:
+    """Attach the backward (and a fake kernel for torch.compile) to the loaded op; idempotent."""
+    global _registered
+    with _reg_lock:
+        if _registered:
+            return
+        torch.library.register_autograd("plana3r::rasterize_fwd", _backward, setup_context=_setup_context)
+        torch.library.register_fake("plana3r::rasterize_fwd", _fake_fwd)
+        _registered = True
