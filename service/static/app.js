@@ -258,11 +258,19 @@ async function onSubmit(event) {
     followJob(job, state.files.slice());
     loadRecent();
   } catch (err) {
-    showError(err);
+    showError(withPhotoName(err));
     $('status-panel').hidden = !state.job;
   } finally {
     $('submit').disabled = false;
   }
+}
+
+/** A problem about one image carries its 0-based `index`: name the photo the user picked. */
+function withPhotoName(err) {
+  const index = err?.problem?.index;
+  const entry = Number.isInteger(index) ? state.files[index] : null;
+  if (!entry) return err;
+  return new api.ApiError(`${err.message} (photo ${index + 1}: ${entry.file.name})`, err);
 }
 
 /** Follow a job until it ends; `localFiles` are the photos picked for it here (shown beside the overlays). */

@@ -162,13 +162,16 @@ class FakeApi:
     def json(self, h: BaseHTTPRequestHandler, status: int, obj: Any, **headers: str) -> None:
         self.send(h, status, json.dumps(obj).encode(), "application/json", **headers)
 
-    def problem(self, h: BaseHTTPRequestHandler, status: int, slug: str, title: str, detail: str) -> None:
+    def problem(
+        self, h: BaseHTTPRequestHandler, status: int, slug: str, title: str, detail: str, **extra: Any
+    ) -> None:
         body = {
             "type": f"https://plana3r.dev/problems/{slug}",
             "title": title,
             "status": status,
             "detail": detail,
             "instance": h.path,
+            **extra,
         }
         self.send(h, status, json.dumps(body).encode(), "application/problem+json")
 
@@ -253,7 +256,8 @@ class FakeApi:
                     422,
                     "invalid-image",
                     "Image cannot be used",
-                    f"image {i} ({part.get_filename()}) is not a readable JPEG, PNG or WebP image",
+                    f"image {i} is not a readable JPEG, PNG or WebP image",
+                    index=i,
                 )
         options = json.loads(fields["options"][0].get_content()) if "options" in fields else {}
         intrinsics = json.loads(fields["intrinsics"][0].get_content()) if "intrinsics" in fields else None

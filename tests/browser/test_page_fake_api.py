@@ -119,7 +119,7 @@ def test_bad_image_shows_problem_detail(
         page.wait_for_selector("#error:not([hidden])")
         text = page.inner_text("#error")
         page.screenshot(path=str(artifacts_dir / "fake_bad_image.png"))
-        assert "broken.jpg" in text and "not a readable JPEG" in text
+        assert "not a readable JPEG" in text and "(photo 2: broken.jpg)" in text
         assert api.jobs == {}
 
 
