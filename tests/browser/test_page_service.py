@@ -1,0 +1,100 @@
+"""The web page against a real `plana3r serve` (private Redis, a real worker with the embedded `tiny` model).
+
+A real indoor pair (TUM RGB-D via DeMoN) is uploaded through the page with its K from scene.json; the test
+waits for success and checks what a person would look at: the 3D canvas drew the planes, the overlays
+loaded, the pose is printed. A corrupt upload must show the server's problem detail.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from browser_util import canvas_stats
+from live_server import LiveServer, live_server
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+KEY = "browser-test-key-5f2a9c41d7e8"
+JOB_TIMEOUT_MS = 420_000  # a CPU worker on 2 shared cores
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    with live_server(tmp_path_factory.mktemp("serve"), api_key=KEY) as s:
+        yield s
+
+
+def _open(page, server: LiveServer) -> None:
+    page.goto(server.url + "/")
+    page.wait_for_selector("body[data-ready=true]")
+    assert page.is_visible("#api-key"), "auth is on: the key field must show"
+    page.fill("#api-key", KEY)
+    page.dispatch_event("#api-key", "change")
+
+
+def test_real_pair_end_to_end(page, server: LiveServer, real_pair_dir: Path, artifacts_dir: Path) -> None:
+    _open(page, server)
+    page.set_input_files("#file-input", [str(real_pair_dir / "rgb" / n) for n in ("0000.jpg", "0001.jpg")])
+    page.wait_for_selector("#k-table tbody tr")
+    K = json.loads((real_pair_dir / "scene.json").read_text())["K"]
+    for name, value in {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2]}.items():
+        page.fill(f"#k-table input[name={name}]", str(value))
+    page.click("#submit")
+    page.wait_for_selector("body[data-job-status=running], body[data-job-status=succeeded]", timeout=60_000)
+    page.screenshot(path=str(artifacts_dir / "service_progress.png"))
+    try:
+        page.wait_for_selector(
+            "body[data-job-status=succeeded], body[data-job-status=failed]", timeout=JOB_TIMEOUT_MS
+        )
+    finally:
+        page.screenshot(path=str(artifacts_dir / "service_result.png"), full_page=True)
+    status = page.get_attribute("body", "data-job-status")
+    assert status == "succeeded", f"{page.inner_text('#error')}\n{server.log_tail()}"
+
+    page.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+    page.wait_for_function(
+        "[...document.querySelectorAll('#views img.overlay')].length === 2 &&"
+        " [...document.querySelectorAll('#views img.overlay')].every(i => i.complete && i.naturalWidth > 0)"
+    )
+    page.screenshot(path=str(artifacts_dir / "service_result.png"), full_page=True)
+    page.locator("#viewer").screenshot(path=str(artifacts_dir / "service_canvas.png"))
+
+    stats = canvas_stats(page)
+    assert stats["fraction"] > 0.01, f"the 3D view drew (almost) nothing: {stats}"
+    assert int(page.get_attribute("#viewer", "data-meshes")) >= 1
+    overlays = page.eval_on_selector_all("#views img.overlay", "els => els.map(e => e.naturalWidth)")
+    assert overlays == [640, 640], overlays  # overlays come back at the uploaded resolution
+
+    pose = page.inner_text("#pose-table tbody")
+    cells = pose.split("\t")
+    assert cells[0].strip() == "2 → 1", pose
+    t = [float(v) for v in cells[1].split(",")]
+    rotation, baseline = float(cells[2]), float(cells[3])
+    assert (
+        len(t) == 3
+        and 0 <= rotation <= 180
+        and baseline == pytest.approx(sum(v * v for v in t) ** 0.5, abs=2e-3)
+    )
+    assert "plane" in page.inner_text("#plane-count")
+    hrefs = page.eval_on_selector_all("#downloads a", "els => els.map(e => e.getAttribute('href'))")
+    assert any(h.endswith("/scene.glb") for h in hrefs) and any(h.endswith("/result") for h in hrefs)
+    assert page.log.unexpected(allowed=("status of 401",)) == []
+
+
+def test_corrupt_file_shows_problem_detail(
+    page, server: LiveServer, real_pair_dir: Path, artifacts_dir: Path, tmp_path: Path
+) -> None:
+    bad = tmp_path / "corrupt.jpg"
+    bad.write_bytes(b"\xff\xd8\xff\xe0\x00\x10JFIF\x00" + bytes(range(256)) * 4)  # a JPEG header, then junk
+    _open(page, server)
+    page.set_input_files("#file-input", [str(real_pair_dir / "rgb" / "0000.jpg"), str(bad)])
+    page.wait_for_selector("#file-list li:nth-child(2)")
+    page.click("#submit")
+    page.wait_for_selector("#error:not([hidden])")
+    page.screenshot(path=str(artifacts_dir / "service_corrupt.png"))
+    text = page.inner_text("#error")
+    assert "damaged JPEG" in text or "cannot be decoded" in text, text
+    assert "corrupt.jpg" in text, text
+    assert page.get_attribute("body", "data-job-status") is None  # no job was created
