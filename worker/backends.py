@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 import logging
@@ -97,6 +98,11 @@ class RealBackend:
 
 
 def _describe(ext: Any) -> str:
+    """A short JSON description of the loaded extension (BuildInfo or anything else) for the heartbeat."""
+    if dataclasses.is_dataclass(ext) and not isinstance(ext, type):
+        keep = ("name", "with_cuda", "source_hash")
+        fields = {k: v for k, v in dataclasses.asdict(ext).items() if k in keep}
+        return json.dumps(fields, default=str, sort_keys=True)
     if isinstance(ext, dict):
         return json.dumps(ext, default=str, sort_keys=True)
     return getattr(ext, "__name__", None) or type(ext).__name__
