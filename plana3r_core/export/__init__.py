@@ -1,0 +1,81 @@
+"""Deliverables of a reconstruction: result.json, scene.glb, primitives.ply and per-view PNGs.
+
+    paths = write_artifacts(recon, out_dir, options)   # {relative name: path}
+
+Files (k = 0-based view index), each written atomically (temporary name, then rename):
+
+    result.json                 always (schema: plana3r_core.result_schema)
+    scene.glb                   "glb" in options.outputs
+    scene_textured.glb          "glb_textured"
+    primitives.ply              "ply"
+    views/{k}/segmentation.png  "views": colour overlay, 0.7·colour + 0.3·image on planar pixels
+    views/{k}/labels.png        uint16 plane ids (0 = non-planar)
+    views/{k}/depth.png         uint16 millimetres from the refitted planes (0 = invalid)
+    views/{k}/normal.png        RGB (n + 1)/2·255 of camera-k normals (0 = invalid)
+
+`recon` must have gone through `plana3r_core.planes.build_planes`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from plana3r_core.options import ReconstructOptions
+from plana3r_core.reconstruction import Reconstruction
+
+log = logging.getLogger(__name__)
+
+VIEW_FILES = ("segmentation.png", "labels.png", "depth.png", "normal.png")
+
+
+def _write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOptions) -> dict[str, Path]:
+    """Write the deliverables selected by `options.outputs` (result.json always) into out_dir."""
+    from plana3r_core.export import glb, images, ply, summary
+    from plana3r_core.segment import overlay
+
+    out_dir = Path(out_dir)
+    missing = [v.index for v in recon.views if v.labels is None or v.plane_depth is None]
+    if missing:
+        raise ValueError(f"views {missing} have no segmentation: run plana3r_core.planes.build_planes first")
+    t0 = time.perf_counter()
+    written: dict[str, Path] = {}
+
+    def put(name: str, data: bytes) -> None:
+        path = out_dir / name
+        _write(path, data)
+        written[name] = path
+
+    outputs = set(options.outputs)
+    if "glb" in outputs:
+        put("scene.glb", glb.export_glb(recon))
+    if "glb_textured" in outputs:
+        put("scene_textured.glb", glb.export_glb(recon, textured=True))
+    if "ply" in outputs:
+        put("primitives.ply", ply.ply_bytes(recon.primitives, recon.primitive_plane))
+    if "views" in outputs:
+        for v in recon.views:
+            base = f"views/{v.index}/"
+            put(base + "segmentation.png", images.rgb_png(overlay(v.image[..., :3], v.labels)))
+            put(base + "labels.png", images.labels_png(v.labels))
+            put(base + "depth.png", images.depth_png(v.plane_depth))
+            put(base + "normal.png", images.normal_png(v.plane_normal))
+    recon.timings_ms["export"] = (time.perf_counter() - t0) * 1e3
+    put("result.json", summary.summary_json(recon))
+    log.info("wrote %d artifacts to %s in %.0f ms", len(written), out_dir, recon.timings_ms["export"])
+    return written

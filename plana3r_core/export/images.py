@@ -1,0 +1,66 @@
+"""Per-view PNG deliverables: labels (uint16 ids), overlay (RGB), depth (uint16 mm), normals (RGB)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+DEPTH_MAX_MM = 65535
+
+
+def labels_png(labels: np.ndarray) -> bytes:
+    """uint16 single-channel PNG of plane ids (0 = non-planar)."""
+    if labels.ndim != 2:
+        raise ValueError(f"labels must be [H, W], got {labels.shape}")
+    if labels.size and int(labels.max()) > 65535:
+        raise ValueError("labels do not fit uint16")
+    return _encode(np.ascontiguousarray(labels.astype(np.uint16)))
+
+
+def rgb_png(rgb: np.ndarray) -> bytes:
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"expected [H, W, 3] uint8, got {rgb.shape} {rgb.dtype}")
+    return _encode(np.ascontiguousarray(rgb[..., ::-1]))
+
+
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """uint16 millimetres (rounded); 0 where invalid (<= 0, non-finite, or beyond 65.535 m)."""
+    d = np.asarray(depth_m, np.float64)
+    mm = np.round(np.where(np.isfinite(d), d, 0) * 1000.0)
+    mm = np.where((mm > 0) & (mm <= DEPTH_MAX_MM), mm, 0)
+    return mm.astype(np.uint16)
+
+
+def depth_png(depth_m: np.ndarray) -> bytes:
+    if depth_m.ndim != 2:
+        raise ValueError(f"depth must be [H, W], got {depth_m.shape}")
+    return _encode(depth_to_mm(depth_m))
+
+
+def normal_to_rgb(normal: np.ndarray) -> np.ndarray:
+    """uint8 RGB = round((n + 1) / 2 · 255); 0 where the normal is zero / invalid."""
+    n = np.asarray(normal, np.float64)
+    valid = np.isfinite(n).all(-1) & (np.abs(n).sum(-1) > 0)
+    rgb = np.round((np.clip(np.nan_to_num(n), -1, 1) + 1) * 127.5)
+    return np.where(valid[..., None], rgb, 0).astype(np.uint8)
+
+
+def normal_png(normal: np.ndarray) -> bytes:
+    if normal.ndim != 3 or normal.shape[2] != 3:
+        raise ValueError(f"normal must be [H, W, 3], got {normal.shape}")
+    return rgb_png(normal_to_rgb(normal))
+
+
+def read_png(data: bytes) -> np.ndarray:
+    """Decode a PNG written here (uint16 stays uint16; colour comes back RGB)."""
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise ValueError("not a decodable PNG")
+    return arr[..., ::-1].copy() if arr.ndim == 3 else arr
+
+
+def _encode(arr: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()

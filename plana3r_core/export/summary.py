@@ -1,0 +1,58 @@
+"""result.json: the JSON summary of a reconstruction (schema: plana3r_core.result_schema)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from plana3r_core.geometry import rotmat_to_quat
+from plana3r_core.reconstruction import Reconstruction
+from plana3r_core.result_schema import Counts, PlaneSummary, ResultSummary, ViewSummary
+
+
+def _matrix(a: np.ndarray) -> list[list[float]]:
+    return [[float(x) for x in row] for row in np.asarray(a, np.float64)]
+
+
+def build_summary(recon: Reconstruction) -> ResultSummary:
+    views = []
+    for v in recon.views:
+        T = np.asarray(v.T_1_from_k, np.float64)
+        q = rotmat_to_quat(torch.as_tensor(T[:3, :3])).tolist()
+        n_planes = int(np.count_nonzero(np.unique(v.labels))) if v.labels is not None else 0
+        views.append(
+            ViewSummary(
+                index=v.index,
+                width=v.width,
+                height=v.height,
+                K=_matrix(v.K),
+                T_1_from_k=_matrix(T),
+                quaternion_wxyz=q,
+                translation_m=[float(x) for x in T[:3, 3]],
+                num_primitives=int(v.num_primitives),
+                num_planes=n_planes,
+            )
+        )
+    planes = [
+        PlaneSummary(
+            id=p.id,
+            normal=[float(x) for x in p.normal],
+            offset=float(p.offset),
+            area_m2=float(p.area_m2),
+            colour=list(p.colour),
+            centroid=[float(x) for x in p.centroid],
+            num_primitives=len(p.members),
+            pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
+        )
+        for p in recon.planes
+    ]
+    assigned = int(np.count_nonzero(recon.primitive_plane)) if recon.primitive_plane is not None else 0
+    counts = Counts(
+        views=len(views), primitives=len(recon.primitives), primitives_assigned=assigned, planes=len(planes)
+    )
+    timings = {k: round(float(v), 3) for k, v in recon.timings_ms.items()}
+    return ResultSummary(model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings)
+
+
+def summary_json(recon: Reconstruction) -> bytes:
+    return build_summary(recon).model_dump_json(indent=2).encode()

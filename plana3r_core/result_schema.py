@@ -1,0 +1,124 @@
+"""The schema of `result.json` (shared by the library, the CLI and the service's `GET /v1/jobs/{id}/result`).
+
+Frames and units: everything is in view 1's camera frame (OpenCV axes: x right, y down, z forward),
+metres.  `T_1_from_k` maps camera-k coordinates into camera-1 coordinates; `quaternion_wxyz` / `translation_m`
+are its rotation (unit, w >= 0) and translation.  A plane is {X : normal·X + offset = 0}; normals face the
+cameras, so offset > 0 is camera 1's distance to the plane.  Pixel counts are per view, at the uploaded
+resolution, counting the pixels labelled with the plane in that view's segmentation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+SCHEMA_VERSION = 1
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Row3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Row4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+RGB = Annotated[list[Annotated[int, Field(ge=0, le=255)]], Field(min_length=3, max_length=3)]
+
+
+def _finite(values: list) -> None:
+    flat = [x for row in values for x in (row if isinstance(row, list) else [row])]
+    if not all(math.isfinite(x) for x in flat):
+        raise ValueError("values must be finite")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ViewSummary(_Model):
+    index: int = Field(ge=0, description="0-based view index (view 1 of the API is index 0)")
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    K: Annotated[list[Row3], Field(min_length=3, max_length=3)] = Field(
+        description="3x3 intrinsics used, in uploaded pixels (pixel centres at integer coordinates)"
+    )
+    T_1_from_k: Annotated[list[Row4], Field(min_length=4, max_length=4)] = Field(
+        description="4x4 rigid transform camera-k -> camera-1, metres"
+    )
+    quaternion_wxyz: Annotated[list[float], Field(min_length=4, max_length=4)]
+    translation_m: Vec3
+    num_primitives: int = Field(ge=0, description="primitives predicted from this view")
+    num_planes: int = Field(0, ge=0, description="plane instances labelled in this view's segmentation")
+
+    @field_validator("K", "T_1_from_k", "translation_m", "quaternion_wxyz")
+    @classmethod
+    def _check_finite(cls, v: list) -> list:
+        _finite(v)
+        return v
+
+    @field_validator("quaternion_wxyz")
+    @classmethod
+    def _check_quat(cls, q: list[float]) -> list[float]:
+        norm = math.sqrt(sum(x * x for x in q))
+        if abs(norm - 1) > 1e-5:
+            raise ValueError(f"quaternion_wxyz must be unit, |q| = {norm}")
+        if q[0] < 0:
+            raise ValueError("quaternion_wxyz must have w >= 0")
+        return q
+
+
+class PlaneSummary(_Model):
+    id: int = Field(ge=1, description="instance id = the value in labels.png")
+    normal: Vec3 = Field(description="unit normal in camera-1 frame, facing the cameras")
+    offset: float = Field(description="metres: normal·X + offset = 0")
+    area_m2: float = Field(ge=0, description="area of the union of the member rectangles")
+    colour: RGB = Field(description="palette colour (also used in the overlays and the GLB)")
+    centroid: Vec3 = Field(description="area-weighted centroid of the member rectangles, on the plane")
+    num_primitives: int = Field(ge=1)
+    pixel_count: dict[str, int] = Field(description="view index (as a string) -> labelled pixels")
+
+    @field_validator("normal")
+    @classmethod
+    def _check_normal(cls, n: list[float]) -> list[float]:
+        _finite(n)
+        if abs(math.sqrt(sum(x * x for x in n)) - 1) > 1e-5:
+            raise ValueError("normal must be unit")
+        return n
+
+
+class Counts(_Model):
+    views: int = Field(ge=0)
+    primitives: int = Field(ge=0, description="primitives kept after selection (all views)")
+    primitives_assigned: int = Field(ge=0, description="primitives belonging to a plane instance")
+    planes: int = Field(ge=0)
+
+
+class Conventions(_Model):
+    frame: str = "camera1_opencv"  # x right, y down, z forward
+    units: str = "meters"
+    pose: str = "T_1_from_k maps camera-k points into camera 1"
+    quaternion: str = "wxyz, unit, w >= 0"
+    plane: str = "normal . X + offset = 0, normal facing the cameras"
+    depth_png: str = "uint16 millimetres, 0 = invalid"
+    labels_png: str = "uint16 plane id, 0 = non-planar"
+    normal_png: str = "uint8 RGB = (n + 1) / 2 * 255, camera-k frame, 0 = invalid"
+
+
+class ResultSummary(_Model):
+    """result.json."""
+
+    schema_version: int = SCHEMA_VERSION
+    model: str
+    conventions: Conventions = Field(default_factory=Conventions)
+    views: list[ViewSummary]
+    planes: list[PlaneSummary]
+    counts: Counts
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _check(self) -> ResultSummary:
+        if [v.index for v in self.views] != list(range(len(self.views))):
+            raise ValueError("views must be indexed 0..N-1 in order")
+        ids = [p.id for p in self.planes]
+        if len(set(ids)) != len(ids):
+            raise ValueError("plane ids must be unique")
+        if self.counts.views != len(self.views) or self.counts.planes != len(self.planes):
+            raise ValueError("counts disagree with the lists")
+        return self

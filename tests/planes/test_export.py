@@ -1,0 +1,207 @@
+"""Deliverables: write_artifacts, GLB (Khronos validator, structure, frames), PLY, PNGs, result.json."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+import trimesh
+from glb_validation import errors, validate, validator_problem
+
+from plana3r_core.export import VIEW_FILES, glb, images, ply, write_artifacts
+from plana3r_core.export.summary import build_summary
+from plana3r_core.options import ReconstructOptions
+from plana3r_core.reconstruction import Reconstruction
+from plana3r_core.result_schema import ResultSummary
+
+ALL = ReconstructOptions(outputs=["glb", "glb_textured", "ply", "views", "json"])
+
+
+@pytest.fixture(scope="module")
+def artifacts(planes_recon, tmp_path_factory):
+    out = tmp_path_factory.mktemp("artifacts")
+    return out, write_artifacts(planes_recon, out, ALL)
+
+
+def test_write_artifacts_layout(artifacts, planes_recon):
+    out, paths = artifacts
+    expected = {"result.json", "scene.glb", "scene_textured.glb", "primitives.ply"}
+    expected |= {f"views/{k}/{f}" for k in range(2) for f in VIEW_FILES}
+    assert set(paths) == expected
+    for name, path in paths.items():
+        assert path == out / name and path.stat().st_size > 0
+    assert not list(out.rglob("*.tmp"))  # atomic writes leave no temporaries
+    assert "export" in planes_recon.timings_ms
+
+
+def test_outputs_option_selects_files(planes_recon, tmp_path):
+    paths = write_artifacts(planes_recon, tmp_path, ReconstructOptions(outputs=["json"]))
+    assert set(paths) == {"result.json"}
+
+
+def test_unsegmented_reconstruction_is_rejected(tmp_path):
+    from planes_fixtures import room_reconstruction
+
+    with pytest.raises(ValueError, match="build_planes"):
+        write_artifacts(room_reconstruction(), tmp_path, ALL)
+
+
+@pytest.mark.parametrize("name", ["scene.glb", "scene_textured.glb"])
+def test_glb_passes_khronos_validator(artifacts, name):
+    problem = validator_problem()
+    assert problem is None, problem
+    report = validate(artifacts[1][name])
+    assert report["mimeType"] == "model/gltf-binary"
+    assert errors(report) == [], errors(report)
+    assert report["issues"]["numWarnings"] == 0, report["issues"]["messages"]
+
+
+def _accessor(data: bytes, tree: dict, index: int) -> np.ndarray:
+    """Read a glTF accessor from a GLB's binary chunk."""
+    acc = tree["accessors"][index]
+    view = tree["bufferViews"][acc["bufferView"]]
+    json_len = struct.unpack_from("<I", data, 12)[0]
+    bin_start = 20 + json_len + 8
+    dtype = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}[acc["componentType"]]
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+    start = bin_start + view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    return np.frombuffer(data, dtype, acc["count"] * width, start).reshape(acc["count"], width)
+
+
+def test_glb_structure_frames_and_extras(artifacts, planes_recon):
+    data = artifacts[1]["scene.glb"].read_bytes()
+    tree = glb.read_glb_json(data)
+    nodes = {n["name"]: n for n in tree["nodes"]}
+    root = nodes[glb.ROOT]
+    np.testing.assert_allclose(np.array(root["matrix"]).reshape(4, 4).T, np.diag([1.0, -1, -1, 1]))
+    plane_nodes = [n for n in nodes if n.startswith("plane_")]
+    assert sorted(plane_nodes) == [f"plane_{p.id:03d}" for p in planes_recon.planes]
+    assert set(root["children"]) >= {tree["nodes"].index(nodes[n]) for n in plane_nodes}
+    extras = tree["scenes"][0]["extras"]
+    assert extras["units"] == "meters" and extras["frame"] == "camera1_opencv"
+    assert extras["gltf_from_opencv"] == np.diag([1.0, -1, -1, 1]).tolist()
+    assert [p["plane_id"] for p in extras["planes"]] == [p.id for p in planes_recon.planes]
+    # camera nodes carry T_1_from_k; their frustum meshes are lines
+    cam1 = nodes["camera_1"]
+    np.testing.assert_allclose(
+        np.array(cam1["matrix"]).reshape(4, 4).T, planes_recon.views[1].T_1_from_k, atol=1e-12
+    )
+    frustum = tree["meshes"][nodes["camera_1_frustum"]["mesh"]]
+    assert frustum["primitives"][0]["mode"] == 1
+    # plane mesh vertices stay metric in the OpenCV frame and lie on their plane; colours from the palette
+    scene = trimesh.load(artifacts[1]["scene.glb"], file_type="glb", force="scene")
+    for plane in planes_recon.planes:
+        name = f"plane_{plane.id:03d}"
+        node = nodes[name]
+        assert node["extras"]["offset_m"] == pytest.approx(plane.offset)
+        mesh = scene.geometry[name]
+        assert np.abs(plane.distance(mesh.vertices)).max() < 1e-5
+        colours = _accessor(
+            data, tree, tree["meshes"][node["mesh"]]["primitives"][0]["attributes"]["COLOR_0"]
+        )
+        assert (colours[:, :3] == plane.colour).all()
+        assert len(mesh.faces) == 2 * len(plane.members)
+        # faces wind counter-clockwise seen from the normal side: face normals agree with the plane normal
+        assert (mesh.face_normals @ plane.normal > 0.999).all()
+    # in glTF coordinates (after the root rotation), the floor's normal points up (+y)
+    floor = next(p for p in planes_recon.planes if p.normal[1] < -0.9)
+    n_gl = np.diag([1.0, -1, -1]) @ floor.normal
+    assert n_gl[1] > 0.99
+
+
+def test_ply_round_trip(artifacts, planes_recon):
+    data = artifacts[1]["primitives.ply"].read_bytes()
+    head, body = data.split(b"end_header\n", 1)
+    P = len(planes_recon.primitives)
+    assert b"element vertex %d" % (4 * P) in head and b"element face %d" % (2 * P) in head
+    verts = np.frombuffer(body[: 4 * P * ply.VERTEX.itemsize], ply.VERTEX)
+    faces = np.frombuffer(body[4 * P * ply.VERTEX.itemsize :], ply.FACE)
+    assert len(faces) == 2 * P
+    np.testing.assert_array_equal(faces["plane_id"][::2], planes_recon.primitive_plane)
+    c0 = planes_recon.primitives.centers[0].numpy()
+    corners = np.stack([verts["x"][:4], verts["y"][:4], verts["z"][:4]], 1)
+    np.testing.assert_allclose(corners.mean(0), c0, atol=1e-5)
+    mesh = trimesh.load(artifacts[1]["primitives.ply"], process=False)
+    assert len(mesh.vertices) == 4 * P and len(mesh.faces) == 2 * P
+
+
+def test_view_pngs_round_trip(artifacts, planes_recon):
+    paths = artifacts[1]
+    for v in planes_recon.views:
+        labels = images.read_png(paths[f"views/{v.index}/labels.png"].read_bytes())
+        assert labels.dtype == np.uint16
+        np.testing.assert_array_equal(labels, v.labels)
+        depth = images.read_png(paths[f"views/{v.index}/depth.png"].read_bytes())
+        assert depth.dtype == np.uint16
+        assert ((depth == 0) == (v.plane_depth == 0)).all()
+        assert np.abs(depth / 1000.0 - v.plane_depth).max() <= 0.0005 + 1e-6
+        seg = images.read_png(paths[f"views/{v.index}/segmentation.png"].read_bytes())
+        assert seg.shape == (v.height, v.width, 3)
+        np.testing.assert_array_equal(seg[v.labels == 0], v.image[v.labels == 0])
+        normal = images.read_png(paths[f"views/{v.index}/normal.png"].read_bytes())
+        np.testing.assert_array_equal(normal[v.plane_depth == 0], 0)
+
+
+def test_png_encoders_hand_computed():
+    d = np.array([[0.0, 1.2344], [70.0, np.nan]])
+    np.testing.assert_array_equal(images.depth_to_mm(d), [[0, 1234], [0, 0]])
+    n = np.array([[[0, 0, -1.0], [0, 0, 0]]])
+    np.testing.assert_array_equal(images.normal_to_rgb(n), [[[128, 128, 0], [0, 0, 0]]])
+    with pytest.raises(ValueError):
+        images.labels_png(np.zeros((2, 2, 2), np.uint16))
+
+
+def test_result_json_schema_round_trip(artifacts, planes_recon):
+    raw = artifacts[1]["result.json"].read_text()
+    summary = ResultSummary.model_validate_json(raw)
+    assert summary.model_dump() == json.loads(raw)
+    assert summary == ResultSummary.model_validate(summary.model_dump())
+    assert summary.counts.planes == len(planes_recon.planes) == len(summary.planes)
+    assert summary.counts.primitives == len(planes_recon.primitives)
+    v1 = summary.views[1]
+    np.testing.assert_allclose(np.array(v1.T_1_from_k), planes_recon.views[1].T_1_from_k)
+    # quaternion of the 5° turn about y, w >= 0
+    a = np.deg2rad(5) / 2
+    np.testing.assert_allclose(v1.quaternion_wxyz, [np.cos(a), 0, np.sin(a), 0], atol=1e-9)
+    assert v1.translation_m == pytest.approx([0.3, 0.0, 0.0])
+    for p, plane in zip(summary.planes, planes_recon.planes, strict=True):
+        assert p.id == plane.id and p.colour == list(plane.colour)
+        assert p.pixel_count == {str(k): plane.pixel_counts[k] for k in range(2)}
+    assert set(summary.timings_ms) >= {"merge", "segment", "export"}
+
+
+def test_result_schema_rejects_bad_values(planes_recon):
+    good = build_summary(planes_recon).model_dump()
+    bad = json.loads(json.dumps(good))
+    bad["views"][0]["quaternion_wxyz"] = [-1.0, 0, 0, 0]
+    with pytest.raises(ValueError, match="w >= 0"):
+        ResultSummary.model_validate(bad)
+    bad = json.loads(json.dumps(good))
+    bad["views"][0]["K"][0][0] = float("inf")
+    with pytest.raises(ValueError):
+        ResultSummary.model_validate(bad)
+    bad = json.loads(json.dumps(good))
+    bad["counts"]["planes"] += 1
+    with pytest.raises(ValueError, match="counts"):
+        ResultSummary.model_validate(bad)
+    bad = json.loads(json.dumps(good))
+    bad["unexpected"] = 1
+    with pytest.raises(ValueError):
+        ResultSummary.model_validate(bad)
+
+
+def test_empty_scene_exports(tmp_path):
+    from planes_fixtures import make_view
+
+    from plana3r_core.planes import build_planes
+    from plana3r_core.primitives import Primitives
+
+    recon = Reconstruction(model="empty", views=[make_view(0, np.eye(4))], primitives=Primitives.empty())
+    build_planes(recon, ReconstructOptions(), backend="reference")
+    paths = write_artifacts(recon, tmp_path, ALL)
+    assert (images.read_png(paths["views/0/labels.png"].read_bytes()) == 0).all()
+    assert errors(validate(paths["scene.glb"])) == []
+    data = paths["scene.glb"].read_bytes()
+    assert struct.unpack_from("<4s", data)[0] == b"glTF"

@@ -1,0 +1,98 @@
+"""Per-view segmentation from the merged planes (reference renderer, small synthetic views)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from planes_fixtures import K, room_reconstruction
+
+from plana3r_core import palette
+from plana3r_core.options import ReconstructOptions
+from plana3r_core.planes import build_planes
+from plana3r_core.segment import min_mask_pixels, overlay, plane_maps
+
+
+def test_build_planes_fills_planes_labels_and_maps(planes_run):
+    recon, stages = planes_run
+    assert len(recon.planes) == 3
+    assert recon.primitive_plane.shape == (len(recon.primitives),)
+    assert stages[0] == ("merge", 0.0) and ("merge", 1.0) in stages
+    assert [s for s in stages if s[0] == "segment"][-1] == ("segment", 1.0)
+    assert {"merge", "segment"} <= set(recon.timings_ms)
+    for view in recon.views:
+        assert view.labels.dtype == np.uint16 and view.labels.shape == (view.height, view.width)
+        assert set(np.unique(view.labels)) == {0, 1, 2, 3}
+        for plane in recon.planes:
+            assert plane.pixel_counts[view.index] == int((view.labels == plane.id).sum())
+
+
+def test_labels_match_the_geometry_of_view_1(planes_recon):
+    view = planes_recon.views[0]
+    floor = next(p for p in planes_recon.planes if p.normal[1] < -0.9)
+    back = next(p for p in planes_recon.planes if p.normal[2] < -0.9)
+    left = next(p for p in planes_recon.planes if p.normal[0] > 0.9)
+    # pixel rays from K: (u - 64)/100, (v - 48)/100.  Back wall z = 5 spans x in [-2, 2], y in [-1.2, 1.2]:
+    assert view.labels[48, 70] == back.id and view.labels[30, 100] == back.id
+    # floor y = 1.2, z in [2, 5]: row 90 -> y/z = 0.42 -> z = 2.86
+    assert view.labels[90, 64] == floor.id
+    # left wall x = -2, z in [2, 5]: column 5 -> x/z = -0.59 -> z = 3.4, row 48 (y = 0)
+    assert view.labels[48, 5] == left.id
+    # above the back wall's top edge (y = -1.2 at z = 5 -> row 24) nothing is planar
+    assert view.labels[5, 64] == 0
+
+
+def test_plane_depth_and_normals_are_analytic(planes_recon):
+    view = planes_recon.views[0]
+    back = next(p for p in planes_recon.planes if p.normal[2] < -0.9)
+    m = view.labels == back.id
+    v, u = np.nonzero(m)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, dtype=float)], 1)
+    expected = -back.offset / (rays @ back.normal)
+    np.testing.assert_allclose(view.plane_depth[m], expected, rtol=1e-5)
+    assert np.abs(view.plane_depth[m] - 5.0).max() < 0.08
+    np.testing.assert_allclose(view.plane_normal[m], np.broadcast_to(back.normal, (m.sum(), 3)), atol=1e-6)
+    # view 2 sees the same plane: its depth satisfies the plane equation after moving into camera 1
+    v2 = planes_recon.views[1]
+    m2 = v2.labels == back.id
+    vv, uu = np.nonzero(m2)
+    X2 = (
+        np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones(len(uu))], 1)
+        * v2.plane_depth[m2][:, None]
+    )
+    X1 = X2 @ v2.T_1_from_k[:3, :3].T + v2.T_1_from_k[:3, 3]
+    assert np.abs(back.distance(X1)).max() < 1e-4
+
+
+def test_min_mask_size_unlabels_small_segments():
+    recon = room_reconstruction()
+    # the left wall covers ~1500 px of the 96x128 view 1; scaled threshold 2000 px at this size removes it
+    thr = int(2000 * 512 * 384 / (96 * 128))
+    build_planes(recon, ReconstructOptions(min_mask_px=thr), backend="reference")
+    assert min_mask_pixels(thr, 96, 128) == 2000
+    left = next(p for p in recon.planes if p.normal[0] > 0.9)
+    assert left.pixel_counts[0] == 0 and not (recon.views[0].labels == left.id).any()
+    # its pixels still have depth (its plane), just no label
+    assert (recon.views[0].plane_depth[:, :10] > 0).mean() > 0.5
+
+
+def test_overlay_blends_only_planar_pixels():
+    img = np.full((2, 2, 3), 100, np.uint8)
+    labels = np.array([[0, 1], [2, 0]], np.uint16)
+    out = overlay(img, labels)
+    np.testing.assert_array_equal(out[0, 0], [100, 100, 100])
+    c1 = np.array(palette.colour(1), float)
+    np.testing.assert_array_equal(out[0, 1], np.round(0.7 * c1 + 0.3 * 100).astype(np.uint8))
+    with pytest.raises(ValueError):
+        overlay(img, labels[:1])
+
+
+def test_plane_maps_hand_computed():
+    # plane z = 2 (normal -z, offset 2) seen by a camera moved 0.5 m back: depth 2.5 everywhere
+    params = np.array([[0.0, 0.0, -1.0, 2.0]])
+    T = np.eye(4)
+    T[2, 3] = -0.5
+    pid = np.array([[0, -1], [0, 0]])
+    depth, normal = plane_maps(pid, params, np.array([[10.0, 0, 0.5], [0, 10.0, 0.5], [0, 0, 1]]), T)
+    np.testing.assert_allclose(depth, [[2.5, 0], [2.5, 2.5]])
+    np.testing.assert_allclose(normal[0, 0], [0, 0, -1])
+    assert (normal[0, 1] == 0).all()
