@@ -103,8 +103,8 @@ def grid_rays(K: Tensor, h: int, w: int, stride: int) -> Tensor:
 
 
 def fov_to_intrinsics(fov: Tensor, height: int, width: int) -> Tensor:
-    """K from (fov_h, fov_w) radians [..., 2]: fy = (H/2)/tan(fov_h/2), fx = (W/2)/tan(fov_w/2), principal point
-    at (W/2, H/2) (the published convention).  -> [..., 3, 3]."""
+    """K from (fov_h, fov_w) radians [..., 2]: fy = (H/2)/tan(fov_h/2), fx = (W/2)/tan(fov_w/2), principal
+    point at (W/2, H/2) (the published convention).  -> [..., 3, 3]."""
     fy = (height / 2) / torch.tan(fov[..., 0] / 2)
     fx = (width / 2) / torch.tan(fov[..., 1] / 2)
     K = torch.zeros(*fov.shape[:-1], 3, 3, dtype=fov.dtype, device=fov.device)

@@ -84,6 +84,16 @@ def _validate(images: Sequence[np.ndarray], intrinsics, model: nn.Module) -> lis
     ]
 
 
+def chain_poses(pair_poses: Sequence[Tensor]) -> list[Tensor]:
+    """Adjacent-pair poses [T_1_from_2, T_2_from_3, ...] ([4, 4] each) -> [I, T_1_from_2, T_1_from_3, ...]."""
+    if not pair_poses:
+        raise ValueError("chain_poses needs at least one pair pose")
+    out = [torch.eye(4, dtype=pair_poses[0].dtype, device=pair_poses[0].device)]
+    for T in pair_poses:
+        out.append(out[-1] @ T)
+    return out
+
+
 def _group_by_shape(items: Sequence[tuple[int, ...]]) -> dict[tuple[int, ...], list[int]]:
     groups: dict[tuple[int, ...], list[int]] = {}
     for i, key in enumerate(items):
@@ -174,6 +184,7 @@ def reconstruct(
     # ---- heads, HPPA, pose chaining
     stages.report("primitives", 0.0)
     T_1_from = [torch.eye(4, dtype=torch.float64, device=device)]
+    pair_poses: list[Tensor] = []
     view_prims: list[Primitives | None] = [None] * N
     view_K_net: list[Tensor | None] = list(K_net)
     with stages.timed("heads"):
@@ -185,9 +196,9 @@ def reconstruct(
                 None if K_net[b] is None else K_net[b][None],
                 g_th=options.g_th,
             )  # fmt: skip
-            T_pair = out["pose"]["T_1_from_2"][0].to(torch.float64)
             if N > 1:
-                T_1_from.append(T_1_from[a] @ T_pair)
+                pair_poses.append(out["pose"]["T_1_from_2"][0].to(torch.float64))
+                T_1_from = chain_poses(pair_poses)
             keep = [(0, a), (1, b)] if n == 0 and N > 1 else [(0, a)] if N == 1 else [(1, b)]
             for v, k in keep:
                 prims = out["views"][v]["primitives"][0]
