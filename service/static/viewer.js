@@ -120,19 +120,22 @@ export class SceneViewer {
     });
   }
 
-  /** Put the eye a little behind and above camera 1, looking at the middle of the scene. */
+  /** Put the eye a little behind and above camera 1, far enough back that the whole scene fits the view. */
   frame() {
     const box = new THREE.Box3().setFromObject(this.model);
     box.union(new THREE.Box3().setFromObject(this.frusta));
     if (box.isEmpty()) box.setFromCenterAndSize(new THREE.Vector3(0, 0, -2), new THREE.Vector3(2, 2, 2));
-    const centre = box.getCenter(new THREE.Vector3());
-    const size = box.getSize(new THREE.Vector3()).length();
-    const eye = new THREE.Vector3(0.35, 0.45, 1.0).normalize().multiplyScalar(size * 0.65).add(centre);
-    this.camera.near = Math.max(size / 1000, 0.001);
-    this.camera.far = size * 20 + 10;
-    this.camera.position.copy(eye);
+    const sphere = box.getBoundingSphere(new THREE.Sphere());
+    const radius = Math.max(sphere.radius, 0.1);
+    const vfov = THREE.MathUtils.degToRad(this.camera.fov);
+    const hfov = 2 * Math.atan(Math.tan(vfov / 2) * this.camera.aspect);
+    const distance = (radius / Math.tan(Math.min(vfov, hfov) / 2)) * 0.8; // the sphere over-covers a room
+    const direction = new THREE.Vector3(0.3, 0.35, 1.0).normalize(); // behind (+Z) and above (+Y) camera 1
+    this.camera.position.copy(sphere.center).addScaledVector(direction, distance);
+    this.camera.near = Math.max(distance / 1000, 0.001);
+    this.camera.far = distance + radius * 4;
     this.camera.updateProjectionMatrix();
-    this.controls.target.copy(centre);
+    this.controls.target.copy(sphere.center);
     this.controls.update();
     this.controls.saveState();
   }

@@ -64,14 +64,16 @@ def _wait_ready(url: str, proc: subprocess.Popen, timeout_s: float, log: Path) -
 def live_server(
     tmp: Path, *, api_key: str | None = None, env: dict[str, str] | None = None, ready_timeout_s: float = 240
 ) -> Iterator[LiveServer]:
-    """`plana3r serve` on a free port with its own data dir and a private Redis; stopped (group) on exit."""
-    port, redis_port = free_port(), free_port()
+    """`plana3r serve` on a free port, own data dir; no PLANA3R_REDIS_URL, so it starts a private Redis.
+
+    Stopped with SIGTERM on exit (serve stops the API, the workers and its Redis itself).
+    """
+    port = free_port()
     data_dir = tmp / "data"
     log = tmp / "serve.log"
     e = {k: v for k, v in os.environ.items() if not k.startswith("PLANA3R_")}
     e.update(
         PLANA3R_DATA_DIR=str(data_dir),
-        PLANA3R_REDIS_URL=f"redis://127.0.0.1:{redis_port}/0",
         PLANA3R_DEVICE="cpu",
         PYTHONUNBUFFERED="1",
     )
@@ -94,15 +96,11 @@ def live_server(
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    """SIGTERM the server's process group (it owns Redis and the workers), then SIGKILL if it lingers."""
-    import signal
-
+    """SIGTERM `plana3r serve` (it stops its API, workers and private Redis in order); SIGKILL if it hangs."""
     if proc.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
+        proc.terminate()
         try:
-            proc.wait(timeout=20)
+            proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
+            proc.kill()
             proc.wait(timeout=10)
