@@ -23,6 +23,7 @@ from service.settings import Settings
 FORMATS = {"JPEG": "jpg", "PNG": "png", "WEBP": "webp"}
 ACCEPTED_CONTENT_TYPES = {"image/jpeg", "image/png", "image/webp", "application/octet-stream", ""}
 CHUNK = 1024 * 1024
+_JSON_LIMITS = "nested too deeply or a number with too many digits"
 
 
 @dataclass
@@ -118,6 +119,8 @@ def parse_intrinsics(raw: str | None, images: list[ImageIn], model_predicts_fov:
         value = json.loads(raw)
     except json.JSONDecodeError as exc:
         raise ProblemError("invalid-intrinsics", f"intrinsics is not valid JSON: {exc.msg}") from None
+    except (ValueError, RecursionError):  # a number with too many digits, nesting too deep
+        raise ProblemError("invalid-intrinsics", f"intrinsics is not usable JSON: {_JSON_LIMITS}") from None
     if isinstance(value, dict):
         items = [value] * len(images)
     elif isinstance(value, list):
@@ -147,9 +150,13 @@ def _check_k(item: Any, img: ImageIn, k: int) -> dict[str, float]:
         v = item.get(name)
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} must be a number")
-        if not math.isfinite(v):
+        try:
+            fv = float(v)
+        except OverflowError:  # an integer beyond float range
+            fv = math.inf
+        if not math.isfinite(fv):
             raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} is not finite")
-        vals[name] = float(v)
+        vals[name] = fv
     for name in ("fx", "fy"):
         if vals[name] <= 0:
             raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} must be positive")
@@ -171,6 +178,8 @@ def parse_options(raw: str | None, settings: Settings) -> ReconstructOptions:
             value = json.loads(raw)
         except json.JSONDecodeError as exc:
             raise ProblemError("invalid-options", f"options is not valid JSON: {exc.msg}") from None
+        except (ValueError, RecursionError):  # a number with too many digits, nesting too deep
+            raise ProblemError("invalid-options", f"options is not usable JSON: {_JSON_LIMITS}") from None
         if not isinstance(value, dict):
             raise ProblemError("invalid-options", "options must be a JSON object")
         try:
