@@ -110,8 +110,14 @@ def result_json(job: FakeJob) -> dict[str, Any]:
 class FakeApi:
     """`with FakeApi(api_key=...) as api: api.url` — a threaded HTTP server on a free loopback port."""
 
-    def __init__(self, api_key: str | None = None, fov_models: tuple[str, ...] = ("plana3r-v2",)):
+    def __init__(
+        self,
+        api_key: str | None = None,
+        fov_models: tuple[str, ...] = ("plana3r-v2",),
+        fail_stage: str | None = None,
+    ):
         self.api_key = api_key
+        self.fail_stage = fail_stage  # a job fails (with a problem body) when it reaches this stage
         self.fov_models = list(fov_models)
         self.jobs: dict[str, FakeJob] = {}
         self.requests: list[tuple[str, str, dict[str, str]]] = []
@@ -274,10 +280,12 @@ class FakeApi:
 
     def advance(self, job: FakeJob) -> None:
         """Each poll moves the job one stage on."""
-        if job.status in ("succeeded", "canceled"):
+        if job.status in ("succeeded", "canceled", "failed"):
             return
         job.polls += 1
         job.status = "running" if job.polls <= len(STAGES) else "succeeded"
+        if self.fail_stage and job.polls <= len(STAGES) and STAGES[job.polls - 1] == self.fail_stage:
+            job.status = "failed"
 
     def body(self, job: FakeJob) -> dict[str, Any]:
         base = f"/v1/jobs/{job.id}"
@@ -294,6 +302,13 @@ class FakeApi:
             "progress": {"stage": stage, "fraction": min(job.polls, len(STAGES)) / len(STAGES)},
             "links": {"self": base},
         }
+        if job.status == "failed":
+            body["error"] = {
+                "type": "https://plana3r.dev/problems/job-failed",
+                "title": "Reconstruction failed",
+                "status": 500,
+                "detail": f"the {self.fail_stage} stage failed: no planes could be fitted",
+            }
         if job.status == "succeeded":  # the shape of service/schemas.py JobLinks
             links = body["links"]
             links.update(

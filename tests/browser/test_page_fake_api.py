@@ -153,3 +153,78 @@ def test_client_side_checks(page, real_pair_dir: Path) -> None:
         page.click("#submit")
         assert "photo 2" in page.inner_text("#error")
         assert not any(r[0] == "POST" for r in api.requests)
+
+
+STAGE_RECORDER = """() => {
+  window.stagesSeen = [];
+  new MutationObserver(() => window.stagesSeen.push(document.getElementById('stage').textContent))
+    .observe(document.getElementById('stage'), { childList: true, characterData: true, subtree: true });
+}"""
+
+DROP_FILES = """async ([names, blobs]) => {
+  const dt = new DataTransfer();
+  names.forEach((name, i) => {
+    const bytes = Uint8Array.from(atob(blobs[i]), (c) => c.charCodeAt(0));
+    dt.items.add(new File([bytes], name, { type: 'image/jpeg' }));
+  });
+  const zone = document.getElementById('drop-zone');
+  for (const type of ['dragenter', 'dragover', 'drop']) {
+    zone.dispatchEvent(new DragEvent(type, { dataTransfer: dt, bubbles: true, cancelable: true }));
+  }
+}"""
+
+
+def test_drag_and_drop_progress_and_reopen(page, real_pair_dir: Path) -> None:
+    import base64
+
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        paths = [Path(p) for p in _pair(real_pair_dir)]
+        blobs = [base64.b64encode(p.read_bytes()).decode() for p in paths]
+        page.evaluate(DROP_FILES, [[p.name for p in paths], blobs])
+        page.wait_for_selector("#file-list li:nth-child(2)")
+        assert "640×480" in page.inner_text("#file-list")
+        page.evaluate(STAGE_RECORDER)
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        seen = page.evaluate("window.stagesSeen")
+        for words in (
+            "Encoding the photos",
+            "Predicting planar primitives",
+            "Merging primitives into planes",
+            "Writing the 3D scene and images",
+            "Done — 100 %",
+        ):
+            assert any(words in s for s in seen), (words, seen)
+        job = next(iter(api.jobs.values()))
+        assert job.n_images == 2 and job.intrinsics["fx"] == pytest.approx(554.26, abs=0.01)
+
+        # a reload reopens the job from the address; so does a click in the recent-jobs list
+        assert page.url.endswith(f"#job={job.id}")
+        page.reload()
+        page.wait_for_selector("#viewer[data-state=ready]")
+        assert "View 2" in page.inner_text("#views")
+        page.goto(api.url + "/")
+        page.wait_for_selector(f"#recent a[href='#job={job.id}']")
+        page.click(f"#recent a[href='#job={job.id}']")
+        page.wait_for_selector("#viewer[data-state=ready]")
+        assert page.locator("#views img.overlay").count() == 2
+        assert page.log.unexpected() == []
+
+
+def test_failed_job_shows_its_problem(page, real_pair_dir: Path, artifacts_dir: Path) -> None:
+    with FakeApi(fail_stage="merge") as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        page.set_input_files("#file-input", _pair(real_pair_dir))
+        page.wait_for_selector("#k-table tbody tr")
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=failed]")
+        page.screenshot(path=str(artifacts_dir / "fake_failed_job.png"))
+        assert "Reconstruction failed: the merge stage failed: no planes could be fitted" in page.inner_text(
+            "#error"
+        )
+        assert page.inner_text("#stage").startswith("Failed")
+        assert page.is_hidden("#result-panel") and page.is_hidden("#cancel")
+        assert "failed" in page.inner_text("#recent")
