@@ -32,7 +32,9 @@ def pairs() -> list[dict[str, torch.Tensor]]:
 
 def _backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     H, W = depth.shape
-    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij"
+    )
     K = K.double()
     z = depth.double()
     return torch.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], -1)
@@ -52,7 +54,7 @@ def test_shapes_and_ranges(pairs) -> None:
     for p in pairs:
         assert p["rgb"].shape == (2, 3, 192, 256) and p["rgb"].dtype == torch.float32
         assert p["depth"].shape == (2, 192, 256) and p["normal"].shape == (2, 3, 192, 256)
-        assert 0 <= p["rgb"].min() and p["rgb"].max() <= 1
+        assert p["rgb"].min() >= 0 and p["rgb"].max() <= 1
         assert (p["depth"] > 0).all() and (p["plane_id"] > 0).all()
         n = p["normal"]
         assert torch.allclose(n.norm(dim=1), torch.ones(()), atol=1e-4)
@@ -135,7 +137,7 @@ def test_heldout_seeds_generate() -> None:
     assert int(p["seed"]) == HELDOUT_SEED_BASE
 
 
-def test_resize_crop_transforms_K_exactly() -> None:
+def test_resize_crop_transforms_intrinsics_exactly() -> None:
     K = np.array([[500.0, 0, 269.5], [0, 500.0, 169.2], [0, 0, 1]])
     rgb = np.zeros((360, 540, 3), np.uint8)
     depth = np.ones((360, 540), np.float32)
@@ -164,7 +166,9 @@ def test_real_pair_reader_is_consistent(real_pair_dir) -> None:
     from plana3r_core.data import overlap_fraction
 
     T21 = torch.linalg.inv(sample["T_1_from_2"])
-    ov = overlap_fraction(sample["depth"][0], K, sample["depth"][1], sample["K"][1], T21, step=2, rel_tol=0.05)
+    ov = overlap_fraction(
+        sample["depth"][0], K, sample["depth"][1], sample["K"][1], T21, step=2, rel_tol=0.05
+    )
     assert ov > 0.4
     assert bool(sample["has_depth"].all())
     assert (sample["normal"].norm(dim=1) > 0).float().mean() > 0.3
@@ -196,7 +200,9 @@ def test_scannet_folder_reader(real_data_dir, tmp_path) -> None:
     sc = load_scannet_folder(root)
     assert sorted(sc.frames) == sorted(src.frames)
     a, b = sc.read("1"), src.read("1")
-    assert np.array_equal(a[1], b[1]) and np.allclose(a[2], b[2]) and np.abs(a[0].astype(int) - b[0]).max() <= 1
+    assert (
+        np.array_equal(a[1], b[1]) and np.allclose(a[2], b[2]) and np.abs(a[0].astype(int) - b[0]).max() <= 1
+    )
     refs = compute_pairs(sc, max_gap=2)
     assert len(refs) == 3 and all(r.overlap > 0.8 for r in refs)  # ~1.5 cm baselines
     with pytest.raises(DataFormatError):
@@ -204,7 +210,9 @@ def test_scannet_folder_reader(real_data_dir, tmp_path) -> None:
 
 
 def test_sample_by_overlap_spreads_over_bins(tmp_path) -> None:
-    refs = [PairRef(tmp_path, str(i), str(i + 1), overlap=o) for i, o in enumerate(np.linspace(0.0, 1.0, 101))]
+    refs = [
+        PairRef(tmp_path, str(i), str(i + 1), overlap=o) for i, o in enumerate(np.linspace(0.0, 1.0, 101))
+    ]
     got = sample_by_overlap(refs, 10, np.random.default_rng(0), min_overlap=0.1, max_overlap=0.9, bins=5)
     assert len(got) == 10
     ov = np.array([r.overlap for r in got])
