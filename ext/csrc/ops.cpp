@@ -9,7 +9,7 @@
 #include <vector>
 
 #ifdef PLANA3R_WITH_CUDA
-#include <ATen/cuda/CUDAContext.h>
+#include <c10/cuda/CUDAStream.h>
 #include <c10/cuda/CUDAGuard.h>
 #include <c10/cuda/CUDACachingAllocator.h>
 #endif
@@ -201,7 +201,7 @@ Fwd rasterize_fwd_cuda(const Tensor& means, const Tensor& frames, const Tensor& 
   Fwd out = alloc_forward(means, a);
   ScratchPool pool;
   const DeviceAllocator alloc{&ScratchPool::alloc, &pool};
-  void* stream = at::cuda::getCurrentCUDAStream().stream();
+  void* stream = c10::cuda::getCurrentCUDAStream().stream();
   if (means.scalar_type() == at::kFloat)
     rasterize_forward_cuda<float>(a, forward_io<float>(means, frames, radii, features, out), alloc, stream);
   else
@@ -223,7 +223,7 @@ Bwd rasterize_bwd_cuda(const Tensor& means, const Tensor& frames, const Tensor& 
   Bwd out = alloc_backward(in);
   ScratchPool pool;
   const DeviceAllocator alloc{&ScratchPool::alloc, &pool};
-  void* stream = at::cuda::getCurrentCUDAStream().stream();
+  void* stream = c10::cuda::getCurrentCUDAStream().stream();
   if (means.scalar_type() == at::kFloat)
     rasterize_backward_cuda<float>(a, backward_io<float>(in, out), alloc, stream);
   else

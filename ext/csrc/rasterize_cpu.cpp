@@ -14,6 +14,7 @@ namespace {
 struct TileEntry {
   float key;  // lower bound of the primitive's hit depth in the tile
   int32_t id;
+  int32_t x0, x1, y0, y1;  // the primitive's footprint box clipped to the tile (inclusive pixels)
 };
 
 template <typename T>
@@ -39,7 +40,7 @@ void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* ra
   load_prims(a, means, frames, radii, b.prims);
 
   // Footprints in parallel; each primitive's (tile, key) pairs into a per-primitive slice.
-  std::vector<std::vector<std::pair<int32_t, float>>> pairs(P);
+  std::vector<std::vector<TileEntry>> pairs(P);
 #pragma omp parallel for num_threads(a.num_threads) schedule(dynamic, 16)
   for (int i = 0; i < P; ++i) {
     double c[3], ax[3], ay[3], n[3];
@@ -58,19 +59,24 @@ void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* ra
         const int px0 = std::max(tx * kTileSize, fp.x0), px1 = std::min(tx * kTileSize + kTileSize - 1, fp.x1);
         const int py0 = std::max(ty * kTileSize, fp.y0), py1 = std::min(ty * kTileSize + kTileSize - 1, fp.y1);
         float key;
-        if (tile_key(n, nc, fp.zmin, px0, py0, px1, py1, a, key)) pairs[i].emplace_back(ty * b.gx + tx, key);
+        if (tile_key(n, nc, fp.zmin, px0, py0, px1, py1, a, key))
+          pairs[i].push_back(TileEntry{key, ty * b.gx + tx, px0, px1, py0, py1});  // id field: tile for now
       }
   }
   // Counting sort by tile (primitive order is kept inside a tile).
   const int tiles = b.gx * b.gy;
   b.offsets.assign(tiles + 1, 0);
   for (int i = 0; i < P; ++i)
-    for (const auto& pr : pairs[i]) ++b.offsets[pr.first + 1];
+    for (const auto& e : pairs[i]) ++b.offsets[e.id + 1];
   for (int t = 0; t < tiles; ++t) b.offsets[t + 1] += b.offsets[t];
   b.entries.resize(b.offsets[tiles]);
   std::vector<int64_t> fill(b.offsets.begin(), b.offsets.end() - 1);
   for (int i = 0; i < P; ++i)
-    for (const auto& pr : pairs[i]) b.entries[fill[pr.first]++] = TileEntry{pr.second, i};
+    for (TileEntry e : pairs[i]) {
+      const int t = e.id;
+      e.id = i;
+      b.entries[fill[t]++] = e;
+    }
 }
 
 }  // namespace
@@ -81,13 +87,16 @@ void rasterize_forward_cpu(const RasterArgs& a, const ForwardIO<T>& io) {
   bin_prims(a, io.means, io.frames, io.radii, b);
   const int HW = a.height * a.width, C = a.num_channels;
   const T lam = T(a.lambda_edge), fx = T(a.fx), fy = T(a.fy), cx = T(a.cx), cy = T(a.cy);
+  // A hit with w = lambda (r - |offset|) below this has alpha < kAlphaMin: reject it before any exp().
+  const T w_reject = T(-kEdgeSupport) - T(1e-3);
   const Prim<T>* prims = b.prims.data();
   auto prim_at = [prims](int32_t id) -> const Prim<T>& { return prims[id]; };
 #pragma omp parallel num_threads(a.num_threads)
   {
-    std::vector<Prim<T>> local;
-    std::vector<float> keys;
-    std::vector<int32_t> ids;
+    // Primitive-major inside a tile: each (depth-sorted) primitive visits only the pixels of its
+    // footprint box; every pixel keeps its own sorted contributor list.
+    std::vector<PixelList<T>> lists(kTileSize * kTileSize);
+    T z_row[kTileSize], wx_row[kTileSize], wy_row[kTileSize], nd_row[kTileSize];
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < b.gx * b.gy; ++t) {
       TileEntry* first = b.entries.data() + b.offsets[t];
@@ -95,31 +104,55 @@ void rasterize_forward_cpu(const RasterArgs& a, const ForwardIO<T>& io) {
       std::sort(first, last, [](const TileEntry& l, const TileEntry& r) {
         return l.key < r.key || (l.key == r.key && l.id < r.id);
       });
-      const int m = int(last - first);
-      local.resize(m);
-      keys.resize(m);
-      ids.resize(m);
-      for (int j = 0; j < m; ++j) {
-        local[j] = prims[first[j].id];
-        keys[j] = first[j].key;
-        ids[j] = first[j].id;
-      }
       const int tx = t % b.gx, ty = t / b.gx;
-      const int x1 = std::min(a.width, (tx + 1) * kTileSize), y1 = std::min(a.height, (ty + 1) * kTileSize);
-      for (int y = ty * kTileSize; y < y1; ++y) {
-        const T dy = (T(y) - cy) / fy;
-        for (int x = tx * kTileSize; x < x1; ++x) {
-          const T dx = (T(x) - cx) / fx;
-          PixelList<T> L;
-          for (int j = 0; j < m; ++j) {
-            if (!L.accepts_from(T(keys[j]))) break;  // sorted keys: nothing further can enter
-            Hit<T> h;
-            if (eval_hit(local[j], dx, dy, lam, h)) L.insert(h.z, h.alpha, ids[j]);
+      const int bx = tx * kTileSize, by = ty * kTileSize;
+      const int x1 = std::min(a.width, bx + kTileSize), y1 = std::min(a.height, by + kTileSize);
+      for (int k = 0; k < kTileSize * kTileSize; ++k) {
+        lists[k].n = 0;
+        lists[k].closed = false;
+      }
+      int open = (x1 - bx) * (y1 - by);  // pixels whose list is not closed yet
+      T zc_max = T(0);                    // an upper bound of the closing depths of closed pixels
+      for (TileEntry* e = first; e != last; ++e) {
+        if (open == 0 && T(e->key) > zc_max) break;  // sorted keys: nothing further can enter any pixel
+        const Prim<T> p = prims[e->id];
+        for (int y = e->y0; y <= e->y1; ++y) {
+          const T dy = (T(y) - cy) / fy;
+          const int nx = e->x1 - e->x0 + 1;
+          // Branch-free pass over the row (vectorisable); the same operations as eval_hit.
+#pragma omp simd
+          for (int i = 0; i < nx; ++i) {
+            const T dx = (T(e->x0 + i) - cx) / fx;
+            const T nd = p.n[0] * dx + p.n[1] * dy + p.n[2];
+            const T z = p.nc / (nd < T(0) ? nd : T(-1));
+            const T u = z * (p.ax[0] * dx + p.ax[1] * dy + p.ax[2]) - p.cax;
+            const T v = z * (p.ay[0] * dx + p.ay[1] * dy + p.ay[2]) - p.cay;
+            nd_row[i] = nd;
+            z_row[i] = z;
+            wx_row[i] = lam * (p.rx - std::fabs(u));
+            wy_row[i] = lam * (p.ry - std::fabs(v));
           }
-          composite(L, prim_at, io.features, C, a.hard, y * a.width + x, HW, io.depth, io.alpha, io.normal,
-                    io.median, io.prim_id, io.features_out, io.n_contrib, io.contrib);
+          for (int i = 0; i < nx; ++i) {
+            if (!(nd_row[i] < T(0)) || !(z_row[i] >= T(kNearZ)) || wx_row[i] < w_reject || wy_row[i] < w_reject)
+              continue;
+            const T phx = phi(wx_row[i]), phy = phi(wy_row[i]);
+            const T alpha = phx < phy ? phx : phy;
+            if (!(alpha >= T(kAlphaMin))) continue;
+            PixelList<T>& L = lists[(y - by) * kTileSize + (e->x0 + i - bx)];
+            const bool was_closed = L.closed;
+            if (!L.accepts_from(z_row[i])) continue;
+            L.insert(z_row[i], alpha, e->id);
+            if (L.closed) {
+              if (!was_closed) --open;
+              zc_max = std::max(zc_max, L.z[L.n - 1]);
+            }
+          }
         }
       }
+      for (int y = by; y < y1; ++y)
+        for (int x = bx; x < x1; ++x)
+          composite(lists[(y - by) * kTileSize + (x - bx)], prim_at, io.features, C, a.hard, y * a.width + x, HW,
+                    io.depth, io.alpha, io.normal, io.median, io.prim_id, io.features_out, io.n_contrib, io.contrib);
     }
   }
 }

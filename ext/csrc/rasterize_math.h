@@ -20,6 +20,13 @@
 
 namespace plana3r {
 
+using std::ceil;
+using std::exp;
+using std::fabs;
+using std::floor;
+using std::fmax;
+using std::fmin;
+
 // Keep in sync with plana3r_ext/common.py (checked by tests/render/test_constants.py).
 constexpr double kNearZ = 0.1;
 constexpr double kAlphaMin = 1e-4;
@@ -317,29 +324,27 @@ template <typename T, typename PrimAt, typename CenterAt, typename Accum>
 PLANA3R_HD void pixel_backward(int pix, int HW, int n, const int32_t* contrib, T dx, T dy, T lam, PrimAt prim_at,
                                CenterAt center_at, const T* features, int C, bool hard, T g_depth, T g_alpha,
                                const T g_normal[3], T g_median, const T* g_feat, Accum accum) {
-  T al[kMaxContributors], tr[kMaxContributors];
+  Hit<T> hits[kMaxContributors];
+  T tr[kMaxContributors];
   T t = T(1);
   int med = -1;
   for (int k = 0; k < n; ++k) {
-    Hit<T> h;
-    eval_hit(prim_at(contrib[int64_t(k) * HW + pix]), dx, dy, lam, h);
-    al[k] = h.alpha;
+    eval_hit(prim_at(contrib[int64_t(k) * HW + pix]), dx, dy, lam, hits[k]);
     tr[k] = t;
     if (t > T(0.5)) med = k;
-    t = t * (T(1) - h.alpha);
+    t = t * (T(1) - hits[k].alpha);
   }
   T S = T(0);  // what the contributors behind k composite to, in the scalar "upstream . value" space
   for (int k = n - 1; k >= 0; --k) {
     const int32_t id = contrib[int64_t(k) * HW + pix];
     const Prim<T>& p = prim_at(id);
-    Hit<T> h;
-    eval_hit(p, dx, dy, lam, h);
+    const Hit<T>& h = hits[k];
     T ck = g_depth * h.z + g_alpha + g_normal[0] * p.n[0] + g_normal[1] * p.n[1] + g_normal[2] * p.n[2];
     if (!hard)
       for (int ch = 0; ch < C; ++ch) ck += g_feat[int64_t(ch) * HW] * features[int64_t(id) * C + ch];
-    const T w = al[k] * tr[k];
+    const T w = h.alpha * tr[k];
     const T ga = tr[k] * (ck - S);
-    S = al[k] * ck + (T(1) - al[k]) * S;
+    S = h.alpha * ck + (T(1) - h.alpha) * S;
     const T gz = w * g_depth + (k == med ? g_median : T(0));
     const T gn[3] = {w * g_normal[0], w * g_normal[1], w * g_normal[2]};
     PrimGrad<T> g;
