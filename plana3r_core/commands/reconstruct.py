@@ -1,0 +1,133 @@
+"""`plana3r reconstruct IMG1 IMG2 [IMG...] [--intrinsics FILE] [--model NAME] [--checkpoint PATH] --out DIR`
+
+Runs the whole pipeline on local images and writes the same artifacts as the service:
+DIR/result.json, DIR/scene.glb, DIR/primitives.ply, DIR/views/{k}/{segmentation,labels,depth,normal}.png.
+
+--intrinsics: a text file holding one 3x3 K (used for every view; whitespace-separated rows, as read by
+numpy.loadtxt), or a JSON file holding one 3x3 matrix, a list with one 3x3 matrix per image, or an object
+with such a value under "K" or "intrinsics".  K is in pixels of the images as given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+OUTPUTS = ("glb", "glb_textured", "ply", "views", "json")
+
+
+def _say(message: str, err: bool = False) -> None:
+    """Command output (stdout), or an error line (stderr)."""
+    (sys.stderr if err else sys.stdout).write(message + "\n")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "images", nargs="+", type=Path, help="two or more images of one scene (JPEG/PNG/WebP)"
+    )
+    parser.add_argument(
+        "--intrinsics", type=Path, help="3x3 K text file (all views) or JSON (one K per view)"
+    )
+    parser.add_argument("--model", default="tiny", help="registered model name (default tiny)")
+    parser.add_argument("--checkpoint", type=Path, help="weights file (.safetensors or published .pth)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    parser.add_argument(
+        "--outputs", default="glb,ply,views,json", help=f"comma-separated subset of {','.join(OUTPUTS)}"
+    )
+    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
+    parser.add_argument(
+        "--g-th", type=float, default=None, help="HPPA normal-gradient threshold (default 0.5)"
+    )
+    parser.add_argument("--render-backend", choices=["compiled", "reference"], default=None)
+
+
+def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
+    """One 3x3 K per view from a text or JSON file (see the module docstring)."""
+    if not path.is_file():
+        raise ValueError(f"intrinsics file not found: {path}")
+    text = path.read_text()
+    if path.suffix.lower() == ".json" or text.lstrip().startswith(("[", "{")):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        if isinstance(data, dict):
+            key = next((k for k in ("K", "intrinsics") if k in data), None)
+            if key is None:
+                raise ValueError(f"{path}: JSON object needs a 'K' or 'intrinsics' entry")
+            data = data[key]
+        try:
+            arr = np.asarray(data, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: intrinsics must be a 3x3 matrix or a list of 3x3 matrices") from None
+    else:
+        try:
+            arr = np.loadtxt(path, dtype=np.float64, ndmin=2)
+        except ValueError as exc:
+            raise ValueError(f"{path}: not a numeric 3x3 matrix ({exc})") from None
+    if arr.shape == (3, 3):
+        return [arr] * n_views
+    if arr.ndim == 3 and arr.shape[1:] == (3, 3):
+        if arr.shape[0] != n_views:
+            raise ValueError(f"{path}: {arr.shape[0]} intrinsics for {n_views} images (need one per image)")
+        return list(arr)
+    raise ValueError(f"{path}: intrinsics must be 3x3 or N x 3 x 3, got shape {list(arr.shape)}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from plana3r_core.export import write_artifacts
+    from plana3r_core.model import load_model
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import reconstruct
+    from plana3r_core.preprocess import load_image
+
+    try:
+        if len(args.images) < 2:
+            raise ValueError("need at least two images")
+        for p in args.images:
+            if not p.is_file():
+                raise ValueError(f"image not found: {p}")
+        outputs = [o.strip() for o in args.outputs.split(",") if o.strip()]
+        bad = sorted(set(outputs) - set(OUTPUTS))
+        if bad:
+            raise ValueError(f"unknown outputs {bad}; choose from {list(OUTPUTS)}")
+        opts = {"model": args.model, "outputs": outputs}
+        if args.g_th is not None:
+            opts["g_th"] = args.g_th
+        options = ReconstructOptions(**opts)
+        images = []
+        for p in args.images:
+            try:
+                images.append(load_image(p))
+            except OSError as exc:
+                raise ValueError(f"cannot read image {p}: {exc}") from None
+        Ks = read_intrinsics(args.intrinsics, len(images)) if args.intrinsics else None
+        model = load_model(args.model, checkpoint=args.checkpoint, device=args.device)
+
+        def progress(stage: str, fraction: float) -> None:
+            log.debug("%s %.0f%%", stage, 100 * fraction)
+
+        recon = reconstruct(images, Ks, model, options, progress, render_backend=args.render_backend)
+    except ValueError as exc:
+        _say(f"plana3r reconstruct: {exc}", err=True)
+        return 2
+    if not recon.planes and recon.views[0].labels is None:
+        _say("plana3r reconstruct: the plane stage did not run", err=True)
+        return 1
+    paths = write_artifacts(recon, args.out, options)
+    _say(f"model {recon.model}: {len(recon.views)} views, {len(recon.primitives)} primitives, "
+          f"{len(recon.planes)} planes")  # fmt: skip
+    for v in recon.views:
+        t = v.T_1_from_k[:3, 3]
+        _say(f"  view {v.index}: {v.width}x{v.height}, t = ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m")
+    _say(f"wrote {len(paths)} files to {args.out}")
+    stages = ", ".join(f"{k} {v:.0f}" for k, v in recon.timings_ms.items())
+    _say(f"timings (ms): {stages}")
+    return 0

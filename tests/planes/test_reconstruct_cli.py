@@ -1,0 +1,82 @@
+"""`plana3r reconstruct` end to end on a real pair with the tiny model, and its input handling."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from glb_validation import errors, validate
+
+from plana3r_core.cli import main
+from plana3r_core.commands.reconstruct import read_intrinsics
+from plana3r_core.export import images
+from plana3r_core.model import get_config
+from plana3r_core.result_schema import ResultSummary
+
+
+def test_reconstruct_real_pair_end_to_end(real_pair_dir, tmp_path, capsys):
+    assert get_config("tiny").name == "tiny"  # the model this test runs must be registered
+    scene = json.loads((real_pair_dir / "scene.json").read_text())
+    rgb = [real_pair_dir / f["rgb"] for f in scene["frames"][:2]]
+    out = tmp_path / "out"
+    rc = main(["reconstruct", str(rgb[0]), str(rgb[1]), "--intrinsics", str(real_pair_dir / "intrinsics.txt"),
+               "--model", "tiny", "--out", str(out)])  # fmt: skip
+    assert rc == 0
+    assert "2 views" in capsys.readouterr().out
+    summary = ResultSummary.model_validate_json((out / "result.json").read_text())
+    assert summary.model == "tiny" and summary.counts.views == 2
+    np.testing.assert_allclose(summary.views[0].T_1_from_k, np.eye(4), atol=1e-9)
+    np.testing.assert_allclose(summary.views[1].K, scene["K"])
+    assert summary.views[1].width == scene["width"] and summary.views[1].height == scene["height"]
+    assert {"merge", "segment", "export"} <= set(summary.timings_ms)
+    for k in range(2):
+        for name in ("segmentation", "labels", "depth", "normal"):
+            arr = images.read_png((out / "views" / str(k) / f"{name}.png").read_bytes())
+            assert arr.shape[:2] == (scene["height"], scene["width"])
+        labels = images.read_png((out / "views" / str(k) / "labels.png").read_bytes())
+        assert labels.dtype == np.uint16
+        ids = {p.id for p in summary.planes}
+        assert set(np.unique(labels).tolist()) <= ids | {0}
+        for p in summary.planes:
+            assert p.pixel_count[str(k)] == int((labels == p.id).sum())
+    assert (out / "primitives.ply").read_bytes().startswith(b"ply\n")
+    assert errors(validate(out / "scene.glb")) == []
+
+
+def test_read_intrinsics_formats(tmp_path):
+    K = np.array([[500.0, 0, 320], [0, 510.0, 240], [0, 0, 1]])
+    txt = tmp_path / "K.txt"
+    np.savetxt(txt, K)
+    assert all(np.array_equal(k, K) for k in read_intrinsics(txt, 3)) and len(read_intrinsics(txt, 3)) == 3
+    js = tmp_path / "K.json"
+    js.write_text(json.dumps([K.tolist(), (K * [[2], [2], [1]]).tolist()]))
+    ks = read_intrinsics(js, 2)
+    assert ks[1][0, 0] == 1000.0
+    with pytest.raises(ValueError, match="one per image"):
+        read_intrinsics(js, 3)
+    obj = tmp_path / "scene.json"
+    obj.write_text(json.dumps({"K": K.tolist()}))
+    assert np.array_equal(read_intrinsics(obj, 2)[1], K)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2\n3 4\n")
+    with pytest.raises(ValueError, match="3x3"):
+        read_intrinsics(bad, 2)
+    with pytest.raises(ValueError, match="not found"):
+        read_intrinsics(tmp_path / "missing.txt", 2)
+
+
+def test_reconstruct_bad_input_is_a_clear_error(tmp_path, capsys, real_pair_dir):
+    rgb = sorted((real_pair_dir / "rgb").iterdir())
+    rc = main(["reconstruct", str(rgb[0]), str(tmp_path / "nope.jpg"), "--out", str(tmp_path / "o")])
+    assert rc == 2 and "image not found" in capsys.readouterr().err
+    junk = tmp_path / "junk.jpg"
+    junk.write_bytes(b"not an image")
+    rc = main(["reconstruct", str(rgb[0]), str(junk), "--out", str(tmp_path / "o")])
+    assert rc == 2 and "cannot read image" in capsys.readouterr().err
+    rc = main(["reconstruct", str(rgb[0]), str(rgb[1]), "--outputs", "glb,gif", "--out", str(tmp_path / "o")])
+    assert rc == 2 and "unknown outputs" in capsys.readouterr().err
+    # the tiny model needs intrinsics
+    rc = main(["reconstruct", str(rgb[0]), str(rgb[1]), "--out", str(tmp_path / "o")])
+    assert rc == 2 and "intrinsics" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
