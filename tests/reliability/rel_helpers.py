@@ -211,5 +211,16 @@ def workers(env: dict[str, str], log_dir: Path, n: int, conn: Any, *args: str) -
         svc_helpers.stop_procs(procs)
 
 
+def report(name: str, **values: Any) -> None:
+    """Append a measured figure to the JSON-lines file named by PLANA3R_RELIABILITY_FIGURES (if set), the
+    source of the numbers in docs/reliability.md; always echoed to stdout (`pytest -s` shows it)."""
+    line = json.dumps({"figure": name, **values}, sort_keys=True)
+    print(f"FIGURE {line}")
+    path = os.environ.get("PLANA3R_RELIABILITY_FIGURES")
+    if path:
+        with open(path, "a") as f:
+            f.write(line + "\n")
+
+
 def record(conn: Any, job_id: str) -> dict[str, str]:
     return conn.hgetall(f"plana3r:job:{job_id}")
