@@ -6,6 +6,7 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
+import redis
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -134,6 +135,18 @@ def install_handlers(app: FastAPI) -> None:
                 headers=getattr(exc, "headers", None),
             )
         return problem_response(slug, str(exc.detail), request.url.path, getattr(exc, "headers", None))
+
+    @app.exception_handler(redis.ConnectionError)
+    @app.exception_handler(redis.TimeoutError)
+    def _redis_down(request: Request, exc: Exception) -> JSONResponse:
+        # Redis unreachable, restarting or still loading its AOF: a transient outage, so 503 + Retry-After
+        logger.warning("Redis unavailable on %s %s: %s", request.method, request.url.path, type(exc).__name__)
+        return problem_response(
+            "service-unavailable",
+            "the job store is unavailable; retry shortly",
+            request.url.path,
+            {"Retry-After": "5"},
+        )
 
     @app.exception_handler(Exception)
     def _unexpected(request: Request, exc: Exception) -> JSONResponse:
