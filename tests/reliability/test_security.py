@@ -176,8 +176,8 @@ def test_internal_errors_are_problem_json_without_traceback(redis_srv, data_dir)
                     "data": {"intrinsics": json.dumps(intr())},
                 }
             r = c.request(method, path, headers=AUTH_A, **kw)
-            body = assert_problem(r)
-            assert r.status_code in (500, 503), r.status_code
+            body = assert_problem(r, 503)  # a dependency outage: "retry later", not a server bug
+            assert body["type"].endswith("/service-unavailable") and int(r.headers["retry-after"]) >= 1
             assert_no_leak(r.text, "127.0.0.1:9", "ConnectionError", "redis")
             assert "detail" in body
         r = c.get("/readyz")
