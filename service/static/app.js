@@ -1,5 +1,6 @@
 // The Plana3R web page: pick photos, enter intrinsics, submit, follow progress, look at the result.
 import * as api from './api.js';
+import { readPhotoSize, typicalK } from './photos.js';
 
 const $ = (id) => document.getElementById(id);
 const TERMINAL = new Set(['succeeded', 'failed', 'canceled']);
@@ -21,6 +22,7 @@ const STAGE_WORDS = {
 const state = {
   files: [], // [{file, width, height, url}]
   fovModels: new Set(DEFAULT_FOV_MODELS),
+  predictsFov: null, // whether the selected model predicts its field of view
   job: null,
   jobFiles: [],
   result: null,
@@ -100,18 +102,12 @@ function wireFiles() {
   zone.addEventListener('drop', (e) => addFiles([...(e.dataTransfer?.files || [])]));
 }
 
-/** Read each image's size in the browser (to prefill intrinsics); keep files it cannot read, the server decides. */
+/** Read each photo's size (to prefill intrinsics); keep files the browser cannot read: the server decides. */
 async function addFiles(files) {
   for (const file of files) {
-    const entry = { file, width: 0, height: 0, url: URL.createObjectURL(file) };
-    try {
-      const bitmap = await createImageBitmap(file);
-      entry.width = bitmap.width;
-      entry.height = bitmap.height;
-      bitmap.close();
-    } catch {
-      entry.unreadable = true;
-    }
+    const size = await readPhotoSize(file);
+    const entry = { file, url: URL.createObjectURL(file), width: 0, height: 0, unreadable: !size };
+    if (size) Object.assign(entry, size);
     state.files.push(entry);
   }
   renderFiles();
@@ -132,7 +128,7 @@ function renderFiles() {
     const text = document.createElement('span');
     text.textContent = `${i + 1}. ${entry.file.name} — ${
       entry.unreadable ? 'this browser cannot read it as an image' : `${entry.width}×${entry.height}`
-    }`;
+    }${entry.orientation > 1 ? ' (stored rotated: EXIF orientation is not applied)' : ''}`;
     const remove = document.createElement('button');
     remove.type = 'button';
     remove.textContent = 'remove';
@@ -155,22 +151,15 @@ function wireIntrinsics() {
   $('fov').addEventListener('change', () => renderIntrinsics({ refill: true }));
 }
 
+/** FoV-predicting models may leave the intrinsics "unknown". Re-render only when that changes. */
 function onModelChange() {
   const predicts = state.fovModels.has($('model').value);
+  if (state.predictsFov === predicts) return; // keep what the user typed (and the focus)
+  state.predictsFov = predicts;
   $('k-unknown').disabled = !predicts;
   $('k-unknown').checked = predicts;
   $('unknown-row').classList.toggle('disabled', !predicts);
   renderIntrinsics();
-}
-
-/** Pinhole K from the image size and a horizontal field of view; principal point at the image centre. */
-export function typicalK(width, height, fovDeg) {
-  const f = width / 2 / Math.tan((fovDeg * Math.PI) / 360);
-  return { fx: round(f), fy: round(f), cx: round((width - 1) / 2), cy: round((height - 1) / 2) };
-}
-
-function round(x) {
-  return Math.round(x * 100) / 100;
 }
 
 function intrinsicsRows() {

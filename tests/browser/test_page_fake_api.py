@@ -228,3 +228,33 @@ def test_failed_job_shows_its_problem(page, real_pair_dir: Path, artifacts_dir: 
         assert page.inner_text("#stage").startswith("Failed")
         assert page.is_hidden("#result-panel") and page.is_hidden("#cancel")
         assert "failed" in page.inner_text("#recent")
+
+
+def test_exif_rotated_jpeg_uses_stored_pixels(page, tmp_path: Path) -> None:
+    """A portrait phone photo stored landscape (EXIF orientation 6): K is for the stored 640x480 pixels."""
+    from PIL import Image
+
+    paths = []
+    for i in range(2):
+        img = Image.new("RGB", (640, 480), (40 * i, 120, 200))
+        exif = Image.Exif()
+        exif[0x0112] = 6  # rotate 90 degrees clockwise for display
+        paths.append(tmp_path / f"portrait_{i}.jpg")
+        img.save(paths[-1], format="JPEG", exif=exif.tobytes())
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        shown = page.evaluate(
+            "async () => { const r = await fetch('static/app.js'); return r.ok; }"
+        )  # sanity: the page's own files are served
+        assert shown
+        page.set_input_files("#file-input", [str(p) for p in paths])
+        page.wait_for_selector("#file-list li:nth-child(2)")
+        assert "640×480 (stored rotated" in page.inner_text("#file-list")
+        assert float(page.input_value("#k-table input[name=cx]")) == pytest.approx(319.5)
+        assert float(page.input_value("#k-table input[name=cy]")) == pytest.approx(239.5)
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        job = next(iter(api.jobs.values()))
+        assert job.sizes == [(640, 480), (640, 480)]  # what the server decodes (no EXIF transpose)
+        assert job.intrinsics["cx"] == pytest.approx(319.5) and job.intrinsics["cy"] == pytest.approx(239.5)
