@@ -72,28 +72,32 @@ def render_prim_ids(
 def plane_maps(
     prim_id: np.ndarray, plane_params: np.ndarray, K: np.ndarray, T_1_from_k: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic depth [H, W] and normals [H, W, 3] (camera k) from per-primitive planes (frame 1)."""
+    """Analytic depth [H, W] and normals [H, W, 3] (camera k) from per-primitive planes (frame 1).
+
+    Per primitive, n_k·K⁻¹(u, v, 1)ᵀ = a·(u, v, 1) with a = n_kᵀ K⁻¹, so each pixel needs one gathered
+    row and a dot product (float32 over the image, coefficients in float64).
+    """
     H, W = prim_id.shape
-    depth = np.zeros((H, W), np.float32)
-    normal = np.zeros((H, W, 3), np.float32)
-    hit = prim_id >= 0
-    if not hit.any():
-        return depth, normal
+    P = len(plane_params)
     R, t = T_1_from_k[:3, :3], T_1_from_k[:3, 3]
     n1, d1 = plane_params[:, :3], plane_params[:, 3]
     n_k = n1 @ R  # rows: (Rᵀ n)ᵀ
     d_k = d1 + n1 @ t
-    v, u = np.nonzero(hit)
-    pid = prim_id[v, u]
-    Kinv = np.linalg.inv(K)
-    rays = np.stack([u, v, np.ones_like(u)], 1).astype(np.float64) @ Kinv.T
-    nk = n_k[pid]
-    denom = (nk * rays).sum(1)
+    coef = np.zeros((P + 1, 4), np.float32)  # row P: "no primitive" (pid = -1 wraps to it)
+    coef[:P, :3] = n_k @ np.linalg.inv(K)
+    coef[:P, 3] = d_k
+    normals = np.zeros((P + 1, 3), np.float32)
+    normals[:P] = n_k
+    pid = np.where(prim_id >= 0, prim_id, P)
+    c = coef[pid]  # [H, W, 4]
+    u = np.arange(W, dtype=np.float32)[None, :]
+    v = np.arange(H, dtype=np.float32)[:, None]
+    denom = c[..., 0] * u + c[..., 1] * v + c[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = -d_k[pid] / denom
-    ok = np.isfinite(z) & (z > 0)
-    depth[v[ok], u[ok]] = z[ok]
-    normal[v[ok], u[ok]] = nk[ok]
+        z = -c[..., 3] / denom
+    ok = np.isfinite(z) & (z > 0) & (pid < P)
+    depth = np.where(ok, z, 0).astype(np.float32)
+    normal = np.where(ok[..., None], normals[pid], 0).astype(np.float32)
     return depth, normal
 
 
@@ -129,8 +133,8 @@ def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7) -> np.nda
 
     if image.shape[:2] != labels.shape:
         raise ValueError(f"image {image.shape[:2]} and labels {labels.shape} differ in size")
-    img = image.astype(np.float32)
-    col = palette.colours(labels).astype(np.float32)
-    mask = (labels > 0)[..., None]
-    out = np.where(mask, alpha * col + (1 - alpha) * img, img)
-    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+    # integer blend: round(a·colour + (1 - a)·image) with a in 1/1000 steps
+    wa = int(round(alpha * 1000))
+    col = palette.colours(labels).astype(np.uint32)
+    blend = ((wa * col + (1000 - wa) * image.astype(np.uint32) + 500) // 1000).astype(np.uint8)
+    return np.where((labels > 0)[..., None], blend, image).astype(np.uint8)

@@ -22,6 +22,8 @@ import logging
 import os
 import tempfile
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from plana3r_core.options import ReconstructOptions
@@ -62,19 +64,29 @@ def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOp
         written[name] = path
 
     outputs = set(options.outputs)
+    tasks: list[tuple[str, Callable[[], bytes]]] = []
     if "glb" in outputs:
-        put("scene.glb", glb.export_glb(recon))
+        tasks.append(("scene.glb", lambda: glb.export_glb(recon)))
     if "glb_textured" in outputs:
-        put("scene_textured.glb", glb.export_glb(recon, textured=True))
+        tasks.append(("scene_textured.glb", lambda: glb.export_glb(recon, textured=True)))
     if "ply" in outputs:
-        put("primitives.ply", ply.ply_bytes(recon.primitives, recon.primitive_plane))
+        tasks.append(("primitives.ply", lambda: ply.ply_bytes(recon.primitives, recon.primitive_plane)))
     if "views" in outputs:
         for v in recon.views:
             base = f"views/{v.index}/"
-            put(base + "segmentation.png", images.rgb_png(overlay(v.image[..., :3], v.labels)))
-            put(base + "labels.png", images.labels_png(v.labels))
-            put(base + "depth.png", images.depth_png(v.plane_depth))
-            put(base + "normal.png", images.normal_png(v.plane_normal))
+            tasks += [
+                (base + "segmentation.png", lambda v=v: images.rgb_png(overlay(v.image[..., :3], v.labels))),
+                (base + "labels.png", lambda v=v: images.labels_png(v.labels)),
+                (base + "depth.png", lambda v=v: images.depth_png(v.plane_depth)),
+                (base + "normal.png", lambda v=v: images.normal_png(v.plane_normal)),
+            ]
+    # PNG encoding and file writes release the GIL: run the artifacts concurrently
+    workers = max(1, min(len(tasks), os.cpu_count() or 1, 4))
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="export") as pool:
+        futures = [(name, pool.submit(lambda n=name, f=fn: put(n, f()))) for name, fn in tasks]
+        for _, fut in futures:
+            fut.result()
+    written = {name: written[name] for name, _ in tasks}  # stable order
     recon.timings_ms["export"] = (time.perf_counter() - t0) * 1e3
     put("result.json", summary.summary_json(recon))
     log.info("wrote %d artifacts to %s in %.0f ms", len(written), out_dir, recon.timings_ms["export"])

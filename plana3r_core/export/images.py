@@ -26,9 +26,10 @@ def rgb_png(rgb: np.ndarray) -> bytes:
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     """uint16 millimetres (rounded); 0 where invalid (<= 0, non-finite, or beyond 65.535 m)."""
     d = np.asarray(depth_m, np.float64)
-    mm = np.round(np.where(np.isfinite(d), d, 0) * 1000.0)
-    mm = np.where((mm > 0) & (mm <= DEPTH_MAX_MM), mm, 0)
-    return mm.astype(np.uint16)
+    with np.errstate(invalid="ignore"):
+        mm = np.rint(d * 1000.0)
+        ok = (mm > 0) & (mm <= DEPTH_MAX_MM)  # False for NaN
+    return np.where(ok, mm, 0).astype(np.uint16)
 
 
 def depth_png(depth_m: np.ndarray) -> bytes:
@@ -39,10 +40,11 @@ def depth_png(depth_m: np.ndarray) -> bytes:
 
 def normal_to_rgb(normal: np.ndarray) -> np.ndarray:
     """uint8 RGB = round((n + 1) / 2 · 255); 0 where the normal is zero / invalid."""
-    n = np.asarray(normal, np.float64)
-    valid = np.isfinite(n).all(-1) & (np.abs(n).sum(-1) > 0)
-    rgb = np.round((np.clip(np.nan_to_num(n), -1, 1) + 1) * 127.5)
-    return np.where(valid[..., None], rgb, 0).astype(np.uint8)
+    n = np.asarray(normal, np.float32)
+    valid = np.isfinite(n).all(-1) & (n != 0).any(-1)
+    rgb = np.rint((np.clip(np.where(valid[..., None], n, 0), -1, 1) + 1) * 127.5).astype(np.uint8)
+    rgb[~valid] = 0
+    return rgb
 
 
 def normal_png(normal: np.ndarray) -> bytes:
@@ -60,7 +62,11 @@ def read_png(data: bytes) -> np.ndarray:
 
 
 def _encode(arr: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    # zlib level 1 with the RLE strategy: ~20% faster than the default filter on photos, and much smaller
+    # files for the piecewise-constant label / normal images
+    ok, buf = cv2.imencode(
+        ".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    )
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()

@@ -1,0 +1,167 @@
+"""`plana3r bench planes [--json FILE]`: merge + segmentation + export timings on ~6k primitives.
+
+Scene: `scenes.large_scene()` (a room corner plus 6 boxes, two overlapping views' worth of noisy
+primitives, ~5.9k rectangles), two 640x480 views.  Each stage is run `--repeat` times after one warm-up and
+the median wall time is reported.  The id render is timed with the compiled renderer and, as the baseline
+in the same run, with the PyTorch reference renderer (one run); the total is compared with the 150 ms goal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+GOAL_MS = 150.0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
+    parser.add_argument("--repeat", type=int, default=5, help="timed runs per stage (median reported)")
+    parser.add_argument("--primitives", type=int, default=6000, help="approximate primitive count")
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--no-baseline", action="store_true", help="skip the reference-renderer baseline")
+
+
+def _views(width: int, height: int):
+    import numpy as np
+
+    from plana3r_core.reconstruction import ViewResult
+
+    f = 0.9 * width
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
+    T2 = np.eye(4)
+    a = np.deg2rad(4)
+    T2[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T2[:3, 3] = [0.3, 0.0, 0.1]
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    out = []
+    for k, T in enumerate([np.eye(4), T2]):
+        z = np.zeros((height, width), np.float32)
+        # photo-like content (smooth shading + sensor noise), so PNG sizes and times are realistic
+        base = np.stack(
+            [128 + 60 * np.sin(xx / 37 + k), 120 + 50 * np.cos(yy / 23), 110 + 40 * np.sin((xx + yy) / 51)],
+            -1,
+        )
+        img = np.clip(base + rng.normal(0, 4, base.shape), 0, 255).astype(np.uint8)
+        out.append(ViewResult(k, width, height, K, T, img, z, np.zeros((height, width, 3), np.float32), z))
+    return out
+
+
+def _median_ms(fn, repeat: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from plana3r_core.bench import scenes
+    from plana3r_core.export import glb, images, ply, summary
+    from plana3r_core.merge import merge_primitives
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.reconstruction import Reconstruction
+    from plana3r_core.segment import overlay, render_prim_ids, segment_view
+
+    torch.set_num_threads(args.threads)
+    prims = scenes.large_scene(args.primitives)
+    views = _views(args.width, args.height)
+    options = ReconstructOptions()
+    recon = Reconstruction(model="bench", views=views, primitives=prims)
+    merged = merge_primitives(prims, options.merge)
+    recon.planes, recon.primitive_plane, recon.plane_primitives = (
+        merged.planes, merged.primitive_plane, merged.flattened,
+    )  # fmt: skip
+    T_k_from_1 = [np.linalg.inv(v.T_1_from_k) for v in views]
+
+    def render(backend: str | None) -> list[np.ndarray]:
+        return [
+            render_prim_ids(merged, v.K, T, v.height, v.width, backend)
+            for v, T in zip(views, T_k_from_1, strict=True)
+        ]
+
+    ids = render(None)
+
+    def label() -> None:
+        for v, pid in zip(views, ids, strict=True):
+            seg = segment_view(v, merged, options.min_mask_px, prim_id=pid)
+            v.labels, v.plane_depth, v.plane_normal = seg.labels, seg.depth, seg.normal
+
+    label()
+
+    def pngs() -> None:
+        for v in views:
+            images.rgb_png(overlay(v.image, v.labels))
+            images.labels_png(v.labels)
+            images.depth_png(v.plane_depth)
+            images.normal_png(v.plane_normal)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        from plana3r_core.export import write_artifacts
+
+        write_ms = _median_ms(lambda: write_artifacts(recon, Path(tmp), options), args.repeat)
+    rows: list[tuple[str, float]] = [
+        ("merge", _median_ms(lambda: merge_primitives(prims, options.merge), args.repeat)),
+        ("render ids (compiled, 2 views)", _median_ms(lambda: render(None), args.repeat)),
+        ("labels + depth/normal maps", _median_ms(label, args.repeat)),
+        ("export: write_artifacts", write_ms),
+    ]
+    parts: list[tuple[str, float]] = [
+        ("scene.glb", _median_ms(lambda: glb.export_glb(recon), args.repeat)),
+        ("primitives.ply", _median_ms(lambda: ply.ply_bytes(prims, merged.primitive_plane), args.repeat)),
+        ("view PNGs (4 x 2 views)", _median_ms(pngs, args.repeat)),
+        ("result.json", _median_ms(lambda: summary.summary_json(recon), args.repeat)),
+    ]
+    total = sum(ms for _, ms in rows)
+    baseline = None
+    if not args.no_baseline:
+        t0 = time.perf_counter()
+        ref = render("reference")
+        baseline = (time.perf_counter() - t0) * 1e3
+        agree = float(np.mean([np.mean(a == b) for a, b in zip(ids, ref, strict=True)]))
+
+    print(f"plana3r bench planes: {len(prims)} primitives -> {len(merged.planes)} planes, "
+          f"2 views {args.width}x{args.height}, {args.threads} threads, median of {args.repeat}")  # fmt: skip
+    print(f"{'stage':<36}{'ms':>9}{'share':>8}")
+    for name, ms in rows:
+        print(f"{name:<36}{ms:>9.1f}{ms / total:>8.0%}")
+    print(
+        f"{'total (merge + segment + export)':<36}{total:>9.1f}"
+        f"   goal {GOAL_MS:.0f} ms -> x{total / GOAL_MS:.2f}"
+    )
+    print("export breakdown (each run alone, sequential):")
+    for name, ms in parts:
+        print(f"  {name:<34}{ms:>9.1f}")
+    result = {
+        "primitives": len(prims),
+        "planes": len(merged.planes),
+        "views": [args.width, args.height, 2],
+        "threads": args.threads,
+        "repeat": args.repeat,
+        "stages_ms": dict(rows),
+        "export_parts_ms": dict(parts),
+        "total_ms": total,
+        "goal_ms": GOAL_MS,
+        "write_artifacts_ms": write_ms,
+    }
+    if baseline is not None:
+        render_ms = rows[1][1]
+        print(f"baseline: reference renderer ids {baseline:.0f} ms -> compiled x{baseline / render_ms:.1f} "
+              f"faster (pixels agreeing: {agree:.4f})")  # fmt: skip
+        result["reference_render_ms"] = baseline
+        result["reference_pixel_agreement"] = agree
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return 0
