@@ -297,22 +297,25 @@ def _union(
     return area, cen + b[:, :1] * u + b[:, 1:2] * v
 
 
-def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """[P, 3, 3] rotations taking unit vectors a -> b (Rodrigues; identity when already aligned)."""
-    v = np.cross(a, b)
+def _rotate_min(a: np.ndarray, b: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Left-multiply rotations R [P, 3, 3] by the minimal rotation taking unit a -> unit b (per row).
+
+    Rodrigues with w = a × b, c = a·b: x' = c x + w × x + w (w·x) / (1 + c), applied to R's columns.
+    Opposite vectors (c = -1) get a half turn about an axis perpendicular to a.
+    """
+    w = np.cross(a, b)
     c = (a * b).sum(1)
-    Vx = np.zeros((len(a), 3, 3))
-    Vx[:, 0, 1], Vx[:, 0, 2], Vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    Vx[:, 1, 0], Vx[:, 2, 0], Vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    flip = c < -1 + 1e-9
     k = 1.0 / np.maximum(1.0 + c, 1e-9)
-    R = np.eye(3)[None] + Vx + (Vx @ Vx) * k[:, None, None]
-    flip = c < -1 + 1e-9  # opposite vectors: half turn about an axis perpendicular to a
-    if flip.any():
-        for idx in np.flatnonzero(flip):
-            axis = np.cross(a[idx], np.eye(3)[int(np.argmin(np.abs(a[idx])))])
-            axis /= np.linalg.norm(axis)
-            R[idx] = 2 * np.outer(axis, axis) - np.eye(3)
-    return R
+    out = np.empty_like(R)
+    for j in range(3):
+        x = R[:, :, j]
+        out[:, :, j] = c[:, None] * x + np.cross(w, x) + w * ((w * x).sum(1) * k)[:, None]
+    for idx in np.flatnonzero(flip):
+        axis = np.cross(a[idx], np.eye(3)[int(np.argmin(np.abs(a[idx])))])
+        axis /= np.linalg.norm(axis)
+        out[idx] = (2 * np.outer(axis, axis) - np.eye(3)) @ R[idx]
+    return out
 
 
 def _finish(prims: Primitives, g: _Geometry, labels: np.ndarray, G: int, opt: MergeOptions) -> MergeResult:
@@ -322,7 +325,7 @@ def _finish(prims: Primitives, g: _Geometry, labels: np.ndarray, G: int, opt: Me
     # (groups are never merged across opposite normals, so 1 + n_i·n_g > 0)
     nl = n_g[labels]
     C_flat = g.C - ((nl * g.C).sum(1) + d_g[labels])[:, None] * nl
-    R_flat = _min_rotation(g.N, nl) @ g.R
+    R_flat = _rotate_min(g.N, nl, g.R)
     cen_g = cen_g - ((n_g * cen_g).sum(1) + d_g)[:, None] * n_g
 
     order = np.argsort(labels, kind="stable")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from plana3r_core import palette
 from plana3r_core.bench import scenes
@@ -142,3 +144,29 @@ def test_palette_is_fixed_and_distinct():
     np.testing.assert_array_equal(palette.colours(np.array([[0, 3], [30, 1]])), table[[[0, 3], [30, 1]]])
     with pytest.raises(ValueError):
         palette.colour(-1)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 120))
+def test_random_primitives_merge_is_well_formed_and_order_free(seed, n):
+    rng = np.random.default_rng(seed)
+    R = torch.as_tensor(rng.normal(size=(n, 4)))
+    prims = Primitives(
+        centers=torch.as_tensor(rng.uniform(-1, 1, (n, 3)) + [0, 0, 3]),
+        quats=R / R.norm(dim=1, keepdim=True),
+        radii=torch.as_tensor(rng.uniform(0, 0.4, (n, 2)) * (rng.uniform(size=(n, 1)) > 0.1)),  # some zero
+        view=torch.as_tensor(rng.integers(0, 2, n)),
+        cell=torch.as_tensor(np.stack([np.arange(n), np.zeros(n, int)], 1)),
+        level=torch.zeros(n, dtype=torch.long),
+    )
+    res = merge_primitives(prims)
+    ids = res.primitive_plane
+    assert ids.shape == (n,) and ids.min() >= 0
+    assert sorted(set(ids[ids > 0].tolist())) == list(range(1, len(res.planes) + 1))
+    areas = [p.area_m2 for p in res.planes]
+    assert areas == sorted(areas, reverse=True) and all(a >= 0.01 for a in areas)
+    for p in res.planes:
+        assert abs(np.linalg.norm(p.normal) - 1) < 1e-9 and (ids[p.members] == p.id).all()
+    perm = torch.as_tensor(rng.permutation(n))
+    res2 = merge_primitives(prims.select(perm))
+    assert _partition(prims.select(perm), res2.primitive_plane) == _partition(prims, ids)
