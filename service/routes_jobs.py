@@ -15,6 +15,7 @@ from fastapi import APIRouter, Header, Path, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, JSONResponse
 from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.formparsers import MultiPartException
 
 from service import lifecycle
@@ -120,6 +121,8 @@ async def submit_job(
         raise ProblemError("payload-too-large", str(exc)) from None
     except MultiPartException as exc:
         raise ProblemError("invalid-request", f"malformed multipart body: {exc.message}") from None
+    except StarletteHTTPException as exc:  # inside an app, Starlette re-raises multipart errors as a 400
+        raise ProblemError("invalid-request", f"malformed multipart body: {exc.detail}") from None
     try:
         files = form.getlist("images")
         unknown = set(form.keys()) - {"images", "intrinsics", "options"}
