@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -103,7 +104,8 @@ def problem_response(
 
 
 def install_handlers(app: FastAPI) -> None:
-    """Turn every error the app can raise into problem+json."""
+    """Turn every error the app can raise into problem+json (and document the 422s as such)."""
+    _document_validation_errors_as_problems(app)
 
     @app.exception_handler(ProblemError)
     def _problem(request: Request, exc: ProblemError) -> JSONResponse:
@@ -152,3 +154,31 @@ def install_handlers(app: FastAPI) -> None:
     def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         logger.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
         return problem_response("internal-error", "an unexpected error occurred", request.url.path)
+
+
+def _document_validation_errors_as_problems(app: FastAPI) -> None:
+    """FastAPI documents its automatic 422 as JSON `HTTPValidationError`; ours is a problem+json body."""
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = default_openapi()
+        for item in schema.get("paths", {}).values():
+            for op in item.values():
+                resp = op.get("responses", {}).get("422") if isinstance(op, dict) else None
+                if resp is not None:
+                    resp["content"] = {
+                        PROBLEM_MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}
+                    }
+        comps = schema.get("components", {}).get("schemas", {})
+        if "Problem" not in comps:  # every app here references it already; keep the document valid anyway
+            from service.schemas import Problem
+
+            comps["Problem"] = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
+        if "HTTPValidationError" not in json.dumps(schema.get("paths", {})):
+            comps.pop("HTTPValidationError", None)
+            comps.pop("ValidationError", None)
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
