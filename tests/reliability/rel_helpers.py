@@ -54,11 +54,20 @@ PROBLEM_FIELDS = ("type", "title", "status", "detail")
 LEAK_MARKERS = ("Traceback", 'File "', '.py"', "site-packages", "/work/", "/tmp/", "/root/", str(REPO))
 
 
-def assert_problem(r: httpx.Response, status: int | None = None) -> dict[str, Any]:
+def header(r: Any, name: str) -> str:
+    """A response header from httpx (str values) or schemathesis (list values) responses."""
+    headers = r.headers
+    v = headers.get(name) or headers.get(name.title()) or headers.get(name.lower())
+    if v is None:
+        v = next((val for k, val in headers.items() if k.lower() == name.lower()), "")
+    return v[0] if isinstance(v, list) else (v or "")
+
+
+def assert_problem(r: Any, status: int | None = None) -> dict[str, Any]:
     """A valid RFC 9457 body with our media type, a stable type URI and the HTTP status repeated."""
     if status is not None:
         assert r.status_code == status, (r.status_code, r.text[:500])
-    assert r.headers.get("content-type", "").startswith(PROBLEM), (r.status_code, r.headers, r.text[:300])
+    assert header(r, "content-type").startswith(PROBLEM), (r.status_code, r.headers, r.text[:300])
     body = r.json()
     assert isinstance(body, dict), body
     for f in PROBLEM_FIELDS:
