@@ -290,6 +290,7 @@ function jobUrl(job) {
 
 function onJobUpdate(job) {
   if (!state.job || job.id !== state.job.id) return;
+  const statusChanged = state.job.status !== job.status;
   state.job = job;
   $('job-line').textContent = `Job ${job.id} — ${job.status}`;
   document.body.dataset.jobStatus = job.status;
@@ -309,6 +310,7 @@ function onJobUpdate(job) {
   } else {
     const stage = job.status === 'queued' ? 'queued' : progress.stage;
     setStage(STAGE_WORDS[stage] || stage || 'Starting', progress.fraction ?? 0);
+    if (statusChanged) loadRecent();
     state.pollTimer = setTimeout(poll, POLL_MS);
   }
 }

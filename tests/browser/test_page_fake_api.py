@@ -258,3 +258,19 @@ def test_exif_rotated_jpeg_uses_stored_pixels(page, tmp_path: Path) -> None:
         job = next(iter(api.jobs.values()))
         assert job.sizes == [(640, 480), (640, 480)]  # what the server decodes (no EXIF transpose)
         assert job.intrinsics["cx"] == pytest.approx(319.5) and job.intrinsics["cy"] == pytest.approx(239.5)
+
+
+def test_cancel_a_running_job(page, real_pair_dir: Path) -> None:
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        page.set_input_files("#file-input", _pair(real_pair_dir))
+        page.wait_for_selector("#k-table tbody tr")
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=running]")
+        page.wait_for_selector("#recent li.status-running")  # the list follows the job's status
+        page.click("#cancel")
+        page.wait_for_selector("body[data-job-status=canceled]")
+        assert any(r[0] == "DELETE" for r in api.requests)
+        assert page.inner_text("#stage").startswith("Canceled")
+        assert page.is_hidden("#result-panel") and page.is_hidden("#cancel")
