@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from plana3r_core.reconstruction import Reconstruction
+
 DEFAULT_TAUS_M = (0.05, 0.10)
 
 
@@ -87,3 +89,26 @@ def chamfer_fscore(
         out.precision[tau], out.recall[tau] = p, r
         out.fscore[tau] = 2 * p * r / (p + r) if p + r > 0 else 0.0
     return out
+
+
+def reconstruction_points(recon: Reconstruction, n: int = 20000, seed: int = 0) -> np.ndarray:
+    """[n, 3] area-uniform samples of a reconstruction's planes (camera 1 frame).
+
+    Uses the primitives snapped onto their instance planes (`recon.plane_primitives`) that belong to an
+    instance; before the plane stage has run, all raw primitives.
+    """
+    prims = recon.plane_primitives if recon.plane_primitives is not None else recon.primitives
+    keep = np.ones(len(prims), bool) if recon.primitive_plane is None else recon.primitive_plane > 0
+    C = prims.centers.detach().cpu().double().numpy()[keep]
+    R = prims.rotations.detach().cpu().double().numpy()[keep]
+    r = prims.radii.detach().cpu().double().numpy()[keep]
+    return sample_rectangles(C, R, r, n, seed)
+
+
+def gt_points(
+    depths: list[np.ndarray], Ks: list[np.ndarray], T_1_from_k: list[np.ndarray], n: int = 20000,
+    max_depth: float = 10.0, seed: int = 0,
+) -> np.ndarray:  # fmt: skip
+    """[<= n, 3] ground-truth points of several views' depth maps in camera 1's frame, subsampled."""
+    pts = [depth_points(d, K, T, max_depth) for d, K, T in zip(depths, Ks, T_1_from_k, strict=True)]
+    return subsample(np.concatenate(pts) if pts else np.zeros((0, 3)), n, seed)

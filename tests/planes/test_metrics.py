@@ -157,3 +157,19 @@ def test_labels_to_planetr():
     seg, ids, non_planar = labels_to_planetr(np.array([[0, 7], [3, 7]]))
     assert ids == [3, 7] and non_planar == 20
     np.testing.assert_array_equal(seg, [[20, 1], [0, 1]])
+
+
+def test_chamfer_of_synthetic_planes_against_their_own_depth(planes_recon):
+    """Planes sampled vs the views' plane depth back-projected: the same surfaces, so F(5 cm) ~ 1."""
+    from plana3r_core.metrics.pointcloud import gt_points, reconstruction_points
+
+    pred = reconstruction_points(planes_recon, 20000)
+    views = planes_recon.views
+    gt = gt_points([v.plane_depth for v in views], [v.K for v in views], [v.T_1_from_k for v in views])
+    r = chamfer_fscore(pred, gt)
+    # GT covers only what the cameras see, the planes extend beyond: precision < 1, recall ~ 1
+    assert r.recall[0.05] > 0.99 and r.completeness_m < 0.02
+    assert 0.2 < r.precision[0.05] < 1.0
+    # moving the ground truth 0.2 m away breaks both
+    far = chamfer_fscore(pred, gt + [0, 0, 0.2])
+    assert far.recall[0.05] < r.recall[0.05] and far.completeness_m > r.completeness_m
