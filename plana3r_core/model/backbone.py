@@ -50,21 +50,20 @@ class CroCoBackbone(nn.Module):
         super().__init__()
         enc, dec = cfg.encoder, cfg.decoder
         self.rope = RoPE2D(cfg.rope_base)
+        self.enc_head_dim = enc.embed_dim // enc.num_heads
+        self.dec_head_dim = dec.embed_dim // dec.num_heads
         self.patch_embed = PatchEmbed(cfg.patch_size, enc.embed_dim)
         self.mask_token = nn.Parameter(torch.zeros(1, 1, dec.embed_dim))
         self.enc_blocks = nn.ModuleList(
-            Block(enc.embed_dim, enc.num_heads, cfg.mlp_ratio, self.rope, cfg.norm_eps)
-            for _ in range(enc.depth)
+            Block(enc.embed_dim, enc.num_heads, cfg.mlp_ratio, cfg.norm_eps) for _ in range(enc.depth)
         )
         self.enc_norm = nn.LayerNorm(enc.embed_dim, eps=cfg.norm_eps)
         self.decoder_embed = nn.Linear(enc.embed_dim, dec.embed_dim)
         self.dec_blocks = nn.ModuleList(
-            DecoderBlock(dec.embed_dim, dec.num_heads, cfg.mlp_ratio, self.rope, cfg.norm_eps)
-            for _ in range(dec.depth)
+            DecoderBlock(dec.embed_dim, dec.num_heads, cfg.mlp_ratio, cfg.norm_eps) for _ in range(dec.depth)
         )
         self.dec_blocks2 = nn.ModuleList(
-            DecoderBlock(dec.embed_dim, dec.num_heads, cfg.mlp_ratio, self.rope, cfg.norm_eps)
-            for _ in range(dec.depth)
+            DecoderBlock(dec.embed_dim, dec.num_heads, cfg.mlp_ratio, cfg.norm_eps) for _ in range(dec.depth)
         )
         self.dec_norm = nn.LayerNorm(dec.embed_dim, eps=cfg.norm_eps)
         self.downstream_head1 = LinearPts3d(dec.embed_dim, cfg.patch_size)
@@ -89,8 +88,9 @@ class CroCoBackbone(nn.Module):
     def encode(self, img: Tensor) -> tuple[Tensor, Tensor, tuple[int, int]]:
         """img: [B, 3, H, W] in [-1, 1] -> tokens [B, N, C_enc], positions [B, N, 2], grid (h, w)."""
         x, pos, grid = self.patch_embed(img)
+        rope = self.rope.tables(pos, self.enc_head_dim, x.dtype)
         for blk in self.enc_blocks:
-            x = blk(x, pos)
+            x = blk(x, rope)
         return self.enc_norm(x), pos, grid
 
     def decode(self, f1: Tensor, pos1: Tensor, f2: Tensor, pos2: Tensor) -> tuple[Tensor, Tensor]:
@@ -100,6 +100,8 @@ class CroCoBackbone(nn.Module):
         """
         x1 = self.decoder_embed(f1)
         x2 = self.decoder_embed(f2)
+        r1 = self.rope.tables(pos1, self.dec_head_dim, x1.dtype)
+        r2 = self.rope.tables(pos2, self.dec_head_dim, x2.dtype)
         for blk1, blk2 in zip(self.dec_blocks, self.dec_blocks2, strict=True):
-            x1, x2 = blk1(x1, x2, pos1, pos2), blk2(x2, x1, pos2, pos1)
+            x1, x2 = blk1(x1, x2, r1, r2), blk2(x2, x1, r2, r1)
         return self.dec_norm(x1), self.dec_norm(x2)

@@ -183,16 +183,23 @@ def save_safetensors(model: Plana3R, path: str | Path) -> Path:
 
 
 def load_model(
-    name: str = "tiny", checkpoint: str | Path | None = None, device: str | torch.device = "cpu"
+    name: str = "tiny",
+    checkpoint: str | Path | None = None,
+    device: str | torch.device = "cpu",
+    *,
+    precision: str = "fp32",
 ) -> nn.Module:
     """The model the service and CLI run, in eval mode on `device`.
 
-    With a checkpoint: that file (strict).  `tiny` without one: the shipped weights
+    With a checkpoint: that file (strict). `tiny` without one: the shipped weights
     (`plana3r_core/weights/tiny.safetensors`) when present, else a deterministic random initialisation (seed
-    0;
-    logged as a warning: the results are meaningless).  `plana3r-v1` / `plana3r-v2` need a checkpoint.
+    0; logged as a warning: the results are meaningless). `plana3r-v1` / `plana3r-v2` need a checkpoint.
+    precision: "fp32", or "bf16" to run the encoder/decoders under bfloat16 autocast (heads stay fp32; about
+    4x faster on CPUs with AMX, see docs/benchmarks.md).
     """
     cfg = get_config(name)
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
     if checkpoint is not None:
         model = load_checkpoint(checkpoint, name=name)
     elif name == "tiny" and TINY_WEIGHTS.is_file():
@@ -210,6 +217,7 @@ def load_model(
         raise ValueError(
             f"model {name!r} needs a checkpoint file (e.g. plana3r_v1_official.pth); none was given"
         )
+    model.backbone_autocast = torch.bfloat16 if precision == "bf16" else None
     return model.to(device).eval()
 
 

@@ -13,6 +13,8 @@ camera frame).
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
 import torch
 from torch import Tensor, nn
 
@@ -29,6 +31,9 @@ class Plana3R(nn.Module):
     def __init__(self, config: Plana3RConfig) -> None:
         super().__init__()
         self.config = config
+        # Inference option: run the encoder/decoders under torch.autocast with this dtype (torch.bfloat16 is
+        # fast on CPUs with AMX); the heads and all geometry stay float32.  None = plain float32.
+        self.backbone_autocast: torch.dtype | None = None
         dec_dim = config.decoder.embed_dim
         self.encoder = CroCoBackbone(config)
         self.upsample_head = UpsampleHead(dec_dim)
@@ -44,13 +49,21 @@ class Plana3R(nn.Module):
 
     # ----------------------------------------------------------------------------------------------- stages
     def encode(self, img: Tensor) -> tuple[Tensor, Tensor, tuple[int, int]]:
-        """Siamese encoder.  img [B, 3, H, W] in [-1, 1] -> (tokens [B, S, C_enc], positions [B, S, 2], (h,
-        w))."""
-        return self.encoder.encode(img)
+        """Siamese encoder: img [B, 3, H, W] in [-1, 1] -> tokens [B, S, C], positions [B, S, 2], (h, w)."""
+        with self._autocast(img.device):
+            f, pos, grid = self.encoder.encode(img)
+        return f.float(), pos, grid
 
     def decode(self, f1: Tensor, pos1: Tensor, f2: Tensor, pos2: Tensor) -> tuple[Tensor, Tensor]:
         """Cross-attention decoders -> final tokens of view 1 and view 2, [B, S, C_dec] each."""
-        return self.encoder.decode(f1, pos1, f2, pos2)
+        with self._autocast(f1.device):
+            d1, d2 = self.encoder.decode(f1, pos1, f2, pos2)
+        return d1.float(), d2.float()
+
+    def _autocast(self, device: torch.device):
+        if self.backbone_autocast is None:
+            return nullcontext()
+        return torch.autocast(device.type, dtype=self.backbone_autocast)
 
     def predict(
         self,

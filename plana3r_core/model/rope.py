@@ -3,9 +3,14 @@
 Each head vector is split into two halves: the first half is rotated by the token's row (y) position, the
 second by its column (x) position, each with the standard 1-D RoPE (rotate-half convention, base frequency
 `base`).  Positions are integer (y, x) pairs in row-major token order.
+
+The cos / sin tables depend only on the positions and the head width, so a backbone computes them once per
+token sequence (`RoPE2D.tables`) and every attention layer applies them (`apply_rope`).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -19,40 +24,42 @@ def patch_positions(h: int, w: int, batch: int, device: torch.device | str) -> T
     return pos[None].expand(batch, -1, -1)
 
 
-def _rotate_half(x: Tensor) -> Tensor:
-    x1, x2 = x.chunk(2, dim=-1)
-    return torch.cat((-x2, x1), dim=-1)
+class RopeTables(NamedTuple):
+    """cos / sin for every token and head channel: [B, 1, N, D] each (D = head width)."""
+
+    cos: Tensor
+    sin: Tensor
+
+
+def _rotate_halves(x: Tensor) -> Tensor:
+    """Rotate-half inside each of the two (y, x) halves: [a, b | c, d] -> [-b, a | -d, c] (quarters of D)."""
+    q = x.unflatten(-1, (2, 2, x.shape[-1] // 4))
+    return torch.stack((-q[..., 1, :], q[..., 0, :]), dim=-2).flatten(-3)
+
+
+def apply_rope(tokens: Tensor, tables: RopeTables) -> Tensor:
+    """tokens [B, heads, N, D] rotated by their positions' tables."""
+    return tokens * tables.cos + _rotate_halves(tokens) * tables.sin
 
 
 class RoPE2D(nn.Module):
-    """Applies RoPE2D to [B, heads, N, D] query/key tensors.  Holds no parameters or buffers."""
+    """RoPE2D table builder.  Holds no parameters or buffers (nothing in the state dict)."""
 
     def __init__(self, base: float = 100.0) -> None:
         super().__init__()
         self.base = float(base)
 
-    def _cos_sin(
-        self, dim: int, max_pos: int, device: torch.device, dtype: torch.dtype
-    ) -> tuple[Tensor, Tensor]:
-        inv_freq = 1.0 / (self.base ** (torch.arange(0, dim, 2, device=device, dtype=torch.float32) / dim))
-        t = torch.arange(max_pos, device=device, dtype=torch.float32)
-        freqs = torch.outer(t, inv_freq)
-        freqs = torch.cat((freqs, freqs), dim=-1)  # [max_pos, dim]
-        return freqs.cos().to(dtype), freqs.sin().to(dtype)
+    def tables(self, positions: Tensor, head_dim: int, dtype: torch.dtype = torch.float32) -> RopeTables:
+        """positions [B, N, 2] int (y, x) -> tables for head width `head_dim` (divisible by 4)."""
+        if head_dim % 4:
+            raise ValueError(f"RoPE2D needs a head width divisible by 4, got {head_dim}")
+        half = head_dim // 2
+        device = positions.device
+        inv_freq = 1.0 / (self.base ** (torch.arange(0, half, 2, device=device, dtype=torch.float32) / half))
+        angles = positions.to(torch.float32)[..., None] * inv_freq  # [B, N, 2, half/2]
+        angles = torch.cat((angles, angles), dim=-1).flatten(-2)  # [B, N, D]: y half then x half
+        return RopeTables(angles.cos().to(dtype)[:, None], angles.sin().to(dtype)[:, None])
 
     def forward(self, tokens: Tensor, positions: Tensor) -> Tensor:
-        """tokens: [B, heads, N, D] (D divisible by 4); positions: [B, N, 2] int (y, x) -> [B, heads, N,
-        D]."""
-        D = tokens.shape[-1]
-        if D % 4:
-            raise ValueError(f"RoPE2D needs a head width divisible by 4, got {D}")
-        half = D // 2
-        max_pos = int(positions.max()) + 1 if positions.numel() else 1
-        cos, sin = self._cos_sin(half, max_pos, tokens.device, tokens.dtype)
-        out = []
-        for axis, part in enumerate(tokens.split(half, dim=-1)):
-            pos = positions[..., axis]  # [B, N]
-            c = cos[pos][:, None]  # [B, 1, N, half]
-            s = sin[pos][:, None]
-            out.append(part * c + _rotate_half(part) * s)
-        return torch.cat(out, dim=-1)
+        """Convenience: tokens [B, heads, N, D] rotated by positions [B, N, 2]."""
+        return apply_rope(tokens, self.tables(positions, tokens.shape[-1], tokens.dtype))

@@ -159,6 +159,10 @@ def test_load_model_tiny(
     trained = _random_tiny(3)
     monkeypatch.setattr(ckpt, "TINY_WEIGHTS", save_safetensors(trained, tmp_path / "tiny.safetensors"))
     _same_outputs(trained, load_model("tiny"))
+    assert load_model("tiny").backbone_autocast is None
+    assert load_model("tiny", precision="bf16").backbone_autocast == torch.bfloat16
+    with pytest.raises(ValueError, match="precision"):
+        load_model("tiny", precision="fp8")
     with pytest.raises(ValueError, match="needs a checkpoint"):
         load_model("plana3r-v1")
     with pytest.raises(ValueError, match="unknown model"):

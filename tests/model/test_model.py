@@ -250,3 +250,48 @@ def test_gradients_reach_every_used_head(tiny: Plana3R) -> None:
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="divisible"):
         Plana3RConfig(name="bad", encoder=dataclasses.replace(TINY.encoder, num_heads=5))
+
+
+def _rope_1d_naive(x: torch.Tensor, pos: torch.Tensor, base: float) -> torch.Tensor:
+    """Textbook 1-D RoPE, rotate-half convention: channel i pairs with i + D/2, angle p * base^(-2i/D)."""
+    D = x.shape[-1]
+    freqs = base ** (-torch.arange(0, D // 2, dtype=torch.float64) * 2 / D)
+    ang = pos[..., None].double() * freqs  # [B, N, D/2]
+    c, s = ang.cos()[:, None], ang.sin()[:, None]
+    a, b = x[..., : D // 2].double(), x[..., D // 2 :].double()
+    return torch.cat([a * c - b * s, b * c + a * s], dim=-1)
+
+
+def test_rope2d_matches_textbook_definition() -> None:
+    from plana3r_core.model.rope import RoPE2D, patch_positions
+
+    rope = RoPE2D(100.0)
+    pos = patch_positions(3, 5, batch=2, device="cpu")
+    x = torch.randn(2, 4, 15, 64, dtype=torch.float64)
+    got = rope(x, pos)
+    expected = torch.cat([_rope_1d_naive(x[..., :32], pos[..., 0], 100.0),
+                          _rope_1d_naive(x[..., 32:], pos[..., 1], 100.0)], dim=-1)  # fmt: skip
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)  # tables are computed in float32
+    # attention logits depend only on relative positions: shifting every position changes nothing
+    q, k = torch.randn(2, 1, 15, 64), torch.randn(2, 1, 15, 64)
+    logits = rope(q, pos) @ rope(k, pos).transpose(-1, -2)
+    shifted = rope(q, pos + 7) @ rope(k, pos + 7).transpose(-1, -2)
+    torch.testing.assert_close(logits, shifted, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="divisible by 4"):
+        rope(torch.randn(1, 1, 15, 6), pos[:1])
+
+
+def test_bf16_backbone_close_to_fp32(tiny: Plana3R) -> None:
+    img1, img2, K = _inputs(1, seed=5)
+    with torch.no_grad():
+        ref = tiny(img1, img2, K, K)
+        tiny.backbone_autocast = torch.bfloat16
+        try:
+            fast = tiny(img1, img2, K, K)
+        finally:
+            tiny.backbone_autocast = None
+    for key in ("depth", "center", "quat"):
+        a, b = ref["views"][1]["high"][key], fast["views"][1]["high"][key]
+        assert b.dtype == torch.float32
+        assert (a - b).abs().max() < 0.05 * max(1.0, float(a.abs().max())), key  # bf16: ~3 significant digits
+    assert not torch.equal(ref["pose"]["t"], fast["pose"]["t"])  # autocast really ran

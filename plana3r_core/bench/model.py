@@ -1,0 +1,254 @@
+"""`plana3r bench model`: per-stage CPU (or GPU) timings of the model and pipeline for one image pair.
+
+Stages: preprocess (resize/crop/normalise both images), encoder (both images, one batch), decoder (both
+cross-attention decoders), heads (upsampler, plane/pose heads, centres), hppa (boundary mask + selection),
+render (each view's primitives at the uploaded resolution).  Each model is run in several variants, measured
+in the same process so the ratios are comparable:
+
+    eager          fp32, SDPA attention (the default inference path; the baseline of the ratio column)
+    sdpa-math      attention forced to SDPA's unfused math kernel (what plain q @ k^T -> softmax -> @ v costs)
+    channels-last  images and convolution weights in channels-last memory format
+    compile        torch.compile of the encoder and decoder
+    bf16           encoder + decoder under bfloat16 autocast (heads and geometry stay fp32)
+    threads-1      eager with torch.set_num_threads(1)
+    pipeline       `pipeline.reconstruct` end to end (adds merge / segment when the planes module exists)
+
+JSON (`--json FILE`): {"models": [{"name", "variant", "total_ms", "stages_ms": {...}, "threads"}], ...}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+VARIANTS = ("eager", "sdpa-math", "channels-last", "compile", "bf16", "threads-1", "pipeline")
+STAGES = ("preprocess", "encoder", "decoder", "heads", "hppa", "render")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--models", default="tiny,plana3r-v1", help="comma-separated model names")
+    parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, from {VARIANTS}")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per variant (median is reported)")
+    parser.add_argument("--repeats-large", type=int, default=1, help="timed runs for plana3r-v1/v2")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--render-backend", default=None, choices=[None, "compiled", "reference"])
+    parser.add_argument("--images", type=Path, default=None, help="folder with two images + intrinsics.txt")
+    parser.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+
+
+def _load_pair(folder: Path | None):
+    import numpy as np
+
+    from plana3r_core.preprocess import load_image
+
+    if folder is None:
+        import os
+
+        root = Path(os.environ.get("PLANA3R_SHARED", Path(__file__).resolve().parents[3] / "shared"))
+        folder = root / "data" / "real" / "demon_tum_rgbd" / "pair_00001"
+    if folder.is_dir():
+        files = sorted(p for p in (folder / "rgb").iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+        return [load_image(p) for p in files[:2]], np.loadtxt(folder / "intrinsics.txt"), str(folder)
+    rng = np.random.default_rng(0)  # no data here: a textured synthetic 640x480 pair
+    ims = [rng.integers(0, 256, (480, 640, 3), dtype=np.uint8) for _ in range(2)]
+    return ims, np.array([[570.0, 0, 320], [0, 570.0, 240], [0, 0, 1]]), "synthetic 640x480"
+
+
+def _sync(device) -> None:
+    import torch
+
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+class _Timer:
+    def __init__(self, device) -> None:
+        self.device = device
+        self.ms: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        _sync(self.device)
+        t0 = time.perf_counter()
+        yield
+        _sync(self.device)
+        self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+
+
+def _one_pair(model, images, K, variant: str, render_backend, encode: Callable, decode: Callable) -> dict:
+    import torch
+
+    from plana3r_core.hppa import boundary_mask, select_primitives
+    from plana3r_core.preprocess import prepare_image
+    from plana3r_core.render import render_primitives
+
+    cfg = model.config
+    device = next(model.parameters()).device
+    timer = _Timer(device)
+    amp = torch.autocast(device.type, dtype=torch.bfloat16) if variant == "bf16" else contextlib.nullcontext()
+    attn = contextlib.nullcontext()
+    if variant == "sdpa-math":
+        from torch.nn.attention import SDPBackend, sdpa_kernel
+
+        attn = sdpa_kernel([SDPBackend.MATH])
+    with torch.inference_mode(), attn:
+        with timer("preprocess"):
+            prepared = [prepare_image(im, cfg.long_side, cfg.patch_size) for im in images]
+            imgs = torch.stack([t for t, _ in prepared]).to(device)
+            K_net = torch.stack([torch.from_numpy(g.intrinsics_to_network(K)).float() for _, g in prepared])
+            K_net = K_net.to(device)
+            if variant == "channels-last":
+                imgs = imgs.contiguous(memory_format=torch.channels_last)
+        with timer("encoder"), amp:
+            f, pos, grid = encode(imgs)
+        with timer("decoder"), amp:
+            d1, d2 = decode(f[:1], pos[:1], f[1:], pos[1:])
+        with timer("heads"):
+            out = model.predict(
+                d1.float(), d2.float(), grid, None, K_net[:1], K_net[1:], with_primitives=False
+            )
+        with timer("hppa"):
+            prims = []
+            for v, view in enumerate(out["views"]):
+                mask = boundary_mask(view["low"]["normal_cam"])
+                lo = {k: view["low"][k][0] for k in ("center", "quat", "radii")}
+                hi = {k: view["high"][k][0] for k in ("center", "quat", "radii")}
+                prims.append(select_primitives(lo, hi, mask[0], view=v))
+        with timer("render"):
+            T = out["pose"]["T_1_from_2"][0]
+            Ts = [torch.eye(4, device=device), torch.linalg.inv(T)]
+            Kt = torch.from_numpy(K).float().to(device)
+            for p, T_cam in zip(prims, Ts, strict=True):
+                r = render_primitives(p.centers, p.quats, p.radii, Kt, T_cam, images[0].shape[0],
+                                      images[0].shape[1], backend=render_backend)  # fmt: skip
+                r.depth.sum().item()
+    return {"stages_ms": timer.ms, "primitives": sum(len(p) for p in prims)}
+
+
+def _pipeline_pair(model, images, K, render_backend) -> dict:
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import reconstruct
+
+    t0 = time.perf_counter()
+    recon = reconstruct(images, [K, K], model, ReconstructOptions(model=model.config.name),
+                        render_backend=render_backend)  # fmt: skip
+    total = (time.perf_counter() - t0) * 1e3
+    return {"stages_ms": dict(recon.timings_ms), "total_ms": total, "primitives": len(recon.primitives)}
+
+
+def _measure(model, images, K, variant: str, repeats: int, render_backend, threads: int) -> dict:
+    import torch
+
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(1 if variant == "threads-1" else threads)
+    encode, decode = model.encode, model.decode
+    try:
+        if variant == "channels-last":
+            model.to(memory_format=torch.channels_last)
+        if variant == "compile":
+            encode, decode = torch.compile(model.encode), torch.compile(model.decode)
+        runs = []
+        for i in range(repeats + 1):  # the first run warms up (and compiles)
+            t0 = time.perf_counter()
+            if variant == "pipeline":
+                res = _pipeline_pair(model, images, K, render_backend)
+            else:
+                res = _one_pair(model, images, K, variant, render_backend, encode, decode)
+                res["total_ms"] = sum(res["stages_ms"].values())
+            res["wall_ms"] = (time.perf_counter() - t0) * 1e3
+            if i == 0:
+                warmup_ms = res["wall_ms"]
+            else:
+                runs.append(res)
+    finally:
+        torch.set_num_threads(prev_threads)
+        if variant == "channels-last":
+            model.to(memory_format=torch.contiguous_format)
+    stages = {k: statistics.median(r["stages_ms"][k] for r in runs) for k in runs[0]["stages_ms"]}
+    return {
+        "total_ms": statistics.median(r["total_ms"] for r in runs),
+        "stages_ms": stages,
+        "warmup_ms": warmup_ms,
+        "primitives": runs[-1]["primitives"],
+        "threads": 1 if variant == "threads-1" else threads,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from plana3r_core.model import build_model
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    threads = torch.get_num_threads()
+    device = torch.device(args.device)
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = sorted(set(variants) - set(VARIANTS))
+    if bad:
+        raise SystemExit(f"unknown variants {bad}; choose from {VARIANTS}")
+    images, K, source = _load_pair(args.images)
+    h, w = images[0].shape[:2]
+    print(f"pair: {source} ({w}x{h}); device {device}; torch {torch.__version__}; threads {threads}")
+    results = []
+    for name in [m.strip() for m in args.models.split(",") if m.strip()]:
+        torch.manual_seed(0)
+        model = build_model(name).to(device).eval()
+        n_params = sum(p.numel() for p in model.parameters())
+        repeats = args.repeats if name == "tiny" else args.repeats_large
+        for variant in variants:
+            res = _measure(model, images, K, variant, repeats, args.render_backend, threads)
+            res.update(name=name, variant=variant, params_m=round(n_params / 1e6, 2))
+            results.append(res)
+            print(f"  measured {name} / {variant}: {res['total_ms']:.0f} ms", flush=True)
+        del model
+    _print_table(results)
+    if args.json:
+        payload = {
+            "models": results,
+            "pair": source,
+            "uploaded_size": [w, h],
+            "device": str(device),
+            "torch": torch.__version__,
+            "threads": threads,
+            "render_backend": args.render_backend or "compiled",
+        }
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(payload, indent=2) + "\n")
+    return 0
+
+
+def _print_table(results: list[dict]) -> None:
+    cols = ["preprocess", "encoder", "decoder", "heads", "hppa", "render"]
+    print()
+    print(f"| model | variant | thr | {' | '.join(cols)} | total ms | vs eager |")
+    print("|" + "---|" * (len(cols) + 5))
+    base = {r["name"]: r["total_ms"] for r in results if r["variant"] == "eager"}
+    for r in results:
+        s = r["stages_ms"]
+        if r["variant"] == "pipeline":  # the pipeline's own stage names
+            cells = [
+                s.get("preprocess"),
+                s.get("encode"),
+                s.get("decode"),
+                s.get("heads"),
+                None,
+                s.get("render"),
+            ]
+            extra = {
+                k: v for k, v in s.items() if k not in ("preprocess", "encode", "decode", "heads", "render")
+            }
+            note = " + " + ", ".join(f"{k} {v:.0f}" for k, v in extra.items()) if extra else ""
+        else:
+            cells, note = [s.get(c) for c in cols], ""
+        txt = " | ".join("-" if c is None else f"{c:.1f}" for c in cells)
+        ratio = f"{base[r['name']] / r['total_ms']:.2f}x" if r["name"] in base else "-"
+        print(
+            f"| {r['name']} | {r['variant']} | {r['threads']} | {txt} | {r['total_ms']:.0f}{note} | {ratio} |"
+        )
