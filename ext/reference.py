@@ -34,7 +34,7 @@ from plana3r_ext.common import (
 )
 from torch import Tensor
 
-_BAND_ROWS = 8
+_BAND_ROWS = 32
 _PAIR_BUDGET = 1 << 21  # (primitive, pixel) pairs evaluated at once in the decision pass
 
 
