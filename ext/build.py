@@ -46,7 +46,8 @@ def _self_check(device: str) -> tuple[bool, str]:
     same_ids = bool((oc.prim_id == orf.prim_id).all())
     ok = diff < 1e-4 and gdiff < 1e-3 and same_ids
     msg = (
-        f"self-check on {device}: max |compiled - reference| = {diff:.2e} (maps), {gdiff:.2e} (relative grads), "
+        f"self-check on {device}: max |compiled - reference| = {diff:.2e} (maps), "
+        f"{gdiff:.2e} (relative grads), "
         f"prim_id {'equal' if same_ids else 'DIFFERENT'}; compiled fwd+bwd {tc * 1e3:.1f} ms -> "
         f"{'OK' if ok else 'FAILED'}"
     )
@@ -60,18 +61,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         info = load(verbose=args.verbose)
     except ExtensionBuildError as e:
-        print(f"plana3r build-ext: {e}", file=sys.stderr)
+        print(f"plana3r build-ext: {e}", file=sys.stderr)  # noqa: T201 (CLI output)
         return 1
     has_cuda = bool(torch.ops.plana3r.has_cuda())
-    print(
-        f"native extension: {info.directory} ({'CPU + CUDA' if has_cuda else 'CPU only'}, {info.seconds:.1f} s)"
-    )
+    kind = "CPU + CUDA" if has_cuda else "CPU only"
+    print(f"native extension: {info.directory} ({kind}, {info.seconds:.1f} s)")  # noqa: T201
     if args.no_check:
         return 0
     devices = ["cpu"] + (["cuda"] if has_cuda and torch.cuda.is_available() else [])
     ok = True
     for device in devices:
         good, msg = _self_check(device)
-        print(msg)
+        print(msg)  # noqa: T201
         ok &= good
     return 0 if ok else 1

@@ -1,4 +1,4 @@
-"""Shared setup of the renderer tests: the oracle camera C0 and quaternion helpers (planar_rasterizer.md §9)."""
+"""Shared setup of the renderer tests: the oracle camera C0 and quaternion helpers (oracle §9)."""
 
 from __future__ import annotations
 
