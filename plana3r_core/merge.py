@@ -47,6 +47,7 @@ log = logging.getLogger(__name__)
 ADJACENCY_GAP_M = 0.05  # in-plane slack of the adjacency test (the published "dev" merge uses 0.05 m)
 _RASTER_MAX_PX = 512  # union-area raster: at most this many cells along an instance's long side
 _RASTER_MIN_RES_M = 0.01
+_PAIR_CHUNK = 1 << 18  # candidate pairs per adjacency-test batch
 
 # Corners of a rectangle in units of its radii, counter-clockwise seen from the normal side.
 _CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
@@ -200,7 +201,10 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     keep = ncos > min(cos1, cos2)
     e, ncos = e[keep], ncos[keep]
     i, j = e[:, 0], e[:, 1]
-    adj = _touches(g, i, j, ADJACENCY_GAP_M, opt.distance_m)
+    adj = np.zeros(len(e), bool)
+    for s0 in range(0, len(e), _PAIR_CHUNK):  # bounded temporaries on very large scenes
+        s1 = s0 + _PAIR_CHUNK
+        adj[s0:s1] = _touches(g, i[s0:s1], j[s0:s1], ADJACENCY_GAP_M, opt.distance_m)
     e, ncos = e[adj], ncos[adj]
     i, j = e[:, 0], e[:, 1]
 
