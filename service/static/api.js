@@ -53,7 +53,7 @@ async function failure(response) {
   }
   let message = problemMessage(problem, response.status);
   const retry = response.headers.get('Retry-After');
-  if (retry && response.status === 503) message += ` (try again in ${retry} s)`;
+  if (retry && (response.status === 503 || response.status === 429)) message += ` (try again in ${retry} s)`;
   return new ApiError(message, { status: response.status, type: problem?.type || '', problem });
 }
 

@@ -1,6 +1,7 @@
 // The Plana3R web page: pick photos, enter intrinsics, submit, follow progress, look at the result.
 import * as api from './api.js';
 import { readPhotoSize, typicalK } from './photos.js';
+import { artifactLinks, findLink, renderResult, viewsOf } from './result.js';
 
 const $ = (id) => document.getElementById(id);
 const TERMINAL = new Set(['succeeded', 'failed', 'canceled']);
@@ -85,7 +86,10 @@ function wireFiles() {
     if (e.target === zone || e.target.tagName === 'P') $('file-input').click();
   });
   zone.addEventListener('keydown', (e) => {
-    if (e.key === 'Enter' || e.key === ' ') $('file-input').click();
+    if (e.key === 'Enter' || e.key === ' ') {
+      e.preventDefault();
+      $('file-input').click();
+    }
   });
   for (const type of ['dragenter', 'dragover']) {
     zone.addEventListener(type, (e) => {
@@ -345,27 +349,6 @@ async function onCancel() {
 
 // ---------------------------------------------------------------- result
 
-/** Every artifact of a job, as [label, url] pairs, from its `links` (nested objects and lists flattened). */
-export function artifactLinks(job) {
-  const out = [];
-  const walk = (value, label) => {
-    if (typeof value === 'string') {
-      if (!/^(self|job|cancel)$/i.test(label)) out.push([label, value]);
-    } else if (Array.isArray(value)) {
-      value.forEach((v, i) => walk(v, `${label} ${i + 1}`));
-    } else if (value && typeof value === 'object') {
-      if (typeof value.href === 'string') walk(value.href, label);
-      else for (const [k, v] of Object.entries(value)) walk(v, label ? `${label} ${k}` : k);
-    }
-  };
-  walk(job.links || {}, '');
-  return out;
-}
-
-function findLink(links, pattern) {
-  return links.find(([, url]) => pattern.test(url))?.[1];
-}
-
 async function showResult(job) {
   const links = artifactLinks(job);
   const base = jobUrl(job);
@@ -375,13 +358,8 @@ async function showResult(job) {
     showError(err);
     return;
   }
-  const result = state.result;
   $('result-panel').hidden = false;
-  renderPose(result);
-  renderCounts(result);
-  state.viewBase = viewBase(links);
-  renderDownloads(links);
-  renderViews(job, result, links);
+  renderResult({ jobUrl: base, result: state.result, links, photos: state.jobFiles, onError: showError });
   const texturedUrl = findLink(links, /textured[^/]*\.glb$/);
   $('textured-toggle').hidden = !texturedUrl;
   state.sceneUrls = {
@@ -412,152 +390,6 @@ async function showScene() {
   } catch (err) {
     canvas.dataset.state = 'error';
     showError(err instanceof api.ApiError ? err : new api.ApiError(`The 3D scene could not be shown: ${err.message}`));
-  }
-}
-
-function viewsOf(result) {
-  return Array.isArray(result?.views) ? result.views : [];
-}
-
-/** Rotation angle (degrees) of a unit quaternion [w, x, y, z], or of a 3x3/4x4 rotation matrix. */
-export function rotationDeg(view) {
-  const q = view.quaternion_wxyz;
-  if (Array.isArray(q) && q.length === 4) {
-    return (2 * Math.acos(Math.min(1, Math.abs(q[0]))) * 180) / Math.PI;
-  }
-  const T = view.T_1_from_k;
-  const trace = T[0][0] + T[1][1] + T[2][2];
-  return (Math.acos(Math.max(-1, Math.min(1, (trace - 1) / 2))) * 180) / Math.PI;
-}
-
-function translationOf(view) {
-  if (Array.isArray(view.translation_m)) return view.translation_m;
-  const T = view.T_1_from_k;
-  return [T[0][3], T[1][3], T[2][3]];
-}
-
-function renderPose(result) {
-  const body = $('pose-table').querySelector('tbody');
-  body.replaceChildren();
-  viewsOf(result).forEach((view, i) => {
-    if (i === 0) return; // view 1 is the frame itself
-    const t = translationOf(view);
-    const baseline = Math.hypot(...t);
-    const cells = [
-      `${i + 1} → 1`,
-      t.map((v) => v.toFixed(3)).join(', '),
-      rotationDeg(view).toFixed(1),
-      baseline.toFixed(3),
-    ];
-    const tr = document.createElement('tr');
-    for (const text of cells) {
-      const td = document.createElement('td');
-      td.textContent = text;
-      tr.append(td);
-    }
-    body.append(tr);
-  });
-}
-
-function renderCounts(result) {
-  const counts = result.counts || {};
-  const planes = counts.planes ?? (Array.isArray(result.planes) ? result.planes.length : undefined);
-  const parts = [];
-  if (planes !== undefined) parts.push(`${planes} plane${planes === 1 ? '' : 's'}`);
-  if (counts.primitives !== undefined) parts.push(`${counts.primitives} primitives`);
-  if (result.model) parts.push(`model ${typeof result.model === 'string' ? result.model : result.model.id || result.model.name}`);
-  $('plane-count').textContent = parts.join(' · ') || 'no planes found';
-}
-
-function renderDownloads(links) {
-  const list = $('downloads');
-  list.replaceChildren();
-  for (const [label, url] of links) {
-    const li = document.createElement('li');
-    const a = document.createElement('a');
-    a.href = url;
-    a.textContent = artifactName(url) || label.trim();
-    a.title = url;
-    a.download = artifactName(url).replace(' · ', '_').replaceAll(' ', '');
-    a.addEventListener('click', (e) => downloadWithKey(e, a));
-    li.append(a);
-    list.append(li);
-  }
-}
-
-/** `views/0/segmentation.png` -> `view 1 · segmentation.png`; other artifacts by their file name. */
-function artifactName(url) {
-  const path = url.split('?')[0];
-  const view = path.match(/\/views\/(\d+)\/([^/]+)$/);
-  if (view) return `view ${Number(view[1]) + (state.viewBase === 0 ? 1 : 0)} · ${view[2]}`;
-  return path.split('/').pop() === 'result' ? 'result.json' : path.split('/').pop();
-}
-
-/** Links cannot carry the Authorization header: fetch with it and hand the browser a blob. */
-async function downloadWithKey(event, a) {
-  if (!api.getKey()) return;
-  event.preventDefault();
-  try {
-    const blob = await api.getBlob(a.href);
-    const tmp = document.createElement('a');
-    tmp.href = URL.createObjectURL(blob);
-    tmp.download = a.download;
-    tmp.click();
-    setTimeout(() => URL.revokeObjectURL(tmp.href), 10000);
-  } catch (err) {
-    showError(err);
-  }
-}
-
-function viewImageUrl(job, links, k, name) {
-  return (
-    findLink(links, new RegExp(`/views/${k}/${name}\\.png$`)) ||
-    `${jobUrl(job)}/views/${k}/${name}.png`
-  );
-}
-
-/** Do the API's view folders count from 0 (the default) or from 1? Its links tell. */
-function viewBase(links) {
-  const keys = links.map(([, url]) => url.match(/\/views\/(\d+)\//)?.[1]).filter(Boolean).map(Number);
-  return keys.length ? Math.min(...keys) : 0;
-}
-
-function renderViews(job, result, links) {
-  const box = $('views');
-  box.replaceChildren();
-  const views = viewsOf(result);
-  views.forEach((view, i) => {
-    const k = i + state.viewBase;
-    const figure = document.createElement('figure');
-    const input = document.createElement('img');
-    input.alt = `photo ${i + 1}`;
-    input.className = 'input';
-    const local = state.jobFiles[i]?.url;
-    if (local && state.jobFiles.length === views.length) input.src = local;
-    const overlay = document.createElement('img');
-    overlay.alt = `plane segmentation of photo ${i + 1}`;
-    overlay.className = 'overlay';
-    setAuthorizedSrc(overlay, viewImageUrl(job, links, k, 'segmentation'));
-    if (!input.src) input.hidden = true;
-    const caption = document.createElement('figcaption');
-    const w = view.width ? ` · ${view.width}×${view.height}` : '';
-    caption.textContent = `View ${i + 1}${w}${view.num_planes !== undefined ? ` · ${view.num_planes} planes` : ''}`;
-    const pair = document.createElement('div');
-    pair.className = 'pair';
-    pair.append(input, overlay);
-    figure.append(pair, caption);
-    box.append(figure);
-  });
-}
-
-/** <img> cannot send the key either: load through fetch into a blob URL. */
-async function setAuthorizedSrc(img, url) {
-  try {
-    const blob = await api.getBlob(url);
-    img.src = URL.createObjectURL(blob);
-  } catch (err) {
-    img.alt = `${img.alt} (not available: ${err.message})`;
-    img.classList.add('missing');
   }
 }
 
