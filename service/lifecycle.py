@@ -44,9 +44,8 @@ def connect(url: str, timeout_s: float = 5.0) -> tuple[redis.Redis, redis.Redis]
         socket_connect_timeout=timeout_s,
         health_check_interval=30,
     )
-    raw = redis.Redis.from_url(
-        url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s, health_check_interval=30
-    )
+    # no health_check_interval on the raw pool: RQ's pubsub thread hangs on it at warm shutdown
+    raw = redis.Redis.from_url(url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s)
     return text, raw
 
 

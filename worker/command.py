@@ -30,8 +30,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs (recycling)")
 
 
-def run(args: argparse.Namespace) -> int:
+def _worker_class():
     from rq import SimpleWorker
+
+    class ModelWorker(SimpleWorker):
+        """RQ's in-process worker: the job runs where the model was loaded (no fork, CUDA-safe).
+
+        Only change: the command-channel thread polls every second instead of every 60 s, because
+        redis-py joins that thread at shutdown and would otherwise hold a warm shutdown for up to a minute.
+        """
+
+        def subscribe(self) -> None:
+            self.log.info("Worker %s: subscribing to channel %s", self.name, self.pubsub_channel_name)
+            self.pubsub = self.connection.pubsub()
+            self.pubsub.subscribe(**{self.pubsub_channel_name: self.handle_payload})
+            self.pubsub_thread = self.pubsub.run_in_thread(
+                sleep_time=1.0, daemon=True, exception_handler=self._pubsub_exception_handler
+            )
+
+    return ModelWorker
+
+
+def run(args: argparse.Namespace) -> int:
     from rq.serializers import JSONSerializer
 
     from service import lifecycle
@@ -101,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
     keeper = lifecycle.Housekeeper(settings, results)
     keeper.start()
     queue = lifecycle.get_queue(raw, settings, settings.model)
-    worker = SimpleWorker(
+    ModelWorker = _worker_class()
+    worker = ModelWorker(
         [queue],
         connection=raw,
         serializer=JSONSerializer,

@@ -114,6 +114,37 @@ def start_worker(env: dict[str, str], log: Path, *args: str) -> subprocess.Popen
     )
 
 
+def start_api(env: dict[str, str], log: Path, port: int) -> subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "uvicorn",
+        "--factory",
+        "service.app:create_app",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--no-access-log",
+    ]
+    return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=open(log, "ab"), stderr=subprocess.STDOUT)
+
+
+def wait_http(url: str, timeout: float = 30.0) -> None:
+    import httpx
+
+    deadline = time.time() + timeout
+    while True:
+        try:
+            if httpx.get(url, timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if time.time() > deadline:
+            raise TimeoutError(f"{url} not ready after {timeout} s")
+        time.sleep(0.2)
+
+
 def wait_workers(conn: redis.Redis, n: int, timeout: float = 120.0, prefix: str = "plana3r") -> None:
     deadline = time.time() + timeout
     while time.time() < deadline:
