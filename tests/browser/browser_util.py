@@ -21,3 +21,19 @@ def canvas_stats(page: object, selector: str = "#viewer") -> dict[str, float]:
         "distinct_colours": distinct,
         "background": tuple(int(v) for v in background),
     }
+
+
+def block_outside(page: object, origin: str) -> list[str]:
+    """Abort (and record) every request that leaves the test server: the page must need no network."""
+    outside: list[str] = []
+
+    def route(r: object) -> None:
+        url = r.request.url  # type: ignore[attr-defined]
+        if url.startswith(origin) or url.startswith(("blob:", "data:")):
+            r.continue_()  # type: ignore[attr-defined]
+        else:
+            outside.append(url)
+            r.abort()  # type: ignore[attr-defined]
+
+    page.route("**/*", route)  # type: ignore[attr-defined]
+    return outside

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
-from browser_util import canvas_stats
+from browser_util import block_outside, canvas_stats
 from fake_api import FakeApi
 
 pytestmark = pytest.mark.browser
@@ -22,25 +22,9 @@ def _pair(real_pair_dir: Path) -> list[str]:
     return [str(real_pair_dir / "rgb" / "0000.jpg"), str(real_pair_dir / "rgb" / "0001.jpg")]
 
 
-def _block_outside(page: object, origin: str) -> list[str]:
-    """Abort (and record) every request that leaves the test server: the page must need no network."""
-    outside: list[str] = []
-
-    def route(r: object) -> None:
-        url = r.request.url  # type: ignore[attr-defined]
-        if url.startswith(origin) or url.startswith(("blob:", "data:")):
-            r.continue_()  # type: ignore[attr-defined]
-        else:
-            outside.append(url)
-            r.abort()  # type: ignore[attr-defined]
-
-    page.route("**/*", route)  # type: ignore[attr-defined]
-    return outside
-
-
 def test_full_flow_with_key(page, real_pair_dir: Path, artifacts_dir: Path) -> None:
     with FakeApi(api_key=KEY) as api:
-        outside = _block_outside(page, api.url)
+        outside = block_outside(page, api.url)
         page.goto(api.url + "/")
         page.wait_for_selector("body[data-ready=true]")
         assert page.is_visible("#api-key"), "auth is on: the API key field must show"

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from browser_util import canvas_stats
+from browser_util import block_outside, canvas_stats
 from live_server import LiveServer, live_server
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -35,6 +35,7 @@ def _open(page, server: LiveServer) -> None:
 
 
 def test_real_pair_end_to_end(page, server: LiveServer, real_pair_dir: Path, artifacts_dir: Path) -> None:
+    outside = block_outside(page, server.url)
     _open(page, server)
     page.set_input_files("#file-input", [str(real_pair_dir / "rgb" / n) for n in ("0000.jpg", "0001.jpg")])
     page.wait_for_selector("#k-table tbody tr")
@@ -80,6 +81,7 @@ def test_real_pair_end_to_end(page, server: LiveServer, real_pair_dir: Path, art
     assert "plane" in page.inner_text("#plane-count")
     hrefs = page.eval_on_selector_all("#downloads a", "els => els.map(e => e.getAttribute('href'))")
     assert any(h.endswith("/scene.glb") for h in hrefs) and any(h.endswith("/result") for h in hrefs)
+    assert outside == [], f"the page reached outside the server: {outside}"
     assert page.log.unexpected(allowed=("status of 401",)) == []
 
 
