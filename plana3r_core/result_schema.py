@@ -71,6 +71,10 @@ class PlaneSummary(_Model):
     area_m2: float = Field(ge=0, description="area of the union of the member rectangles")
     colour: RGB = Field(description="palette colour (also used in the overlays and the GLB)")
     centroid: Vec3 = Field(description="area-weighted centroid of the member rectangles, on the plane")
+    boundary: list[Vec3] = Field(
+        default_factory=list,
+        description="outer boundary polygon of the plane's union (largest part), on the plane",
+    )
     num_primitives: int = Field(ge=1)
     pixel_count: dict[str, int] = Field(description="view index (as a string) -> labelled pixels")
 

@@ -41,6 +41,7 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
             area_m2=float(p.area_m2),
             colour=list(p.colour),
             centroid=[float(x) for x in p.centroid],
+            boundary=[[round(float(x), 6) for x in pt] for pt in p.boundary],
             num_primitives=len(p.members),
             pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
         )

@@ -169,6 +169,7 @@ def test_result_json_schema_round_trip(artifacts, planes_recon):
     for p, plane in zip(summary.planes, planes_recon.planes, strict=True):
         assert p.id == plane.id and p.colour == list(plane.colour)
         assert p.pixel_count == {str(k): plane.pixel_counts[k] for k in range(2)}
+        assert len(p.boundary) >= 3 and np.abs(plane.distance(np.array(p.boundary))).max() < 1e-5
     assert set(summary.timings_ms) >= {"merge", "segment", "export"}
 
 
