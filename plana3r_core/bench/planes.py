@@ -1,9 +1,10 @@
 """`plana3r bench planes [--json FILE]`: merge + segmentation + export timings on ~6k primitives.
 
 Scene: `scenes.large_scene()` (a room corner plus 6 boxes, two overlapping views' worth of noisy
-primitives, ~5.9k rectangles), two 640x480 views.  Each stage is run `--repeat` times after one warm-up and
-the median wall time is reported.  The id render is timed with the compiled renderer and, as the baseline
-in the same run, with the PyTorch reference renderer (one run); the total is compared with the 150 ms goal.
+primitives, ~5.9k rectangles), two 640x480 views.  Each stage is run `--repeat` times after one warm-up;
+the median (with --stat min: the fastest) wall time is reported.  The id render is timed with the
+compiled renderer and, as the baseline in the same run, with the PyTorch reference renderer (one run); the
+total is compared with the 150 ms goal.
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
+    parser.add_argument(
+        "--stat", choices=["median", "min"], default="median", help="per-stage statistic over the runs"
+    )
     parser.add_argument("--no-baseline", action="store_true", help="skip the reference-renderer baseline")
 
 
@@ -54,14 +58,14 @@ def _views(width: int, height: int):
     return out
 
 
-def _median_ms(fn, repeat: int) -> float:
+def _time_ms(fn, repeat: int, stat: str) -> float:
     fn()  # warm-up
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+    return min(times) if stat == "min" else statistics.median(times)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.segment import overlay, render_prim_ids, segment_view
 
     torch.set_num_threads(args.threads)
+
+    def timed(fn) -> float:
+        return _time_ms(fn, args.repeat, args.stat)
+
     prims = scenes.large_scene(args.primitives)
     views = _views(args.width, args.height)
     options = ReconstructOptions()
@@ -111,18 +119,18 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         from plana3r_core.export import write_artifacts
 
-        write_ms = _median_ms(lambda: write_artifacts(recon, Path(tmp), options), args.repeat)
+        write_ms = timed(lambda: write_artifacts(recon, Path(tmp), options))
     rows: list[tuple[str, float]] = [
-        ("merge", _median_ms(lambda: merge_primitives(prims, options.merge), args.repeat)),
-        ("render ids (compiled, 2 views)", _median_ms(lambda: render(None), args.repeat)),
-        ("labels + depth/normal maps", _median_ms(label, args.repeat)),
+        ("merge", timed(lambda: merge_primitives(prims, options.merge))),
+        ("render ids (compiled, 2 views)", timed(lambda: render(None))),
+        ("labels + depth/normal maps", timed(label)),
         ("export: write_artifacts", write_ms),
     ]
     parts: list[tuple[str, float]] = [
-        ("scene.glb", _median_ms(lambda: glb.export_glb(recon), args.repeat)),
-        ("primitives.ply", _median_ms(lambda: ply.ply_bytes(prims, merged.primitive_plane), args.repeat)),
-        ("view PNGs (4 x 2 views)", _median_ms(pngs, args.repeat)),
-        ("result.json", _median_ms(lambda: summary.summary_json(recon), args.repeat)),
+        ("scene.glb", timed(lambda: glb.export_glb(recon))),
+        ("primitives.ply", timed(lambda: ply.ply_bytes(prims, merged.primitive_plane))),
+        ("view PNGs (4 x 2 views)", timed(pngs)),
+        ("result.json", timed(lambda: summary.summary_json(recon))),
     ]
     total = sum(ms for _, ms in rows)
     baseline = None
@@ -133,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
         agree = float(np.mean([np.mean(a == b) for a, b in zip(ids, ref, strict=True)]))
 
     print(f"plana3r bench planes: {len(prims)} primitives -> {len(merged.planes)} planes, "
-          f"2 views {args.width}x{args.height}, {args.threads} threads, median of {args.repeat}")  # fmt: skip
+          f"2 views {args.width}x{args.height}, {args.threads} threads, "
+          f"{args.stat} of {args.repeat}")  # fmt: skip
     print(f"{'stage':<36}{'ms':>9}{'share':>8}")
     for name, ms in rows:
         print(f"{name:<36}{ms:>9.1f}{ms / total:>8.0%}")
@@ -150,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         "views": [args.width, args.height, 2],
         "threads": args.threads,
         "repeat": args.repeat,
+        "stat": args.stat,
         "stages_ms": dict(rows),
         "export_parts_ms": dict(parts),
         "total_ms": total,
