@@ -193,6 +193,7 @@ def download_all(client: Any, job: dict[str, Any], out: Path) -> list[Path]:
     for key, name in (
         ("result", "result.json"),
         ("scene_glb", "scene.glb"),
+        ("scene_textured_glb", "scene_textured.glb"),
         ("primitives_ply", "primitives.ply"),
     ):
         if links.get(key):

@@ -23,6 +23,7 @@ from service.jobstore import valid_job_id
 ARTIFACT_FILES = {
     "result.json": "application/json",
     "scene.glb": "model/gltf-binary",
+    "scene_textured.glb": "model/gltf-binary",
     "primitives.ply": "application/octet-stream",
 }
 VIEW_FILES = ("segmentation", "labels", "depth", "normal")

@@ -372,6 +372,25 @@ def get_scene(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
 
 
 @router.get(
+    "/jobs/{job_id}/scene_textured.glb",
+    summary="The scene as GLB, planes textured from the images",
+    responses={
+        200: {"content": {"model/gltf-binary": {}}, "description": "binary glTF, metres"},
+        **problem_responses(401, 404, 409),
+    },
+)
+def get_scene_textured(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
+    """Like scene.glb, with image textures (only when "glb_textured" is in options.outputs)."""
+    _finished_artifact(state, owner, job_id)
+    path = state.results.artifact(job_id, "scene_textured.glb")
+    if path is None:
+        raise ProblemError(
+            "artifact-not-found", "this job produced no scene_textured.glb (not in options.outputs)"
+        )
+    return FileResponse(path, media_type="model/gltf-binary", headers=_CACHE)
+
+
+@router.get(
     "/jobs/{job_id}/primitives.ply",
     summary="Raw primitives as PLY",
     responses={

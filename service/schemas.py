@@ -46,6 +46,7 @@ class JobLinks(BaseModel):
     self: str
     result: str | None = None
     scene_glb: str | None = None
+    scene_textured_glb: str | None = None
     primitives_ply: str | None = None
     views: list[ViewLinks] = Field(default_factory=list)
 
@@ -75,6 +76,7 @@ class JobPublic(BaseModel):
             have = set(artifacts or [])
             links.result = f"{base}/result" if "result.json" in have else None
             links.scene_glb = f"{base}/scene.glb" if "scene.glb" in have else None
+            links.scene_textured_glb = f"{base}/scene_textured.glb" if "scene_textured.glb" in have else None
             links.primitives_ply = f"{base}/primitives.ply" if "primitives.ply" in have else None
             for k in range(rec.n_images):
                 if any(a.startswith(f"views/{k}/") for a in have):

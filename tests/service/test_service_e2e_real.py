@@ -1,0 +1,82 @@
+"""End to end with the real pipeline: the `tiny` model and the compiled extension in a real worker process,
+a real Redis, the API, and a real indoor pair from ../shared/data/real."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import time
+
+import numpy as np
+import pytest
+from conftest import AUTH_A, KEY_A, KEY_B, make_settings
+from fastapi.testclient import TestClient
+from svc_helpers import REPO, service_env, start_worker, stop_procs, wait_workers
+
+from service.app import create_app
+
+pytestmark = pytest.mark.slow
+
+
+def _glb_validation():
+    spec = importlib.util.spec_from_file_location(
+        "glb_validation", REPO / "tests" / "planes" / "glb_validation.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_real_pair_end_to_end(redis_srv, data_dir, rconn, tmp_path, real_pair_dir):
+    rconn.flushdb()
+    env = service_env(redis_srv.url, data_dir, PLANA3R_API_KEYS=f"{KEY_A},{KEY_B}")
+    env.pop("PLANA3R_PIPELINE")  # the default: the real backend
+    log = tmp_path / "worker.log"
+    worker = start_worker(env, log)
+    try:
+        wait_workers(rconn, 1, timeout=600)  # the first start may compile the extension (about a minute)
+        info = next(rconn.hgetall(k) for k in rconn.scan_iter(match="plana3r:worker:*"))
+        assert info["backend"] == "real" and info["ext_loaded"] == "1" and "source_hash" in info["ext"]
+        scene = json.loads((real_pair_dir / "scene.json").read_text())
+        K = np.array(scene["K"])
+        intr = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
+        files = [
+            ("images", (p.name, p.read_bytes(), "image/jpeg"))
+            for p in sorted((real_pair_dir / "rgb").iterdir())
+        ]
+        with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
+            assert c.get("/readyz").json()["ready"] is True
+            r = c.post("/v1/jobs", files=files, data={"intrinsics": json.dumps(intr)}, headers=AUTH_A)
+            assert r.status_code == 202, r.text
+            url = r.headers["location"]
+            deadline = time.time() + 600
+            stages = []
+            while True:
+                body = c.get(url, headers=AUTH_A).json()
+                if not stages or stages[-1] != body["progress"]["stage"]:
+                    stages.append(body["progress"]["stage"])
+                if body["status"] in ("succeeded", "failed", "canceled"):
+                    break
+                assert time.time() < deadline, (body, log.read_text()[-3000:])
+                time.sleep(0.25)
+            assert body["status"] == "succeeded", (body, log.read_text()[-4000:])
+            assert "export" in stages or "done" in stages
+            result = c.get(body["links"]["result"], headers=AUTH_A).json()
+            assert len(result["views"]) == 2
+            T = np.array(result["views"][1]["T_1_from_k"])
+            assert T.shape == (4, 4) and np.allclose(T[3], [0, 0, 0, 1]) and np.all(np.isfinite(T))
+            assert np.allclose(np.array(result["views"][0]["T_1_from_k"]), np.eye(4), atol=1e-6)
+            assert isinstance(result["planes"], list)
+            assert result["views"][0]["width"] == 640 and result["views"][0]["height"] == 480
+            glb = c.get(body["links"]["scene_glb"], headers=AUTH_A)
+            assert glb.status_code == 200 and glb.headers["content-type"] == "model/gltf-binary"
+            path = tmp_path / "scene.glb"
+            path.write_bytes(glb.content)
+            gv = _glb_validation()
+            report = gv.validate(path)
+            assert gv.errors(report) == [], report["issues"]["messages"][:5]
+            depth = c.get(body["links"]["views"][1]["depth"], headers=AUTH_A)
+            assert depth.status_code == 200 and depth.content[:4] == b"\x89PNG"
+            assert c.get(url, headers={"Authorization": f"Bearer {KEY_B}"}).status_code == 404
+    finally:
+        stop_procs([worker])
