@@ -23,7 +23,8 @@ class CameraConfig:
     eye_height: tuple[float, float] = (1.0, 1.8)
     pitch_deg: tuple[float, float] = (-10.0, 12.0)  # mean, std (negative = looking down)
     baseline: tuple[float, float] = (0.1, 1.5)
-    fixate_prob: float = 0.5
+    fixate_prob: float = 0.4
+    aim_prob: float = 0.6  # camera 1 aims at a piece of furniture
     wall_margin: float = 0.3
 
 
@@ -78,6 +79,13 @@ def sample_first(scene: SceneRects, rng: np.random.Generator, cfg: CameraConfig)
             continue
         pitch = math.radians(float(np.clip(rng.normal(*cfg.pitch_deg), -40, 25)))
         yaw = rng.uniform(-math.pi, math.pi)
+        if scene.footprints and rng.random() < cfg.aim_prob:  # people photograph things, not blank walls
+            f = scene.footprints[int(rng.integers(len(scene.footprints)))]
+            target = np.array([(f[0] + f[2]) / 2, (f[1] + f[3]) / 2])
+            if np.linalg.norm(target - p[:2]) > 0.5:
+                d = target - p[:2]
+                yaw = math.atan2(d[1], d[0]) + math.radians(rng.normal(0, 15))
+                pitch = math.radians(float(np.clip(rng.normal(-20, 10), -45, 10)))
         roll = math.radians(rng.normal(0, 2.0))
         return pose(look_rotation(forward_from_angles(yaw, pitch), roll), p)
     return None
@@ -104,10 +112,11 @@ def sample_second(
             yaw1 = math.atan2(f1[1], f1[0])
             pitch1 = math.asin(float(np.clip(f1[2], -1, 1)))
             u = rng.random()
+            # turn: small (high overlap), medium, or large (little to no overlap)
             dyaw = (
-                rng.normal(0, 10) if u < 0.6 else (rng.uniform(20, 60) if u < 0.88 else rng.uniform(60, 160))
+                rng.normal(0, 10) if u < 0.45 else (rng.uniform(20, 60) if u < 0.8 else rng.uniform(60, 160))
             )
-            dyaw = math.radians(dyaw * (1 if rng.random() < 0.5 else -1) if u >= 0.6 else dyaw)
+            dyaw = math.radians(dyaw * (1 if rng.random() < 0.5 else -1) if u >= 0.45 else dyaw)
             pitch = float(np.clip(pitch1 + math.radians(rng.normal(0, 6)), -0.7, 0.45))
             fwd = forward_from_angles(yaw1 + dyaw, pitch)
         return pose(look_rotation(fwd, roll), p)

@@ -34,7 +34,7 @@ class SceneConfig:
     furniture_count: tuple[int, int] = (2, 7)
     opening_prob: float = 0.6  # per wall
     slanted_prob: float = 0.5
-    decal_count: tuple[int, int] = (1, 6)
+    decal_count: tuple[int, int] = (3, 10)
     num_noise_textures: int = 8
 
 
@@ -117,7 +117,7 @@ class _Builder:
         rng = self.rng
         if kind == "wall":
             pattern = rng.choice(
-                [PATTERN_PLAIN, PATTERN_BLOTCH, PATTERN_STRIPES, PATTERN_DOTS], p=[0.35, 0.35, 0.2, 0.1]
+                [PATTERN_PLAIN, PATTERN_BLOTCH, PATTERN_STRIPES, PATTERN_DOTS], p=[0.15, 0.45, 0.25, 0.15]
             )
             c1 = self.colour("wall")
             c2 = np.clip(c1 * rng.uniform(0.7, 1.2) + rng.normal(0, 0.05, 3), 0, 1)
@@ -152,7 +152,7 @@ class _Builder:
             c2 = np.clip(c1 * rng.uniform(0.4, 1.3) + rng.normal(0, 0.1, 3), 0, 1)
             scale = rng.uniform(0.04, 0.4)
         angle = rng.choice([0.0, math.pi / 2]) if rng.random() < 0.7 else rng.uniform(0, math.pi)
-        noise_amp = rng.uniform(0.03, 0.25)
+        noise_amp = rng.uniform(0.08, 0.3)
         noise_scale = rng.uniform(0.05, 0.6)
         noise_id = rng.integers(self.cfg.num_noise_textures)
         return np.array([pattern, scale, angle, noise_amp, noise_scale, noise_id, *c1, *c2], float)

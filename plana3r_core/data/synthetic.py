@@ -94,7 +94,7 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
             continue
         K1 = intrinsics(rng, cfg.camera)
         v1 = render_view(scene, K1, T1, H, W, rng)
-        if not _usable(v1["depth"], cfg):
+        if not _usable(v1["depth"], cfg) or not _varied(v1["plane_id"]):
             continue
         centre = v1["depth"][H // 2, W // 2].item()
         ray = np.linalg.inv(K1) @ np.array([(W - 1) / 2, (H - 1) / 2, 1.0])
@@ -104,7 +104,7 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
             continue
         K2 = intrinsics(rng, cfg.camera) if rng.random() < 0.3 else K1.copy()
         v2 = render_view(scene, K2, T2, H, W, rng)
-        if not _usable(v2["depth"], cfg):
+        if not _usable(v2["depth"], cfg) or not _varied(v2["plane_id"]):
             continue
         views, poses, Ks = [v1, v2], [T1, T2], [K1, K2]
         break
@@ -132,6 +132,12 @@ def _usable(depth: torch.Tensor, cfg: SyntheticConfig) -> bool:
     near = (depth < cfg.min_depth).float().mean().item()
     far = (depth > cfg.max_depth).float().mean().item()
     return near <= cfg.max_near_fraction and far <= 0.02
+
+
+def _varied(plane_id: torch.Tensor, max_fraction: float = 0.75) -> bool:
+    """False for views filled by one plane (a blank wall up close: nothing to learn or match)."""
+    counts = torch.bincount(plane_id.reshape(-1))
+    return float(counts.max()) <= max_fraction * plane_id.numel()
 
 
 class SyntheticPairs(Dataset):

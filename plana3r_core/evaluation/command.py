@@ -1,0 +1,71 @@
+"""`plana3r eval --data DIR --model NAME [--json FILE]`: depth, pose and segmentation metrics of a model and
+of the baselines (identity + median depth; SIFT + essential matrix) computed in the same run.
+
+    plana3r eval --data synthetic --data ../shared/data/real --model tiny --json eval.json
+
+--data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
+pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
+scene folder (scene.json layout or ScanNet export).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    a("--data", action="append", required=True, help="synthetic[:N] or a data folder (repeatable)")
+    a("--model", default="tiny", help="registered model name (default tiny)")
+    a("--checkpoint", default=None, help="weights file (safetensors, .pth, or a training checkpoint-*.pt)")
+    a("--json", default=None, help="write the full results (summaries + per-pair rows) to this file")
+    a("--max-pairs", type=int, default=40, help="pairs per real source (demon_tum_rgbd: all 80 by default)")
+    a("--seed", type=int, default=0, help="seed of the real-pair sampling")
+    a("--device", default="cpu")
+    a("--threads", type=int, default=None, help="torch CPU threads")
+    a("--render-backend", default=None, choices=["compiled", "reference"], help="renderer (default compiled)")
+    a("--no-baselines", action="store_true", help="skip the baselines")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    from plana3r_core.data.cameras import CameraConfig
+    from plana3r_core.data.real import DataFormatError
+    from plana3r_core.data.synthetic import SyntheticConfig
+    from plana3r_core.evaluation.evaluate import evaluate_set, format_table
+    from plana3r_core.evaluation.pairs import resolve
+    from plana3r_core.model import get_config, load_model
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        cfg = get_config(args.model)
+        width = cfg.long_side
+        height = (width * 3 // 4) // cfg.patch_size * cfg.patch_size
+        synthetic = SyntheticConfig(camera=CameraConfig(width=width, height=height))
+        sets = [s for spec in args.data for s in resolve(spec, synthetic, args.max_pairs, args.seed)]
+        model = load_model(args.model, checkpoint=args.checkpoint, device=args.device)
+    except (ValueError, FileNotFoundError, DataFormatError) as e:
+        log.error("%s", e)
+        return 2
+    backend = None if args.render_backend == "compiled" else args.render_backend
+    results = []
+    for s in sets:
+        log.info("evaluating %s on %s", args.model, s.description)
+        r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines)
+        results.append(r)
+        sys.stdout.write(format_table(r) + "\n\n")
+        sys.stdout.flush()
+    if args.json:
+        doc = {"model": args.model, "checkpoint": args.checkpoint, "sets": results}
+        Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
+        log.info("wrote %s", args.json)
+    return 0

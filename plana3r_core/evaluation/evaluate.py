@@ -1,0 +1,176 @@
+"""Run a model and the baselines over pair sets; summarise depth, pose and segmentation metrics.
+
+The model runs through the product path, `pipeline.reconstruct` (preprocess → network → HPPA → render at
+the uploaded resolution → merge → segmentation), so the numbers are those a user gets.  Depth metrics
+(`plana3r_core.metrics.depth_metrics`, metric, no scale alignment) compare the rendered depth with the GT
+depth on the GT's valid pixels; `coverage` says how many of them the prediction covers.  Segmentation
+(RI / VOI / SC) needs GT plane labels, i.e. synthetic pairs only.
+
+Baselines of the same run (see baselines.py): "identity + median depth" (identity pose, one constant depth =
+the median GT depth of the set, one label for the whole image) and "SIFT + essential" (rotation and
+translation direction only).  A failed classical estimate counts as the identity rotation and a 90°
+translation-angle error (and is counted in `failures`).  The constant-depth baseline is scored on every 2nd
+GT pixel (memory).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from plana3r_core.evaluation.baselines import constant_depth, identity_pose, sift_essential_pose
+from plana3r_core.evaluation.pairs import EvalPair, PairSet
+from plana3r_core.metrics import depth_metrics, relative_pose_error, segmentation_metrics, summarize_pose
+from plana3r_core.metrics.pose import PoseErrors
+
+log = logging.getLogger(__name__)
+
+MODEL = "model"
+TRIVIAL = "identity + median depth"
+CLASSICAL = "SIFT + essential (RANSAC)"
+
+
+@dataclass
+class _Acc:
+    depth: list[dict] = field(default_factory=list)
+    pose: list[PoseErrors] = field(default_factory=list)
+    seg: list[dict] = field(default_factory=list)
+    failures: int = 0
+    seconds: float = 0.0
+    metric_translation: bool = True
+    translation_angle: bool = True
+    constant_depth_m: float | None = None
+
+    def summary(self) -> dict:
+        out: dict = {"failures": self.failures, "seconds_per_pair": self.seconds / max(len(self.pose), 1)}
+        if self.constant_depth_m is not None:
+            out["constant_depth_m"] = self.constant_depth_m
+        if self.depth:
+            keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "delta1", "delta2", "delta3", "coverage")
+            out["depth"] = {k: float(np.nanmean([d[k] for d in self.depth])) for k in keys}
+            out["depth"]["views"] = len(self.depth)
+        if self.pose:
+            s = asdict(summarize_pose(self.pose))
+            if not self.metric_translation:
+                for k in ("translation_median_m", "translation_mean_m", "translation_acc"):
+                    s.pop(k)
+            if not self.translation_angle:
+                for k in (
+                    "translation_angle_median_deg",
+                    "translation_angle_mean_deg",
+                    "translation_angle_acc",
+                ):
+                    s.pop(k)
+            out["pose"] = s
+        if self.seg:
+            out["segmentation"] = {k: float(np.mean([d[k] for d in self.seg])) for k in ("RI", "VOI", "SC")}
+            out["segmentation"]["views"] = len(self.seg)
+        return out
+
+
+def _rot_angle_deg(T: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1))))
+
+
+def evaluate_set(model, pairs: PairSet, *, render_backend: str | None = None, options=None,
+                 with_baselines: bool = True) -> dict:  # fmt: skip
+    """Evaluate `model` and the baselines on every pair of `pairs`."""
+    import torch
+
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import reconstruct
+
+    options = options or ReconstructOptions(model=model.config.name)
+    acc = {MODEL: _Acc(), TRIVIAL: _Acc(translation_angle=False), CLASSICAL: _Acc(metric_translation=False)}
+    gt_sub: list[np.ndarray] = []  # every 2nd GT pixel, for the constant-depth baseline
+    gt_labels: list[np.ndarray] = []
+    rows = []
+    t_start = time.perf_counter()
+    for i, p in enumerate(pairs):
+        row: dict = {"pair": p.name, "overlap": p.overlap, "gt_rot_deg": _rot_angle_deg(p.T_1_from_2),
+                     "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
+        # ---- model (the product pipeline)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            recon = reconstruct(p.images, p.K, model, options, render_backend=render_backend)
+        acc[MODEL].seconds += time.perf_counter() - t0
+        T_pred = recon.views[1].T_1_from_k
+        e = relative_pose_error(T_pred, p.T_1_from_2)
+        acc[MODEL].pose.append(e)
+        row["model_pose"] = asdict(e)
+        for v in range(2):
+            if p.depth[v] is not None:
+                dm = depth_metrics(recon.views[v].depth, p.depth[v]).as_dict()
+                if dm["n_valid"] > 0:
+                    acc[MODEL].depth.append(dm)
+                row.setdefault("model_abs_rel", []).append(dm["abs_rel"])
+                g = p.depth[v][::2, ::2]
+                gt_sub.append(g[(g > 1e-3) & (g <= 10.0) & np.isfinite(g)])
+            if p.labels[v] is not None:
+                labels = recon.views[v].labels
+                if labels is None:
+                    raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
+                acc[MODEL].seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
+                gt_labels.append(p.labels[v])
+        if with_baselines:
+            _baselines(p, acc, row)
+        rows.append(row)
+        if (i + 1) % 10 == 0 or i + 1 == len(pairs):
+            log.info("%s: %d/%d pairs (%.0f s)", pairs.name, i + 1, len(pairs), time.perf_counter() - t_start)
+    if with_baselines:
+        _constant_depth_baseline(acc[TRIVIAL], gt_sub, gt_labels)
+    methods = {name: a.summary() for name, a in acc.items() if a.pose}
+    return {"name": pairs.name, "description": pairs.description, "pairs": len(rows), "methods": methods,
+            "per_pair": rows}  # fmt: skip
+
+
+def _baselines(p: EvalPair, acc: dict[str, _Acc], row: dict) -> None:
+    e = relative_pose_error(identity_pose(), p.T_1_from_2)
+    acc[TRIVIAL].pose.append(e)
+    t0 = time.perf_counter()
+    c = sift_essential_pose(p.images[0], p.images[1], p.K[0], p.K[1])
+    acc[CLASSICAL].seconds += time.perf_counter() - t0
+    if c.T_1_from_2 is None:
+        acc[CLASSICAL].failures += 1
+        e = PoseErrors(_rot_angle_deg(p.T_1_from_2), float("nan"), 90.0)
+    else:
+        e = relative_pose_error(c.T_1_from_2, p.T_1_from_2)
+    acc[CLASSICAL].pose.append(e)
+    row["sift_pose"] = asdict(e) | {"matches": c.matches, "inliers": c.inliers}
+
+
+def _constant_depth_baseline(a: _Acc, gt_sub: list[np.ndarray], gt_labels: list[np.ndarray]) -> None:
+    if gt_sub:
+        value = float(np.median(np.concatenate(gt_sub)))
+        a.depth = [depth_metrics(constant_depth(g.shape, value), g).as_dict() for g in gt_sub if g.size]
+        a.constant_depth_m = value
+    for g in gt_labels:
+        a.seg.append(segmentation_metrics(np.ones_like(g, dtype=np.int64), g))
+
+
+def format_table(result: dict) -> str:
+    """A markdown table of one pair set's summary."""
+    head = (
+        "| method | AbsRel | δ<1.25 | RMSE (m) | coverage | rot. median (°) | rot. mean (°) | "
+        "transl. median (m) | transl. angle median (°) | RI | VOI | SC | failures | s/pair |"
+    )
+    lines = [f"**{result['name']}** — {result['description']}", "", head, "|" + "---|" * 14]
+
+    def f(x, nd=3):
+        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+    for name, m in result["methods"].items():
+        d, p, s = m.get("depth", {}), m.get("pose", {}), m.get("segmentation", {})
+        lines.append(
+            f"| {name} | {f(d.get('abs_rel'))} | {f(d.get('delta1'))} | {f(d.get('rmse'))} | "
+            f"{f(d.get('coverage'), 2)} | {f(p.get('rotation_median_deg'), 2)} | "
+            f"{f(p.get('rotation_mean_deg'), 2)} | "
+            f"{f(p.get('translation_median_m'))} | {f(p.get('translation_angle_median_deg'), 1)} | "
+            f"{f(s.get('RI'))} | {f(s.get('VOI'))} | {f(s.get('SC'))} | {m['failures']} | "
+            f"{f(m['seconds_per_pair'], 2)} |"
+        )
+    return "\n".join(lines)
