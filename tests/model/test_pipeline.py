@@ -18,7 +18,7 @@ from plana3r_core.options import ReconstructOptions
 from plana3r_core.pipeline import chain_poses, reconstruct
 from plana3r_core.preprocess import load_image, plan_geometry, prepare_image
 
-RENDER = "reference"  # explicit, so these tests do not depend on the compiled extension being built
+RENDER = None  # the compiled renderer (the production path; built on first use and cached)
 
 
 @pytest.fixture(scope="module")
