@@ -7,7 +7,9 @@ of time with `plana3r build-ext`.
 
 from setuptools import find_packages, setup
 
-packages = find_packages(include=["plana3r_core", "plana3r_core.*", "service", "service.*", "worker", "worker.*"])
+packages = find_packages(
+    include=["plana3r_core", "plana3r_core.*", "service", "service.*", "worker", "worker.*"]
+)
 packages += ["plana3r_ext"] + ["plana3r_ext." + p for p in find_packages(where="ext")]
 package_dir = {"plana3r_ext": "ext"}
 

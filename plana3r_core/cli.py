@@ -18,7 +18,10 @@ import sys
 # command path -> (module, one-line help)
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("build-ext",): ("plana3r_ext.build", "compile the native splatting extension ahead of time"),
-    ("reconstruct",): ("plana3r_core.commands.reconstruct", "reconstruct planes from images, write artifacts"),
+    ("reconstruct",): (
+        "plana3r_core.commands.reconstruct",
+        "reconstruct planes from images, write artifacts",
+    ),
     ("train",): ("plana3r_core.train.command", "train a Plana3R model"),
     ("eval",): ("plana3r_core.evaluation.command", "evaluate a model against baselines"),
     ("serve",): ("service.serve", "start Redis (if needed), workers and the API on this machine"),
@@ -62,7 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     module.configure(parser)
     args = parser.parse_args(rest)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
     return int(module.run(args) or 0)
 
 

@@ -30,6 +30,8 @@ class ReconstructOptions(BaseModel):
     g_th: float = Field(0.5, gt=0, le=100, description="HPPA normal-gradient threshold")
     merge: MergeOptions = Field(default_factory=MergeOptions)
     min_mask_px: int = Field(
-        2500, ge=0, description="segments smaller than this (pixels at 512x384, scaled to the view) are unlabeled"
+        2500,
+        ge=0,
+        description="segments smaller than this (pixels at 512x384, scaled to the view) are unlabeled",
     )
     outputs: list[Output] = Field(default_factory=lambda: ["glb", "ply", "views", "json"])

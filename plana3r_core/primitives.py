@@ -32,7 +32,14 @@ class Primitives:
 
     def __post_init__(self) -> None:
         P = self.centers.shape[0]
-        expected = {"centers": (P, 3), "quats": (P, 4), "radii": (P, 2), "view": (P,), "cell": (P, 2), "level": (P,)}
+        expected = {
+            "centers": (P, 3),
+            "quats": (P, 4),
+            "radii": (P, 2),
+            "view": (P,),
+            "cell": (P, 2),
+            "level": (P,),
+        }
         for name, shape in expected.items():
             got = tuple(getattr(self, name).shape)
             if got != shape:
