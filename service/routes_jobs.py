@@ -191,11 +191,24 @@ def _submit(
                 f"{settings.max_queue_length} jobs are waiting; retry later",
                 headers={"Retry-After": str(settings.retry_after_s)},
             )
-        state.results.write_inputs(
-            job_id,
-            [(img.data, img.ext) for img in images],
-            {"intrinsics": intrinsics, "options": opts, "sizes": [[img.width, img.height] for img in images]},
-        )
+        try:
+            state.results.write_inputs(
+                job_id,
+                [(img.data, img.ext) for img in images],
+                {
+                    "intrinsics": intrinsics,
+                    "options": opts,
+                    "sizes": [[img.width, img.height] for img in images],
+                },
+            )
+        except OSError as exc:  # the result store is full, read-only or gone: nothing was queued
+            logger.error("job %s: cannot store the inputs: %s", job_id, exc)
+            why = exc.strerror or type(exc).__name__
+            raise ProblemError(
+                "service-unavailable",
+                f"the result store cannot take uploads now ({why}); retry later",
+                headers={"Retry-After": str(settings.retry_after_s)},
+            ) from None
         rec = JobRecord(
             id=job_id,
             owner=owner,
