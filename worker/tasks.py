@@ -177,6 +177,8 @@ def _fail(
 def _public_message(exc: Exception, stage: str | None) -> str:
     """What the client may see: the error class and a short message without paths."""
     msg = str(exc).splitlines()[0] if str(exc) else ""
+    if isinstance(exc, OSError) and exc.strerror:  # "Read-only file system", "No space left on device"
+        msg = f"[Errno {exc.errno}] {exc.strerror}"  # without the file name (a server path)
     if "/" in msg or "\\" in msg:
         msg = ""
     msg = msg[:200]
