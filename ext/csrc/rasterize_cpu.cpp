@@ -188,7 +188,7 @@ void rasterize_backward_cpu(const RasterArgs& a, const BackwardIO<T>& io) {
       r[13] += g.ry;
       (void)w;
     };
-#pragma omp for schedule(dynamic, 2)
+#pragma omp for schedule(static, 4)  // fixed row -> thread map: deterministic sums
     for (int y = 0; y < a.height; ++y) {
       const T dy = (T(y) - cy) / fy;
       for (int x = 0; x < a.width; ++x) {

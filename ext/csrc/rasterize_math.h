@@ -34,7 +34,7 @@ constexpr double kTransmittanceMin = 1e-4;
 constexpr int kMaxContributors = 30;
 constexpr int kTileSize = 16;
 // alpha >= kAlphaMin  <=>  Chebyshev distance outside the rectangle <= kEdgeSupport / lambda.
-constexpr double kEdgeSupport = 9.903437657150769;  // log(2 / kAlphaMin - 1)
+constexpr double kEdgeSupport = 9.903437551286085;  // log(2 / kAlphaMin - 1)
 
 // Camera and image (host copies; passed by value to kernels).
 struct RasterArgs {

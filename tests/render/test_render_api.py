@@ -1,0 +1,83 @@
+"""The public API's contract: validation errors, features (soft and hard), prim_id, empty scenes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from render_cases import QF, render_c0
+
+from plana3r_core.render import render_primitives
+
+
+def _args(P: int = 2):
+    c = torch.tensor([[0.0, 0.0, 2.0], [0.2, 0.0, 3.0]])[:P]
+    q = torch.tensor([QF, QF])[:P]
+    r = torch.tensor([[0.3, 0.3], [0.6, 0.6]])[:P]
+    K = torch.tensor([[50.0, 0, 20], [0, 50.0, 15], [0, 0, 1]])
+    return c, q, r, K, torch.eye(4), 30, 40
+
+
+@pytest.mark.parametrize(
+    "change,err,match",
+    [
+        (lambda a: (a[0][:, :2], *a[1:]), ValueError, r"centers must have shape \[\*, 3\]"),
+        (lambda a: (a[0], a[1][:1], *a[2:]), ValueError, r"quats_wxyz must have shape \[2, 4\]"),
+        (lambda a: (a[0], a[1], a[2][:, :1], *a[3:]), ValueError, "radii must have shape"),
+        (lambda a: (a[0].double(), *a[1:]), ValueError, "quats_wxyz must match centers"),
+        (lambda a: (a[0].long(), *a[1:]), TypeError, "floating-point"),
+        (lambda a: (*a[:2], -a[2], *a[3:]), ValueError, "radii must be >= 0"),
+        (lambda a: (a[0] * float("nan"), *a[1:]), ValueError, "must be finite"),
+        (lambda a: (a[0], a[1] * 0, *a[2:]), ValueError, "non-zero norm"),
+        (lambda a: (*a[:3], a[3] * 0, *a[4:]), ValueError, "fx > 0"),
+        (lambda a: (*a[:5], 0, a[6]), ValueError, "height must be a positive int"),
+        (lambda a: (*a[:6], 4.5), ValueError, "width must be a positive int"),
+    ],
+)
+def test_bad_input_raises_clear_errors(change, err, match) -> None:
+    with pytest.raises(err, match=match):
+        render_primitives(*change(_args()), backend="reference")
+
+
+def test_bad_options() -> None:
+    with pytest.raises(ValueError, match="backend must be"):
+        render_primitives(*_args(), backend="fast")
+    with pytest.raises(ValueError, match="lambda_edge"):
+        render_primitives(*_args(), lambda_edge=0.0)
+    with pytest.raises(ValueError, match=r"features must have shape \[2, \*\]"):
+        render_primitives(*_args(), features=torch.ones(3, 2))
+
+
+def test_soft_and_hard_features(backend: str) -> None:
+    # A (z = 2, r = 0.25) in front of B (z = 3, r = 0.6); at x = 383 on row 240 A's soft edge blends
+    # alpha_A = 0.0948517 of A over B (oracle C).
+    prims = [((0, 0, 2.0), (0.25, 0.25), QF), ((0, 0, 3.0), (0.6, 0.6), QF)]
+    f = torch.tensor([[1.0, 10.0], [2.0, 20.0]])
+    soft = render_c0(prims, backend, features=f)
+    hard = render_c0(prims, backend, features=f, hard=True)
+    a = 0.0948517
+    assert soft.features[:, 240, 383].tolist() == pytest.approx(
+        [a * 1 + (1 - a) * 2, 10 * a + 20 * (1 - a)], abs=1e-4
+    )
+    assert hard.features[:, 240, 383].tolist() == [2.0, 20.0]  # the max-weight contributor is B
+    assert hard.features[:, 240, 320].tolist() == [1.0, 10.0]
+    assert hard.features[:, 0, 0].tolist() == [0.0, 0.0] and int(hard.prim_id[0, 0]) == -1
+    # hard changes the features only
+    torch.testing.assert_close(soft.depth, hard.depth, rtol=0, atol=0)
+    # gradients: hard sends the upstream gradient to the picked primitive's features
+    ff = f.clone().requires_grad_()
+    o = render_c0(prims, backend, features=ff, hard=True)
+    (g,) = torch.autograd.grad(o.features[:, 240, 383].sum(), [ff])
+    assert g.tolist() == [[0.0, 0.0], [1.0, 1.0]]
+
+
+def test_empty_and_invisible_scenes(backend: str) -> None:
+    c, q, r, K, T, H, W = _args(0)
+    o = render_primitives(c, q, r, K, T, H, W, backend=backend, features=torch.zeros(0, 4))
+    assert float(o.alpha.abs().sum()) == 0 and bool((o.prim_id == -1).all()) and o.features.shape == (4, H, W)
+    # Everything behind the camera: nothing drawn, and backward still works (zero gradients).
+    c, q, r, K, T, H, W = _args()
+    cc = (c * torch.tensor([1.0, 1.0, -1.0])).requires_grad_()
+    o = render_primitives(cc, q, r, K, T, H, W, backend=backend)
+    assert float(o.alpha.sum()) == 0
+    (g,) = torch.autograd.grad(o.depth.sum() + o.alpha.sum(), [cc])
+    assert float(g.abs().sum()) == 0

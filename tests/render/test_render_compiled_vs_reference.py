@@ -1,0 +1,115 @@
+"""The compiled CPU op against the torch reference: random scenes, forward and backward, random upstream
+gradients on every output (pytorch3d-style `loss = sum(out_i * g_i)`).
+
+float64 comparisons are tight (1e-9 relative): both sides evaluate the same formulas, so only summation
+order differs.  float32 comparisons allow rare decision flips (a pixel whose alpha sits at the 1e-4 cut or
+two hits at the same depth) on at most 0.1 % of the pixels, and compare gradients by relative L2 error.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from plana3r_core.bench.room_layout import room_scene
+from plana3r_core.geometry import quat_normalize
+from plana3r_core.render import render_primitives
+
+
+def confetti(P: int, seed: int, dtype=torch.float64) -> dict:
+    """Overlapping, tilted, soft primitives: many contributors per pixel, all code paths."""
+    g = torch.Generator().manual_seed(seed)
+    centers = torch.cat(
+        [torch.rand(P, 2, generator=g) * 2.4 - 1.2, 1.5 + 2.5 * torch.rand(P, 1, generator=g)], 1
+    )
+    base = torch.tensor([0.0, 1.0, 0.0, 0.0])  # faces the camera
+    quats = quat_normalize(base + 0.35 * torch.randn(P, 4, generator=g))
+    radii = 0.05 + 0.3 * torch.rand(P, 2, generator=g)
+    K = torch.tensor([[70.0, 0, 31.3], [0, 64.0, 20.7], [0, 0, 1]])
+    T = torch.eye(4)
+    T[:3, 3] = torch.tensor([0.05, -0.02, 0.1])
+    feats = torch.randn(P, 3, generator=g)
+    t = {"centers": centers, "quats": quats, "radii": radii, "K": K, "T": T, "features": feats}
+    return {k: v.to(dtype) for k, v in t.items()} | {"H": 44, "W": 60}
+
+
+def room(P: int, seed: int, dtype=torch.float64) -> dict:
+    s = room_scene(P, height=96, width=128, seed=seed)
+    feats = torch.randn(P, 2, generator=torch.Generator().manual_seed(seed))
+    t = {
+        "centers": s.centers,
+        "quats": s.quats,
+        "radii": s.radii,
+        "K": s.K,
+        "T": s.T_cam_from_world,
+        "features": feats,
+    }
+    return {k: v.to(dtype) for k, v in t.items()} | {"H": s.height, "W": s.width}
+
+
+def run(scene: dict, backend: str, lam: float, hard: bool, upstream: list[torch.Tensor] | None):
+    leaves = {k: scene[k].clone().requires_grad_() for k in ("centers", "quats", "radii", "features")}
+    o = render_primitives(
+        leaves["centers"], leaves["quats"], leaves["radii"], scene["K"], scene["T"], scene["H"], scene["W"],
+        lambda_edge=lam, features=leaves["features"], hard=hard, backend=backend,
+    )  # fmt: skip
+    maps = [o.depth, o.alpha, o.normal, o.median_depth, o.features]
+    grads = None
+    if upstream is not None:
+        loss = sum((m * g).sum() for m, g in zip(maps, upstream, strict=True))
+        grads = torch.autograd.grad(loss, list(leaves.values()), allow_unused=True)
+    return o, grads
+
+
+def upstream_for(o, seed: int) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return [
+        torch.randn(m.shape, generator=g, dtype=m.dtype)
+        for m in (o.depth, o.alpha, o.normal, o.median_depth, o.features)
+    ]
+
+
+CASES = [
+    ("confetti", 40, 0, 60.0, False),
+    ("confetti", 40, 1, 300.0, True),
+    ("confetti", 25, 2, 1500.0, False),
+    ("room", 150, 3, 1500.0, True),
+    ("room", 190, 4, 200.0, False),
+]
+
+
+@pytest.mark.parametrize("kind,P,seed,lam,hard", CASES)
+def test_compiled_matches_reference_float64(
+    compiled: None, kind: str, P: int, seed: int, lam: float, hard: bool
+) -> None:
+    scene = (confetti if kind == "confetti" else room)(P, seed)
+    o_ref, _ = run(scene, "reference", lam, hard, None)
+    up = upstream_for(o_ref, seed + 100)
+    o_ref, g_ref = run(scene, "reference", lam, hard, up)
+    o_cmp, g_cmp = run(scene, "compiled", lam, hard, up)
+    assert bool((o_ref.prim_id == o_cmp.prim_id).all())
+    assert int((o_ref.prim_id >= 0).sum()) > 0.3 * scene["H"] * scene["W"]  # the scene covers the view
+    for name in ("depth", "alpha", "normal", "median_depth", "features"):
+        torch.testing.assert_close(getattr(o_cmp, name), getattr(o_ref, name), rtol=1e-9, atol=1e-9, msg=name)
+    for name, a, b in zip(("centers", "quats", "radii", "features"), g_cmp, g_ref, strict=True):
+        assert float(b.abs().max()) > 0, name
+        torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-8 * float(b.abs().max()), msg=name)
+
+
+@pytest.mark.parametrize("kind,P,seed,lam,hard", CASES[::2])
+def test_compiled_matches_reference_float32(
+    compiled: None, kind: str, P: int, seed: int, lam: float, hard: bool
+) -> None:
+    scene = (confetti if kind == "confetti" else room)(P, seed, dtype=torch.float32)
+    o_ref, _ = run(scene, "reference", lam, hard, None)
+    up = upstream_for(o_ref, seed + 100)
+    o_ref, g_ref = run(scene, "reference", lam, hard, up)
+    o_cmp, g_cmp = run(scene, "compiled", lam, hard, up)
+    same = o_ref.prim_id == o_cmp.prim_id
+    assert float(same.float().mean()) >= 0.999
+    for name in ("depth", "alpha", "median_depth"):
+        diff = (getattr(o_cmp, name) - getattr(o_ref, name)).abs()[same]
+        assert float(diff.max()) < 1e-4, name
+    for name, a, b in zip(("centers", "quats", "radii", "features"), g_cmp, g_ref, strict=True):
+        rel = float((a - b).norm() / b.norm())
+        assert rel < 2e-3, (name, rel)
