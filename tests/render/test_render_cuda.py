@@ -39,8 +39,10 @@ def test_cuda_matches_reference(kind: str, P: int, seed: int, lam: float, hard: 
 def test_cuda_oracle_a() -> None:
     dev = "cuda"
     K = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]], device=dev)
-    o = render_primitives(torch.tensor([[0.0, 0, 2]], device=dev), torch.tensor([QF], device=dev),
-                          torch.tensor([[0.5, 0.5]], device=dev), K, torch.eye(4, device=dev), 480, 640)  # fmt: skip
+    c = torch.tensor([[0.0, 0, 2]], device=dev)
+    q = torch.tensor([QF], device=dev)
+    r = torch.tensor([[0.5, 0.5]], device=dev)
+    o = render_primitives(c, q, r, K, torch.eye(4, device=dev), 480, 640)
     assert int((o.alpha == 1).sum()) == 63001
     assert float(o.alpha[240, 446]) == pytest.approx(0.0049452, abs=1e-4)
     assert float(o.alpha[240, 447]) == 0.0
