@@ -47,7 +47,7 @@ def create_app(settings: Settings | None = None, *, housekeeping: bool = True) -
     settings = settings or get_settings()
     settings.check_auth_binding()
     text, raw = lifecycle.connect(settings.redis_url)
-    results = ResultStore(settings.data_dir)
+    results = ResultStore(settings.data_dir, fsync=settings.fsync_uploads)
     results.ensure()
     registry = CollectorRegistry()
     metrics = RequestMetrics(registry)

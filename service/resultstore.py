@@ -30,8 +30,9 @@ VIEW_FILES = ("segmentation", "labels", "depth", "normal")
 
 
 class ResultStore:
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, fsync: bool = False):
         self.root = Path(root)
+        self.fsync = fsync
         self.jobs = self.root / "jobs"
 
     def ensure(self) -> None:
@@ -57,9 +58,11 @@ class ResultStore:
         tmp = Path(tempfile.mkdtemp(prefix=".inputs-", dir=final.parent))
         try:
             for k, (data, ext) in enumerate(images):
-                _write(tmp / f"{k}.{ext}", data)
-            _write(tmp / "request.json", json.dumps(request, sort_keys=True).encode())
+                _write(tmp / f"{k}.{ext}", data, self.fsync)
+            _write(tmp / "request.json", json.dumps(request, sort_keys=True).encode(), self.fsync)
             os.rename(tmp, final)
+            if self.fsync:
+                _fsync_dir(final.parent)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -112,11 +115,12 @@ class ResultStore:
         shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
 
 
-def _write(path: Path, data: bytes) -> None:
+def _write(path: Path, data: bytes, fsync: bool) -> None:
     with open(path, "wb") as f:
         f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+        if fsync:
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def _fsync_dir(path: Path) -> None:

@@ -64,6 +64,11 @@ class Settings(BaseSettings):
         DEFAULT_PIPELINE, description="worker backend as 'module:Class' (tests use a simulated one)"
     )
 
+    fsync_uploads: bool = Field(
+        False,
+        description="fsync uploaded files before answering 202 (Redis AOF everysec has the same window)",
+    )
+
     # --- limits
     max_images: int = Field(16, ge=2, le=64, description="images per job")
     min_images: int = Field(2, ge=1, description="images per job (at least)")

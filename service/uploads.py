@@ -88,8 +88,12 @@ def check_image(data: bytes, content_type: str | None, index: int, settings: Set
                 index=index,
             )
         fmt = img.format or ""
+        if fmt == "JPEG":
+            # decode every entropy-coded block, but with the DCT scaled to 1/8: a truncated or corrupt
+            # stream still fails, at a fraction of the cost of a full-size decode
+            img.draft(img.mode, (max(1, w // 8), max(1, h // 8)))
         try:
-            img.load()  # full decode: truncated or corrupt data fails here
+            img.load()  # decode: truncated or corrupt data fails here
         except Exception as exc:
             raise ProblemError(
                 "invalid-image", f"image {index} cannot be decoded ({type(exc).__name__})", index=index

@@ -1,0 +1,348 @@
+"""`plana3r bench service [--json FILE]`: the service's own cost, without the model.
+
+Starts a private redis-server, the API (uvicorn, real HTTP on loopback) and workers running the simulated
+backend (no model: the worker's compute is a few milliseconds of artifact writing), then measures
+
+1. baseline: GET /healthz latency (the cheapest request this server answers), same run, same client;
+2. submit: POST /v1/jobs with two 640x480 JPEGs + intrinsics, at a fixed client concurrency, with no
+   worker consuming (the API alone): latency p50/p95 and submissions per second;
+3. overhead: jobs submitted one at a time with the workers running; for each job
+   end-to-end = (POST sent -> job record finished_at) and overhead = end-to-end - compute_ms (the time the
+   worker spent inside the backend), p50/p95.
+
+Goals (issue 6): overhead <= 50 ms p50, >= 200 submissions/s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+GOAL_OVERHEAD_P50_MS = 50.0
+GOAL_SUBMISSIONS_PER_S = 200.0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    parser.add_argument("--submissions", type=int, default=600, help="POSTs in the throughput phase")
+    parser.add_argument("--concurrency", type=int, default=8, help="client threads in the throughput phase")
+    parser.add_argument("--jobs", type=int, default=100, help="jobs in the overhead phase")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes in the overhead phase")
+    parser.add_argument("--api-processes", type=int, default=1, help="uvicorn processes")
+
+
+def _pct(xs: list[float], q: float) -> float:
+    if not xs:
+        return float("nan")
+    xs = sorted(xs)
+    i = min(len(xs) - 1, max(0, int(round(q / 100.0 * (len(xs) - 1)))))
+    return xs[i]
+
+
+def _cpu_s(pids: list[int]) -> float:
+    """utime + stime of these processes and their children so far (Linux /proc), in seconds."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    seen = set()
+    todo = list(pids)
+    while todo:
+        pid = todo.pop()
+        if pid in seen:
+            continue
+        seen.add(pid)
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick
+            children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+            todo += [int(c) for c in children]
+        except (OSError, ValueError, IndexError):
+            continue
+    return total
+
+
+def _jpeg(seed: int) -> bytes:
+    import numpy as np
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    base = np.linspace(0, 255, 640 * 480 * 3).reshape(480, 640, 3)
+    img = (base + rng.normal(0, 12, base.shape)).clip(0, 255).astype(np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="JPEG", quality=90)
+    return buf.getvalue()
+
+
+class Stack:
+    """redis-server + API + workers, all private to this run."""
+
+    def __init__(self, root: Path, api_processes: int):
+        from service.serve import _free_port
+
+        self.root = root
+        self.redis_port = _free_port()
+        self.api_port = _free_port()
+        self.procs: list[subprocess.Popen] = []
+        self.workers: list[subprocess.Popen] = []
+        self.env = {k: v for k, v in os.environ.items() if not k.startswith("PLANA3R_")}
+        self.env.update(
+            {
+                "PLANA3R_REDIS_URL": f"redis://127.0.0.1:{self.redis_port}/0",
+                "PLANA3R_DATA_DIR": str(root / "data"),
+                "PLANA3R_PIPELINE": "worker.backends:SimulatedBackend",
+                "PLANA3R_API_KEYS": "bench-key-0123456789abcdef",
+                "PLANA3R_RATE_LIMIT_PER_MINUTE": "1000000",
+                "PLANA3R_MAX_QUEUE_LENGTH": "1000000",
+            }
+        )
+        self.api_processes = api_processes
+
+    def start(self) -> None:
+        import httpx
+
+        (self.root / "redis").mkdir(parents=True)
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    "redis-server",
+                    "--port",
+                    str(self.redis_port),
+                    "--bind",
+                    "127.0.0.1",
+                    "--dir",
+                    str(self.root / "redis"),
+                    "--appendonly",
+                    "yes",
+                    "--appendfsync",
+                    "everysec",
+                    "--save",
+                    "",
+                    "--loglevel",
+                    "warning",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "uvicorn",
+                    "--factory",
+                    "service.app:create_app",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    str(self.api_port),
+                    "--workers",
+                    str(self.api_processes),
+                    "--no-access-log",
+                    "--log-level",
+                    "warning",
+                ],
+                env=self.env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+        deadline = time.time() + 60
+        while True:
+            try:
+                if httpx.get(f"{self.url}/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.time() > deadline:
+                raise RuntimeError("the API did not start")
+            time.sleep(0.2)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.api_port}"
+
+    def start_workers(self, n: int) -> None:
+        import httpx
+
+        for _ in range(n):
+            self.workers.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "plana3r_core.cli", "worker", "--log-level", "WARNING"],
+                    env=self.env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
+        deadline = time.time() + 120
+        while httpx.get(f"{self.url}/readyz").json().get("workers", 0) < n:
+            if time.time() > deadline:
+                raise RuntimeError("workers did not start")
+            time.sleep(0.2)
+
+    def stop(self) -> None:
+        for p in self.workers + self.procs[::-1]:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.workers + self.procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def run(args: argparse.Namespace) -> int:
+    import httpx
+    import redis
+
+    if shutil.which("redis-server") is None:
+        print("plana3r bench service: redis-server is not installed", file=sys.stderr)  # noqa: T201
+        return 2
+    root = Path(tempfile.mkdtemp(prefix="plana3r-bench-"))
+    stack = Stack(root, args.api_processes)
+    headers = {"Authorization": "Bearer bench-key-0123456789abcdef"}
+    images = [_jpeg(1), _jpeg(2)]
+    intr = json.dumps({"fx": 520.0, "fy": 520.0, "cx": 319.5, "cy": 239.5})
+    files = [("images", (f"v{k}.jpg", b, "image/jpeg")) for k, b in enumerate(images)]
+    try:
+        stack.start()
+        with httpx.Client(base_url=stack.url, headers=headers, timeout=30) as c:
+            for _ in range(20):  # warm-up
+                c.get("/healthz")
+                c.post("/v1/jobs", files=files, data={"intrinsics": intr})
+            health = []
+            for _ in range(300):
+                t = time.perf_counter()
+                c.get("/healthz")
+                health.append((time.perf_counter() - t) * 1000)
+
+        # ---- throughput: API alone (nothing consumes the queue)
+        lat: list[float] = []
+        errors = 0
+        lock = threading.Lock()
+        per = [args.submissions // args.concurrency] * args.concurrency
+
+        def client_loop(n: int) -> None:
+            nonlocal errors
+            with httpx.Client(base_url=stack.url, headers=headers, timeout=60) as cl:
+                for _ in range(n):
+                    t = time.perf_counter()
+                    r = cl.post("/v1/jobs", files=files, data={"intrinsics": intr})
+                    dt = (time.perf_counter() - t) * 1000
+                    with lock:
+                        lat.append(dt)
+                        errors += r.status_code != 202
+
+        threads = [threading.Thread(target=client_loop, args=(n,)) for n in per]
+        server_pids = [p.pid for p in stack.procs]  # redis-server + uvicorn (and its children)
+        cpu0 = _cpu_s(server_pids)
+        t0 = time.perf_counter()
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        wall = time.perf_counter() - t0
+        server_cpu_ms = (_cpu_s(server_pids) - cpu0) * 1000 / max(1, len(lat))
+        rate = len(lat) / wall
+
+        # ---- overhead: workers on, one job at a time
+        conn = redis.Redis(port=stack.redis_port, decode_responses=True)
+        for key in conn.scan_iter(match="rq:queue:*"):
+            conn.delete(key)  # drop the throughput phase's backlog
+        stack.start_workers(args.workers)
+        e2e, overhead, compute, observed = [], [], [], []
+        with httpx.Client(base_url=stack.url, headers=headers, timeout=30) as c:
+            for _ in range(args.jobs):
+                t_send = time.time()
+                r = c.post("/v1/jobs", files=files, data={"intrinsics": intr})
+                job_id = r.json()["id"]
+                key = f"plana3r:job:{job_id}"
+                while conn.hget(key, "status") not in ("succeeded", "failed"):
+                    time.sleep(0.002)
+                t_seen = time.time()
+                h = conn.hgetall(key)
+                if h["status"] != "succeeded":
+                    errors += 1
+                    continue
+                total = (float(h["finished_at"]) - t_send) * 1000
+                e2e.append(total)
+                compute.append(float(h["compute_ms"]))
+                overhead.append(total - float(h["compute_ms"]))
+                observed.append((t_seen - t_send) * 1000)
+    finally:
+        stack.stop()
+        shutil.rmtree(root, ignore_errors=True)
+
+    res = {
+        "cpu_cores": os.cpu_count(),
+        "image_bytes": [len(b) for b in images],
+        "healthz_ms": {"p50": _pct(health, 50), "p95": _pct(health, 95)},
+        "submit_ms": {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "mean": statistics.fmean(lat)},
+        "submissions_per_s": rate,
+        "server_cpu_ms_per_submission": server_cpu_ms,
+        "projected_submissions_per_s_2_dedicated_cores": 2000.0 / server_cpu_ms if server_cpu_ms else None,
+        "load_average_1min": os.getloadavg()[0],
+        "concurrency": args.concurrency,
+        "submissions": len(lat),
+        "end_to_end_ms": {"p50": _pct(e2e, 50), "p95": _pct(e2e, 95)},
+        "worker_compute_ms": {"p50": _pct(compute, 50), "p95": _pct(compute, 95)},
+        "overhead_ms": {"p50": _pct(overhead, 50), "p95": _pct(overhead, 95)},
+        "client_observed_ms": {"p50": _pct(observed, 50), "p95": _pct(observed, 95)},
+        "jobs": len(e2e),
+        "errors": errors,
+        "goals": {"overhead_p50_ms": GOAL_OVERHEAD_P50_MS, "submissions_per_s": GOAL_SUBMISSIONS_PER_S},
+    }
+    res["goals_met"] = {
+        "overhead": res["overhead_ms"]["p50"] <= GOAL_OVERHEAD_P50_MS,
+        "throughput": rate >= GOAL_SUBMISSIONS_PER_S,
+    }
+    _print_table(res)
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2))
+    return 0 if errors == 0 else 1
+
+
+def _print_table(r: dict) -> None:
+    base = r["healthz_ms"]["p50"]
+    rows = [
+        ("GET /healthz (baseline)", r["healthz_ms"], "", 1.0),
+        (
+            f"POST /v1/jobs (2x{r['image_bytes'][0] // 1024} KB JPEG, c={r['concurrency']})",
+            r["submit_ms"],
+            f"{r['submissions_per_s']:.0f}/s",
+            r["submit_ms"]["p50"] / base,
+        ),
+        ("end-to-end (POST -> finished)", r["end_to_end_ms"], "", r["end_to_end_ms"]["p50"] / base),
+        ("  worker compute (simulated)", r["worker_compute_ms"], "", r["worker_compute_ms"]["p50"] / base),
+        ("  service overhead", r["overhead_ms"], "", r["overhead_ms"]["p50"] / base),
+        (
+            "client-observed (2 ms polling)",
+            r["client_observed_ms"],
+            "",
+            r["client_observed_ms"]["p50"] / base,
+        ),
+    ]
+    out = [f"{'measure':<46} {'p50 ms':>8} {'p95 ms':>8} {'rate':>8} {'p50/baseline':>13}"]
+    for name, d, rate, ratio in rows:
+        out.append(f"{name:<46} {d['p50']:8.1f} {d['p95']:8.1f} {rate:>8} {ratio:13.1f}")
+    out.append(
+        f"server CPU (API + Redis) per submission: {r['server_cpu_ms_per_submission']:.1f} ms "
+        f"-> {r['projected_submissions_per_s_2_dedicated_cores']:.0f} submissions/s if 2 cores were the "
+        f"server's alone (projection); load average during the run: {r['load_average_1min']:.1f}"
+    )
+    g = r["goals_met"]
+    out.append(
+        f"goals: overhead p50 <= {GOAL_OVERHEAD_P50_MS:.0f} ms: {'met' if g['overhead'] else 'NOT met'}; "
+        f">= {GOAL_SUBMISSIONS_PER_S:.0f} submissions/s: {'met' if g['throughput'] else 'NOT met'} "
+        f"({r['cpu_cores']} cores, {r['submissions']} submissions, {r['jobs']} jobs, {r['errors']} errors)"
+    )
+    print("\n".join(out))  # noqa: T201
