@@ -99,7 +99,9 @@ def albedo(scene: SceneRects, hits: RayHits) -> Tensor:
     ):
         mix = torch.where(pattern == kind, val, mix)
     col = c1 * (1 - mix[:, None]) + c2 * mix[:, None]
-    col = col * (1 + (namp * (0.7 * n1 + 0.3 * n2))[:, None])
+    # fine, non-periodic grain (a few cm) so that every surface has some local texture to match
+    n3 = _value_noise(noise, (nid + 2) % noise.shape[0], lu / 0.03 + 13.0 * rid, lv / 0.03 + 5.0 * rid)
+    col = col * (1 + (namp * (0.7 * n1 + 0.3 * n2) + 0.12 * n3)[:, None])
     col = col.clamp(0, 1) * valid[:, None]
     return col.reshape(H, W, 3)
 

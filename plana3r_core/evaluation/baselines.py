@@ -3,8 +3,10 @@
 * `identity_pose()` + `constant_depth(value)`: the trivial answer (no motion, one depth everywhere).  The
   constant is the median GT depth of the whole evaluated set (one number per set, not per image).
 * `sift_essential_pose(...)`: classical two-view geometry: OpenCV SIFT, Lowe ratio test (0.8), essential
-  matrix with RANSAC on normalised coordinates (both cameras' K), `recoverPose` (cheirality).  It gives a
-  rotation and a unit translation direction only (no metric scale), so its translation *angle* is compared.
+  matrix with RANSAC (1 px) on normalised coordinates (both cameras' K), `recoverPose` (cheirality); when
+  OpenCV 5's classic five-point RANSAC asserts on a degenerate sample, its USAC RANSAC is used instead.  It
+  gives a rotation and a unit translation direction only (no metric scale), so its translation *angle* is
+  compared.
 """
 
 from __future__ import annotations
@@ -64,17 +66,24 @@ def sift_essential_pose(
     n1 = cv2.undistortPoints(p1[:, None], np.asarray(K1, float), None)[:, 0]
     n2 = cv2.undistortPoints(p2[:, None], np.asarray(K2, float), None)[:, 0]
     f = 0.25 * (K1[0, 0] + K1[1, 1] + K2[0, 0] + K2[1, 1])
-    try:
-        E, mask = cv2.findEssentialMat(
-            n1, n2, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=ransac_px / f
-        )
-        if E is None or E.shape[0] < 3 or E.shape[1] != 3:
-            return ClassicalPose(None, len(good), 0)
-        E = E[:3]  # several stacked solutions: RANSAC's best comes first
-        inl, R, t, _ = cv2.recoverPose(E, n1, n2, np.eye(3), mask=mask)
-    except cv2.error as err:  # degenerate configurations (e.g. no motion, planar point sets)
-        log.debug("essential matrix failed: %s", err)
+    res = None
+    # OpenCV 5's classic RANSAC five-point solver can assert on degenerate minimal samples (solvePoly); then
+    # the same estimate is retried with its USAC RANSAC framework
+    for method in (cv2.RANSAC, cv2.USAC_DEFAULT):
+        try:
+            E, mask = cv2.findEssentialMat(
+                n1, n2, np.eye(3), method=method, prob=0.999, threshold=ransac_px / f
+            )
+            if E is None or E.shape[0] < 3 or E.shape[1] != 3:
+                return ClassicalPose(None, len(good), 0)
+            E = E[:3]  # several stacked solutions: the best comes first
+            res = cv2.recoverPose(E, n1, n2, np.eye(3), mask=mask)
+            break
+        except cv2.error as err:
+            log.debug("essential matrix (method %d) failed: %s", method, err)
+    if res is None:
         return ClassicalPose(None, len(good), 0)
+    inl, R, t, _ = res
     if inl < 5:
         return ClassicalPose(None, len(good), int(inl))
     # OpenCV: x2 = R x1 + t (camera 1 -> camera 2); we want camera 2 -> camera 1
