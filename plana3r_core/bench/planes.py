@@ -3,14 +3,16 @@
 Scene: `scenes.large_scene()` (a room corner plus 6 boxes, two overlapping views' worth of noisy
 primitives, ~5.9k rectangles), two 640x480 views.  Each stage is run `--repeat` times after one warm-up;
 the median (with --stat min: the fastest) wall time is reported.  The id render is timed with the
-compiled renderer and, as the baseline in the same run, with the PyTorch reference renderer (one run); the
-total is compared with the 150 ms goal.
+compiled renderer and, as the baseline in the same run, against the PyTorch reference renderer on view 1 at
+a quarter of the size; the total is compared with the 150 ms goal.  Process CPU time is printed next to wall
+time: on a shared machine wall time is inflated by the load (printed), CPU time much less so.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -58,14 +60,17 @@ def _views(width: int, height: int):
     return out
 
 
-def _time_ms(fn, repeat: int, stat: str) -> float:
+def _time_ms(fn, repeat: int, stat: str) -> tuple[float, float]:
+    """(wall ms, process CPU ms) of fn: median or min over `repeat` runs after a warm-up."""
     fn()  # warm-up
-    times = []
+    walls, cpus = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return min(times) if stat == "min" else statistics.median(times)
+        walls.append((time.perf_counter() - t0) * 1e3)
+        cpus.append((time.process_time() - c0) * 1e3)
+    pick = min if stat == "min" else statistics.median
+    return pick(walls), pick(cpus)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
 
-    def timed(fn) -> float:
+    def timed(fn) -> tuple[float, float]:
         return _time_ms(fn, args.repeat, args.stat)
 
     prims = scenes.large_scene(args.primitives)
@@ -120,39 +125,33 @@ def run(args: argparse.Namespace) -> int:
         from plana3r_core.export import write_artifacts
 
         write_ms = timed(lambda: write_artifacts(recon, Path(tmp), options))
-    rows: list[tuple[str, float]] = [
+    rows: list[tuple[str, tuple[float, float]]] = [
         ("merge", timed(lambda: merge_primitives(prims, options.merge))),
         ("render ids (compiled, 2 views)", timed(lambda: render(None))),
         ("labels + depth/normal maps", timed(label)),
         ("export: write_artifacts", write_ms),
     ]
-    parts: list[tuple[str, float]] = [
+    parts: list[tuple[str, tuple[float, float]]] = [
         ("scene.glb", timed(lambda: glb.export_glb(recon))),
         ("primitives.ply", timed(lambda: ply.ply_bytes(prims, merged.primitive_plane))),
         ("view PNGs (4 x 2 views)", timed(pngs)),
         ("result.json", timed(lambda: summary.summary_json(recon))),
     ]
-    total = sum(ms for _, ms in rows)
-    baseline = None
-    if not args.no_baseline:
-        t0 = time.perf_counter()
-        ref = render("reference")
-        baseline = (time.perf_counter() - t0) * 1e3
-        agree = float(np.mean([np.mean(a == b) for a, b in zip(ids, ref, strict=True)]))
+    total = sum(w for _, (w, _) in rows)
+    total_cpu = sum(c for _, (_, c) in rows)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
     print(f"plana3r bench planes: {len(prims)} primitives -> {len(merged.planes)} planes, "
-          f"2 views {args.width}x{args.height}, {args.threads} threads, "
-          f"{args.stat} of {args.repeat}")  # fmt: skip
-    print(f"{'stage':<36}{'ms':>9}{'share':>8}")
-    for name, ms in rows:
-        print(f"{name:<36}{ms:>9.1f}{ms / total:>8.0%}")
-    print(
-        f"{'total (merge + segment + export)':<36}{total:>9.1f}"
-        f"   goal {GOAL_MS:.0f} ms -> x{total / GOAL_MS:.2f}"
-    )
-    print("export breakdown (each run alone, sequential):")
-    for name, ms in parts:
-        print(f"  {name:<34}{ms:>9.1f}")
+          f"2 views {args.width}x{args.height}, {args.threads} threads, {args.stat} of {args.repeat}, "
+          f"load average {load:.1f} on {os.cpu_count()} cores")  # fmt: skip
+    print(f"{'stage':<36}{'wall ms':>9}{'cpu ms':>9}{'share':>7}")
+    for name, (w, c) in rows:
+        print(f"{name:<36}{w:>9.1f}{c:>9.1f}{w / total:>7.0%}")
+    print(f"{'total (merge + segment + export)':<36}{total:>9.1f}{total_cpu:>9.1f}"
+          f"   goal {GOAL_MS:.0f} ms: wall x{total / GOAL_MS:.2f}")  # fmt: skip
+    print("export breakdown (each part alone, sequential):")
+    for name, (w, c) in parts:
+        print(f"  {name:<34}{w:>9.1f}{c:>9.1f}")
     result = {
         "primitives": len(prims),
         "planes": len(merged.planes),
@@ -160,18 +159,34 @@ def run(args: argparse.Namespace) -> int:
         "threads": args.threads,
         "repeat": args.repeat,
         "stat": args.stat,
-        "stages_ms": dict(rows),
-        "export_parts_ms": dict(parts),
-        "total_ms": total,
+        "load_average": load,
+        "stages_ms": {k: {"wall": w, "cpu": c} for k, (w, c) in rows},
+        "export_parts_ms": {k: {"wall": w, "cpu": c} for k, (w, c) in parts},
+        "total_wall_ms": total,
+        "total_cpu_ms": total_cpu,
         "goal_ms": GOAL_MS,
-        "write_artifacts_ms": write_ms,
     }
-    if baseline is not None:
-        render_ms = rows[1][1]
-        print(f"baseline: reference renderer ids {baseline:.0f} ms -> compiled x{baseline / render_ms:.1f} "
-              f"faster (pixels agreeing: {agree:.4f})")  # fmt: skip
-        result["reference_render_ms"] = baseline
-        result["reference_pixel_agreement"] = agree
+    if not args.no_baseline:
+        # baseline in the same run: the PyTorch reference renderer on view 1 at a quarter of the size each
+        # way (the full size takes minutes), against the compiled renderer on the same input
+        v = views[0]
+        h, w_ = max(8, args.height // 4), max(8, args.width // 4)
+        Ks = v.K.copy()
+        Ks[:2] *= np.array([[w_ / args.width], [h / args.height]])
+        small = lambda backend: render_prim_ids(merged, Ks, T_k_from_1[0], h, w_, backend)  # noqa: E731
+        comp_ms = timed(lambda: small(None))[0]
+        t0 = time.perf_counter()
+        ref = small("reference")
+        ref_ms = (time.perf_counter() - t0) * 1e3
+        agree = float(np.mean(ref == small(None)))
+        print(f"baseline ({w_}x{h}, view 1): reference renderer {ref_ms:.0f} ms, compiled {comp_ms:.1f} ms "
+              f"-> x{ref_ms / comp_ms:.0f}; prim_id agreement {agree:.4f}")  # fmt: skip
+        result["baseline"] = {
+            "size": [w_, h],
+            "reference_ms": ref_ms,
+            "compiled_ms": comp_ms,
+            "agreement": agree,
+        }
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     return 0
