@@ -1,0 +1,72 @@
+# Plana3R on one host:   PLANA3R_API_KEYS=... docker compose up -d --build --scale worker=2
+# (one worker per GPU: with N GPUs, scale to N and pin each with CUDA_VISIBLE_DEVICES, see docs/deployment.md)
+name: plana3r
+
+services:
+  redis:
+    image: redis:7.2
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", "",
+              "--maxmemory-policy", "noeviction"]
+    volumes:
+      - redis-data:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+    restart: unless-stopped
+
+  api:
+    build:
+      context: .
+      dockerfile: docker/Dockerfile.api
+    image: plana3r-api:latest
+    environment:
+      PLANA3R_API_KEYS: ${PLANA3R_API_KEYS:?set PLANA3R_API_KEYS (comma-separated, 16+ characters each)}
+      PLANA3R_REDIS_URL: redis://redis:6379/0
+      PLANA3R_DATA_DIR: /data
+      PLANA3R_BIND_HOST: 0.0.0.0
+      PLANA3R_MODELS: ${PLANA3R_MODEL:-tiny}
+      PLANA3R_MAX_QUEUE_LENGTH: ${PLANA3R_MAX_QUEUE_LENGTH:-100}
+      PLANA3R_RATE_LIMIT_PER_MINUTE: ${PLANA3R_RATE_LIMIT_PER_MINUTE:-60}
+      PLANA3R_RESULT_TTL_S: ${PLANA3R_RESULT_TTL_S:-86400}
+    ports:
+      - "${PLANA3R_PORT:-8000}:8000"
+    volumes:
+      - results:/data
+    depends_on:
+      redis:
+        condition: service_healthy
+    restart: unless-stopped
+
+  worker:
+    build:
+      context: .
+      dockerfile: docker/Dockerfile.worker
+    image: plana3r-worker:latest
+    environment:
+      PLANA3R_REDIS_URL: redis://redis:6379/0
+      PLANA3R_DATA_DIR: /data
+      PLANA3R_MODEL: ${PLANA3R_MODEL:-tiny}
+      PLANA3R_CHECKPOINT: ${PLANA3R_CHECKPOINT:-}
+      PLANA3R_DEVICE: cuda
+      PLANA3R_JOB_TIMEOUT_S: ${PLANA3R_JOB_TIMEOUT_S:-600}
+    volumes:
+      - results:/data
+      - ${PLANA3R_CHECKPOINT_DIR:-./checkpoints}:/checkpoints:ro
+    depends_on:
+      redis:
+        condition: service_healthy
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
+    restart: unless-stopped
+    stop_grace_period: 10m  # SIGTERM = warm shutdown: the running job finishes first
+
+volumes:
+  redis-data:
+  results:

@@ -1,0 +1,38 @@
+"""The deployment files say what docs/deployment.md promises (no Docker engine is needed to check this)."""
+
+from __future__ import annotations
+
+import yaml
+from svc_helpers import REPO
+
+
+def _compose() -> dict:
+    return yaml.safe_load((REPO / "docker-compose.yml").read_text())
+
+
+def test_compose_redis_api_worker():
+    c = _compose()
+    redis, api, worker = (c["services"][k] for k in ("redis", "api", "worker"))
+    cmd = " ".join(redis["command"])
+    assert "--appendonly yes" in cmd and "noeviction" in cmd
+    assert redis["healthcheck"]["test"][-1] == "ping" and any(v.endswith(":/data") for v in redis["volumes"])
+    for svc in (api, worker):
+        assert svc["depends_on"]["redis"]["condition"] == "service_healthy"
+        assert "results:/data" in svc["volumes"]  # one shared result store
+        assert svc["environment"]["PLANA3R_REDIS_URL"] == "redis://redis:6379/0"
+    assert api["environment"]["PLANA3R_API_KEYS"].startswith("${PLANA3R_API_KEYS:?")
+    dev = worker["deploy"]["resources"]["reservations"]["devices"][0]
+    assert dev["driver"] == "nvidia" and dev["capabilities"] == ["gpu"] and dev["count"] == 1
+    # `--scale worker=N` needs no fixed name and no host port on the worker
+    assert "container_name" not in worker and "ports" not in worker
+    assert set(c["volumes"]) == {"redis-data", "results"}
+
+
+def test_dockerfiles():
+    api = (REPO / "docker" / "Dockerfile.api").read_text()
+    assert "python:3.11-slim" in api and "torch" not in api.split("RUN pip install", 1)[1].split("COPY")[0]
+    assert "service.app:create_app" in api
+    wk = (REPO / "docker" / "Dockerfile.worker").read_text()
+    assert wk.count("FROM nvidia/cuda:") == 2 and "AS builder" in wk and "-runtime-" in wk
+    assert "TORCH_CUDA_ARCH_LIST" in wk and "9.0" in wk and "8.0" in wk and "plana3r build-ext" in wk
+    assert "torch==2.13.0" in wk
