@@ -306,3 +306,18 @@ def test_auth_off_only_on_loopback(redis_srv, data_dir):
     s = make_settings(redis_srv, data_dir, api_keys="", bind_host="127.0.0.1")
     with TestClient(create_app(s)) as c:
         assert submit(c, headers={}).status_code == 202
+
+
+def test_cleaner_removes_expired_artifacts_only(client, rconn, data_dir, settings):
+    from service.jobstore import JobStore
+    from service.lifecycle import clean_expired
+    from service.resultstore import ResultStore
+
+    store, results = JobStore(rconn), ResultStore(data_dir)
+    old, fresh = submit(client).json()["id"], submit(client).json()["id"]
+    store.transition(old, "succeeded", ("queued",), finished_at=1.0)
+    rconn.zadd(store.expiry_key, {old: 1.0})  # expired long ago
+    assert clean_expired(store, results) == 1
+    assert not (data_dir / "jobs" / old).exists() and (data_dir / "jobs" / fresh).exists()
+    rconn.zadd(store.expiry_key, {fresh: 1.0})  # expired but still queued: kept
+    assert clean_expired(store, results) == 0 and (data_dir / "jobs" / fresh).exists()

@@ -189,6 +189,19 @@ def test_sigkilled_worker_job_is_retried_once(env, procs, rconn, tmp_path, redis
         assert body["status"] == "succeeded" and body["attempts"] == 2, body
 
 
+def test_job_over_its_timeout_fails(env, procs, rconn, tmp_path, redis_srv, data_dir):
+    env["PLANA3R_SIM_STAGE_S"] = "0.6"
+    procs.append(start_worker(env, tmp_path / "w.log"))
+    wait_workers(rconn, 1)
+    with TestClient(create_app(make_settings(redis_srv, data_dir, job_timeout_s=2))) as c:
+        job_id = _submit(c)
+        body = wait_status(c, job_id, ("failed", "succeeded"), AUTH_A, timeout=30)
+        assert body["status"] == "failed" and body["error"]["type"].endswith("/job-timeout"), body
+        assert procs[0].poll() is None
+        nxt = _submit(c)  # the worker is still usable
+        assert wait_status(c, nxt, ("failed", "succeeded"), AUTH_A, timeout=30)["status"] == "failed"
+
+
 def test_queued_job_survives_redis_restart_with_aof(env, procs, rconn, tmp_path, redis_srv, data_dir):
     with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
         job_id = _submit(c)  # no worker yet: it stays queued
