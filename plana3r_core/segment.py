@@ -133,8 +133,12 @@ def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7) -> np.nda
 
     if image.shape[:2] != labels.shape:
         raise ValueError(f"image {image.shape[:2]} and labels {labels.shape} differ in size")
-    # integer blend: round(a·colour + (1 - a)·image) with a in 1/1000 steps
-    wa = int(round(alpha * 1000))
-    col = palette.colours(labels).astype(np.uint32)
-    blend = ((wa * col + (1000 - wa) * image.astype(np.uint32) + 500) // 1000).astype(np.uint8)
-    return np.where((labels > 0)[..., None], blend, image).astype(np.uint8)
+    # integer blend on the labelled pixels only: round(a·colour + (1 - a)·image), a in 1/100 steps
+    wa = int(round(alpha * 100))
+    out = np.array(image, dtype=np.uint8, copy=True)
+    mask = labels > 0
+    lab = labels[mask]
+    if lab.size:
+        col = palette.lookup_table(int(lab.max()) + 1)[lab].astype(np.uint16)
+        out[mask] = ((wa * col + (100 - wa) * out[mask].astype(np.uint16) + 50) // 100).astype(np.uint8)
+    return out

@@ -37,11 +37,19 @@ TEXTURE_MAX_SIDE = 1024
 _CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
 
 
-def plane_mesh_arrays(prims: Primitives, members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rectangle_arrays(prims: Primitives) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centres [P, 3], rotations [P, 3, 3], radii [P, 2]) as float64 numpy, computed once per export."""
+    C = prims.centers.detach().cpu().double().numpy()
+    R = prims.rotations.detach().cpu().double().numpy()
+    r = prims.radii.detach().cpu().double().numpy()
+    return C, R, r
+
+
+def plane_mesh_arrays(
+    rects: tuple[np.ndarray, np.ndarray, np.ndarray], members: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Vertices [4m, 3] and faces [2m, 3] of the member rectangles (CCW seen from the normal side)."""
-    C = prims.centers[members].detach().cpu().double().numpy()
-    R = prims.rotations[members].detach().cpu().double().numpy()
-    r = prims.radii[members].detach().cpu().double().numpy()
+    C, R, r = (a[members] for a in rects)
     local = _CORNERS[None] * r[:, None, :]  # [m, 4, 2]
     V = C[:, None, :] + np.einsum("mij,msj->msi", R[:, :, :2], local)
     base = 4 * np.arange(len(members))[:, None]
@@ -95,8 +103,9 @@ def build_scene(recon: Reconstruction, textured: bool = False) -> trimesh.Scene:
     scene.metadata.update(_scene_extras(recon))
     scene.graph.update(frame_to=ROOT, frame_from="world", matrix=GLTF_FROM_OPENCV)
     textures = _texture_images(recon) if textured else {}
+    rects = rectangle_arrays(prims)
     for plane in recon.planes:
-        V, F = plane_mesh_arrays(prims, plane.members)
+        V, F = plane_mesh_arrays(rects, plane.members)
         name = f"plane_{plane.id:03d}"
         if textured and plane.pixel_counts and max(plane.pixel_counts.values()) > 0:
             k = max(sorted(plane.pixel_counts), key=lambda v: plane.pixel_counts[v])

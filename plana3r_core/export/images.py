@@ -41,8 +41,11 @@ def depth_png(depth_m: np.ndarray) -> bytes:
 def normal_to_rgb(normal: np.ndarray) -> np.ndarray:
     """uint8 RGB = round((n + 1) / 2 · 255); 0 where the normal is zero / invalid."""
     n = np.asarray(normal, np.float32)
-    valid = np.isfinite(n).all(-1) & (n != 0).any(-1)
-    rgb = np.rint((np.clip(np.where(valid[..., None], n, 0), -1, 1) + 1) * 127.5).astype(np.uint8)
+    finite = np.isfinite(n)
+    if not finite.all():
+        n = np.where(finite, n, 0)
+    valid = n.any(-1) & finite.all(-1)
+    rgb = ((np.clip(n, -1, 1) + 1) * 127.5 + 0.5).astype(np.uint8)  # round half up
     rgb[~valid] = 0
     return rgb
 
