@@ -108,6 +108,19 @@ def test_export_weights_load_with_model_loader(tmp_path) -> None:
     assert all(torch.equal(v, sd[k]) for k, v in m.state_dict().items())
 
 
+def test_init_from_dust3r_checkpoint(tmp_path) -> None:
+    """--init-dust3r: a DUSt3R-layout file (backbone keys without `encoder.`) seeds the backbone."""
+    from plana3r_core.model import build_model
+
+    torch.manual_seed(123)
+    donor = build_model("tiny").encoder.state_dict()
+    path = tmp_path / "dust3r.pth"
+    torch.save({"model": donor}, path)
+    tr = Trainer(small_config(tmp_path / "run", init_dust3r=str(path)))
+    got = tr.model.encoder.state_dict()
+    assert all(torch.equal(got[k], v) for k, v in donor.items())
+
+
 def test_ddp_two_gloo_processes(tmp_path) -> None:
     worker = Path(__file__).with_name("ddp_worker.py")
     env = dict(os.environ, OMP_NUM_THREADS="1")

@@ -1,0 +1,98 @@
+"""`plana3r eval`: pair sets, baselines, and an end-to-end run of the command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from plana3r_core.cli import main
+from plana3r_core.data import HELDOUT_SEED_BASE, TRAIN_SEED_LIMIT
+from plana3r_core.data.real import DataFormatError
+from plana3r_core.evaluation.baselines import sift_essential_pose
+from plana3r_core.evaluation.evaluate import CLASSICAL, MODEL, TRIVIAL
+from plana3r_core.evaluation.pairs import resolve, synthetic_eval_pair
+from plana3r_core.metrics import relative_pose_error
+
+
+def test_synthetic_set_uses_held_out_seeds() -> None:
+    (s,) = resolve("synthetic:3")
+    assert len(s) == 3 and all(x >= HELDOUT_SEED_BASE > TRAIN_SEED_LIMIT for x in s.seeds)
+    assert len(resolve("synthetic")[0]) == 200
+    with pytest.raises(ValueError):
+        resolve("synthetic:0")
+
+
+def test_real_root_gives_the_three_sources(real_data_dir) -> None:
+    sets = {s.name: s for s in resolve(str(real_data_dir), max_pairs=20)}
+    assert set(sets) == {"demon_tum_rgbd", "hololens_dvmvs", "tum_fr3_long_office"}
+    assert len(sets["demon_tum_rgbd"]) == 80 and len(sets["hololens_dvmvs"]) == 20
+    tum = sets["tum_fr3_long_office"]
+    assert len(tum) == 20 and max(r.baseline_m for r in tum.refs) > 0.1  # includes wide pose-only pairs
+    ov = [r.overlap for r in sets["hololens_dvmvs"].refs]
+    assert min(ov) < 0.3 and max(ov) > 0.7  # sampled across overlaps
+    with pytest.raises(DataFormatError):
+        resolve(str(real_data_dir / "no-such-folder"))
+
+
+def test_sift_baseline_on_a_real_pair(real_data_dir) -> None:
+    (s,) = resolve(str(real_data_dir / "demon_tum_rgbd"))
+    pair = next(iter(s))
+    c = sift_essential_pose(pair.images[0], pair.images[1], pair.K[0], pair.K[1])
+    assert c.T_1_from_2 is not None and c.inliers >= 20
+    assert abs(np.linalg.norm(c.T_1_from_2[:3, 3]) - 1) < 1e-6  # direction only
+    e = relative_pose_error(c.T_1_from_2, pair.T_1_from_2)
+    gt_angle = math.degrees(math.acos((np.trace(pair.T_1_from_2[:3, :3]) - 1) / 2))
+    assert e.rotation_deg < min(3.0, gt_angle)  # far better than the identity
+    assert e.translation_angle_deg < 30
+
+
+def test_sift_baseline_on_a_synthetic_pair() -> None:
+    p = synthetic_eval_pair(HELDOUT_SEED_BASE + 9, None)
+    c = sift_essential_pose(p.images[0], p.images[1], p.K[0], p.K[1])
+    e = relative_pose_error(c.T_1_from_2, p.T_1_from_2)
+    assert e.rotation_deg < 3.0
+
+
+def test_eval_command_end_to_end(tmp_path, real_data_dir, capsys) -> None:
+    out = tmp_path / "eval.json"
+    demon = str(real_data_dir / "demon_tum_rgbd")
+    args = [
+        "--data",
+        "synthetic:2",
+        "--data",
+        demon,
+        "--max-pairs",
+        "2",
+        "--threads",
+        "1",
+        "--json",
+        str(out),
+    ]
+    rc = main(["eval", "--model", "tiny", *args])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    syn, demon = doc["sets"]
+    assert syn["pairs"] == 2 and demon["name"] == "demon_tum_rgbd"
+    assert set(syn["methods"]) == {MODEL, TRIVIAL, CLASSICAL}
+    m = syn["methods"][MODEL]
+    assert m["depth"]["views"] == 4 and math.isfinite(m["depth"]["abs_rel"])
+    assert 0 <= m["segmentation"]["RI"] <= 1 and m["pose"]["n"] == 2
+    triv = syn["methods"][TRIVIAL]
+    # identity pose: its rotation error is the GT rotation angle
+    rows = syn["per_pair"]
+    assert triv["pose"]["rotation_mean_deg"] == pytest.approx(
+        np.mean([r["gt_rot_deg"] for r in rows]), abs=1e-6
+    )
+    assert triv["constant_depth_m"] > 0 and "translation_angle_median_deg" not in triv["pose"]
+    assert "translation_median_m" not in syn["methods"][CLASSICAL]["pose"]
+    assert "segmentation" not in demon["methods"][MODEL]  # no GT planes on real data
+    table = capsys.readouterr().out
+    assert "| model |" in table and "SIFT" in table
+
+
+def test_eval_command_rejects_bad_data(tmp_path) -> None:
+    assert main(["eval", "--data", str(tmp_path), "--model", "tiny"]) == 2
+    assert main(["eval", "--data", "synthetic:2", "--model", "no-such-model"]) == 2
