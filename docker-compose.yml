@@ -1,5 +1,5 @@
 # Plana3R on one host:   PLANA3R_API_KEYS=... docker compose up -d --build --scale worker=2
-# (one worker per GPU: with N GPUs, scale to N and pin each with CUDA_VISIBLE_DEVICES, see docs/deployment.md)
+# (every replica reserves the first GPU; to pin one worker per GPU on a multi-GPU host, see docs/deployment.md)
 name: plana3r
 
 services:
