@@ -53,6 +53,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--init-dust3r", default=None, help="initialise the backbone from a DUSt3R/CroCo checkpoint")
     a("--stop-at", default=None, help="ISO time (e.g. 2026-12-13T04:35:00+00:00): checkpoint and stop then")
     a("--max-steps-this-run", type=int, default=None, help="stop after this many steps of this process")
+    a("--workers", type=int, default=0, help="data-generating worker processes (0 = in the training process)")
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
@@ -105,6 +106,7 @@ def config_from_args(args: argparse.Namespace):
         init_dust3r=args.init_dust3r,
         stop_at=args.stop_at,
         max_steps_this_run=args.max_steps_this_run,
+        workers=args.workers,
         data=data,
     )
 

@@ -70,6 +70,7 @@ class TrainConfig:
     init_dust3r: str | None = None
     stop_at: str | None = None  # ISO time (UTC): checkpoint and stop cleanly at that time
     max_steps_this_run: int | None = None  # stop (after a checkpoint) after this many steps of this process
+    workers: int = 0  # data-generating worker processes (0 = generate in the training process)
     data: SyntheticConfig = field(default_factory=SyntheticConfig)
     weights: LossWeights = field(default_factory=LossWeights)
 
@@ -112,6 +113,34 @@ def synthetic_batch(step: int, cfg: TrainConfig, rank: int = 0, world: int = 1) 
         sw = swap_views(batch)
         batch = {k: torch.cat([batch[k], sw[k]]) for k in batch}
     return batch
+
+
+class StepBatches(torch.utils.data.IterableDataset):
+    """Batches of steps start, start+1, ... (worker w of n makes the steps ≡ w mod n; the DataLoader's
+    round-robin over workers restores the order, so the stream is the same for any number of workers)."""
+
+    def __init__(self, cfg: TrainConfig, start: int, rank: int, world: int) -> None:
+        self.cfg, self.start, self.rank, self.world = cfg, start, rank, world
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        w, n = (info.id, info.num_workers) if info is not None else (0, 1)
+        if info is not None:
+            torch.set_num_threads(1)
+        step = self.start + w
+        while step < self.cfg.steps:
+            yield synthetic_batch(step, self.cfg, self.rank, self.world)
+            step += n
+
+
+def _batches(cfg: TrainConfig, start: int, rank: int, world: int):
+    if cfg.workers <= 0:
+        return iter(StepBatches(cfg, start, rank, world))
+    loader = torch.utils.data.DataLoader(
+        StepBatches(cfg, start, rank, world), batch_size=None, num_workers=cfg.workers, prefetch_factor=4,
+        persistent_workers=False,
+    )  # fmt: skip
+    return iter(loader)
 
 
 def _resolve_device(name: str) -> torch.device:
@@ -382,9 +411,10 @@ class Trainer:
         stop_at = datetime.fromisoformat(cfg.stop_at).astimezone(UTC) if cfg.stop_at else None
         run_steps = 0
         window_t, window_n = time.perf_counter(), 0
+        stream = _batches(cfg, self.step, self.rank, self.world)
         while self.step < cfg.steps:
             t0 = time.perf_counter()
-            batch = synthetic_batch(self.step, cfg, self.rank, self.world)
+            batch = next(stream)
             t_data = time.perf_counter() - t0
             rec = self.train_step(batch)
             dt = time.perf_counter() - t0

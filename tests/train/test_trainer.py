@@ -97,6 +97,16 @@ def test_checkpoint_resume_is_bit_exact(tmp_path) -> None:
     assert steps == [1, 2, 3, 4]
 
 
+def test_worker_processes_give_the_same_batches(tmp_path) -> None:
+    from plana3r_core.train.trainer import _batches
+
+    cfg = small_config(tmp_path, workers=2)
+    got = _batches(cfg, 1, 0, 1)
+    for step in (1, 2, 3):
+        b = next(got)
+        assert torch.equal(b["rgb"], synthetic_batch(step, cfg)["rgb"])
+
+
 def test_export_weights_load_with_model_loader(tmp_path) -> None:
     from plana3r_core.model import load_checkpoint
 
