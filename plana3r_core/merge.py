@@ -48,6 +48,7 @@ ADJACENCY_GAP_M = 0.05  # in-plane slack of the adjacency test (the published "d
 _RASTER_MAX_PX = 512  # union-area raster: at most this many cells along an instance's long side
 _RASTER_MIN_RES_M = 0.01
 _PAIR_CHUNK = 1 << 18  # candidate pairs per adjacency-test batch
+MAX_CANDIDATE_PAIRS = 20_000_000  # beyond this the merge refuses (memory ~ 1 GB) instead of thrashing
 
 # Corners of a rectangle in units of its radii, counter-clockwise seen from the normal side.
 _CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
@@ -119,6 +120,22 @@ def _candidate_pairs(g: _Geometry, gap: float) -> np.ndarray:
     buckets = [np.flatnonzero(cls == c) for c in np.unique(cls)]
     trees = [cKDTree(g.C[idx]) for idx in buckets]
     rmax = [float(rho[idx].max()) for idx in buckets]
+    # guard against scenes whose rectangles all overlap (e.g. an untrained model's huge primitives): count
+    # before materialising when a bucket pair could exceed the budget, and fail with a clear error
+    total = 0
+    for a in range(len(buckets)):
+        for b in range(a, len(buckets)):
+            na, nb = len(buckets[a]), len(buckets[b])
+            worst = na * (na - 1) // 2 if a == b else na * nb
+            if worst <= MAX_CANDIDATE_PAIRS // 4:
+                continue
+            n = int(trees[a].count_neighbors(trees[b], rmax[a] + rmax[b] + gap))
+            total += (n - na) // 2 if a == b else n
+    if total > MAX_CANDIDATE_PAIRS:
+        raise ValueError(
+            f"{P} primitives overlap too much to merge ({total} candidate pairs > {MAX_CANDIDATE_PAIRS}); "
+            "the primitives are implausibly large"
+        )
     pairs = []
     for a, (ia, ta) in enumerate(zip(buckets, trees, strict=True)):
         pa = ta.query_pairs(2 * rmax[a] + gap, output_type="ndarray")

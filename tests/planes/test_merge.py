@@ -170,3 +170,15 @@ def test_random_primitives_merge_is_well_formed_and_order_free(seed, n):
     perm = torch.as_tensor(rng.permutation(n))
     res2 = merge_primitives(prims.select(perm))
     assert _partition(prims.select(perm), res2.primitive_plane) == _partition(prims, ids)
+
+
+def test_hopelessly_overlapping_primitives_fail_cleanly(monkeypatch):
+    import plana3r_core.merge as merge_mod
+
+    monkeypatch.setattr(merge_mod, "MAX_CANDIDATE_PAIRS", 1000)
+    n = 200  # 200 coincident 2 m rectangles: 19 900 candidate pairs
+    parts = scenes.tile_patch(scenes.Patch((0, 0, 3), (1, 0, 0), (0, -1, 0), 2, 2), 1, 1)
+    parts = {k: np.repeat(v, n, 0) for k, v in parts.items()}
+    parts["cell"][:, 0] = np.arange(n)
+    with pytest.raises(ValueError, match="overlap too much"):
+        merge_primitives(scenes.to_primitives([parts]))
