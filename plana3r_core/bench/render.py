@@ -1,0 +1,104 @@
+"""`plana3r bench render`: renderer speed, torch reference vs compiled op, on room-from-inside layouts.
+
+For P = 768, 1417, 3072 primitives at 512x384 (plana3r_core.bench.room_layout) it times the forward
+(depth, alpha, normal, median, prim_id) and forward+backward (random upstream gradients on every map,
+gradients for centres, quaternions and radii) of both backends, and prints a table with the speed-ups.
+Times are medians over repeats, after one warm-up call.  `--json FILE` writes
+{"cases": [{"primitives", "height", "width", "reference_fwd_ms", "compiled_fwd_ms",
+"reference_fwd_bwd_ms", "compiled_fwd_bwd_ms"}, ...]}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, default=None, help="write the results to this JSON file")
+    parser.add_argument("--primitives", type=int, nargs="+", default=[768, 1417, 3072])
+    parser.add_argument("--height", type=int, default=384)
+    parser.add_argument("--width", type=int, default=512)
+    parser.add_argument("--repeats", type=int, default=20, help="timed calls of the compiled backend")
+    parser.add_argument("--reference-repeats", type=int, default=2, help="timed calls of the reference")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (the reference runs on the same device)")
+
+
+def _median_ms(fn: Callable[[], None], repeats: int, sync: Callable[[], None]) -> float:
+    fn()  # warm-up (first-call costs: extension load, allocator)
+    sync()
+    times = []
+    for _ in range(max(1, repeats)):
+        start = time.perf_counter()
+        fn()
+        sync()
+        times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+    from plana3r_ext.loader import load
+
+    from plana3r_core.bench.room_layout import room_scene
+    from plana3r_core.render import render_primitives
+
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    info = load()
+    threads = torch.get_num_threads()
+    print(f"renderer bench: {args.width}x{args.height}, device {device}, torch threads {threads}")
+    print(f"native extension: {info.directory}")
+    cases = []
+    for P in args.primitives:
+        s = room_scene(P, height=args.height, width=args.width, seed=0)
+        leaves = [t.to(device) for t in (s.centers, s.quats, s.radii)]
+        K, T = s.K.to(device), s.T_cam_from_world.to(device)
+        gen = torch.Generator().manual_seed(1)
+        up = [
+            torch.randn(shape, generator=gen).to(device)
+            for shape in ((3, s.height, s.width), (3, s.height, s.width))
+        ]
+
+        def forward(backend: str, leaves=leaves, K=K, T=T, s=s) -> None:
+            with torch.no_grad():
+                render_primitives(*leaves, K, T, s.height, s.width, backend=backend)
+
+        def forward_backward(backend: str, leaves=leaves, K=K, T=T, s=s, up=up) -> None:
+            xs = [t.detach().requires_grad_() for t in leaves]
+            o = render_primitives(*xs, K, T, s.height, s.width, backend=backend)
+            maps = torch.stack([o.depth, o.alpha, o.median_depth])
+            loss = (maps * up[0]).sum() + (o.normal * up[1]).sum()
+            loss.backward()
+
+        row = {"primitives": P, "height": args.height, "width": args.width}
+        row["reference_fwd_ms"] = _median_ms(lambda f=forward: f("reference"), args.reference_repeats, sync)
+        row["compiled_fwd_ms"] = _median_ms(lambda f=forward: f("compiled"), args.repeats, sync)
+        row["reference_fwd_bwd_ms"] = _median_ms(
+            lambda f=forward_backward: f("reference"), args.reference_repeats, sync
+        )
+        row["compiled_fwd_bwd_ms"] = _median_ms(lambda f=forward_backward: f("compiled"), args.repeats, sync)
+        cases.append({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()})
+
+    head = (
+        f"{'P':>6} | {'ref fwd ms':>10} | {'cmp fwd ms':>10} | {'speed-up':>8} | {'cmp fps':>7} | "
+        f"{'ref f+b ms':>10} | {'cmp f+b ms':>10} | {'speed-up':>8} | {'cmp fps':>7}"
+    )
+    print(head)
+    print("-" * len(head))
+    for c in cases:
+        rf, cf, rb, cb = (c[k] for k in ("reference_fwd_ms", "compiled_fwd_ms", "reference_fwd_bwd_ms",
+                                           "compiled_fwd_bwd_ms"))  # fmt: skip
+        print(
+            f"{c['primitives']:>6} | {rf:>10.1f} | {cf:>10.2f} | {rf / cf:>7.0f}x | {1e3 / cf:>7.0f} | "
+            f"{rb:>10.1f} | {cb:>10.2f} | {rb / cb:>7.0f}x | {1e3 / cb:>7.0f}"
+        )
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"cases": cases}, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
