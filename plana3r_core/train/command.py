@@ -51,6 +51,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--device", default=d.device, help="auto, cpu, cuda, cuda:1 ...")
     a("--export-weights", default=None, help="write the latest weights (safetensors) here at each checkpoint")
     a("--init-dust3r", default=None, help="initialise the backbone from a DUSt3R/CroCo checkpoint")
+    a(
+        "--init-weights",
+        default=None,
+        help="start from these model weights (fresh optimizer; ignored on resume)",
+    )
     a("--stop-at", default=None, help="ISO time (e.g. 2026-12-13T04:35:00+00:00): checkpoint and stop then")
     a("--max-steps-this-run", type=int, default=None, help="stop after this many steps of this process")
     a("--workers", type=int, default=0, help="data-generating worker processes (0 = in the training process)")
@@ -104,6 +109,7 @@ def config_from_args(args: argparse.Namespace):
         device=args.device,
         export_weights=args.export_weights,
         init_dust3r=args.init_dust3r,
+        init_weights=args.init_weights,
         stop_at=args.stop_at,
         max_steps_this_run=args.max_steps_this_run,
         workers=args.workers,

@@ -68,6 +68,7 @@ class TrainConfig:
     device: str = "auto"
     export_weights: str | None = None  # also write the latest weights here (safetensors) at each checkpoint
     init_dust3r: str | None = None
+    init_weights: str | None = None  # start from these model weights (safetensors/.pth; fresh optimizer)
     stop_at: str | None = None  # ISO time (UTC): checkpoint and stop cleanly at that time
     max_steps_this_run: int | None = None  # stop (after a checkpoint) after this many steps of this process
     workers: int = 0  # data-generating worker processes (0 = generate in the training process)
@@ -194,6 +195,12 @@ class Trainer:
             torch.backends.cudnn.allow_tf32 = True
         torch.manual_seed(cfg.seed)
         self.model = build_model(cfg.model).to(self.device)
+        if cfg.init_weights:
+            from plana3r_core.model import load_checkpoint
+
+            src = load_checkpoint(cfg.init_weights, name=cfg.model)
+            self.model.load_state_dict(src.state_dict())
+            log.info("initialised all weights from %s", cfg.init_weights)
         if cfg.init_dust3r:
             loaded = init_from_dust3r(self.model, cfg.init_dust3r)
             log.info("initialised %d backbone tensors from %s", len(loaded), cfg.init_dust3r)

@@ -116,6 +116,9 @@ def test_export_weights_load_with_model_loader(tmp_path) -> None:
     m = load_checkpoint(w, name="tiny")
     sd = tr.model.state_dict()
     assert all(torch.equal(v, sd[k]) for k, v in m.state_dict().items())
+    # and a new run can start from them (e.g. weights brought back from a GPU run)
+    tr2 = Trainer(small_config(tmp_path / "run2", init_weights=str(w)))
+    assert all(torch.equal(v, sd[k]) for k, v in tr2.model.state_dict().items())
 
 
 def test_init_from_dust3r_checkpoint(tmp_path) -> None:
