@@ -90,7 +90,7 @@ class _Geometry:
     d: np.ndarray  # [P] own offsets
     area: np.ndarray  # [P]
     keys: np.ndarray  # [P, 4] (view, level, row, col)
-    axes: list[np.ndarray]  # 3 x [P, 3] contiguous copies of R's columns
+    soa: np.ndarray  # [15, P] float32 rows: axes x, y, n (3 each), centre, radii, offset (pair tests)
 
 
 def _geometry(prims: Primitives) -> _Geometry:
@@ -101,9 +101,11 @@ def _geometry(prims: Primitives) -> _Geometry:
     keys = np.concatenate(
         [prims.view.cpu().numpy()[:, None], prims.level.cpu().numpy()[:, None], prims.cell.cpu().numpy()], 1
     ).astype(np.int64)
-    axes = [np.ascontiguousarray(R[:, :, k]) for k in range(3)]
+    N = np.ascontiguousarray(N)
+    d = -(N * C).sum(1)
+    soa = np.concatenate([R[:, :, 0].T, R[:, :, 1].T, R[:, :, 2].T, C.T, r.T, d[None]]).astype(np.float32)
     area = 4 * r[:, 0] * r[:, 1]
-    return _Geometry(C=C, R=R, N=axes[2], r=r, d=-(N * C).sum(1), area=area, keys=keys, axes=axes)
+    return _Geometry(C=C, R=R, N=N, r=r, d=d, area=area, keys=keys, soa=soa)
 
 
 def _candidate_pairs(g: _Geometry, gap: float) -> np.ndarray:
@@ -143,9 +145,13 @@ def _candidate_pairs(g: _Geometry, gap: float) -> np.ndarray:
         for b in range(a + 1, len(buckets)):
             m = ta.sparse_distance_matrix(trees[b], rmax[a] + rmax[b] + gap, output_type="ndarray")
             pairs.append(np.stack([ia[m["i"]], buckets[b][m["j"]]], 1))
-    e = np.sort(np.concatenate(pairs).astype(np.int64), axis=1)
-    dist = np.linalg.norm(g.C[e[:, 0]] - g.C[e[:, 1]], axis=1)
-    return e[(dist <= rho[e[:, 0]] + rho[e[:, 1]] + gap) & (e[:, 0] != e[:, 1])]
+    e = np.concatenate(pairs).astype(np.int64)
+    i, j = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
+    S = g.soa
+    dx, dy, dz = S[9][i] - S[9][j], S[10][i] - S[10][j], S[11][i] - S[11][j]
+    reach = (rho[i] + rho[j] + gap).astype(np.float32)
+    keep = (dx * dx + dy * dy + dz * dz <= reach * reach) & (i != j)
+    return np.stack([i[keep], j[keep]], 1)
 
 
 def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: float) -> np.ndarray:
@@ -154,23 +160,25 @@ def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: 
     Separating-axis test on the four in-plane axes of the two rectangles (exact for coplanar ones) plus
     the two normals (with off_plane slack).
     """
-    d = g.C[a] - g.C[b]  # [E, 3]
-    A = [g.axes[k][a] for k in range(3)]  # a's axes x, y, n  ([E, 3] each, contiguous)
-    B = [g.axes[k][b] for k in range(3)]
-    ra, rb = g.r[a], g.r[b]
+    # structure-of-arrays, float32: every operand below is a contiguous 1-D array over the pairs
+    A = [[g.soa[3 * k + c][a] for c in range(3)] for k in range(3)]  # a's axes x, y, n (components)
+    B = [[g.soa[3 * k + c][b] for c in range(3)] for k in range(3)]
+    d = [g.soa[9 + c][a] - g.soa[9 + c][b] for c in range(3)]
+    ra = [g.soa[12][a], g.soa[13][a]]
+    rb = [g.soa[12][b], g.soa[13][b]]
 
-    def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        return x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1] + x[:, 2] * y[:, 2]
+    def dot(x: list[np.ndarray], y: list[np.ndarray]) -> np.ndarray:
+        return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
-    # |B_k · A_l| for k in 0..2, l in 0..2
-    M = [[np.abs(dot(B[k], A[l])) for l in range(3)] for k in range(3)]
+    # |B_k · A_l| (the normal-normal entry is not needed)
+    M = [[np.abs(dot(B[k], A[l])) if k < 2 or l < 2 else None for l in range(3)] for k in range(3)]
     ok = np.ones(len(a), bool)
     for k in range(3):
         # along b's axis k: a's extent + b's (its radius, or off_plane along the normal)
-        ext = M[k][0] * ra[:, 0] + M[k][1] * ra[:, 1] + (rb[:, k] + gap if k < 2 else off_plane)
+        ext = M[k][0] * ra[0] + M[k][1] * ra[1] + (rb[k] + gap if k < 2 else np.float32(off_plane))
         ok &= np.abs(dot(d, B[k])) <= ext
         # along a's axis k
-        ext = M[0][k] * rb[:, 0] + M[1][k] * rb[:, 1] + (ra[:, k] + gap if k < 2 else off_plane)
+        ext = M[0][k] * rb[0] + M[1][k] * rb[1] + (ra[k] + gap if k < 2 else np.float32(off_plane))
         ok &= np.abs(dot(d, A[k])) <= ext
     return ok
 
@@ -214,7 +222,8 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     # --- candidate neighbours and the adjacency test (shared by both passes)
     e = _candidate_pairs(g, ADJACENCY_GAP_M)
     i, j = e[:, 0], e[:, 1]
-    ncos = (g.N[i] * g.N[j]).sum(1)
+    S = g.soa
+    ncos = S[6][i] * S[6][j] + S[7][i] * S[7][j] + S[8][i] * S[8][j]
     keep = ncos > min(cos1, cos2)
     e, ncos = e[keep], ncos[keep]
     i, j = e[:, 0], e[:, 1]
@@ -226,7 +235,14 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     i, j = e[:, 0], e[:, 1]
 
     # --- coarse pass
-    pd = np.maximum(np.abs((g.N[j] * g.C[i]).sum(1) + g.d[j]), np.abs((g.N[i] * g.C[j]).sum(1) + g.d[i]))
+    ni = [S[6][i], S[7][i], S[8][i]]
+    nj = [S[6][j], S[7][j], S[8][j]]
+    ci = [S[9][i], S[10][i], S[11][i]]
+    cj = [S[9][j], S[10][j], S[11][j]]
+    pd = np.maximum(
+        np.abs(nj[0] * ci[0] + nj[1] * ci[1] + nj[2] * ci[2] + S[14][j]),
+        np.abs(ni[0] * cj[0] + ni[1] * cj[1] + ni[2] * cj[2] + S[14][i]),
+    )
     coarse = e[(ncos > cos1) & (pd < opt.distance_m)]
     labels, G = _relabel(_components(P, coarse))
 
