@@ -302,7 +302,10 @@ class Trainer:
     def _to_device(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
 
-    def forward_loss(self, batch: dict[str, Tensor], render: bool) -> tuple[Tensor, dict[str, Tensor]]:
+    def forward_loss(
+        self, batch: dict[str, Tensor], render: bool, net: nn.Module | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """Objective of one batch through `net` (default: the DDP-wrapped training module)."""
         cfg = self.cfg
         img = batch["rgb"] * 2 - 1
         if self.predicts_fov:
@@ -311,7 +314,7 @@ class Trainer:
         with torch.autocast(
             self.device.type, dtype=self.amp_dtype or torch.float32, enabled=self.amp_dtype is not None
         ):
-            out = self.net(
+            out = (net or self.net)(
                 img[:, 0],
                 img[:, 1],
                 batch["K"][:, 0],
@@ -368,7 +371,8 @@ class Trainer:
         losses, absrel, rot = [], [], []
         for b in self._val:
             b = self._to_device(b)
-            loss, _ = self.forward_loss(b, render=False)
+            # the bare module: rank 0 validates alone, and DDP's forward could start collectives
+            loss, _ = self.forward_loss(b, render=False, net=self.model)
             losses.append(float(loss))
             img = b["rgb"] * 2 - 1
             out = self.model(img[:, 0], img[:, 1], b["K"][:, 0], b["K"][:, 1], with_primitives=False)

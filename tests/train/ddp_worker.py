@@ -22,8 +22,10 @@ def checksum(model: torch.nn.Module) -> float:
 def main() -> None:
     out = Path(sys.argv[1])
     data = SyntheticConfig(camera=dataclasses.replace(CameraConfig(), width=64, height=48))
-    cfg = TrainConfig(out_dir=str(out / "run"), steps=2, batch_size=2, lr=1e-3, warmup_steps=1, val_every=0,
-                      ckpt_every=100, log_every=1, threads=1, device="cpu", data=data)  # fmt: skip
+    cfg = TrainConfig(
+        out_dir=str(out / "run"), steps=2, batch_size=2, lr=1e-3, warmup_steps=1, val_every=2, val_pairs=1,
+        ckpt_every=100, log_every=1, threads=1, device="cpu", data=data,
+    )  # fmt: skip
     tr = Trainer(cfg)
     init = checksum(tr.model)
     first_seed = int(synthetic_batch(0, cfg, tr.rank, tr.world)["seed"][0])
