@@ -161,7 +161,8 @@ def _texture_visual(
     z = np.maximum(Xk[:, 2], 1e-6)
     uvw = Xk @ np.asarray(view.K, float).T
     u, v = uvw[:, 0] / z, uvw[:, 1] / z
-    # pixel centres at integer coordinates: texture coordinate = (u + 0.5) / W, glTF v axis points down
+    # pixel centres at integer coordinates: texture coordinate = (u + 0.5) / W.  trimesh keeps UVs with v up
+    # (OBJ convention) and writes 1 - v on export, so the file gets glTF's v-down (v + 0.5) / H
     uv = np.stack([(u + 0.5) / view.width, 1.0 - (v + 0.5) / view.height], 1).clip(0, 1)
     material = trimesh.visual.material.PBRMaterial(
         name=f"view_{k}", baseColorTexture=image, metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True

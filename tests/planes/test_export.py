@@ -206,3 +206,23 @@ def test_empty_scene_exports(tmp_path):
     assert errors(validate(paths["scene.glb"])) == []
     data = paths["scene.glb"].read_bytes()
     assert struct.unpack_from("<4s", data)[0] == b"glTF"
+
+
+def test_textured_glb_uvs_project_into_the_best_view(artifacts, planes_recon):
+    data = artifacts[1]["scene_textured.glb"].read_bytes()
+    tree = glb.read_glb_json(data)
+    nodes = {n["name"]: n for n in tree["nodes"]}
+    assert 1 <= len(tree["images"]) <= len(planes_recon.views)  # one texture per view used, shared
+    for plane in planes_recon.planes:
+        prim = tree["meshes"][nodes[f"plane_{plane.id:03d}"]["mesh"]]["primitives"][0]
+        uv = _accessor(data, tree, prim["attributes"]["TEXCOORD_0"]).astype(float)
+        V = _accessor(data, tree, prim["attributes"]["POSITION"]).astype(float)
+        k = max(sorted(plane.pixel_counts), key=lambda v: plane.pixel_counts[v])
+        view = planes_recon.views[k]
+        T = np.linalg.inv(view.T_1_from_k)
+        Xk = V @ T[:3, :3].T + T[:3, 3]
+        px = Xk @ view.K.T
+        u, v = px[:, 0] / px[:, 2], px[:, 1] / px[:, 2]
+        # glTF texture coordinates: origin at the image's top-left corner, v down; pixel centres at integers
+        expected = np.stack([(u + 0.5) / view.width, (v + 0.5) / view.height], 1).clip(0, 1)
+        np.testing.assert_allclose(uv, expected, atol=1e-5)

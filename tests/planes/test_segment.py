@@ -96,3 +96,16 @@ def test_plane_maps_hand_computed():
     np.testing.assert_allclose(depth, [[2.5, 0], [2.5, 2.5]])
     np.testing.assert_allclose(normal[0, 0], [0, 0, -1])
     assert (normal[0, 1] == 0).all()
+
+
+def test_labels_do_not_depend_on_primitive_order(planes_recon):
+    import torch
+
+    recon = room_reconstruction()
+    perm = torch.randperm(len(recon.primitives), generator=torch.Generator().manual_seed(7))
+    recon.primitives = recon.primitives.select(perm)
+    build_planes(recon, ReconstructOptions(min_mask_px=100), backend="reference")
+    for a, b in zip(planes_recon.views, recon.views, strict=True):
+        np.testing.assert_array_equal(a.labels, b.labels)
+        np.testing.assert_allclose(a.plane_depth, b.plane_depth, atol=1e-5)
+    assert [p.pixel_counts for p in recon.planes] == [p.pixel_counts for p in planes_recon.planes]
