@@ -46,15 +46,17 @@ def rasterize(
     frames = axes.transpose(-1, -2).contiguous()  # [P, 3, 3] rows a_x, a_y, n
     feats = features.contiguous() if features is not None else c.new_zeros(c.shape[0], 0)
     fx, fy, cx, cy = intrinsics_tuple(K)
+    c, radii = c.contiguous(), radii.contiguous()
+    need_backward = torch.is_grad_enabled() and any(t.requires_grad for t in (c, frames, radii, feats))
     depth, alpha, normal, median, prim_id, feats_out, _, _ = torch.ops.plana3r.rasterize_fwd(
-        c.contiguous(), frames, radii.contiguous(), feats, fx, fy, cx, cy, int(height), int(width),
-        float(lambda_edge), bool(hard),
+        c, frames, radii, feats, fx, fy, cx, cy, int(height), int(width), float(lambda_edge), bool(hard),
+        need_backward,
     )  # fmt: skip
     return RasterOutput(depth, alpha, normal, median, prim_id, feats_out if features is not None else None)
 
 
 def _setup_context(ctx, inputs, output) -> None:
-    means, frames, radii, features, fx, fy, cx, cy, height, width, lam, hard = inputs
+    means, frames, radii, features, fx, fy, cx, cy, height, width, lam, hard, _need_backward = inputs
     _, _, _, _, prim_id, _, n_contrib, contrib = output
     ctx.save_for_backward(means, frames, radii, features, n_contrib, contrib, prim_id)
     ctx.scalars = (fx, fy, cx, cy, height, width, lam, hard)
@@ -73,17 +75,17 @@ def _backward(ctx, g_depth, g_alpha, g_normal, g_median, _g_id, g_feat, _g_n, _g
         dense(g_depth, (H, W)), dense(g_alpha, (H, W)), dense(g_normal, (3, H, W)), dense(g_median, (H, W)),
         dense(g_feat, (features.shape[1], H, W)),
     )  # fmt: skip
-    return gm, gf, gr, gfe, None, None, None, None, None, None, None, None
+    return gm, gf, gr, gfe, None, None, None, None, None, None, None, None, None
 
 
-def _fake_fwd(means, frames, radii, features, fx, fy, cx, cy, height, width, lam, hard):
+def _fake_fwd(means, frames, radii, features, fx, fy, cx, cy, height, width, lam, hard, need_backward):
     from plana3r_ext.common import MAX_CONTRIBUTORS
 
     H, W = height, width
     e = lambda *s, dtype=means.dtype: means.new_empty(s, dtype=dtype)  # noqa: E731
     return (
         e(H, W), e(H, W), e(3, H, W), e(H, W), e(H, W, dtype=torch.int64), e(features.shape[1], H, W),
-        e(H, W, dtype=torch.int32), e(MAX_CONTRIBUTORS, H, W, dtype=torch.int32),
+        e(H, W, dtype=torch.int32), e(MAX_CONTRIBUTORS if need_backward else 0, H, W, dtype=torch.int32),
     )  # fmt: skip
 
 

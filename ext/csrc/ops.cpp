@@ -65,7 +65,7 @@ RasterArgs make_args(const Tensor& means, const Tensor& features, double fx, dou
   return a;
 }
 
-Fwd alloc_forward(const Tensor& means, const RasterArgs& a) {
+Fwd alloc_forward(const Tensor& means, const RasterArgs& a, bool need_backward) {
   auto opt = means.options();
   const int64_t H = a.height, W = a.width;
   return Fwd{at::empty({H, W}, opt),
@@ -75,7 +75,8 @@ Fwd alloc_forward(const Tensor& means, const RasterArgs& a) {
              at::empty({H, W}, opt.dtype(at::kLong)),
              at::empty({a.num_channels, H, W}, opt),
              at::empty({H, W}, opt.dtype(at::kInt)),
-             at::empty({kMaxContributors, H, W}, opt.dtype(at::kInt))};
+             // contributor ids for the backward; not allocated for inference-only calls
+             at::empty({need_backward ? kMaxContributors : 0, H, W}, opt.dtype(at::kInt))};
 }
 
 template <typename T>
@@ -93,7 +94,7 @@ ForwardIO<T> forward_io(const Tensor& means, const Tensor& frames, const Tensor&
   io.prim_id = std::get<4>(out).data_ptr<int64_t>();
   io.features_out = std::get<5>(out).numel() ? std::get<5>(out).data_ptr<T>() : nullptr;
   io.n_contrib = std::get<6>(out).data_ptr<int32_t>();
-  io.contrib = std::get<7>(out).data_ptr<int32_t>();
+  io.contrib = std::get<7>(out).numel() ? std::get<7>(out).data_ptr<int32_t>() : nullptr;
   return io;
 }
 
@@ -149,11 +150,11 @@ Bwd alloc_backward(const BwdInputs& in) {
 
 Fwd rasterize_fwd_cpu(const Tensor& means, const Tensor& frames, const Tensor& radii, const Tensor& features,
                       double fx, double fy, double cx, double cy, int64_t height, int64_t width, double lambda_edge,
-                      bool hard) {
+                      bool hard, bool need_backward) {
   check_inputs(means, frames, radii, features, height, width);
   TORCH_CHECK(means.device().is_cpu(), "rasterize_fwd (CPU) got a tensor on ", means.device());
   const RasterArgs a = make_args(means, features, fx, fy, cx, cy, height, width, lambda_edge, hard);
-  Fwd out = alloc_forward(means, a);
+  Fwd out = alloc_forward(means, a, need_backward);
   if (means.scalar_type() == at::kFloat)
     rasterize_forward_cpu<float>(a, forward_io<float>(means, frames, radii, features, out));
   else
@@ -193,12 +194,12 @@ struct ScratchPool {
 
 Fwd rasterize_fwd_cuda(const Tensor& means, const Tensor& frames, const Tensor& radii, const Tensor& features,
                        double fx, double fy, double cx, double cy, int64_t height, int64_t width, double lambda_edge,
-                       bool hard) {
+                       bool hard, bool need_backward) {
   check_inputs(means, frames, radii, features, height, width);
   TORCH_CHECK(means.is_cuda(), "rasterize_fwd (CUDA) got a tensor on ", means.device());
   const c10::cuda::CUDAGuard guard(means.device());
   const RasterArgs a = make_args(means, features, fx, fy, cx, cy, height, width, lambda_edge, hard);
-  Fwd out = alloc_forward(means, a);
+  Fwd out = alloc_forward(means, a, need_backward);
   ScratchPool pool;
   const DeviceAllocator alloc{&ScratchPool::alloc, &pool};
   void* stream = c10::cuda::getCurrentCUDAStream().stream();
@@ -245,7 +246,7 @@ bool built_with_cuda() {
 TORCH_LIBRARY(plana3r, m) {
   m.def(
       "rasterize_fwd(Tensor means, Tensor frames, Tensor radii, Tensor features, float fx, float fy, float cx, "
-      "float cy, int height, int width, float lambda_edge, bool hard) -> "
+      "float cy, int height, int width, float lambda_edge, bool hard, bool need_backward) -> "
       "(Tensor depth, Tensor alpha, Tensor normal, Tensor median, Tensor prim_id, Tensor features_out, "
       "Tensor n_contrib, Tensor contrib)");
   m.def(

@@ -23,7 +23,7 @@ struct ForwardIO {
   int64_t* prim_id;   // [H, W]
   T* features_out;    // [C, H, W]
   int32_t* n_contrib; // [H, W] number of contributors
-  int32_t* contrib;   // [kMaxContributors, H, W] contributor ids, plane-major (only the first n_contrib used)
+  int32_t* contrib;   // [kMaxContributors, H, W] contributor ids, plane-major (first n_contrib used), or null
 };
 
 template <typename T>

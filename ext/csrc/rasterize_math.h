@@ -303,7 +303,7 @@ PLANA3R_HD void composite(const PixelList<T>& L, PrimAt prim_at, const T* featur
     if (!hard)
       for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] += w * features[int64_t(L.id[k]) * C + ch];
     tr = tr * (T(1) - L.a[k]);
-    contrib[int64_t(k) * HW + pix] = L.id[k];
+    if (contrib != nullptr) contrib[int64_t(k) * HW + pix] = L.id[k];
   }
   if (hard && best >= 0)
     for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] = features[int64_t(best) * C + ch];
