@@ -41,11 +41,14 @@ def depth_png(depth_m: np.ndarray) -> bytes:
 def normal_to_rgb(normal: np.ndarray) -> np.ndarray:
     """uint8 RGB = round((n + 1) / 2 · 255); 0 where the normal is zero / invalid."""
     n = np.asarray(normal, np.float32)
-    finite = np.isfinite(n)
-    if not finite.all():
-        n = np.where(finite, n, 0)
-    valid = n.any(-1) & finite.all(-1)
-    rgb = ((np.clip(n, -1, 1) + 1) * 127.5 + 0.5).astype(np.uint8)  # round half up
+    if not np.isfinite(n).all():
+        n = np.where(np.isfinite(n), n, 0)
+    valid = n.any(-1)
+    t = np.clip(n, -1, 1)  # new array: the caller's normals are not modified below
+    t += 1
+    t *= 127.5
+    t += 0.5  # round half up
+    rgb = t.astype(np.uint8)
     rgb[~valid] = 0
     return rgb
 
