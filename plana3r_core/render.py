@@ -131,6 +131,7 @@ def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: T
             (radii >= 0).all(),
             (quats.norm(dim=-1) > 1e-8).all() if quats.numel() else quats.new_ones((), dtype=torch.bool),
             torch.isfinite(K).all() & (fx > 0) & (fy > 0),
+            (K[0, 1] == 0) & (K[1, 0] == 0) & (K[2, 0] == 0) & (K[2, 1] == 0) & (K[2, 2] == 1),
             torch.isfinite(T).all(),
         ]
     ).cpu()
@@ -139,6 +140,7 @@ def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: T
         "radii must be >= 0",
         "every quaternion must have a non-zero norm",
         "K must be finite with fx > 0 and fy > 0",
+        "K must be a pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)",
         "T_cam_from_world must be finite",
     ]
     bad = [msg for ok, msg in zip(flags.tolist(), problems, strict=True) if not ok]

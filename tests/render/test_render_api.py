@@ -29,6 +29,11 @@ def _args(P: int = 2):
         (lambda a: (a[0] * float("nan"), *a[1:]), ValueError, "must be finite"),
         (lambda a: (a[0], a[1] * 0, *a[2:]), ValueError, "non-zero norm"),
         (lambda a: (*a[:3], a[3] * 0, *a[4:]), ValueError, "fx > 0"),
+        (
+            lambda a: (*a[:3], a[3] + torch.tensor([[0, 0.5, 0], [0, 0, 0], [0, 0, 0]]), *a[4:]),
+            ValueError,
+            "no skew",
+        ),
         (lambda a: (*a[:5], 0, a[6]), ValueError, "height must be a positive int"),
         (lambda a: (*a[:6], 4.5), ValueError, "width must be a positive int"),
     ],
