@@ -80,6 +80,7 @@ def test_serve_replaces_a_killed_worker(served, rconn):
     sigkill_t = time.time()
     subprocess.run(["kill", "-KILL", str(pid)], check=True)
     final = _final(http, job, 40)
+    job_s = time.time() - sigkill_t
     assert final["status"] == "succeeded" and final["attempts"] == 2, final
     wait_until(
         lambda: (
@@ -91,7 +92,12 @@ def test_serve_replaces_a_killed_worker(served, rconn):
     )
     assert "restarting it" in log.read_text()
     assert _final(http, _submit(http), 30)["status"] == "succeeded"
-    report("serve_worker_kill", recovered_s=round(time.time() - sigkill_t, 2), workers_after=2)
+    replaced_s = time.time() - sigkill_t
+    report(
+        "serve_worker_kill",
+        job_succeeded_after_s=round(job_s, 2),
+        worker_replaced_within_s=round(replaced_s, 2),
+    )
 
 
 def test_serve_rides_out_redis_restart_with_jobs_running(served, redis_srv, rconn):
