@@ -133,12 +133,8 @@ def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7) -> np.nda
 
     if image.shape[:2] != labels.shape:
         raise ValueError(f"image {image.shape[:2]} and labels {labels.shape} differ in size")
-    # integer blend on the labelled pixels only: round(a·colour + (1 - a)·image), a in 1/100 steps
+    # integer blend, round(a·colour + (1 - a)·image) with a in 1/100 steps, through a pre-scaled lookup table
     wa = int(round(alpha * 100))
-    out = np.array(image, dtype=np.uint8, copy=True)
-    mask = labels > 0
-    lab = labels[mask]
-    if lab.size:
-        col = palette.lookup_table(int(lab.max()) + 1)[lab].astype(np.uint16)
-        out[mask] = ((wa * col + (100 - wa) * out[mask].astype(np.uint16) + 50) // 100).astype(np.uint8)
-    return out
+    lut = palette.lookup_table(int(labels.max()) + 1 if labels.size else 1).astype(np.uint16) * wa
+    blend = ((lut[labels] + (100 - wa) * image.astype(np.uint16) + 50) // 100).astype(np.uint8)
+    return np.where((labels > 0)[..., None], blend, image).astype(np.uint8)
