@@ -9,8 +9,9 @@ depth on the GT's valid pixels; `coverage` says how many of them the prediction 
 Baselines of the same run (see baselines.py): "identity + median depth" (identity pose, one constant depth =
 the median GT depth of the set, one label for the whole image) and "SIFT + essential" (rotation and
 translation direction only).  A failed classical estimate counts as the identity rotation and a 90°
-translation-angle error (and is counted in `failures`).  The constant-depth baseline is scored on every 2nd
-GT pixel (memory).
+translation-angle error (and is counted in `failures`); a failed reconstruction of the model counts as the
+identity pose and an empty depth map (coverage 0).  The constant-depth baseline is scored on every 2nd GT
+pixel (memory).
 """
 
 from __future__ import annotations
@@ -95,27 +96,36 @@ def evaluate_set(model, pairs: PairSet, *, render_backend: str | None = None, op
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
         # ---- model (the product pipeline)
         t0 = time.perf_counter()
-        with torch.inference_mode():
-            recon = reconstruct(p.images, p.K, model, options, render_backend=render_backend)
+        recon = None
+        try:
+            with torch.inference_mode():
+                recon = reconstruct(p.images, p.K, model, options, render_backend=render_backend)
+        except (RuntimeError, ValueError) as err:  # one broken pair must not end the evaluation
+            log.exception("%s: reconstruction failed", p.name)
+            row["error"] = f"{type(err).__name__}: {err}"
+            acc[MODEL].failures += 1
         acc[MODEL].seconds += time.perf_counter() - t0
-        T_pred = recon.views[1].T_1_from_k
+        # a failed reconstruction counts as the identity pose and an empty depth map (coverage 0)
+        T_pred = recon.views[1].T_1_from_k if recon is not None else identity_pose()
         e = relative_pose_error(T_pred, p.T_1_from_2)
         acc[MODEL].pose.append(e)
         row["model_pose"] = asdict(e)
         for v in range(2):
             if p.depth[v] is not None:
-                dm = depth_metrics(recon.views[v].depth, p.depth[v]).as_dict()
-                if dm["n_valid"] > 0:
-                    acc[MODEL].depth.append(dm)
+                pred = recon.views[v].depth if recon is not None else np.zeros_like(p.depth[v])
+                dm = depth_metrics(pred, p.depth[v]).as_dict()
+                acc[MODEL].depth.append(dm)  # NaN metrics of an empty prediction are skipped by nanmean
                 row.setdefault("model_abs_rel", []).append(dm["abs_rel"])
                 g = p.depth[v][::2, ::2]
                 gt_sub.append(g[(g > 1e-3) & (g <= 10.0) & np.isfinite(g)])
             if p.labels[v] is not None:
+                gt_labels.append(p.labels[v])
+                if recon is None:
+                    continue
                 labels = recon.views[v].labels
                 if labels is None:
                     raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
                 acc[MODEL].seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
-                gt_labels.append(p.labels[v])
         if with_baselines:
             _baselines(p, acc, row)
         rows.append(row)

@@ -96,3 +96,20 @@ def test_eval_command_end_to_end(tmp_path, real_data_dir, capsys) -> None:
 def test_eval_command_rejects_bad_data(tmp_path) -> None:
     assert main(["eval", "--data", str(tmp_path), "--model", "tiny"]) == 2
     assert main(["eval", "--data", "synthetic:2", "--model", "no-such-model"]) == 2
+
+
+def test_a_failed_reconstruction_is_counted_not_fatal(monkeypatch) -> None:
+    import plana3r_core.pipeline as pipeline
+    from plana3r_core.evaluation.evaluate import evaluate_set
+    from plana3r_core.model import build_model
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated failure")
+
+    monkeypatch.setattr(pipeline, "reconstruct", broken)
+    (s,) = resolve("synthetic:1")
+    r = evaluate_set(build_model("tiny"), s, with_baselines=False)
+    m = r["methods"][MODEL]
+    assert m["failures"] == 1 and "simulated failure" in r["per_pair"][0]["error"]
+    assert m["depth"]["coverage"] == 0.0
+    assert m["pose"]["rotation_mean_deg"] == pytest.approx(r["per_pair"][0]["gt_rot_deg"], abs=1e-6)
