@@ -52,7 +52,7 @@ class _Acc:
             out["constant_depth_m"] = self.constant_depth_m
         if self.depth:
             keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "delta1", "delta2", "delta3", "coverage")
-            out["depth"] = {k: float(np.nanmean([d[k] for d in self.depth])) for k in keys}
+            out["depth"] = {k: _nanmean([d[k] for d in self.depth]) for k in keys}
             out["depth"]["views"] = len(self.depth)
         if self.pose:
             s = asdict(summarize_pose(self.pose))
@@ -71,6 +71,12 @@ class _Acc:
             out["segmentation"] = {k: float(np.mean([d[k] for d in self.seg])) for k in ("RI", "VOI", "SC")}
             out["segmentation"]["views"] = len(self.seg)
         return out
+
+
+def _nanmean(values: list[float]) -> float:
+    a = np.asarray(values, float)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
 
 
 def _rot_angle_deg(T: np.ndarray) -> float:
