@@ -54,13 +54,13 @@ def render_prim_ids(
     prims = merged.flattened
     if len(prims) == 0:
         return np.full((height, width), -1, np.int64)
-    dt = prims.centers.dtype
+    dt, dev = prims.centers.dtype, prims.centers.device
     out = render_primitives(
         prims.centers.detach(),
         prims.quats.detach(),
         prims.radii.detach(),
-        torch.as_tensor(K, dtype=dt),
-        torch.as_tensor(T_k_from_1, dtype=dt),
+        torch.as_tensor(K, dtype=dt, device=dev),
+        torch.as_tensor(T_k_from_1, dtype=dt, device=dev),
         height,
         width,
         hard=True,
