@@ -34,12 +34,29 @@ log = logging.getLogger(__name__)
 VIEW_FILES = ("segmentation.png", "labels.png", "depth.png", "normal.png")
 
 
+def _umask() -> int:
+    """The process umask, read without changing it where /proc allows (os.umask is process-global)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()
+
+
 def _write(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; artifacts are read by the API process too
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

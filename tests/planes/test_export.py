@@ -226,3 +226,13 @@ def test_textured_glb_uvs_project_into_the_best_view(artifacts, planes_recon):
         # glTF texture coordinates: origin at the image's top-left corner, v down; pixel centres at integers
         expected = np.stack([(u + 0.5) / view.width, (v + 0.5) / view.height], 1).clip(0, 1)
         np.testing.assert_allclose(uv, expected, atol=1e-5)
+
+
+def test_artifacts_are_readable_by_other_processes(artifacts):
+    import os
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    for path in artifacts[1].values():
+        assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
