@@ -6,14 +6,15 @@
 #                                   (here: cat tiny.safetensors.part-* > plana3r_core/weights/tiny.safetensors)
 #   metrics.jsonl, train.log, config.json, sha256.txt
 #
-#   device run, command: "scripts/train_tiny_gpu.sh 7", timeout_s 600      (carry: runs/tiny-gpu to resume)
+#   device run, command: "scripts/train_tiny_gpu.sh 5", timeout_s 600      (carry: runs/tiny-gpu to resume)
+#   (the extension build, up to 5 min, comes before the MINUTES of training: keep both inside 600 s)
 #
 # Then continue on CPU from those weights:  plana3r train --out /work/runs/tiny2 --init-weights <weights>
 # Environment: PYTHON (default python3, the image's CUDA PyTorch), RUN (default runs/tiny-gpu),
 # BATCH (64), WORKERS (14), LR (3e-4), STEPS (LR horizon, 20000), DEVICE (cuda), RENDER_BACKEND (compiled).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-MINUTES="${1:-7}"
+MINUTES="${1:-5}"
 PY="${PYTHON:-python3}"
 RUN="${RUN:-$REPO/runs/tiny-gpu}"
 DEST="${OUT:-$RUN/out}"
@@ -25,6 +26,12 @@ import torch
 print("torch", torch.__version__, "cuda", torch.cuda.is_available(),
       torch.cuda.get_device_name(0) if torch.cuda.is_available() else "-")
 EOF
+# compile the renderer (CPU + CUDA) before the clock starts; without it the render losses use the reference
+backend="${RENDER_BACKEND:-compiled}"
+if [ "$backend" = compiled ] && ! timeout 300 "$PY" -m plana3r_core.cli build-ext 2>&1 | tee "$DEST/build.log"; then
+  echo "train_tiny_gpu: extension build failed; render losses fall back to the reference renderer" >&2
+  backend=reference
+fi
 init=()
 if [ ! -f "$RUN/checkpoint-last.pt" ] && [ -f plana3r_core/weights/tiny.safetensors ]; then
   init=(--init-weights plana3r_core/weights/tiny.safetensors)
@@ -34,7 +41,7 @@ set +e
 "$PY" -m plana3r_core.cli train --out "$RUN" --model tiny --device "${DEVICE:-cuda}" \
   --batch-size "${BATCH:-64}" --workers "${WORKERS:-14}" --threads 2 --steps "${STEPS:-20000}" \
   --lr "${LR:-3e-4}" --warmup-steps 200 --epoch-steps 300 --no-render-epochs 1 \
-  --render-backend "${RENDER_BACKEND:-compiled}" --ckpt-every 200 --val-every 500 --val-pairs 16 \
+  --render-backend "$backend" --ckpt-every 200 --val-every 500 --val-pairs 16 \
   --log-every 20 --seed-offset 500000000 --stop-at "$STOP" --export-weights "$RUN/tiny.safetensors" \
   "${init[@]}" 2>&1 | tee "$DEST/train.log"
 rc=${PIPESTATUS[0]}
