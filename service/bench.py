@@ -245,6 +245,7 @@ def run(args: argparse.Namespace) -> int:
         threads = [threading.Thread(target=client_loop, args=(n,)) for n in per]
         server_pids = [p.pid for p in stack.procs]  # redis-server + uvicorn (and its children)
         cpu0 = _cpu_s(server_pids)
+        client0 = time.process_time()
         t0 = time.perf_counter()
         for th in threads:
             th.start()
@@ -252,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
             th.join()
         wall = time.perf_counter() - t0
         server_cpu_ms = (_cpu_s(server_pids) - cpu0) * 1000 / max(1, len(lat))
+        client_cpu_ms = (time.process_time() - client0) * 1000 / max(1, len(lat))
         rate = len(lat) / wall
 
         # ---- overhead: workers on, one job at a time
@@ -289,6 +291,7 @@ def run(args: argparse.Namespace) -> int:
         "submit_ms": {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "mean": statistics.fmean(lat)},
         "submissions_per_s": rate,
         "server_cpu_ms_per_submission": server_cpu_ms,
+        "client_cpu_ms_per_submission": client_cpu_ms,
         "projected_submissions_per_s_2_dedicated_cores": 2000.0 / server_cpu_ms if server_cpu_ms else None,
         "load_average_1min": os.getloadavg()[0],
         "concurrency": args.concurrency,
@@ -335,9 +338,10 @@ def _print_table(r: dict) -> None:
     for name, d, rate, ratio in rows:
         out.append(f"{name:<46} {d['p50']:8.1f} {d['p95']:8.1f} {rate:>8} {ratio:13.1f}")
     out.append(
-        f"server CPU (API + Redis) per submission: {r['server_cpu_ms_per_submission']:.1f} ms "
-        f"-> {r['projected_submissions_per_s_2_dedicated_cores']:.0f} submissions/s if 2 cores were the "
-        f"server's alone (projection); load average during the run: {r['load_average_1min']:.1f}"
+        f"CPU per submission: server (API + Redis) {r['server_cpu_ms_per_submission']:.1f} ms, bench client "
+        f"{r['client_cpu_ms_per_submission']:.1f} ms; server alone "
+        f"on 2 dedicated cores -> {r['projected_submissions_per_s_2_dedicated_cores']:.0f} submissions/s "
+        f"(projection); load average during the run: {r['load_average_1min']:.1f}"
     )
     g = r["goals_met"]
     out.append(

@@ -62,16 +62,21 @@ def get_owner(
 OwnerDep = Annotated[str, Depends(get_owner)]
 
 
-def check_rate(state: AppState, owner: str) -> None:
-    """Fixed one-minute window per key, counted in Redis (shared by every API replica)."""
+def check_rate(state: AppState, owner: str) -> int:
+    """Fixed one-minute window per key, counted in Redis (shared by every API replica). Returns the queue
+    length read in the same round trip (enforced later, after an idempotent replay had its chance)."""
     limit = state.settings.rate_limit_per_minute
     now = time.time()
     window = int(now // 60)
     key = f"{state.settings.queue_prefix}:rate:{owner}:{window}"
-    with state.text.pipeline() as pipe:
+    prefix = state.settings.queue_prefix
+    with state.text.pipeline(transaction=False) as pipe:
         pipe.incr(key)
         pipe.expire(key, 120)
-        count = pipe.execute()[0]
+        for m in state.settings.models:
+            pipe.llen(f"rq:queue:{prefix}-{m}")
+        out = pipe.execute()
+    count, queued = out[0], int(sum(out[2:]))
     if count > limit:
         retry = max(1, int(60 - now % 60) + 1)
         raise ProblemError(
@@ -79,3 +84,4 @@ def check_rate(state: AppState, owner: str) -> None:
             f"more than {limit} submissions per minute with this key",
             headers={"Retry-After": str(retry)},
         )
+    return queued

@@ -136,7 +136,8 @@ class JobStore:
         return f"{self.p}:worker:{name}"
 
     # ---- records
-    def create(self, rec: JobRecord, ttl_s: int) -> None:
+    def create(self, rec: JobRecord, ttl_s: int, pipe: Any = None) -> None:
+        """Write a new record (into `pipe` when given: the caller executes it, e.g. with the enqueue)."""
         fields = {
             "id": rec.id,
             "owner": rec.owner,
@@ -151,13 +152,16 @@ class JobStore:
             "attempts": "0",
             "fingerprint": rec.fingerprint,
         }
-        with self.r.pipeline() as pipe:
-            pipe.hset(self.job_key(rec.id), mapping=fields)
-            pipe.expire(self.job_key(rec.id), ttl_s)
-            pipe.zadd(self.owner_key(rec.owner), {rec.id: int(rec.created_at * 1000)})
-            pipe.expire(self.owner_key(rec.owner), ttl_s)
-            pipe.zadd(self.expiry_key, {rec.id: rec.created_at + ttl_s})
-            pipe.execute()
+        own = pipe is None
+        p = self.r.pipeline() if own else pipe
+        p.hset(self.job_key(rec.id), mapping=fields)
+        p.expire(self.job_key(rec.id), ttl_s)
+        p.zadd(self.owner_key(rec.owner), {rec.id: int(rec.created_at * 1000)})
+        p.expire(self.owner_key(rec.owner), ttl_s)
+        p.zadd(self.expiry_key, {rec.id: rec.created_at + ttl_s})
+        if own:
+            p.execute()
+            p.reset()
 
     def get(self, job_id: str) -> JobRecord | None:
         if not valid_job_id(job_id):

@@ -61,7 +61,10 @@ def rq_job_id(job_id: str, attempt: int) -> str:
     return f"{job_id}-a{attempt}"
 
 
-def enqueue(conn: redis.Redis, settings: Settings, job_id: str, model: str, attempt: int) -> None:
+def enqueue(
+    conn: redis.Redis, settings: Settings, job_id: str, model: str, attempt: int, pipeline=None
+) -> None:
+    """Queue attempt `attempt` of a job (into `pipeline` when given, to be executed by the caller)."""
     q = get_queue(conn, settings, model)
     q.enqueue(
         TASK,
@@ -72,6 +75,7 @@ def enqueue(conn: redis.Redis, settings: Settings, job_id: str, model: str, atte
         result_ttl=600,  # the outcome lives in our record; RQ's copy is only for `rq info`
         failure_ttl=settings.failure_ttl_s,
         description=f"reconstruct {job_id} (attempt {attempt})",
+        pipeline=pipeline,
     )
 
 

@@ -111,7 +111,7 @@ async def submit_job(
     """Validate the upload, store it and queue a reconstruction."""
     state = get_state(request)
     settings = state.settings
-    await run_in_threadpool(check_rate, state, owner)
+    queued = await run_in_threadpool(check_rate, state, owner)
     ctype = request.headers.get("content-type", "")
     if not ctype.lower().startswith("multipart/form-data"):
         raise ProblemError("unsupported-media-type", "send multipart/form-data with 'images' file fields")
@@ -136,13 +136,18 @@ async def submit_job(
             if len(vals) > 1 or any(not isinstance(v, str) for v in vals):
                 raise ProblemError("invalid-request", f"'{name}' must be one text field")
             fields[name] = vals[0] if vals else None  # type: ignore[assignment]
-        return await run_in_threadpool(_submit, state, owner, files, fields, idempotency_key)
+        return await run_in_threadpool(_submit, state, owner, files, fields, idempotency_key, queued)
     finally:
         await form.close()
 
 
 def _submit(
-    state: AppState, owner: str, files: list[UploadFile], fields: dict[str, str | None], idem_key: str | None
+    state: AppState,
+    owner: str,
+    files: list[UploadFile],
+    fields: dict[str, str | None],
+    idem_key: str | None,
+    queued: int,
 ) -> JSONResponse:
     settings = state.settings
     n = len(files)
@@ -184,7 +189,7 @@ def _submit(
                 state, rec, 200, Location=f"/v1/jobs/{rec.id}", **{"Idempotent-Replayed": "true"}
             )
     try:
-        if lifecycle.queue_length(state.raw, settings) >= settings.max_queue_length:
+        if queued >= settings.max_queue_length:
             state.metrics.rejections.labels("queue-full").inc()
             raise ProblemError(
                 "queue-full",
@@ -220,11 +225,12 @@ def _submit(
             fingerprint=fingerprint,
             stage="queued",
         )
-        state.store.create(rec, settings.result_ttl_s + settings.job_timeout_s)
-        try:
-            lifecycle.enqueue(state.raw, settings, job_id, options.model, attempt=1)
+        try:  # the record and the queue entry are written in one MULTI/EXEC: both or neither
+            with state.raw.pipeline() as pipe:
+                lifecycle.enqueue(state.raw, settings, job_id, options.model, attempt=1, pipeline=pipe)
+                state.store.create(rec, settings.result_ttl_s + settings.job_timeout_s, pipe)
+                pipe.execute()
         except Exception:
-            state.store.delete(job_id, owner)
             state.results.remove(job_id)
             raise
     except BaseException:
