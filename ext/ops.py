@@ -59,6 +59,7 @@ def _setup_context(ctx, inputs, output) -> None:
     means, frames, radii, features, fx, fy, cx, cy, height, width, lam, hard, _need_backward = inputs
     _, _, _, _, prim_id, _, n_contrib, contrib = output
     ctx.save_for_backward(means, frames, radii, features, n_contrib, contrib, prim_id)
+    ctx.set_materialize_grads(False)  # unused outputs (ids, the contributor buffer) would get 23 MB of zeros
     ctx.scalars = (fx, fy, cx, cy, height, width, lam, hard)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -26,18 +27,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=20, help="timed calls of the compiled backend")
     parser.add_argument("--reference-repeats", type=int, default=2, help="timed calls of the reference")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (the reference runs on the same device)")
+    parser.add_argument(
+        "--stat",
+        choices=["median", "min"],
+        default="median",
+        help="statistic over repeats (min on a busy machine)",
+    )
 
 
-def _median_ms(fn: Callable[[], None], repeats: int, sync: Callable[[], None]) -> float:
+def _time_ms(
+    fn: Callable[[], None], repeats: int, sync: Callable[[], None], stat: str
+) -> tuple[float, float]:
+    """(wall ms, process CPU ms) of one call: the median or minimum over `repeats`, after a warm-up."""
     fn()  # warm-up (first-call costs: extension load, allocator)
     sync()
-    times = []
+    wall, cpu = [], []
     for _ in range(max(1, repeats)):
-        start = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
         sync()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    pick = statistics.median if stat == "median" else min
+    return pick(wall), pick(cpu)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,9 +63,12 @@ def run(args: argparse.Namespace) -> int:
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     info = load()
     threads = torch.get_num_threads()
-    print(f"renderer bench: {args.width}x{args.height}, device {device}, torch threads {threads}")
+    print(
+        f"renderer bench: {args.width}x{args.height}, device {device}, torch threads {threads}, "
+        f"statistic {args.stat}, load average {os.getloadavg()[0]:.1f}"
+    )
     print(f"native extension: {info.directory}")
-    cases = []
+    cases, cpu_ms = [], []
     for P in args.primitives:
         s = room_scene(P, height=args.height, width=args.width, seed=0)
         leaves = [t.to(device) for t in (s.centers, s.quats, s.radii)]
@@ -76,27 +91,34 @@ def run(args: argparse.Namespace) -> int:
             loss.backward()
 
         row = {"primitives": P, "height": args.height, "width": args.width}
-        row["reference_fwd_ms"] = _median_ms(lambda f=forward: f("reference"), args.reference_repeats, sync)
-        row["compiled_fwd_ms"] = _median_ms(lambda f=forward: f("compiled"), args.repeats, sync)
-        row["reference_fwd_bwd_ms"] = _median_ms(
-            lambda f=forward_backward: f("reference"), args.reference_repeats, sync
-        )
-        row["compiled_fwd_bwd_ms"] = _median_ms(lambda f=forward_backward: f("compiled"), args.repeats, sync)
-        cases.append({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()})
+        timed = {
+            "reference_fwd_ms": (lambda f=forward: f("reference"), args.reference_repeats),
+            "compiled_fwd_ms": (lambda f=forward: f("compiled"), args.repeats),
+            "reference_fwd_bwd_ms": (lambda f=forward_backward: f("reference"), args.reference_repeats),
+            "compiled_fwd_bwd_ms": (lambda f=forward_backward: f("compiled"), args.repeats),
+        }
+        cpu = {}
+        for key, (fn, reps) in timed.items():
+            row[key], cpu[key] = (round(v, 3) for v in _time_ms(fn, reps, sync, args.stat))
+        cases.append(row)
+        cpu_ms.append(cpu)
 
     head = (
         f"{'P':>6} | {'ref fwd ms':>10} | {'cmp fwd ms':>10} | {'speed-up':>8} | {'cmp fps':>7} | "
-        f"{'ref f+b ms':>10} | {'cmp f+b ms':>10} | {'speed-up':>8} | {'cmp fps':>7}"
+        f"{'ref f+b ms':>10} | {'cmp f+b ms':>10} | {'speed-up':>8} | {'cmp fps':>7} | "
+        f"{'cmp fwd CPU ms':>14} | {'cmp f+b CPU ms':>14}"
     )
     print(head)
     print("-" * len(head))
-    for c in cases:
+    for c, cpu in zip(cases, cpu_ms, strict=True):
         rf, cf, rb, cb = (c[k] for k in ("reference_fwd_ms", "compiled_fwd_ms", "reference_fwd_bwd_ms",
                                            "compiled_fwd_bwd_ms"))  # fmt: skip
         print(
             f"{c['primitives']:>6} | {rf:>10.1f} | {cf:>10.2f} | {rf / cf:>7.0f}x | {1e3 / cf:>7.0f} | "
-            f"{rb:>10.1f} | {cb:>10.2f} | {rb / cb:>7.0f}x | {1e3 / cb:>7.0f}"
+            f"{rb:>10.1f} | {cb:>10.2f} | {rb / cb:>7.0f}x | {1e3 / cb:>7.0f} | "
+            f"{cpu['compiled_fwd_ms']:>14.2f} | {cpu['compiled_fwd_bwd_ms']:>14.2f}"
         )
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"cases": cases}, indent=2) + "\n")
