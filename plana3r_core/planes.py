@@ -14,19 +14,17 @@ import os
 import time
 from collections.abc import Callable
 
-import numpy as np
-
-from plana3r_core.merge import MergeResult, merge_primitives
+from plana3r_core.merge import merge_primitives
 from plana3r_core.options import ReconstructOptions
-from plana3r_core.reconstruction import Reconstruction, ViewResult
-from plana3r_core.segment import render_prim_ids, segment_view
+from plana3r_core.reconstruction import Reconstruction
+from plana3r_core.segment import segment_view
 
 log = logging.getLogger(__name__)
 
 Progress = Callable[[str, float], None]
 
-# Renderer backend for the id renders: None = the compiled op.  PLANA3R_RENDER_BACKEND=reference forces the
-# PyTorch reference (tests, machines without a compiler).
+# Renderer backend for the id renders: None = the compiled op (a loud error if it cannot be built, never a
+# silent slow fallback).  PLANA3R_RENDER_BACKEND=reference forces the PyTorch reference explicitly.
 BACKEND_ENV = "PLANA3R_RENDER_BACKEND"
 
 
@@ -59,10 +57,7 @@ def build_planes(
     report("segment", 0.0)
     n = len(recon.views)
     for k, view in enumerate(recon.views):
-        prim_id = None
-        if backend is None:
-            prim_id = _compiled_or_reference(merged, view)
-        seg = segment_view(view, merged, options.min_mask_px, backend=backend, prim_id=prim_id)
+        seg = segment_view(view, merged, options.min_mask_px, backend=backend)
         view.labels, view.plane_depth, view.plane_normal = seg.labels, seg.depth, seg.normal
         for plane in merged.planes:
             plane.pixel_counts[view.index] = seg.pixel_counts.get(plane.id, 0)
@@ -76,16 +71,3 @@ def build_planes(
     )  # fmt: skip
     return recon
 
-
-def _compiled_or_reference(merged: MergeResult, view: ViewResult) -> np.ndarray:
-    """Render ids with the compiled op; if the native extension cannot be loaded here, say so and use the
-    reference renderer (a worker checks the extension at start-up, so this only happens in development)."""
-    T_k_from_1 = np.linalg.inv(np.asarray(view.T_1_from_k, np.float64))
-    K = np.asarray(view.K, np.float64)
-    try:
-        return render_prim_ids(merged, K, T_k_from_1, view.height, view.width, None)
-    except Exception as exc:
-        if not (isinstance(exc, ImportError) or type(exc).__name__ == "ExtensionBuildError"):
-            raise
-        log.warning("compiled renderer unavailable (%s); using the reference renderer", exc)
-        return render_prim_ids(merged, K, T_k_from_1, view.height, view.width, "reference")
