@@ -47,6 +47,14 @@ for i = 1, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
 return 1
 """
 
+# Progress write + cancel-flag read in one round trip. Returns -1 when the record is gone, else the flag.
+_PROGRESS = """
+if redis.call('EXISTS', KEYS[1]) == 0 then return -1 end
+redis.call('HSET', KEYS[1], 'stage', ARGV[1], 'fraction', ARGV[2], 'updated_at', ARGV[3])
+if redis.call('HGET', KEYS[1], 'cancel') == '1' then return 1 end
+return 0
+"""
+
 
 def new_job_id() -> str:
     """128+ random bits, URL-safe: unguessable and safe as a folder name."""
@@ -116,6 +124,7 @@ class JobStore:
         self.p = prefix
         self._cas = conn.register_script(_CAS)
         self._update = conn.register_script(_UPDATE)
+        self._progress = conn.register_script(_PROGRESS)
 
     # ---- keys
     def job_key(self, job_id: str) -> str:
@@ -199,6 +208,11 @@ class JobStore:
             pipe.expire(self.job_key(job_id), ttl_s)
             pipe.zadd(self.expiry_key, {job_id: time.time() + ttl_s})
             pipe.execute()
+
+    def progress(self, job_id: str, stage: str, fraction: float) -> bool:
+        """Record progress; returns True when a cancel was requested (or the record was deleted)."""
+        flag = self._progress(keys=[self.job_key(job_id)], args=[stage, repr(fraction), repr(time.time())])
+        return int(flag) != 0
 
     def request_cancel(self, job_id: str) -> None:
         self.r.hset(self.job_key(job_id), mapping={"cancel": "1", "updated_at": repr(time.time())})

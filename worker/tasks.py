@@ -45,8 +45,6 @@ class ProgressReporter:
         self.overall = 0.0
 
     def __call__(self, stage: str, fraction: float | None = None, *args: Any, **kwargs: Any) -> None:
-        if self.rt.store.cancel_requested(self.job_id):
-            raise JobCanceledError
         now = time.perf_counter()
         if stage != self.stage:
             self._close_stage(now)
@@ -54,7 +52,8 @@ class ProgressReporter:
         f = 0.0 if fraction is None else min(max(float(fraction), 0.0), 1.0)
         if stage in STAGES:
             self.overall = max(self.overall, (STAGES.index(stage) + f) / len(STAGES))
-        self.rt.store.update(self.job_id, stage=stage, fraction=round(self.overall, 4))
+        if self.rt.store.progress(self.job_id, stage, round(self.overall, 4)):
+            raise JobCanceledError
 
     def _close_stage(self, now: float) -> None:
         if self.stage is not None:
@@ -99,7 +98,6 @@ def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
     rt.current_job = job_id
     reporter = ProgressReporter(rt, job_id)
     tmp: Path | None = None
-    t0 = time.perf_counter()
     try:
         try:
             paths, request = results.read_inputs(job_id)
@@ -109,14 +107,16 @@ def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
         images = [_load_image(p) for p in paths]
         intrinsics = [_k_matrix(k) for k in request["intrinsics"]] if request.get("intrinsics") else None
         logger.info("job %s: %d images, model %s (attempt %d)", job_id, len(images), options.model, attempt)
+        # compute_ms = time inside the backend (model + artifacts); everything else is service overhead
+        t0 = time.perf_counter()
         recon = rt.backend.reconstruct(images, intrinsics, options, reporter)
         reporter("export", 0.0)
         tmp = results.new_artifacts_tmp(job_id)
         rt.backend.write_artifacts(recon, tmp, options)
+        compute_ms = (time.perf_counter() - t0) * 1000.0
         reporter("export", 1.0)  # last cancel check before publishing
         results.publish(job_id, tmp)
         tmp = None
-        compute_ms = (time.perf_counter() - t0) * 1000.0
         timings = reporter.finish()
         extra = getattr(recon, "timings_ms", None)
         if isinstance(extra, dict):
