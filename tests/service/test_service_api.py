@@ -321,3 +321,13 @@ def test_cleaner_removes_expired_artifacts_only(client, rconn, data_dir, setting
     assert not (data_dir / "jobs" / old).exists() and (data_dir / "jobs" / fresh).exists()
     rconn.zadd(store.expiry_key, {fresh: 1.0})  # expired but still queued: kept
     assert clean_expired(store, results) == 0 and (data_dir / "jobs" / fresh).exists()
+
+
+def test_web_page_and_static_files_are_served_without_auth(client):
+    r = client.get("/")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert "<html" in r.text.lower()
+    assert client.get("/static/app.js").status_code == 200
+    assert client.get("/static/../settings.py").status_code == 404
+    models = client.get("/v1/models", headers=AUTH_A).json()
+    assert models == {"data": [{"name": "tiny", "predicts_fov": False}], "auth": True}
