@@ -183,15 +183,11 @@ struct PixelList {
     closed = false;
     for (int k = 0; k < n; ++k) {
       tr = tr * (T(1) - a[k]);
-      if (tr < T(kTransmittanceMin)) {
+      if (tr < T(kTransmittanceMin) || k + 1 == kMaxContributors) {  // compositing stops after entry k
         n = k + 1;
         closed = true;
         return;
       }
-    }
-    if (n >= kMaxContributors) {
-      n = kMaxContributors;
-      closed = true;
     }
   }
   // Can a hit whose depth is at least `zmin` still enter the list?

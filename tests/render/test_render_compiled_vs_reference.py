@@ -113,3 +113,46 @@ def test_compiled_matches_reference_float32(
     for name, a, b in zip(("centers", "quats", "radii", "features"), g_cmp, g_ref, strict=True):
         rel = float((a - b).norm() / b.norm())
         assert rel < 2e-3, (name, rel)
+
+
+def test_many_soft_contributors_hit_the_cap(compiled: None) -> None:
+    """45 tilted soft primitives around the view axis, interleaved in depth: every pixel sees more than 30
+    hits (alpha ~ 0.1 each), in an order that differs from the tiles' depth keys, so nearer hits arrive
+    after the list is full.  The compiled op must keep exactly the 30 nearest, like the reference."""
+    g = torch.Generator().manual_seed(7)
+    n = 45
+    theta = torch.rand(n, generator=g, dtype=torch.float64) * 6.2832
+    z = 2.0 + 0.5 * torch.rand(n, generator=g, dtype=torch.float64)
+    centers = torch.stack([0.45 * torch.cos(theta), 0.45 * torch.sin(theta), z], dim=1)
+    tilt = 0.05 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+    quats = quat_normalize(
+        torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64) + torch.cat([tilt, 0 * tilt[:, :1]], 1)
+    )
+    radii = torch.full((n, 2), 0.25, dtype=torch.float64)
+    K = torch.tensor([[400.0, 0, 7.5], [0, 400.0, 7.5], [0, 0, 1]], dtype=torch.float64)
+    feats = torch.randn(n, 2, generator=g, dtype=torch.float64)
+    T = torch.eye(4, dtype=torch.float64)
+    scene = {
+        "centers": centers,
+        "quats": quats,
+        "radii": radii,
+        "K": K,
+        "T": T,
+        "features": feats,
+        "H": 16,
+        "W": 16,
+    }
+    o_ref, _ = run(scene, "reference", 15.0, False, None)
+    up = upstream_for(o_ref, 3)
+    o_ref, g_ref = run(scene, "reference", 15.0, False, up)
+    o_cmp, g_cmp = run(scene, "compiled", 15.0, False, up)
+    from plana3r_ext.common import intrinsics_tuple, to_camera_frame
+
+    c, axes = to_camera_frame(centers, quats, scene["T"])
+    out = torch.ops.plana3r.rasterize_fwd(c, axes.transpose(-1, -2).contiguous(), radii, feats,
+                                          *intrinsics_tuple(K), 16, 16, 15.0, False, True)  # fmt: skip
+    assert float((out[6] == 30).float().mean()) > 0.9  # (nearly) every pixel hits the cap
+    for name in ("depth", "alpha", "normal", "median_depth", "features"):
+        torch.testing.assert_close(getattr(o_cmp, name), getattr(o_ref, name), rtol=1e-9, atol=1e-9, msg=name)
+    for a, b in zip(g_cmp, g_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-8 * float(b.abs().max()))
