@@ -129,3 +129,29 @@ def test_serve_submit_and_shutdown(tmp_path, real_pair_dir):
     assert not _port_open(port) and not _port_open(redis_port)
     for pid in worker_pids:
         assert not os.path.exists(f"/proc/{pid}"), "worker still running"
+
+
+def test_serve_refuses_public_bind_without_keys(tmp_path):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PLANA3R_")}
+    env["PYTHONPATH"] = str(REPO)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "plana3r_core.cli",
+            "serve",
+            "--host",
+            "0.0.0.0",
+            "--port",
+            str(free_port()),
+            "--data-dir",
+            str(tmp_path),
+        ],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode == 2 and "PLANA3R_API_KEYS" in p.stderr
+    assert not (tmp_path / "redis").exists()  # refused before starting anything
