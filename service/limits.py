@@ -33,7 +33,11 @@ class BodyLimitMiddleware:
                     declared = int(value)
                 except ValueError:
                     declared = -1
-                if declared > self.limit or declared < 0:
+                if declared < 0:
+                    resp = problem_response("bad-request", "invalid Content-Length", scope.get("path"))
+                    await resp(scope, receive, send)
+                    return
+                if declared > self.limit:
                     resp = problem_response(
                         "payload-too-large",
                         f"the request body exceeds {self.limit} bytes",

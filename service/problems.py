@@ -33,6 +33,7 @@ class ProblemKind:
 KINDS: dict[str, ProblemKind] = {
     k.slug: k
     for k in [
+        ProblemKind("bad-request", 400, "Malformed request"),
         ProblemKind("unauthorized", 401, "Missing or invalid API key"),
         ProblemKind("job-not-found", 404, "Job not found"),
         ProblemKind("artifact-not-found", 404, "Artifact not found"),
@@ -65,6 +66,7 @@ KINDS: dict[str, ProblemKind] = {
 }
 
 _BY_STATUS = {
+    400: "bad-request",
     401: "unauthorized",
     404: "not-found",
     405: "method-not-allowed",
