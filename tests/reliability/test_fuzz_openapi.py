@@ -4,7 +4,7 @@ Every generated case is sent three times -- with a valid key, with no key, with 
 routes taking a job id, also against real jobs of the caller (a succeeded one with artifacts, a fresh queued
 one for DELETE), so the 200 paths are checked against the schema too. Checks on every response: no status
 >= 500, status code / content type / headers / body conform to the document, and every error body is valid
-application/problem+json. The total request count is asserted (>= 1000) and reported.
+application/problem+json. The totals are asserted (>= 1000 generated cases, >= 3000 requests) and reported.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ CHECKS = [
     response_headers_conformance,
     response_schema_conformance,
 ]
-EXAMPLES_PER_ROUTE = 40
+EXAMPLES_PER_ROUTE = 100
 COUNTS: dict[str, int] = {
     "requests": 0,
     "cases": 0,
@@ -113,5 +113,5 @@ def test_openapi_fuzz(case, fuzz_env):
 def test_fuzz_totals():
     """Runs after the fuzz tests of this module: the volume and the figures for docs/reliability.md."""
     report("openapi_fuzz", **COUNTS, statuses={str(k): v for k, v in sorted(STATUSES.items())})
-    assert COUNTS["requests"] >= 1000, COUNTS
+    assert COUNTS["cases"] >= 1000 and COUNTS["requests"] >= 3000, COUNTS
     assert COUNTS["5xx"] == 0
