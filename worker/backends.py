@@ -78,13 +78,20 @@ class RealBackend:
         self.device = resolve_device(device)
         t0 = time.perf_counter()
         ext = load_ext()  # builds (or loads the cached build of) the native op; raises if it cannot
+        check = check_render(self.device)  # the op runs on this worker's device and agrees with the reference
         t1 = time.perf_counter()
         self.model = load_model(model, checkpoint, self.device)
         t2 = time.perf_counter()
         logger.info(
             "extension ready in %.1f s, model %s on %s in %.1f s", t1 - t0, model, self.device, t2 - t1
         )
-        return {"ext": _describe(ext), "device": self.device, "load_s": round(t2 - t0, 2)}
+        logger.info("render self-check on %s: %s", self.device, check)
+        return {
+            "ext": _describe(ext),
+            "device": self.device,
+            "load_s": round(t2 - t0, 2),
+            "render_check": check,
+        }
 
     def reconstruct(self, images, intrinsics, options, progress):
         from plana3r_core.pipeline import reconstruct
@@ -95,6 +102,34 @@ class RealBackend:
         from plana3r_core.export import write_artifacts
 
         write_artifacts(recon, out_dir, options)
+
+
+def check_render(device: str) -> str:
+    """Render two rectangles with the compiled op on `device` and compare with the torch reference.
+
+    Raises RuntimeError when they disagree (e.g. a CUDA build without kernels for this GPU)."""
+    import torch
+
+    from plana3r_core.render import render_primitives
+
+    dt = torch.float32
+    centers = torch.tensor([[0.0, 0.0, 2.0], [0.3, 0.1, 3.0]], dtype=dt, device=device)
+    quats = torch.tensor([[0.0, 1.0, 0.0, 0.0], [0.1, 0.97, 0.05, -0.2]], dtype=dt, device=device)
+    quats = quats / quats.norm(dim=1, keepdim=True)
+    radii = torch.tensor([[0.5, 0.4], [0.6, 0.6]], dtype=dt, device=device)
+    K = torch.tensor([[100.0, 0, 40], [0, 110.0, 29], [0, 0, 1]], dtype=dt, device=device)
+    T = torch.eye(4, dtype=dt, device=device)
+    with torch.no_grad():
+        got = render_primitives(centers, quats, radii, K, T, 60, 80, backend="compiled")
+        ref = render_primitives(centers, quats, radii, K, T, 60, 80, backend="reference")
+    diff = max(float((getattr(got, k) - getattr(ref, k)).abs().max()) for k in ("depth", "alpha"))
+    covered = float(got.alpha[29, 40])
+    if not (diff < 1e-3 and covered > 0.5):
+        raise RuntimeError(
+            f"compiled renderer self-check failed on {device}: max |compiled - reference| = {diff:.2e}, "
+            f"centre coverage {covered:.2f}"
+        )
+    return f"ok (max |compiled - reference| = {diff:.1e})"
 
 
 def _describe(ext: Any) -> str:

@@ -111,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
             "ext_loaded": True,
             "ext": info.get("ext", ""),
             "device": info.get("device", ""),
+            "render_check": info.get("render_check", ""),
             "started_at": time.time(),
             "queue": lifecycle.queue_name(settings, settings.model),
         },
