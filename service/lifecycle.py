@@ -98,6 +98,13 @@ def cancel_queued_rq(conn: redis.Redis, settings: Settings, rec: JobRecord) -> N
         logger.warning("could not remove RQ job of %s", rec.id, exc_info=True)
 
 
+def _redis_uptime_s(store: JobStore) -> float:
+    try:
+        return float(store.r.info("server").get("uptime_in_seconds", 1e9))
+    except (redis.RedisError, ValueError):
+        return 0.0
+
+
 def abandon_if_dead(store: JobStore, rq_conn: redis.Redis, settings: Settings, rec: JobRecord) -> JobRecord:
     """If `rec` is running on a worker whose heartbeat is gone, re-queue or fail it now."""
     if rec.status != "running":
@@ -106,6 +113,10 @@ def abandon_if_dead(store: JobStore, rq_conn: redis.Redis, settings: Settings, r
         return rec
     if rec.started_at and time.time() - rec.started_at < 1.0:
         return rec  # the start and the heartbeat are written back to back
+    if _redis_uptime_s(store) < 2 * settings.worker_ttl_s:
+        # Redis restarted recently: heartbeat keys may have expired while it was down; give live workers
+        # time to write theirs again before calling anyone dead
+        return rec
     now = time.time()
     if rec.attempts <= settings.abandoned_retries:
         prev = store.transition(
