@@ -220,6 +220,7 @@ def test_50_concurrent_submissions_two_workers_none_lost(env, procs, rconn, tmp_
     procs.append(start_worker(env, tmp_path / "w2.log"))
     base = f"http://127.0.0.1:{port}"
     wait_http(base + "/readyz")
+    wait_workers(rconn, 2)
 
     def one(k: int) -> str:
         with httpx.Client(base_url=base, headers=AUTH_A, timeout=30) as cl:
