@@ -101,7 +101,7 @@ def _group_by_shape(items: Sequence[tuple[int, ...]]) -> dict[tuple[int, ...], l
     return groups
 
 
-@torch.inference_mode()
+@torch.no_grad()  # not inference_mode: callers may edit or differentiate the returned tensors
 def reconstruct(
     images: Sequence[np.ndarray],
     intrinsics: Sequence[np.ndarray] | np.ndarray | None,

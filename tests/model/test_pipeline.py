@@ -160,6 +160,8 @@ def test_single_image_and_determinism(model: Plana3R, small_images) -> None:
     assert (a.primitives.view == 0).all() and len(a.primitives) == a.views[0].num_primitives
     np.testing.assert_array_equal(a.views[0].depth, b.views[0].depth)
     torch.testing.assert_close(a.primitives.centers, b.primitives.centers, rtol=0, atol=0)
+    a.primitives.centers[0] += 1.0  # ordinary tensors (not inference-mode ones): callers may edit them
+    assert not torch.equal(a.primitives.centers, b.primitives.centers)
 
 
 def test_fov_model_without_intrinsics(small_images) -> None:
