@@ -109,7 +109,12 @@ def _problem_text(r: Any) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import logging
+
     import httpx
+
+    if args.log_level.upper() != "DEBUG":
+        logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request is noise here
 
     headers = {"Authorization": f"Bearer {args.api_key}"} if args.api_key else {}
     if args.idempotency_key:

@@ -275,4 +275,6 @@ def _stop(p: subprocess.Popen | None, grace: float) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.log_level.upper() != "DEBUG":
+        logging.getLogger("httpx").setLevel(logging.WARNING)  # the start-up health polls
     return Supervisor(args).run()
