@@ -21,7 +21,15 @@ from service.problems import ProblemError
 from service.settings import Settings
 
 FORMATS = {"JPEG": "jpg", "PNG": "png", "WEBP": "webp"}
-ACCEPTED_CONTENT_TYPES = {"image/jpeg", "image/png", "image/webp", "application/octet-stream", ""}
+ACCEPTED_CONTENT_TYPES = {
+    "image/jpeg",
+    "image/jpg",
+    "image/pjpeg",
+    "image/png",
+    "image/webp",
+    "application/octet-stream",
+    "",
+}
 CHUNK = 1024 * 1024
 _JSON_LIMITS = "nested too deeply or a number with too many digits"
 
