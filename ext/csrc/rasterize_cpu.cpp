@@ -21,6 +21,7 @@ template <typename T>
 struct Bins {
   int gx = 0, gy = 0;
   std::vector<Prim<T>> prims;     // [P]
+  std::vector<Footprint> fps;      // [P] screen footprints (polygon + box)
   std::vector<int64_t> offsets;   // [gx * gy + 1] CSR offsets into entries
   std::vector<TileEntry> entries;  // per tile, unsorted until the tile is rendered
 };
@@ -41,6 +42,7 @@ void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* ra
 
   // Footprints in parallel; each primitive's (tile, key) pairs into a per-primitive slice.
   std::vector<std::vector<TileEntry>> pairs(P);
+  b.fps.resize(P);
 #pragma omp parallel for num_threads(a.num_threads) schedule(dynamic, 16)
   for (int i = 0; i < P; ++i) {
     double c[3], ax[3], ay[3], n[3];
@@ -50,7 +52,7 @@ void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* ra
       ay[k] = double(frames[9 * i + 3 + k]);
       n[k] = double(frames[9 * i + 6 + k]);
     }
-    Footprint fp;
+    Footprint& fp = b.fps[i];
     if (!footprint(c, ax, ay, n, double(radii[2 * i]), double(radii[2 * i + 1]), a, fp)) continue;
     const double nc = n[0] * c[0] + n[1] * c[1] + n[2] * c[2];
     for (int ty = fp.y0 / kTileSize; ty <= fp.y1 / kTileSize; ++ty)
@@ -116,13 +118,19 @@ void rasterize_forward_cpu(const RasterArgs& a, const ForwardIO<T>& io) {
       for (TileEntry* e = first; e != last; ++e) {
         if (open == 0 && T(e->key) > zc_max) break;  // sorted keys: nothing further can enter any pixel
         const Prim<T> p = prims[e->id];
+        const Footprint& fp = b.fps[e->id];
         for (int y = e->y0; y <= e->y1; ++y) {
+          int xa, xb;  // the row's span of the support polygon, inside this tile
+          if (!row_span(fp, y, xa, xb)) continue;
+          xa = std::max(xa, e->x0);
+          xb = std::min(xb, e->x1);
+          if (xa > xb) continue;
           const T dy = (T(y) - cy) / fy;
-          const int nx = e->x1 - e->x0 + 1;
+          const int nx = xb - xa + 1;
           // Branch-free pass over the row (vectorisable); the same operations as eval_hit.
 #pragma omp simd
           for (int i = 0; i < nx; ++i) {
-            const T dx = (T(e->x0 + i) - cx) / fx;
+            const T dx = (T(xa + i) - cx) / fx;
             const T nd = p.n[0] * dx + p.n[1] * dy + p.n[2];
             const T z = p.nc / (nd < T(0) ? nd : T(-1));
             const T u = z * (p.ax[0] * dx + p.ax[1] * dy + p.ax[2]) - p.cax;
@@ -138,7 +146,7 @@ void rasterize_forward_cpu(const RasterArgs& a, const ForwardIO<T>& io) {
             const T phx = phi(wx_row[i]), phy = phi(wy_row[i]);
             const T alpha = phx < phy ? phx : phy;
             if (!(alpha >= T(kAlphaMin))) continue;
-            PixelList<T>& L = lists[(y - by) * kTileSize + (e->x0 + i - bx)];
+            PixelList<T>& L = lists[(y - by) * kTileSize + (xa + i - bx)];
             const bool was_closed = L.closed;
             if (!L.accepts_from(z_row[i])) continue;
             L.insert(z_row[i], alpha, e->id);

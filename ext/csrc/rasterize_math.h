@@ -200,7 +200,28 @@ struct PixelList {
 struct Footprint {
   int x0, x1, y0, y1;  // inclusive pixel range (empty if x0 > x1 or y0 > y1)
   double zmin;
+  int m;                 // vertices of the projected (convex) support polygon
+  double px[5], py[5];   // its pixel coordinates
 };
+
+// Inclusive pixel span [xa, xb] of a footprint's polygon on row y (a superset: floor/ceil); false if empty.
+PLANA3R_HD bool row_span(const Footprint& fp, int y, int& xa, int& xb) {
+  double xl = 1e300, xr = -1e300;
+  const double yy = double(y);
+  for (int i = 0; i < fp.m; ++i) {
+    const int j = (i + 1) % fp.m;
+    const double y0 = fp.py[i], y1 = fp.py[j];
+    if ((yy < y0 && yy < y1) || (yy > y0 && yy > y1)) continue;
+    double x0 = fp.px[i], x1 = fp.px[j];
+    if (y0 != y1) x0 = x1 = fp.px[i] + (yy - y0) * (fp.px[j] - fp.px[i]) / (y1 - y0);
+    xl = fmin(xl, fmin(x0, x1));
+    xr = fmax(xr, fmax(x0, x1));
+  }
+  if (!(xl <= xr)) return false;
+  xa = int(fmax(double(fp.x0), floor(xl) - 1.0));  // one pixel of slack for the rounding of the edges
+  xb = int(fmin(double(fp.x1), ceil(xr) + 1.0));
+  return xa <= xb;
+}
 
 PLANA3R_HD bool footprint(const double c[3], const double ax[3], const double ay[3], const double n[3], double rx,
                           double ry, const RasterArgs& a, Footprint& fp) {
@@ -232,9 +253,12 @@ PLANA3R_HD bool footprint(const double c[3], const double ax[3], const double ay
   }
   if (m == 0) return false;
   double xmin = 1e300, xmax = -1e300, ymin = 1e300, ymax = -1e300, zmin = 1e300;
+  fp.m = m;
   for (int i = 0; i < m; ++i) {
     const double X = a.fx * Q[i][0] / Q[i][2] + a.cx;
     const double Y = a.fy * Q[i][1] / Q[i][2] + a.cy;
+    fp.px[i] = X;
+    fp.py[i] = Y;
     xmin = fmin(xmin, X);
     xmax = fmax(xmax, X);
     ymin = fmin(ymin, Y);
