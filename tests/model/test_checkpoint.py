@@ -76,16 +76,27 @@ def _random_tiny(seed: int) -> Plana3R:
     return model
 
 
+def _optimizer_state(model: Plana3R) -> dict:
+    """An AdamW state after one step, as croco_misc.save_model stores it (tensors, ints, float tuples)."""
+    params = [model.plane_head.mlp_rot[1].bias]
+    opt = torch.optim.AdamW(params, lr=1e-4, betas=(0.9, 0.95))
+    params[0].grad = torch.ones_like(params[0])
+    opt.step()
+    params[0].grad = None
+    return opt.state_dict()
+
+
 @pytest.mark.parametrize("layout", ["training_dict", "bare", "ddp_prefix"])
 def test_published_pth_round_trip(tmp_path: Path, layout: str) -> None:
     model = _random_tiny(1)
-    state = model.state_dict()
+    state = {k: v.clone() for k, v in model.state_dict().items()}
     if layout == "training_dict":  # what the published training code writes (croco_misc.save_model)
         obj = {
             "model": state,
             "args": argparse.Namespace(lr=1.5e-4, model="Plana3rModel(...)", output_dir=Path("/tmp/x")),
             "epoch": 799,
             "best_so_far": np.float64(0.25),
+            "optimizer": _optimizer_state(model),
         }
     elif layout == "bare":
         obj = state

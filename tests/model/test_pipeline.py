@@ -164,6 +164,21 @@ def test_single_image_and_determinism(model: Plana3R, small_images) -> None:
     assert not torch.equal(a.primitives.centers, b.primitives.centers)
 
 
+def test_views_of_different_sizes(model: Plana3R, small_images) -> None:
+    """A landscape and an odd-sized portrait view in one job: each keeps its own network grid and K."""
+    images, K = small_images
+    portrait = np.ascontiguousarray(images[1][:, 30:121])  # 91 x 120 (W x H)
+    K2 = K.copy()
+    K2[0, 2] -= 30
+    recon = reconstruct([images[0], portrait], [K, K2], model, render_backend=RENDER)
+    v0, v1 = recon.views
+    assert (v1.height, v1.width) == (120, 91) and v1.depth.shape == (120, 91)
+    np.testing.assert_allclose(v1.K, K2)
+    h, w = plan_geometry(120, 91, TINY.long_side).network_size
+    assert (h, w) == v1.extras["network_size"] and h > w  # portrait stays portrait
+    assert (h // 16) * (w // 16) <= v1.num_primitives <= 4 * (h // 16) * (w // 16)
+
+
 def test_fov_model_without_intrinsics(small_images) -> None:
     torch.manual_seed(0)
     fov_model = Plana3R(dataclasses.replace(TINY, name="tiny-fov", predicts_fov=True)).eval()
