@@ -22,6 +22,7 @@ from service import lifecycle
 from service.deps import AppState, OwnerDep, StateDep, check_rate, get_state
 from service.jobstore import FINISHED, JobRecord, new_job_id
 from service.limits import BodyTooLargeError
+from service.multipart import FilePartTooLargeError, parse_form
 from service.problems import ProblemError
 from service.schemas import JobList, JobPublic, ModelInfo, ModelList, problem_responses
 from service.uploads import ImageIn, check_image, parse_intrinsics, parse_options, read_limited
@@ -116,9 +117,17 @@ async def submit_job(
     if not ctype.lower().startswith("multipart/form-data"):
         raise ProblemError("unsupported-media-type", "send multipart/form-data with 'images' file fields")
     try:
-        form = await request.form(max_files=settings.max_images + 1, max_fields=16, max_part_size=1024 * 1024)
+        form = await parse_form(
+            request,
+            max_file_bytes=settings.max_image_bytes,
+            max_files=settings.max_images + 1,
+            max_fields=16,
+            max_part_size=1024 * 1024,
+        )
     except BodyTooLargeError as exc:
         raise ProblemError("payload-too-large", str(exc)) from None
+    except FilePartTooLargeError as exc:  # cut off while streaming, not after receiving it whole
+        raise ProblemError("payload-too-large", str(exc), limit=exc.limit, index=exc.index) from None
     except MultiPartException as exc:
         raise ProblemError("invalid-request", f"malformed multipart body: {exc.message}") from None
     except StarletteHTTPException as exc:  # inside an app, Starlette re-raises multipart errors as a 400
