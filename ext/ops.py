@@ -90,6 +90,15 @@ def _fake_fwd(means, frames, radii, features, fx, fy, cx, cy, height, width, lam
     )  # fmt: skip
 
 
+def _fake_bwd(means, frames, radii, features, *_rest):
+    return (
+        means.new_empty(means.shape),
+        frames.new_empty(frames.shape),
+        radii.new_empty(radii.shape),
+        (features.new_empty(features.shape)),
+    )
+
+
 def register_autograd() -> None:
     """Attach the backward (and a fake kernel for torch.compile) to the loaded op; idempotent."""
     global _registered
@@ -98,4 +107,5 @@ def register_autograd() -> None:
             return
         torch.library.register_autograd("plana3r::rasterize_fwd", _backward, setup_context=_setup_context)
         torch.library.register_fake("plana3r::rasterize_fwd", _fake_fwd)
+        torch.library.register_fake("plana3r::rasterize_bwd", _fake_bwd)
         _registered = True

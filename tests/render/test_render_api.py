@@ -83,6 +83,31 @@ def test_empty_and_invisible_scenes(backend: str) -> None:
     c, q, r, K, T, H, W = _args()
     cc = (c * torch.tensor([1.0, 1.0, -1.0])).requires_grad_()
     o = render_primitives(cc, q, r, K, T, H, W, backend=backend)
-    assert float(o.alpha.sum()) == 0
+    assert float(o.alpha.detach().sum()) == 0
     (g,) = torch.autograd.grad(o.depth.sum() + o.alpha.sum(), [cc])
     assert float(g.abs().sum()) == 0
+
+
+def test_opcheck_registration(compiled: None) -> None:
+    """torch.library.opcheck: schema, autograd registration and the fake (meta) kernels of the op.
+
+    `test_aot_dispatch_dynamic` is not run: it compares raw outputs of two calls, and the contributor
+    buffer's planes beyond n_contrib[pixel] are deliberately left uninitialised (filling 30 x H x W ids
+    would cost more than the rest of the forward on a CPU)."""
+    from plana3r_ext.common import to_camera_frame
+
+    dt = torch.float64
+    c = torch.tensor([[0.0, 0, 2], [0.2, 0.1, 3], [-0.3, 0, 2.5]], dtype=dt)
+    q = torch.tensor([[0, 1.0, 0, 0], [0.1, 1, 0.1, 0], [0, 1, 0, 0.2]], dtype=dt)
+    r = torch.tensor([[0.3, 0.3], [0.5, 0.4], [0.2, 0.6]], dtype=dt)
+    cc, axes = to_camera_frame(c, q, torch.eye(4, dtype=dt))
+    frames = axes.transpose(-1, -2).contiguous()
+    f = torch.randn(3, 2, dtype=dt)
+    leaves = [t.detach().requires_grad_() for t in (cc, frames, r, f)]
+    args = (*leaves, 30.0, 30.0, 10.0, 8.0, 16, 20, 50.0, False, True)
+    result = torch.library.opcheck(
+        torch.ops.plana3r.rasterize_fwd.default,
+        args,
+        test_utils=("test_schema", "test_autograd_registration", "test_faketensor"),
+    )
+    assert set(result.values()) == {"SUCCESS"}
