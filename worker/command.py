@@ -36,9 +36,40 @@ def _worker_class():
     class ModelWorker(SimpleWorker):
         """RQ's in-process worker: the job runs where the model was loaded (no fork, CUDA-safe).
 
-        Only change: the command-channel thread polls every second instead of every 60 s, because
-        redis-py joins that thread at shutdown and would otherwise hold a warm shutdown for up to a minute.
+        Changes: the command-channel thread polls every second instead of every 60 s (redis-py joins that
+        thread at shutdown, which would otherwise hold a warm shutdown for up to a minute); a Redis outage
+        during RQ's own bookkeeping around a job is waited out instead of ending the worker (the job's
+        outcome is already in our record, written with retries by worker.tasks); and a stop request is
+        remembered so that the command can tell a requested stop from a crash.
         """
+
+        stop_was_requested = False
+
+        def request_stop(self, signum, frame) -> None:
+            self.stop_was_requested = True
+            super().request_stop(signum, frame)
+
+        def execute_job(self, job, queue) -> None:
+            import redis
+
+            try:
+                super().execute_job(job, queue)
+            except (redis.ConnectionError, redis.TimeoutError) as exc:
+                self.log.warning(
+                    "Worker %s: Redis unavailable around job %s (%s); waiting for it",
+                    self.name,
+                    job.id,
+                    type(exc).__name__,
+                )
+                delay = 0.5
+                while True:
+                    try:
+                        self.connection.ping()
+                        break
+                    except (redis.ConnectionError, redis.TimeoutError):
+                        time.sleep(delay)
+                        delay = min(delay * 2, 5.0)
+                self.log.info("Worker %s: Redis is back", self.name)
 
         def subscribe(self) -> None:
             self.log.info("Worker %s: subscribing to channel %s", self.name, self.pubsub_channel_name)
@@ -139,8 +170,11 @@ def run(args: argparse.Namespace) -> int:
         queue.name,
     )
     try:
-        worker.work(burst=args.burst, max_jobs=args.max_jobs, logging_level=args.log_level.upper())
+        worked = worker.work(burst=args.burst, max_jobs=args.max_jobs, logging_level=args.log_level.upper())
     finally:
         keeper.stop()
         heartbeat.stop()
-    return 0
+    if args.burst or worker.stop_was_requested or (args.max_jobs and worked):
+        return 0
+    logger.error("worker %s stopped without being asked to (see the log above)", name)
+    return 1  # a crash: let the supervisor (serve, compose, systemd) restart it

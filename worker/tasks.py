@@ -13,10 +13,12 @@ import io
 import logging
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import redis
 from PIL import Image
 from rq.timeouts import JobTimeoutException
 
@@ -52,7 +54,12 @@ class ProgressReporter:
         f = 0.0 if fraction is None else min(max(float(fraction), 0.0), 1.0)
         if stage in STAGES:
             self.overall = max(self.overall, (STAGES.index(stage) + f) / len(STAGES))
-        if self.rt.store.progress(self.job_id, stage, round(self.overall, 4)):
+        try:
+            canceled = self.rt.store.progress(self.job_id, stage, round(self.overall, 4))
+        except redis.RedisError as exc:  # Redis restarting: progress is best effort, the job goes on
+            logger.warning("job %s: progress not recorded (%s)", self.job_id, type(exc).__name__)
+            canceled = False
+        if canceled:
             raise JobCanceledError
 
     def _close_stage(self, now: float) -> None:
@@ -76,25 +83,42 @@ def _k_matrix(k: dict[str, float]) -> np.ndarray:
     return np.array([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
+def _durable(fn: Callable[[], Any], what: str, give_up_s: float = 600.0) -> Any:
+    """Run a Redis write that must not be lost, retrying through a Redis outage (restart, fail-over)."""
+    delay, deadline = 0.25, time.monotonic() + give_up_s
+    while True:
+        try:
+            return fn()
+        except (redis.ConnectionError, redis.TimeoutError) as exc:
+            if time.monotonic() > deadline:
+                raise
+            logger.warning("%s: Redis unavailable (%s); retrying in %.1f s", what, type(exc).__name__, delay)
+            time.sleep(delay)
+            delay = min(delay * 2, 5.0)
+
+
 def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
     rt = runtime.current()
     store, results, settings = rt.store, rt.results, rt.settings
     started = time.time()
-    prev = store.transition(
-        job_id,
-        "running",
-        ("queued",),
-        started_at=started,
-        worker=rt.name,
-        attempts=attempt,
-        stage="preprocess",
-        fraction=0.0,
+    prev = _durable(
+        lambda: store.transition(
+            job_id,
+            "running",
+            ("queued",),
+            started_at=started,
+            worker=rt.name,
+            attempts=attempt,
+            stage="preprocess",
+            fraction=0.0,
+        ),
+        f"job {job_id}: start",
     )
     if prev is None:
         rec = store.get(job_id)
         logger.info("job %s: not started (status %s)", job_id, rec.status if rec else "gone")
         return {"skipped": rec.status if rec else "gone"}
-    store.r.sadd(store.running_key, job_id)
+    _durable(lambda: store.r.sadd(store.running_key, job_id), f"job {job_id}: start")
     rt.current_job = job_id
     reporter = ProgressReporter(rt, job_id)
     tmp: Path | None = None
@@ -121,15 +145,19 @@ def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
         extra = getattr(recon, "timings_ms", None)
         if isinstance(extra, dict):
             timings.update({f"pipeline.{k}": round(float(v), 2) for k, v in extra.items()})
-        ok = store.transition(
-            job_id,
-            "succeeded",
-            ("running",),
-            finished_at=time.time(),
-            stage="done",
-            fraction=1.0,
-            compute_ms=round(compute_ms, 2),
-            timings_ms=timings,
+        finished = time.time()
+        ok = _durable(
+            lambda: store.transition(
+                job_id,
+                "succeeded",
+                ("running",),
+                finished_at=finished,
+                stage="done",
+                fraction=1.0,
+                compute_ms=round(compute_ms, 2),
+                timings_ms=timings,
+            ),
+            f"job {job_id}: success",
         )
         if not ok:
             logger.warning("job %s finished but was no longer running (reaped?)", job_id)
@@ -137,7 +165,13 @@ def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
         logger.info("job %s succeeded in %.0f ms", job_id, compute_ms)
         return {"status": "succeeded", "compute_ms": compute_ms}
     except JobCanceledError:
-        store.transition(job_id, "canceled", ("running",), finished_at=time.time(), stage="canceled")
+        finished = time.time()
+        _durable(
+            lambda: store.transition(
+                job_id, "canceled", ("running",), finished_at=finished, stage="canceled"
+            ),
+            f"job {job_id}: cancel",
+        )
         rt.metrics.record("canceled", reporter.finish(), None)
         logger.info("job %s canceled during %s", job_id, reporter.stage)
         return {"status": "canceled"}
@@ -158,8 +192,8 @@ def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
-        store.r.srem(store.running_key, job_id)
-        store.set_ttl(job_id, settings.result_ttl_s)
+        _durable(lambda: store.r.srem(store.running_key, job_id), f"job {job_id}: clean-up")
+        _durable(lambda: store.set_ttl(job_id, settings.result_ttl_s), f"job {job_id}: clean-up")
         rt.current_job = ""
         rt.jobs_done += 1
 
@@ -169,7 +203,11 @@ def _fail(
 ) -> dict[str, Any]:
     stage = reporter.stage if reporter else None
     err = problem_body(slug, detail, instance=f"/v1/jobs/{job_id}", stage=stage)
-    rt.store.transition(job_id, "failed", ("running",), finished_at=time.time(), error=err)
+    finished = time.time()
+    _durable(
+        lambda: rt.store.transition(job_id, "failed", ("running",), finished_at=finished, error=err),
+        f"job {job_id}: failure",
+    )
     rt.metrics.record("failed", reporter.finish() if reporter else None, slug)
     return {"status": "failed", "type": slug}
 
