@@ -110,7 +110,11 @@ def abandon_if_dead(store: JobStore, rq_conn: redis.Redis, settings: Settings, r
     if rec.status != "running":
         return rec
     if rec.worker and store.worker_alive(rec.worker):
-        return rec
+        current = store.r.hget(store.worker_key(rec.worker), "current_job")
+        recent = rec.started_at is not None and time.time() - rec.started_at < 3 * settings.worker_heartbeat_s
+        if current == rec.id or recent or current is None:
+            return rec
+        # the worker is alive but no longer running this job (it lost it): treat the job as abandoned
     if rec.started_at and time.time() - rec.started_at < 1.0:
         return rec  # the start and the heartbeat are written back to back
     if _redis_uptime_s(store) < 2 * settings.worker_ttl_s:

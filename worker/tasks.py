@@ -120,6 +120,7 @@ def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
         return {"skipped": rec.status if rec else "gone"}
     _durable(lambda: store.r.sadd(store.running_key, job_id), f"job {job_id}: start")
     rt.current_job = job_id
+    _durable(lambda: store.r.hset(store.worker_key(rt.name), "current_job", job_id), f"job {job_id}: start")
     reporter = ProgressReporter(rt, job_id)
     tmp: Path | None = None
     try:

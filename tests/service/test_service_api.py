@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+import time
 import zlib
 
 import pytest
@@ -331,3 +332,23 @@ def test_web_page_and_static_files_are_served_without_auth(client):
     assert client.get("/static/../settings.py").status_code == 404
     models = client.get("/v1/models", headers=AUTH_A).json()
     assert models == {"data": [{"name": "tiny", "predicts_fov": False}], "auth": True}
+
+
+def test_running_job_whose_live_worker_moved_on_is_reaped(redis_srv, data_dir, rconn):
+    from service.jobstore import JobStore
+
+    rconn.flushdb()
+    while rconn.info("server")["uptime_in_seconds"] < 2:  # the reaper waits 2 x worker_ttl after a restart
+        time.sleep(0.2)
+    client = TestClient(create_app(make_settings(redis_srv, data_dir, worker_ttl_s=0.5)))
+    store = JobStore(rconn)
+    job = submit(client).json()["id"]
+    store.heartbeat("w-alive", {"name": "w-alive", "current_job": "", "ext_loaded": True}, 30)
+    rconn.delete("rq:queue:plana3r-tiny")  # nobody will run it again: the retry stays queued
+    store.transition(job, "running", ("queued",), worker="w-alive", attempts=1, started_at=1.0)
+    body = client.get(f"/v1/jobs/{job}", headers=AUTH_A).json()
+    assert body["status"] == "queued" and body["attempts"] == 1  # re-queued once (abandoned_retries=1)
+    assert rconn.llen("rq:queue:plana3r-tiny") == 1
+    store.heartbeat("w-alive", {"current_job": job}, 30)  # a worker that is running it is left alone
+    store.transition(job, "running", ("queued",), worker="w-alive", attempts=2, started_at=1.0)
+    assert client.get(f"/v1/jobs/{job}", headers=AUTH_A).json()["status"] == "running"
