@@ -184,7 +184,7 @@ def test_worker_sigkill_in_every_stage(stack, rconn, tmp_path):
 def test_redis_killed_and_restarted_with_aof(stack, redis_srv, rconn, tmp_path):
     """Jobs queued when Redis is SIGKILLed survive in the AOF and complete after the restart; during the
     outage the API answers 503 + Retry-After; idle workers ride out an outage. (Jobs *in flight* during an
-    outage: open_issue_redis_inflight.py -- a known open issue, not run in CI.)"""
+    outage: test_redis_inflight.py.)"""
     journal = tmp_path / "journal.txt"
     client, fleet = stack(PLANA3R_FAULT_STAGE_S="0.05", PLANA3R_FAULT_JOURNAL=str(journal))
     queued = [submit(client).json()["id"] for _ in range(20)]

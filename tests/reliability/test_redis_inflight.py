@@ -1,8 +1,8 @@
-"""KNOWN OPEN ISSUE (not collected by CI: the file name does not match test_*.py). Run it with
+"""Formerly an open issue, fixed in worker/ (workers now ride out the outage). Run alone with
 
-    .venv/bin/pytest tests/reliability/open_issue_redis_inflight.py
+    .venv/bin/pytest tests/reliability/test_redis_inflight.py
 
-Redis SIGKILLed and restarted (AOF) while jobs are *running*: the job function's Redis writes (progress,
+Before the fix: Redis SIGKILLed and restarted (AOF) while jobs are *running*: the job function's Redis writes (progress,
 cancel check, the final status, the running-set cleanup in `finally`) raise `redis.ConnectionError`, which
 escapes `worker.tasks.run_job`; RQ's own failure handling then needs Redis too, so `SimpleWorker.work()`
 logs "found an unhandled exception, quitting..." and `plana3r worker` exits -- with status 0, so a
