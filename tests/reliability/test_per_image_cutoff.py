@@ -1,12 +1,12 @@
-"""Formerly an open issue, fixed in service/ (a per-part byte counter in the multipart parsing). Run alone with
+"""Formerly an open issue, fixed in service/ (per-part byte counter). Run alone with
 
     .venv/bin/pytest tests/reliability/test_per_image_cutoff.py
 
-Before the fix: the per-image byte limit (`max_image_bytes`) is checked only after Starlette has parsed the whole multipart
-body (file parts are spooled to a temp file); only the whole-request cap (`max_images * max_image_bytes +
-1 MiB`, 321 MiB with the defaults) cuts a body off while it streams in. So one oversized image inside the
-request cap is received whole before the 413. Expected: the upload is cut off soon after the image passes
-`max_image_bytes` (a per-part counter in the multipart parser).
+Before the fix: the per-image byte limit (`max_image_bytes`) is checked only after Starlette has parsed the
+whole multipart body (file parts are spooled to a temp file); only the whole-request cap (`max_images *
+max_image_bytes + 1 MiB`, 321 MiB with the defaults) cuts a body off while it streams in. So one oversized
+image inside the request cap is received whole before the 413. Expected: the upload is cut off soon after
+the image passes `max_image_bytes` (a per-part counter in the multipart parser).
 """
 
 from __future__ import annotations

@@ -2,13 +2,13 @@
 
     .venv/bin/pytest tests/reliability/test_redis_inflight.py
 
-Before the fix: Redis SIGKILLed and restarted (AOF) while jobs are *running*: the job function's Redis writes (progress,
-cancel check, the final status, the running-set cleanup in `finally`) raise `redis.ConnectionError`, which
-escapes `worker.tasks.run_job`; RQ's own failure handling then needs Redis too, so `SimpleWorker.work()`
-logs "found an unhandled exception, quitting..." and `plana3r worker` exits -- with status 0, so a
-supervisor with restart-on-failure would not restart it. The reaper re-queues the job once Redis is back,
-but with every worker gone it waits in the queue until a worker is started again by hand.
-Expected: the workers survive a short Redis outage and every job completes (re-run if needed).
+Before the fix: Redis SIGKILLed and restarted (AOF) while jobs are *running*: the job function's Redis
+writes (progress, cancel check, the final status, the running-set cleanup in `finally`) raise
+`redis.ConnectionError`, which escapes `worker.tasks.run_job`; RQ's own failure handling then needs Redis
+too, so `SimpleWorker.work()` logs "found an unhandled exception, quitting..." and `plana3r worker` exits --
+with status 0, so a supervisor with restart-on-failure would not restart it. The reaper re-queues the job
+once Redis is back, but with every worker gone it waits in the queue until a worker is started again by
+hand. Expected: the workers survive a short Redis outage and every job completes (re-run if needed).
 """
 
 from __future__ import annotations
