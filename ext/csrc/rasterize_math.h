@@ -209,13 +209,15 @@ PLANA3R_HD bool row_span(const Footprint& fp, int y, int& xa, int& xb) {
   double xl = 1e300, xr = -1e300;
   const double yy = double(y);
   for (int i = 0; i < fp.m; ++i) {
-    const int j = (i + 1) % fp.m;
+    const int j = i + 1 == fp.m ? 0 : i + 1;
     const double y0 = fp.py[i], y1 = fp.py[j];
     if ((yy < y0 && yy < y1) || (yy > y0 && yy > y1)) continue;
     double x0 = fp.px[i], x1 = fp.px[j];
     if (y0 != y1) x0 = x1 = fp.px[i] + (yy - y0) * (fp.px[j] - fp.px[i]) / (y1 - y0);
-    xl = fmin(xl, fmin(x0, x1));
-    xr = fmax(xr, fmax(x0, x1));
+    // plain comparisons: fmin/fmax are library calls without -ffast-math
+    const double lo = x0 < x1 ? x0 : x1, hi = x0 < x1 ? x1 : x0;
+    xl = lo < xl ? lo : xl;
+    xr = hi > xr ? hi : xr;
   }
   if (!(xl <= xr)) return false;
   xa = int(fmax(double(fp.x0), floor(xl) - 1.0));  // one pixel of slack for the rounding of the edges
