@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 # command path -> (module, one-line help)
@@ -50,6 +51,9 @@ def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # OpenMP's default spin-waiting makes 2 threads collapse on a busy (shared) CPU; measured 2-4x slower
+    # for the renderer and the model (docs/benchmarks.md).  Must be set before torch loads libgomp.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())

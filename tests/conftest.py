@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+# Spin-waiting OpenMP threads collapse on a shared 2-core machine (docs/benchmarks.md); set before torch.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("PLANA3R_SHARED", REPO.parent / "shared"))
 REAL_DATA = SHARED / "data" / "real"
