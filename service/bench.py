@@ -28,6 +28,8 @@ import threading
 import time
 from pathlib import Path
 
+from service.processes import api_argv, redis_server_argv
+
 GOAL_OVERHEAD_P50_MS = 50.0
 GOAL_SUBMISSIONS_PER_S = 200.0
 
@@ -112,45 +114,14 @@ class Stack:
         (self.root / "redis").mkdir(parents=True)
         self.procs.append(
             subprocess.Popen(
-                [
-                    "redis-server",
-                    "--port",
-                    str(self.redis_port),
-                    "--bind",
-                    "127.0.0.1",
-                    "--dir",
-                    str(self.root / "redis"),
-                    "--appendonly",
-                    "yes",
-                    "--appendfsync",
-                    "everysec",
-                    "--save",
-                    "",
-                    "--loglevel",
-                    "warning",
-                ],
+                redis_server_argv(self.redis_port, self.root / "redis"),
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
         )
         self.procs.append(
             subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "uvicorn",
-                    "--factory",
-                    "service.app:create_app",
-                    "--host",
-                    "127.0.0.1",
-                    "--port",
-                    str(self.api_port),
-                    "--workers",
-                    str(self.api_processes),
-                    "--no-access-log",
-                    "--log-level",
-                    "warning",
-                ],
+                api_argv("127.0.0.1", self.api_port, processes=self.api_processes, log_level="warning"),
                 env=self.env,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,

@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from service.processes import api_argv, redis_server_argv
+
 logger = logging.getLogger(__name__)
 
 
@@ -88,29 +90,7 @@ class Supervisor:
         port = _free_port()
         try:
             self.redis_proc = subprocess.Popen(
-                [
-                    "redis-server",
-                    "--port",
-                    str(port),
-                    "--bind",
-                    "127.0.0.1",
-                    "--dir",
-                    str(rdir),
-                    "--appendonly",
-                    "yes",
-                    "--appendfsync",
-                    "everysec",
-                    "--save",
-                    "",
-                    "--daemonize",
-                    "no",
-                    "--maxmemory-policy",
-                    "noeviction",
-                    "--loglevel",
-                    "warning",
-                    "--logfile",
-                    str(rdir / "redis.log"),
-                ],
+                redis_server_argv(port, rdir, logfile=rdir / "redis.log"),
                 stdin=subprocess.DEVNULL,
                 start_new_session=True,
             )
@@ -139,22 +119,8 @@ class Supervisor:
         return p
 
     def start_api(self) -> subprocess.Popen:
-        cmd = [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "--factory",
-            "service.app:create_app",
-            "--host",
-            self.args.host,
-            "--port",
-            str(self.args.port),
-            "--workers",
-            str(self.args.api_processes),
-            "--no-access-log",
-            "--timeout-graceful-shutdown",
-            "5",
-        ]
+        cmd = api_argv(self.args.host, self.args.port, processes=self.args.api_processes)
+        cmd += ["--timeout-graceful-shutdown", "5"]
         return subprocess.Popen(cmd, env=self.env, stdin=subprocess.DEVNULL, start_new_session=True)
 
     def run(self) -> int:

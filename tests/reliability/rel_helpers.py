@@ -22,6 +22,8 @@ from typing import Any
 
 import httpx
 
+from service.processes import api_argv
+
 HERE = Path(__file__).resolve().parent
 SERVICE_TESTS = HERE.parent / "service"
 for _p in (str(SERVICE_TESTS), str(HERE)):
@@ -160,20 +162,7 @@ def start_api(env: dict[str, str], log: Path, timeout: float = 60.0) -> ApiProce
     port = free_port()
     env = {**env, "PLANA3R_BIND_HOST": "127.0.0.1"}
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "--factory",
-            "service.app:create_app",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--log-level",
-            "warning",
-            "--no-access-log",
-        ],
+        api_argv("127.0.0.1", port, log_level="warning"),
         env=env,
         cwd=REPO,
         stdout=open(log, "ab"),  # noqa: SIM115  (the child owns it)

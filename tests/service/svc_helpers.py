@@ -15,6 +15,8 @@ from pathlib import Path
 import redis
 from PIL import Image
 
+from service.processes import api_argv, redis_server_argv
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -37,27 +39,7 @@ class RedisServer:
     def start(self) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.proc = subprocess.Popen(
-            [
-                "redis-server",
-                "--port",
-                str(self.port),
-                "--bind",
-                "127.0.0.1",
-                "--dir",
-                str(self.dir),
-                "--appendonly",
-                "yes",
-                "--appendfsync",
-                "always",
-                "--save",
-                "",
-                "--daemonize",
-                "no",
-                "--maxmemory-policy",
-                "noeviction",
-                "--loglevel",
-                "warning",
-            ],
+            redis_server_argv(self.port, self.dir, appendfsync="always"),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -115,18 +97,7 @@ def start_worker(env: dict[str, str], log: Path, *args: str) -> subprocess.Popen
 
 
 def start_api(env: dict[str, str], log: Path, port: int) -> subprocess.Popen:
-    cmd = [
-        sys.executable,
-        "-m",
-        "uvicorn",
-        "--factory",
-        "service.app:create_app",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--no-access-log",
-    ]
+    cmd = api_argv("127.0.0.1", port)
     return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=open(log, "ab"), stderr=subprocess.STDOUT)
 
 
