@@ -12,6 +12,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from plana3r_core.geometry import quat_to_rotmat
+
 NEAR_Z = 0.1  # a pixel's ray-plane hit nearer than this (metres, camera z) is not drawn
 ALPHA_MIN = 1e-4  # contributions with alpha below this are skipped
 TRANSMITTANCE_MIN = 1e-4  # compositing stops after the contributor that takes T below this
@@ -32,18 +34,6 @@ class RasterOutput(NamedTuple):
     median_depth: Tensor  # [H, W] depth of the last contributor seen with T > 0.5 (0 if none)
     prim_id: Tensor  # [H, W] int64 index of the max-weight contributor, -1 where none
     features: Tensor | None  # [C, H, W] blended (soft) or picked (hard) features, None if not given
-
-
-def quat_to_rotmat(q: Tensor) -> Tensor:
-    """Rotation matrix of a quaternion (w, x, y, z), normalised first.  q: [P, 4] -> [P, 3, 3]."""
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w, x, y, z = q.unbind(-1)
-    rows = (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    )  # fmt: skip
-    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
 
 
 def to_camera_frame(centers: Tensor, quats_wxyz: Tensor, T_cam_from_world: Tensor) -> tuple[Tensor, Tensor]:
