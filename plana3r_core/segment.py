@@ -77,28 +77,48 @@ def plane_maps(
     Per primitive, n_k·K⁻¹(u, v, 1)ᵀ = a·(u, v, 1) with a = n_kᵀ K⁻¹, so each pixel needs one gathered
     row and a dot product (float32 over the image, coefficients in float64).
     """
-    H, W = prim_id.shape
+    return _plane_maps(_prim_index(prim_id, len(plane_params)), plane_params, K, T_1_from_k)
+
+
+def _prim_index(prim_id: np.ndarray, n_prims: int) -> np.ndarray:
+    """prim_id as an index into per-primitive tables with one extra last row for "no primitive".
+
+    -1 already wraps to the last row; anything else out of range is mapped to it explicitly.
+    """
+    prim_id = np.asarray(prim_id)
+    if prim_id.size and (int(prim_id.min()) < -1 or int(prim_id.max()) >= n_prims):
+        return np.where((prim_id >= 0) & (prim_id < n_prims), prim_id, -1)
+    return prim_id
+
+
+def _plane_maps(
+    pid: np.ndarray, plane_params: np.ndarray, K: np.ndarray, T_1_from_k: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    H, W = pid.shape
     P = len(plane_params)
     R, t = T_1_from_k[:3, :3], T_1_from_k[:3, 3]
     n1, d1 = plane_params[:, :3], plane_params[:, 3]
     n_k = n1 @ R  # rows: (Rᵀ n)ᵀ
     d_k = d1 + n1 @ t
-    coef = np.zeros((P + 1, 4), np.float32)  # row P: "no primitive" (pid = -1 wraps to it)
-    coef[:P, :3] = n_k @ np.linalg.inv(K)
-    coef[:P, 3] = d_k
+    # columns a, b, c, -d; the last row ("no primitive") is zero, so its depth is 0/0 = NaN -> invalid
+    coef = np.zeros((4, P + 1), np.float32)
+    coef[:3, :P] = (n_k @ np.linalg.inv(K)).T
+    coef[3, :P] = d_k
+    np.negative(coef[3], out=coef[3])
     normals = np.zeros((P + 1, 3), np.float32)
     normals[:P] = n_k
-    pid = np.where(prim_id >= 0, prim_id, P)
-    c = coef[pid]  # [H, W, 4]
     u = np.arange(W, dtype=np.float32)[None, :]
     v = np.arange(H, dtype=np.float32)[:, None]
-    denom = c[..., 0] * u + c[..., 1] * v + c[..., 2]
+    denom = coef[0].take(pid)
+    denom *= u
+    denom += coef[1].take(pid) * v
+    denom += coef[2].take(pid)
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = -c[..., 3] / denom
-    ok = np.isfinite(z) & (z > 0) & (pid < P)
-    depth = np.where(ok, z, 0).astype(np.float32)
-    normal = np.where(ok[..., None], normals[pid], 0).astype(np.float32)
-    return depth, normal
+        z = np.divide(coef[3].take(pid), denom, out=denom)
+        bad = ~((z > 0) & (z < np.inf))  # also NaN
+    z[bad] = 0
+    pid = np.where(bad, -1, pid)
+    return z, normals.take(pid, axis=0)
 
 
 def segment_view(
@@ -114,27 +134,50 @@ def segment_view(
     if prim_id.shape != (H, W):
         raise ValueError(f"prim_id has shape {prim_id.shape}, view {view.index} is {H}x{W}")
     n_planes = len(merged.planes)
-    lut = np.concatenate([[0], merged.primitive_plane]).astype(np.int64)  # index pid + 1
-    labels = lut[prim_id + 1]
-    counts = np.bincount(labels.ravel(), minlength=n_planes + 1)
-    keep = counts >= max(min_mask_pixels(min_mask_px, H, W), 1)
-    keep[0] = False
-    labels = np.where(keep[labels], labels, 0)
     if n_planes >= 65536:
         raise ValueError(f"{n_planes} plane instances do not fit a uint16 label image")
-    depth, normal = plane_maps(prim_id, merged.plane_params, np.asarray(view.K, np.float64), T_1_from_k)
+    P = len(merged.primitive_plane)
+    pid = _prim_index(prim_id, P)
+    # per-primitive tables (last row: no primitive): pixel counts per primitive give those per instance
+    plane_of = np.zeros(P + 1, np.int64)
+    plane_of[:P] = merged.primitive_plane
+    prim_px = np.bincount(pid.ravel() % (P + 1), minlength=P + 1)
+    counts = np.bincount(plane_of, weights=prim_px, minlength=n_planes + 1).astype(np.int64)
+    keep = counts >= max(min_mask_pixels(min_mask_px, H, W), 1)
+    keep[0] = False
+    label_of = np.where(keep[plane_of], plane_of, 0).astype(np.uint16)
+    labels = label_of.take(pid)
+    depth, normal = _plane_maps(pid, merged.plane_params, np.asarray(view.K, np.float64), T_1_from_k)
     pixel_counts = {int(i): int(counts[i]) for i in np.flatnonzero(keep)}
-    return ViewSegmentation(labels.astype(np.uint16), depth, normal, pixel_counts)
+    return ViewSegmentation(labels, depth, normal, pixel_counts)
 
 
-def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7) -> np.ndarray:
-    """[H, W, 3] uint8: alpha·colour + (1 - alpha)·image on labelled pixels, the image elsewhere."""
+def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7, bgr: bool = False) -> np.ndarray:
+    """[H, W, 3] uint8: alpha·colour + (1 - alpha)·image on labelled pixels, the image elsewhere.
+
+    `bgr=True` returns the same pixels in BGR channel order (what OpenCV encodes), without a copy.
+    """
     from plana3r_core import palette
 
     if image.shape[:2] != labels.shape:
         raise ValueError(f"image {image.shape[:2]} and labels {labels.shape} differ in size")
-    # integer blend, round(a·colour + (1 - a)·image) with a in 1/100 steps, through a pre-scaled lookup table
+    # integer blend, round(a·colour + (1 - a)·image) with a in 1/100 steps, through a 2-D lookup table:
+    # row r holds the blend of one palette channel value with every image value 0..255 (row 0: the image
+    # unchanged, for label 0), and each pixel channel is one gather at row(label, channel)·256 + image
     wa = int(round(alpha * 100))
-    lut = palette.lookup_table(int(labels.max()) + 1 if labels.size else 1).astype(np.uint16) * wa
-    blend = ((lut[labels] + (100 - wa) * image.astype(np.uint16) + 50) // 100).astype(np.uint8)
-    return np.where((labels > 0)[..., None], blend, image).astype(np.uint8)
+    n_labels = int(labels.max()) + 1 if labels.size else 1
+    colours = palette.lookup_table(n_labels)
+    if bgr:
+        colours = colours[:, ::-1]
+    values, rows = np.unique(colours[1:], return_inverse=True)
+    x = np.arange(256, dtype=np.int32)
+    table = np.empty((len(values) + 1, 256), np.uint8)
+    table[0] = x
+    table[1:] = (wa * values.astype(np.int32)[:, None] + (100 - wa) * x + 50) // 100
+    index_dtype = np.uint16 if table.size <= 65536 else np.int32
+    base = np.zeros((n_labels, 3), index_dtype)
+    base[1:] = (rows.reshape(-1, 3) + 1) * 256
+    idx = base[labels]
+    img = np.asarray(image, np.uint8)
+    idx += img[..., ::-1] if bgr else img
+    return table.ravel().take(idx)

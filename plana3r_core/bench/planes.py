@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.merge import merge_primitives
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.reconstruction import Reconstruction
-    from plana3r_core.segment import overlay, render_prim_ids, segment_view
+    from plana3r_core.segment import render_prim_ids, segment_view
 
     torch.set_num_threads(args.threads)
 
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
 
     def pngs() -> None:
         for v in views:
-            images.rgb_png(overlay(v.image, v.labels))
+            images.overlay_png(v.image, v.labels)
             images.labels_png(v.labels)
             images.depth_png(v.plane_depth)
             images.normal_png(v.plane_normal)

@@ -66,7 +66,6 @@ def _write(path: Path, data: bytes) -> None:
 def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOptions) -> dict[str, Path]:
     """Write the deliverables selected by `options.outputs` (result.json always) into out_dir."""
     from plana3r_core.export import glb, images, ply, summary
-    from plana3r_core.segment import overlay
 
     out_dir = Path(out_dir)
     missing = [v.index for v in recon.views if v.labels is None or v.plane_depth is None]
@@ -92,7 +91,7 @@ def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOp
         for v in recon.views:
             base = f"views/{v.index}/"
             tasks += [
-                (base + "segmentation.png", lambda v=v: images.rgb_png(overlay(v.image[..., :3], v.labels))),
+                (base + "segmentation.png", lambda v=v: images.overlay_png(v.image[..., :3], v.labels)),
                 (base + "labels.png", lambda v=v: images.labels_png(v.labels)),
                 (base + "depth.png", lambda v=v: images.depth_png(v.plane_depth)),
                 (base + "normal.png", lambda v=v: images.normal_png(v.plane_normal)),

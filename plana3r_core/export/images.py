@@ -21,7 +21,21 @@ def rgb_png(rgb: np.ndarray, photo: bool = True) -> bytes:
     """RGB uint8 PNG (`photo` picks the row filter suited to camera images)."""
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"expected [H, W, 3] uint8, got {rgb.shape} {rgb.dtype}")
-    return _encode(np.ascontiguousarray(rgb[..., ::-1]), photo=photo)
+    return bgr_png(rgb[..., ::-1], photo=photo)
+
+
+def bgr_png(bgr: np.ndarray, photo: bool = True) -> bytes:
+    """The same PNG from the pixels in BGR channel order (OpenCV's; no channel swap needed)."""
+    if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+        raise ValueError(f"expected [H, W, 3] uint8, got {bgr.shape} {bgr.dtype}")
+    return _encode(np.ascontiguousarray(bgr), photo=photo)
+
+
+def overlay_png(image: np.ndarray, labels: np.ndarray) -> bytes:
+    """views/{k}/segmentation.png: the colour overlay of `labels` on the RGB image."""
+    from plana3r_core.segment import overlay
+
+    return bgr_png(overlay(image, labels, bgr=True))
 
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
