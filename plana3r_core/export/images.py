@@ -55,16 +55,20 @@ def depth_png(depth_m: np.ndarray) -> bytes:
 
 def normal_to_rgb(normal: np.ndarray) -> np.ndarray:
     """uint8 RGB = round((n + 1) / 2 · 255); 0 where the normal is zero / invalid."""
-    n = np.asarray(normal, np.float32)
+    n = np.ascontiguousarray(normal, np.float32)
     if not np.isfinite(n).all():
         n = np.where(np.isfinite(n), n, 0)
-    valid = n.any(-1)
     t = np.clip(n, -1, 1)  # new array: the caller's normals are not modified below
     t += 1
     t *= 127.5
     t += 0.5  # round half up
     rgb = t.astype(np.uint8)
-    rgb[~valid] = 0
+    # zero normal (±0 in all three components), from the bits: much faster than n.any(-1)
+    bits = n.view(np.uint32)
+    nonzero = bits[..., 0] | bits[..., 1]
+    nonzero |= bits[..., 2]
+    nonzero <<= 1  # drop the sign bit
+    rgb *= (nonzero != 0)[..., None]
     return rgb
 
 
