@@ -93,10 +93,19 @@ class _Geometry:
     soa: np.ndarray  # [15, P] float32 rows: axes x, y, n (3 each), centre, radii, offset (pair tests)
 
 
+def as_float64(t: torch.Tensor) -> np.ndarray:
+    """A tensor as a float64 numpy array (converted in numpy: torch's own .double() on a few thousand
+    rotation matrices starts its thread pool and costs milliseconds of CPU on a loaded machine)."""
+    a = t.detach().cpu()
+    if a.dtype in (torch.float32, torch.float64):
+        return a.numpy().astype(np.float64)
+    return a.double().numpy()
+
+
 def _geometry(prims: Primitives) -> _Geometry:
-    C = prims.centers.detach().cpu().double().numpy()
-    R = prims.rotations.detach().cpu().double().numpy()
-    r = prims.radii.detach().cpu().double().numpy().clip(min=0)
+    C = as_float64(prims.centers)
+    R = as_float64(prims.rotations)
+    r = as_float64(prims.radii).clip(min=0)
     N = R[:, :, 2]
     keys = np.concatenate(
         [prims.view.cpu().numpy()[:, None], prims.level.cpu().numpy()[:, None], prims.cell.cpu().numpy()], 1

@@ -23,7 +23,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from plana3r_core.merge import PlaneInstance
+from plana3r_core.merge import PlaneInstance, as_float64
 from plana3r_core.primitives import Primitives
 from plana3r_core.reconstruction import Reconstruction
 
@@ -39,9 +39,9 @@ _CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
 
 def rectangle_arrays(prims: Primitives) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(centres [P, 3], rotations [P, 3, 3], radii [P, 2]) as float64 numpy, computed once per export."""
-    C = prims.centers.detach().cpu().double().numpy()
-    R = prims.rotations.detach().cpu().double().numpy()
-    r = prims.radii.detach().cpu().double().numpy()
+    C = as_float64(prims.centers)
+    R = as_float64(prims.rotations)
+    r = as_float64(prims.radii)
     return C, R, r
 
 

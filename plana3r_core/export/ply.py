@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from plana3r_core import palette
+from plana3r_core.merge import as_float64
 from plana3r_core.primitives import Primitives
 
 _CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
@@ -20,9 +21,9 @@ FACE = np.dtype([("n", "u1"), ("v", "<i4", (3,)), ("primitive", "<i4"), ("plane_
 
 def ply_bytes(prims: Primitives, primitive_plane: np.ndarray | None = None) -> bytes:
     P = len(prims)
-    C = prims.centers.detach().cpu().double().numpy()
-    R = prims.rotations.detach().cpu().double().numpy()
-    r = prims.radii.detach().cpu().double().numpy()
+    C = as_float64(prims.centers)
+    R = as_float64(prims.rotations)
+    r = as_float64(prims.radii)
     V = C[:, None, :] + np.einsum("pij,psj->psi", R[:, :, :2], _CORNERS[None] * r[:, None, :])
     verts = np.zeros(4 * P, VERTEX)
     V = V.reshape(-1, 3)
