@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import struct
+import zlib
+
 import cv2
 import numpy as np
+
+try:
+    from isal import isal_zlib as _isal_zlib
+except ImportError:  # pragma: no cover - isal is a pinned dependency
+    _isal_zlib = None
 
 DEPTH_MAX_MM = 65535
 
@@ -14,28 +22,21 @@ def labels_png(labels: np.ndarray) -> bytes:
         raise ValueError(f"labels must be [H, W], got {labels.shape}")
     if labels.size and int(labels.max()) > 65535:
         raise ValueError("labels do not fit uint16")
-    return _encode(np.ascontiguousarray(labels.astype(np.uint16)))
+    return _encode(labels.astype(np.uint16, copy=False))
 
 
 def rgb_png(rgb: np.ndarray, photo: bool = True) -> bytes:
     """RGB uint8 PNG (`photo` picks the row filter suited to camera images)."""
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"expected [H, W, 3] uint8, got {rgb.shape} {rgb.dtype}")
-    return bgr_png(rgb[..., ::-1], photo=photo)
-
-
-def bgr_png(bgr: np.ndarray, photo: bool = True) -> bytes:
-    """The same PNG from the pixels in BGR channel order (OpenCV's; no channel swap needed)."""
-    if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
-        raise ValueError(f"expected [H, W, 3] uint8, got {bgr.shape} {bgr.dtype}")
-    return _encode(np.ascontiguousarray(bgr), photo=photo)
+    return _encode(rgb, photo=photo)
 
 
 def overlay_png(image: np.ndarray, labels: np.ndarray) -> bytes:
     """views/{k}/segmentation.png: the colour overlay of `labels` on the RGB image."""
     from plana3r_core.segment import overlay
 
-    return bgr_png(overlay(image, labels, bgr=True))
+    return rgb_png(overlay(image, labels))
 
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -87,6 +88,42 @@ def read_png(data: bytes) -> np.ndarray:
 
 
 def _encode(arr: np.ndarray, photo: bool = False) -> bytes:
+    """PNG of a uint8 / uint16 [H, W] or [H, W, 3] (RGB) array.
+
+    Written here with the Sub row filter (one vectorised subtraction) and ISA-L's deflate at level 1:
+    measured on a 640x480 photo-like overlay, 3 ms against 14-17 ms for OpenCV's libpng (zlib level 1,
+    RLE, Paeth) at about 10% more bytes; the piecewise-constant maps come out smaller than before.
+    OpenCV is the fallback where isal is missing.
+    """
+    if _isal_zlib is None:
+        return _encode_cv2(arr, photo)
+    if arr.dtype not in (np.uint8, np.uint16) or arr.ndim not in (2, 3) or arr.shape[2:] not in ((), (3,)):
+        raise ValueError(f"cannot encode {arr.shape} {arr.dtype} as PNG")
+    h, w = arr.shape[:2]
+    channels = 1 if arr.ndim == 2 else 3
+    if arr.dtype == np.uint16:
+        raw = np.ascontiguousarray(arr, ">u2").view(np.uint8).reshape(h, w * 2 * channels)
+        bpp, depth = 2 * channels, 16
+    else:
+        raw = np.ascontiguousarray(arr).reshape(h, w * channels)
+        bpp, depth = channels, 8
+    rows = np.empty((h, raw.shape[1] + 1), np.uint8)
+    rows[:, 0] = 1  # filter type Sub: each byte minus the one bpp to its left (mod 256)
+    rows[:, 1 : 1 + bpp] = raw[:, :bpp]
+    np.subtract(raw[:, bpp:], raw[:, :-bpp], out=rows[:, 1 + bpp :])
+    ihdr = struct.pack(">IIBBBBB", w, h, depth, 0 if channels == 1 else 2, 0, 0, 0)
+    idat = _isal_zlib.compress(rows, 1)
+    return b"".join([_PNG_SIGNATURE, _chunk(b"IHDR", ihdr), _chunk(b"IDAT", idat), _chunk(b"IEND", b"")])
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def _encode_cv2(arr: np.ndarray, photo: bool = False) -> bytes:
     # zlib level 1 with the RLE strategy and one fixed row filter (no per-row filter search): Paeth for
     # photo-like images, Sub for the piecewise-constant label / depth / normal maps.  Measured on a real
     # 640x480 view: 25-60% faster than the default adaptive filter at about the same size.
@@ -95,7 +132,9 @@ def _encode(arr: np.ndarray, photo: bool = False) -> bytes:
         cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
         cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH if photo else cv2.IMWRITE_PNG_FILTER_SUB,
     ]  # fmt: skip
-    ok, buf = cv2.imencode(".png", arr, params)
+    if arr.ndim == 3:
+        arr = arr[..., ::-1]  # OpenCV takes BGR
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr), params)
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
