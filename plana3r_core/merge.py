@@ -327,7 +327,8 @@ def _union(
     lo, hi = (c_uv - ext).min(0), (c_uv + ext).max(0)
     res = max(_RASTER_MIN_RES_M, float((hi - lo).max()) / _RASTER_MAX_PX)
     r = np.maximum(g.r[members] - 0.5 * res, 0.0)
-    uv = c_uv[:, None, :] + np.einsum("msl,mlk->msk", _CORNERS[None] * r[:, None, :], axes)  # [m, 4, 2]
+    local = _CORNERS[None] * r[:, None, :]  # [m, 4, 2]; local @ axes written out (einsum is slower)
+    uv = c_uv[:, None, :] + (local[:, :, 0:1] * axes[:, None, 0, :] + local[:, :, 1:2] * axes[:, None, 1, :])
     shape = np.ceil((hi - lo) / res).astype(int) + 3
     px = np.round(((uv - lo) / res + 1) * 4).astype(np.int32)  # 2 fractional bits
     mask = np.zeros((shape[1], shape[0]), np.uint8)

@@ -51,7 +51,8 @@ def plane_mesh_arrays(
     """Vertices [4m, 3] and faces [2m, 3] of the member rectangles (CCW seen from the normal side)."""
     C, R, r = (a[members] for a in rects)
     local = _CORNERS[None] * r[:, None, :]  # [m, 4, 2]
-    V = C[:, None, :] + np.einsum("mij,msj->msi", R[:, :, :2], local)
+    # R[:, :, :2] @ local per corner, written out (numpy's einsum is several times slower here)
+    V = C[:, None, :] + (R[:, None, :, 0] * local[:, :, 0:1] + R[:, None, :, 1] * local[:, :, 1:2])
     base = 4 * np.arange(len(members))[:, None]
     F = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], 1).reshape(-1, 3)
     return V.reshape(-1, 3), F
