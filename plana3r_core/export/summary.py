@@ -19,7 +19,9 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
     for v in recon.views:
         T = np.asarray(v.T_1_from_k, np.float64)
         q = rotmat_to_quat(torch.as_tensor(T[:3, :3])).tolist()
-        n_planes = int(np.count_nonzero(np.unique(v.labels))) if v.labels is not None else 0
+        n_planes = 0
+        if v.labels is not None and v.labels.size:  # distinct non-zero labels, by bincount
+            n_planes = int(np.count_nonzero(np.bincount(np.asarray(v.labels).ravel())[1:]))
         views.append(
             ViewSummary(
                 index=v.index,
