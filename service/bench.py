@@ -28,7 +28,7 @@ import threading
 import time
 from pathlib import Path
 
-from service.processes import api_argv, redis_server_argv
+from service.processes import api_argv, free_port, redis_server_argv
 
 GOAL_OVERHEAD_P50_MS = 50.0
 GOAL_SUBMISSIONS_PER_S = 200.0
@@ -88,11 +88,9 @@ class Stack:
     """redis-server + API + workers, all private to this run."""
 
     def __init__(self, root: Path, api_processes: int):
-        from service.serve import _free_port
-
         self.root = root
-        self.redis_port = _free_port()
-        self.api_port = _free_port()
+        self.redis_port = free_port()
+        self.api_port = free_port()
         self.procs: list[subprocess.Popen] = []
         self.workers: list[subprocess.Popen] = []
         self.env = {k: v for k, v in os.environ.items() if not k.startswith("PLANA3R_")}

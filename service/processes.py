@@ -5,8 +5,16 @@ One place for them, used by `plana3r serve`, `plana3r bench service` and the tes
 
 from __future__ import annotations
 
+import socket
 import sys
 from pathlib import Path
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now (the OS picks it)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def redis_server_argv(

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from service.processes import api_argv, redis_server_argv
+from service.processes import api_argv, free_port, redis_server_argv
 
 logger = logging.getLogger(__name__)
 
@@ -36,12 +36,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--data-dir", type=Path, default=None, help="result store (default PLANA3R_DATA_DIR or ./data)"
     )
     parser.add_argument("--api-processes", type=int, default=1, help="uvicorn worker processes (default 1)")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _port_in_use(host: str, port: int) -> bool:
@@ -87,7 +81,7 @@ class Supervisor:
             logger.warning("PLANA3R_REDIS_URL is set but unreachable; starting a private redis-server")
         rdir = self.data_dir / "redis"
         rdir.mkdir(parents=True, exist_ok=True)
-        port = _free_port()
+        port = free_port()
         try:
             self.redis_proc = subprocess.Popen(
                 redis_server_argv(port, rdir, logfile=rdir / "redis.log"),
