@@ -45,16 +45,9 @@ void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* ra
   b.fps.resize(P);
 #pragma omp parallel for num_threads(a.num_threads) schedule(dynamic, 16)
   for (int i = 0; i < P; ++i) {
-    double c[3], ax[3], ay[3], n[3];
-    for (int k = 0; k < 3; ++k) {
-      c[k] = double(means[3 * i + k]);
-      ax[k] = double(frames[9 * i + k]);
-      ay[k] = double(frames[9 * i + 3 + k]);
-      n[k] = double(frames[9 * i + 6 + k]);
-    }
     Footprint& fp = b.fps[i];
-    if (!footprint(c, ax, ay, n, double(radii[2 * i]), double(radii[2 * i + 1]), a, fp)) continue;
-    const double nc = n[0] * c[0] + n[1] * c[1] + n[2] * c[2];
+    double n[3], nc;
+    if (!prim_footprint(means, frames, radii, i, a, fp, n, nc)) continue;
     for (int ty = fp.y0 / kTileSize; ty <= fp.y1 / kTileSize; ++ty)
       for (int tx = fp.x0 / kTileSize; tx <= fp.x1 / kTileSize; ++tx) {
         // The part of the tile inside the footprint box: the only pixels this primitive can touch.

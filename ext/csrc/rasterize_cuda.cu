@@ -68,15 +68,9 @@ __global__ void preprocess_kernel(RasterArgs a, const T* means, const T* frames,
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= a.num_prims) return;
   prims[i] = load_prim(means, frames, radii, i);
-  double c[3], ax[3], ay[3], n[3];
-  for (int k = 0; k < 3; ++k) {
-    c[k] = double(means[3 * i + k]);
-    ax[k] = double(frames[9 * i + k]);
-    ay[k] = double(frames[9 * i + 3 + k]);
-    n[k] = double(frames[9 * i + 6 + k]);
-  }
   Footprint fp;
-  if (!footprint(c, ax, ay, n, double(radii[2 * i]), double(radii[2 * i + 1]), a, fp)) {
+  double n[3], nc;
+  if (!prim_footprint(means, frames, radii, i, a, fp, n, nc)) {
     rects[i] = make_int4(0, -1, 0, -1);
     counts[i] = 0;
     return;

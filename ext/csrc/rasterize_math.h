@@ -280,6 +280,22 @@ PLANA3R_HD bool footprint(const double c[3], const double ax[3], const double ay
   return fp.x0 <= fp.x1 && fp.y0 <= fp.y1;
 }
 
+// footprint() of primitive i, read from the op's buffers (means [P,3], frames [P,3,3] rows a_x, a_y, n,
+// radii [P,2]); the geometry is evaluated in double whatever T is.  Also gives the caller n and nc = n.c.
+template <typename T>
+PLANA3R_HD bool prim_footprint(const T* means, const T* frames, const T* radii, int i, const RasterArgs& a,
+                               Footprint& fp, double n[3], double& nc) {
+  double c[3], ax[3], ay[3];
+  for (int k = 0; k < 3; ++k) {
+    c[k] = double(means[3 * i + k]);
+    ax[k] = double(frames[9 * i + k]);
+    ay[k] = double(frames[9 * i + 3 + k]);
+    n[k] = double(frames[9 * i + 6 + k]);
+  }
+  nc = n[0] * c[0] + n[1] * c[1] + n[2] * c[2];
+  return footprint(c, ax, ay, n, double(radii[2 * i]), double(radii[2 * i + 1]), a, fp);
+}
+
 // Sort key of a primitive in one tile: a lower bound of its hit depth over the tile's pixels (1/z is
 // linear in the pixel coordinates on a plane, so its maximum is at a corner).  Returns false when the
 // primitive faces away from the whole tile or is nearer than kNearZ over all of it.
