@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 ADJACENCY_GAP_M = 0.05  # in-plane slack of the adjacency test (the published "dev" merge uses 0.05 m)
 _RASTER_MAX_PX = 512  # union-area raster: at most this many cells along an instance's long side
 _RASTER_MIN_RES_M = 0.01
+_GRID_MARGIN = 1.5  # cell coordinate of an instance's lowest (u, v): its outline stays off cell centres
+_RASTER_CHUNK = 1 << 21  # grid cells (and row spans) per batch of the union rasterisation
 _PAIR_CHUNK = 1 << 18  # candidate pairs per adjacency-test batch
 MAX_CANDIDATE_PAIRS = 20_000_000  # beyond this the merge refuses (memory ~ 1 GB) instead of thrashing
 
@@ -304,44 +306,137 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     return _finish(prims, g, labels, G, opt)
 
 
-def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = np.eye(3)[int(np.argmin(np.abs(n)))]
+def _plane_bases(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """In-plane orthonormal bases (u, v) [G, 3] each of unit normals n [G, 3] (u = n × e_k, v = n × u)."""
+    a = np.eye(3)[np.argmin(np.abs(n), axis=1)]
     u = np.cross(n, a)
-    u /= np.linalg.norm(u)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
     return u, np.cross(n, u)
 
 
-def _union(
-    g: _Geometry, members: np.ndarray, R_flat: np.ndarray, C_flat: np.ndarray, n: np.ndarray, cen: np.ndarray
-) -> tuple[float, np.ndarray]:
-    """Union area and outer boundary polygon [B, 3] of the (flattened) member rectangles.
+@dataclass
+class _Grids:
+    """The member rectangles of every group rasterised in its plane: one flat coverage buffer of all grids.
 
-    The rectangles are filled into a grid in the plane (cell <= 1 cm, <= 512 cells along the long side);
-    each is shrunk by half a cell first, because the fill includes every cell its outline touches.
+    Group k's grid is `shape[k]` = (rows, cols) cells of `res[k]` metres starting at `base[k]`; cell
+    (row, col) is centred at uv = lo[k] + (col, row)·res[k] - _GRID_MARGIN·res[k] in the basis (u[k], v[k])
+    around cen[k].
     """
-    u, v = _plane_basis(n)
-    axes = np.einsum("mij,ik->mjk", R_flat[members][:, :, :2], np.stack([u, v], 1))  # [m, 2(local), 2(uv)]
-    c_uv = np.stack([(C_flat[members] - cen) @ u, (C_flat[members] - cen) @ v], 1)  # [m, 2]
-    half = np.abs(axes) * g.r[members][:, :, None]  # extents of each rectangle along u, v
-    ext = half.sum(1)
-    lo, hi = (c_uv - ext).min(0), (c_uv + ext).max(0)
-    res = max(_RASTER_MIN_RES_M, float((hi - lo).max()) / _RASTER_MAX_PX)
-    r = np.maximum(g.r[members] - 0.5 * res, 0.0)
-    local = _CORNERS[None] * r[:, None, :]  # [m, 4, 2]; local @ axes written out (einsum is slower)
-    uv = c_uv[:, None, :] + (local[:, :, 0:1] * axes[:, None, 0, :] + local[:, :, 1:2] * axes[:, None, 1, :])
-    shape = np.ceil((hi - lo) / res).astype(int) + 3
-    px = np.round(((uv - lo) / res + 1) * 4).astype(np.int32)  # 2 fractional bits
-    mask = np.zeros((shape[1], shape[0]), np.uint8)
-    for poly in px:  # one call each: fillPoly on a list would XOR overlapping rectangles (even-odd rule)
-        cv2.fillConvexPoly(mask, poly, 1, shift=2)
-    area = float(np.count_nonzero(mask)) * res * res
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+
+    covered: list[np.ndarray]  # per chunk: flat bool coverage of the chunk's grids
+    chunk: np.ndarray  # [G] chunk of each group
+    base: np.ndarray  # [G] offset of each group's grid in its chunk's buffer
+    shape: np.ndarray  # [G, 2] rows, cols
+    res: np.ndarray  # [G]
+    lo: np.ndarray  # [G, 2]
+    u: np.ndarray  # [G, 3]
+    v: np.ndarray  # [G, 3]
+    cen: np.ndarray  # [G, 3]
+    area: np.ndarray  # [G] m²
+
+    def mask(self, k: int) -> np.ndarray:
+        rows, cols = self.shape[k]
+        flat = self.covered[self.chunk[k]][self.base[k] : self.base[k] + rows * cols]
+        return flat.view(np.uint8).reshape(rows, cols)
+
+
+def _rasterise_groups(
+    g: _Geometry, labels: np.ndarray, G: int, R_flat: np.ndarray, C_flat: np.ndarray, n: np.ndarray,
+    cen: np.ndarray,
+) -> _Grids:  # fmt: skip
+    """Rasterise every group's (flattened) member rectangles in its plane, all groups in one go.
+
+    A cell belongs to the union when its centre lies inside some member rectangle (closed).  Each
+    rectangle is cut into one span of cells per grid row it covers (the row's chord through the
+    rectangle, from its two in-plane axes); the spans of all rectangles of all groups go into one
+    difference buffer (+1 at the first cell, -1 after the last), whose running sum is the coverage count.
+    Spans never leave their row, so one flat cumulative sum serves every grid.  Groups are processed in
+    chunks of bounded buffer size.
+    """
+    u, v = _plane_bases(n)
+    ul, vl = u[labels], v[labels]
+    # member axes (unit, in the plane) in the (u, v) basis, and centres
+    ax = np.stack([(R_flat[:, :, 0] * ul).sum(1), (R_flat[:, :, 0] * vl).sum(1)], 1)  # [P, 2]
+    ay = np.stack([(R_flat[:, :, 1] * ul).sum(1), (R_flat[:, :, 1] * vl).sum(1)], 1)
+    d = C_flat - cen[labels]
+    c_uv = np.stack([(d * ul).sum(1), (d * vl).sum(1)], 1)
+    r = g.r
+    ext = np.abs(ax) * r[:, :1] + np.abs(ay) * r[:, 1:]  # [P, 2] half extents along u, v
+    order = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order], np.arange(G))
+    lo = np.minimum.reduceat((c_uv - ext)[order], starts)
+    hi = np.maximum.reduceat((c_uv + ext)[order], starts)
+    res = np.maximum(_RASTER_MIN_RES_M, (hi - lo).max(1) / _RASTER_MAX_PX)
+    # cell coordinates run from _GRID_MARGIN to extent + _GRID_MARGIN: at least one empty cell each side
+    shape = (np.ceil((hi - lo) / res[:, None]).astype(np.int64) + 3)[:, ::-1]  # rows, cols
+    cells = shape[:, 0] * shape[:, 1]
+
+    # member geometry in cell units of its group's grid (cell centres at integers)
+    rs = res[labels]
+    gc = (c_uv - lo[labels]) / rs[:, None] + _GRID_MARGIN
+    ra, rb = r[:, 0] / rs, r[:, 1] / rs
+    ey = ext[:, 1] / rs
+    row0 = np.ceil(gc[:, 1] - ey).astype(np.int64)
+    nrows = np.maximum(np.floor(gc[:, 1] + ey).astype(np.int64) - row0 + 1, 0)  # one span per row
+
+    # chunks of groups: bounded cells and spans per chunk
+    group_spans = np.bincount(labels, nrows, G)
+    cost = np.maximum(cells, group_spans)
+    chunk = (np.cumsum(cost) - cost) // _RASTER_CHUNK
+    chunk = np.unique(chunk, return_inverse=True)[1]
+    n_chunks = int(chunk.max()) + 1 if G else 0
+    base = np.zeros(G, np.int64)
+    covered = []
+    area = np.zeros(G)
+    for c in range(n_chunks):
+        gsel = np.flatnonzero(chunk == c)
+        gcells = cells[gsel]
+        base[gsel] = np.cumsum(gcells) - gcells
+        total = int(gcells.sum())
+        msel = np.flatnonzero(chunk[labels] == c)
+        cnt = nrows[msel]
+        m = np.repeat(msel, cnt)
+        row = row0[m] + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+        dy = row - gc[m, 1]
+        lo_x = np.full(len(m), -np.inf)
+        hi_x = np.full(len(m), np.inf)
+        for a, rad in ((ax, ra), (ay, rb)):
+            # |(x - gc_x)·a_u + dy·a_v| <= rad  ->  an interval of x (or all / nothing when a_u = 0)
+            au, av, rr = a[m, 0], a[m, 1], rad[m]
+            off = dy * av
+            flat_axis = np.abs(au) < 1e-12
+            safe = np.where(flat_axis, 1.0, au)
+            x1 = (-rr - off) / safe
+            x2 = (rr - off) / safe
+            inside = np.abs(off) <= rr
+            lo_a = np.where(flat_axis, np.where(inside, -np.inf, np.inf), np.minimum(x1, x2))
+            hi_a = np.where(flat_axis, np.where(inside, np.inf, -np.inf), np.maximum(x1, x2))
+            np.maximum(lo_x, lo_a, out=lo_x)
+            np.minimum(hi_x, hi_a, out=hi_x)
+        cols = shape[labels[m], 1]
+        x0 = np.ceil(np.maximum(lo_x + gc[m, 0], 0)).astype(np.int64)
+        x1_ = np.floor(np.minimum(hi_x + gc[m, 0], cols - 2)).astype(np.int64)
+        ok = x0 <= x1_
+        start = base[labels[m]] + row * cols + x0
+        diff = np.bincount(start[ok], minlength=total + 1)
+        diff -= np.bincount((start + (x1_ - x0) + 1)[ok], minlength=total + 1)
+        cov = np.cumsum(diff[:total]) > 0
+        covered.append(cov)
+        if len(gsel):
+            counts = np.add.reduceat(cov, base[gsel], dtype=np.int64) if total else np.zeros(len(gsel))
+            area[gsel] = counts * res[gsel] ** 2
+    return _Grids(covered, chunk, base, shape, res, lo, u, v, cen, area)
+
+
+def _boundary(grids: _Grids, k: int) -> np.ndarray:
+    """Outer boundary polygon [B, 3] (in the plane) of the largest part of group k's union."""
+    contours, _ = cv2.findContours(grids.mask(k), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
-        return area, np.zeros((0, 3))
+        return np.zeros((0, 3))
     big = max(contours, key=cv2.contourArea)
     big = cv2.approxPolyDP(big, 1.0, True)[:, 0, :].astype(np.float64)
-    b = (big - 1) * res + lo
-    return area, cen + b[:, :1] * u + b[:, 1:2] * v
+    b = (big - _GRID_MARGIN) * grids.res[k] + grids.lo[k]
+    return grids.cen[k] + b[:, :1] * grids.u[k] + b[:, 1:2] * grids.v[k]
 
 
 def _rotate_min(a: np.ndarray, b: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -375,16 +470,15 @@ def _finish(prims: Primitives, g: _Geometry, labels: np.ndarray, G: int, opt: Me
     R_flat = _rotate_min(g.N, nl, g.R)
     cen_g = cen_g - ((n_g * cen_g).sum(1) + d_g)[:, None] * n_g
 
-    order = np.argsort(labels, kind="stable")
+    grids = _rasterise_groups(g, labels, G, R_flat, C_flat, n_g, cen_g)
+    order = np.argsort(labels, kind="stable")  # members of each group in increasing index
     starts = np.searchsorted(labels[order], np.arange(G + 1))
     groups = []
-    for k in range(G):
-        members = np.sort(order[starts[k] : starts[k + 1]])
-        area, boundary = _union(g, members, R_flat, C_flat, n_g[k], cen_g[k])
-        if area < opt.min_area_m2:
-            continue
-        key = tuple(g.keys[members].min(0)) if len(members) else ()
-        groups.append((-round(area, 9), key, k, members, area, boundary))
+    for k in np.flatnonzero(grids.area >= opt.min_area_m2):
+        members = order[starts[k] : starts[k + 1]]
+        area = float(grids.area[k])
+        key = tuple(g.keys[members].min(0))
+        groups.append((-round(area, 9), key, k, members, area, _boundary(grids, k)))
     groups.sort(key=lambda x: (x[0], x[1]))
 
     primitive_plane = np.zeros(P, np.int64)

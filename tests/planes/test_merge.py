@@ -182,3 +182,38 @@ def test_hopelessly_overlapping_primitives_fail_cleanly(monkeypatch):
     parts["cell"][:, 0] = np.arange(n)
     with pytest.raises(ValueError, match="overlap too much"):
         merge_primitives(scenes.to_primitives([parts]))
+
+
+def _square(center, angle_deg, side, cell0=0):
+    """One square primitive facing -z at `center`, turned by angle_deg about its normal."""
+    a = np.deg2rad(angle_deg)
+    u = (np.cos(a), -np.sin(a), 0.0)
+    v = (-np.sin(a), -np.cos(a), 0.0)  # u × v = (0, 0, -1)
+    return scenes.tile_patch(scenes.Patch(center, u, v, side, side), 1, 1, cell0=cell0)
+
+
+def test_union_area_of_rotated_overlapping_rectangles():
+    # a 1 m square and a copy turned 45° about the shared centre: the union is the regular octagon-star,
+    # area = 2·1 − overlap, overlap = the regular octagon of inradius 0.5: 8·0.5²·tan(22.5°)
+    prims = scenes.to_primitives([_square((0, 0, 3), 0, 1.0), _square((0, 0, 3), 45, 1.0, cell0=1)])
+    res = merge_primitives(prims, MergeOptions(min_area_m2=0.0))
+    assert len(res.planes) == 1
+    octagon = 8 * 0.25 * np.tan(np.pi / 8)
+    assert res.planes[0].area_m2 == pytest.approx(2 - octagon, rel=0.01)
+    # two disjoint-but-adjacent squares count twice, a duplicate does not add area
+    two = scenes.to_primitives([_square((0, 0, 3), 10, 0.5), _square((0.52, 0, 3), 10, 0.5, cell0=1)])
+    dup = scenes.to_primitives([_square((0, 0, 3), 10, 0.5), _square((0, 0, 3), 10, 0.5, cell0=1)])
+    assert merge_primitives(two).planes[0].area_m2 == pytest.approx(0.5, rel=0.02)
+    assert merge_primitives(dup).planes[0].area_m2 == pytest.approx(0.25, rel=0.02)
+
+
+def test_union_rasterisation_in_chunks_gives_the_same_areas(monkeypatch):
+    import plana3r_core.merge as merge_mod
+
+    prims = scenes.room_scene((8, 6), views=2, offset_m=0.01, tilt_deg=3.0, seed=1)
+    ref = merge_primitives(prims)
+    monkeypatch.setattr(merge_mod, "_RASTER_CHUNK", 1000)  # every group in its own batch (or several)
+    res = merge_primitives(prims)
+    assert [p.area_m2 for p in res.planes] == [p.area_m2 for p in ref.planes]
+    for a, b in zip(ref.planes, res.planes, strict=True):
+        np.testing.assert_array_equal(a.boundary, b.boundary)
