@@ -1,4 +1,4 @@
-"""scene.glb: one named mesh node per plane instance plus camera frusta, metric, via trimesh.
+"""scene.glb: one named mesh node per plane instance plus camera frusta, metric.
 
 Node tree:
 
@@ -11,16 +11,21 @@ Node tree:
 Vertices are never re-centred or re-scaled.  `scenes[0].extras` records the frame and pose conventions and
 the per-plane parameters; materials are double-sided (planes are thin).  The textured variant maps each
 plane onto the view where it covers the most pixels (UV = projection into that view, image as texture).
+
+The GLB is assembled here (`_GltfBuilder`): the vertices of all planes are computed in one go with numpy
+and written into one binary buffer through a few buffer views (indices, positions, colours, UVs, images);
+one index run serves every plane (a plane of m rectangles uses its first 6m entries).
 """
 
 from __future__ import annotations
 
 import io
+import json
 import logging
+import struct
 from typing import Any
 
 import numpy as np
-import trimesh
 from PIL import Image
 
 from plana3r_core.merge import PlaneInstance, as_float64
@@ -35,6 +40,20 @@ FRUSTUM_DEPTH_M = 0.25
 FRUSTUM_RGBA = [0.9, 0.1, 0.1, 1.0]
 TEXTURE_MAX_SIDE = 1024
 _CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+
+# glTF enums
+_FLOAT, _UBYTE, _UINT = 5126, 5121, 5125
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+_LINES, _TRIANGLES = 1, 4
+_PLANE_MATERIAL = {
+    "name": "plane",
+    "doubleSided": True,
+    "pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": 1.0},
+}
+_FRUSTUM_MATERIAL = {
+    "name": "frustum",
+    "pbrMetallicRoughness": {"baseColorFactor": FRUSTUM_RGBA, "metallicFactor": 0.0},
+}
 
 
 def rectangle_arrays(prims: Primitives) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -53,9 +72,13 @@ def plane_mesh_arrays(
     local = _CORNERS[None] * r[:, None, :]  # [m, 4, 2]
     # R[:, :, :2] @ local per corner, written out (numpy's einsum is several times slower here)
     V = C[:, None, :] + (R[:, None, :, 0] * local[:, :, 0:1] + R[:, None, :, 1] * local[:, :, 1:2])
-    base = 4 * np.arange(len(members))[:, None]
-    F = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], 1).reshape(-1, 3)
-    return V.reshape(-1, 3), F
+    return V.reshape(-1, 3), _faces(len(members))
+
+
+def _faces(m: int) -> np.ndarray:
+    """[2m, 3] triangles of m rectangles stored as 4 consecutive vertices each."""
+    base = 4 * np.arange(m)[:, None]
+    return np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], 1).reshape(-1, 3)
 
 
 def plane_extras(plane: PlaneInstance) -> dict[str, Any]:
@@ -98,126 +121,275 @@ def _scene_extras(recon: Reconstruction) -> dict[str, Any]:
     }
 
 
-def build_scene(recon: Reconstruction, textured: bool = False) -> trimesh.Scene:
-    prims = recon.plane_primitives if recon.plane_primitives is not None else recon.primitives
-    scene = trimesh.Scene(base_frame="world")
-    scene.metadata.update(_scene_extras(recon))
-    scene.graph.update(frame_to=ROOT, frame_from="world", matrix=GLTF_FROM_OPENCV)
-    textures = _texture_images(recon) if textured else {}
-    rects = rectangle_arrays(prims)
-    for plane in recon.planes:
-        V, F = plane_mesh_arrays(rects, plane.members)
-        name = f"plane_{plane.id:03d}"
-        if textured and plane.pixel_counts and max(plane.pixel_counts.values()) > 0:
-            k = max(sorted(plane.pixel_counts), key=lambda v: plane.pixel_counts[v])
-            visual = _texture_visual(recon, k, V, textures[k])
-        else:
-            rgba = np.array([*plane.colour, 255], np.uint8)
-            visual = trimesh.visual.ColorVisuals(vertex_colors=np.tile(rgba, (len(V), 1)))
-        mesh = trimesh.Trimesh(vertices=V, faces=F, visual=visual, process=False, validate=False)
-        mesh.metadata.update(plane_extras(plane))
-        scene.add_geometry(
-            mesh, node_name=name, geom_name=name, parent_node_name=ROOT, metadata=plane_extras(plane)
-        )
-    for view in recon.views:
-        name = f"camera_{view.index}"
-        extras = {
-            "view_index": view.index,
-            "width": view.width,
-            "height": view.height,
-            "K": np.asarray(view.K, float).tolist(),
-            "T_1_from_k": np.asarray(view.T_1_from_k, float).tolist(),
+class _GltfBuilder:
+    """Collects buffer views, accessors, meshes, nodes and materials; `glb()` packs the binary file."""
+
+    def __init__(self) -> None:
+        self.blobs: list[bytes] = []
+        self.length = 0
+        self.tree: dict[str, Any] = {
+            "asset": {"version": "2.0", "generator": "plana3r"},
+            "bufferViews": [],
+            "accessors": [],
+            "meshes": [],
+            "nodes": [],
+            "materials": [],
         }
-        scene.graph.update(
-            frame_to=name, frame_from=ROOT, matrix=np.asarray(view.T_1_from_k, float), metadata=extras
-        )
-        segs = frustum_segments(np.asarray(view.K, float), view.width, view.height, FRUSTUM_DEPTH_M)
-        path = trimesh.load_path(segs)
-        path.metadata.update({"view_index": view.index})
-        scene.add_geometry(
-            path, node_name=f"{name}_frustum", geom_name=f"{name}_frustum", parent_node_name=name
-        )
-    return scene
+
+    def view(self, data: bytes, target: int | None = None, stride: int | None = None) -> int:
+        """A buffer view of `data` (4-byte aligned in the buffer); its index.  Vertex attribute views are
+        shared by several accessors, which glTF allows only with an explicit byteStride."""
+        pad = -self.length % 4
+        if pad:
+            self.blobs.append(b"\0" * pad)
+            self.length += pad
+        entry: dict[str, Any] = {"buffer": 0, "byteOffset": self.length, "byteLength": len(data)}
+        if target is not None:
+            entry["target"] = target
+        if stride is not None:
+            entry["byteStride"] = stride
+        self.blobs.append(data)
+        self.length += len(data)
+        self.tree["bufferViews"].append(entry)
+        return len(self.tree["bufferViews"]) - 1
+
+    def accessor(
+        self, view: int, byte_offset: int, component: int, kind: str, count: int, lo: list, hi: list,
+        normalized: bool = False,
+    ) -> int:  # fmt: skip
+        entry: dict[str, Any] = {
+            "bufferView": view, "byteOffset": byte_offset, "componentType": component, "count": count,
+            "type": kind, "min": lo, "max": hi,
+        }  # fmt: skip
+        if normalized:
+            entry["normalized"] = True
+        self.tree["accessors"].append(entry)
+        return len(self.tree["accessors"]) - 1
+
+    def material(self, entry: dict[str, Any]) -> int:
+        self.tree["materials"].append(entry)
+        return len(self.tree["materials"]) - 1
+
+    def mesh(self, entry: dict[str, Any]) -> int:
+        self.tree["meshes"].append(entry)
+        return len(self.tree["meshes"]) - 1
+
+    def node(self, entry: dict[str, Any]) -> int:
+        self.tree["nodes"].append(entry)
+        return len(self.tree["nodes"]) - 1
+
+    def glb(self) -> bytes:
+        tree = {k: v for k, v in self.tree.items() if v != []}
+        if self.length:
+            tree["buffers"] = [{"byteLength": self.length}]
+        text = json.dumps(tree, separators=(",", ":"), allow_nan=False).encode()
+        text += b" " * (-len(text) % 4)
+        chunks = [struct.pack("<I4s", len(text), b"JSON"), text]
+        if self.length:
+            binary = b"".join(self.blobs)
+            binary += b"\0" * (-len(binary) % 4)
+            chunks += [struct.pack("<I4s", len(binary), b"BIN\0"), binary]
+        body = b"".join(chunks)
+        return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
 
 
-def _texture_images(recon: Reconstruction) -> dict[int, Image.Image]:
+def _column_major(T: np.ndarray) -> list[float]:
+    return [float(x) for x in np.asarray(T, np.float64).T.ravel()]
+
+
+def _vec_bounds(a: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-run minima and maxima [runs, C] of the rows of a [N, C] (runs start at `starts`, non-empty)."""
+    return np.minimum.reduceat(a, starts, 0), np.maximum.reduceat(a, starts, 0)
+
+
+def export_glb(recon: Reconstruction, textured: bool = False) -> bytes:
+    """The GLB bytes of a reconstruction (planes must have been built)."""
+    prims = recon.plane_primitives if recon.plane_primitives is not None else recon.primitives
+    b = _GltfBuilder()
+    root = b.node({"name": ROOT, "children": [], "matrix": _column_major(GLTF_FROM_OPENCV)})
+    planes = list(recon.planes)
+    counts = np.array([len(p.members) for p in planes], np.int64)
+    nonempty = [p for p in planes if len(p.members)]
+    materials: dict[Any, int] = {}
+
+    def material(key: Any, entry: dict[str, Any]) -> int:
+        if key not in materials:
+            materials[key] = b.material(entry)
+        return materials[key]
+
+    if nonempty:
+        members = np.concatenate([p.members for p in nonempty])
+        m = counts[counts > 0]
+        V, _ = plane_mesh_arrays(rectangle_arrays(prims), members)
+        V32 = V.astype(np.float32)
+        vstart = 4 * (np.cumsum(m) - m)  # first vertex of each plane
+        lo, hi = _vec_bounds(V32, vstart)
+        faces = _faces(int(m.max())).astype(np.uint32)
+        idx_view = b.view(faces.tobytes(), _ELEMENT_ARRAY_BUFFER)
+        pos_view = b.view(V32.tobytes(), _ARRAY_BUFFER, 12)
+        uv_of: dict[int, int] = {}  # plane -> its TEXCOORD_0 accessor
+        best: dict[int, int] = {}  # plane -> the view it is textured from
+        image_index: dict[int, int] = {}  # view -> texture
+        if textured:
+            textures = _texture_images(recon)
+            for k, p in enumerate(nonempty):
+                if p.pixel_counts and max(p.pixel_counts.values()) > 0:
+                    best[k] = max(sorted(p.pixel_counts), key=lambda v, p=p: p.pixel_counts[v])
+            if best:
+                uvs = [_texture_uv(recon, best[k], V[vstart[k] : vstart[k] + 4 * m[k]]) for k in sorted(best)]
+                uv_all = np.concatenate(uvs).astype(np.float32)
+                uv_view = b.view(uv_all.tobytes(), _ARRAY_BUFFER, 8)
+                offset = 0
+                for k, uv in zip(sorted(best), uvs, strict=True):
+                    uv32 = uv_all[offset : offset + len(uv)]
+                    uv_of[k] = b.accessor(
+                        uv_view,
+                        8 * offset,
+                        _FLOAT,
+                        "VEC2",
+                        len(uv),
+                        uv32.min(0).tolist(),
+                        uv32.max(0).tolist(),
+                    )
+                    offset += len(uv)
+                for view in sorted(set(best.values())):
+                    png = _png(textures[view])
+                    b.tree.setdefault("images", []).append(
+                        {"bufferView": b.view(png), "mimeType": "image/png"}
+                    )
+                    b.tree.setdefault("textures", []).append({"source": len(b.tree["images"]) - 1})
+                    image_index[view] = len(b.tree["textures"]) - 1
+        # vertex colours of the planes without a texture, in plane order
+        rgba = np.array([[*p.colour, 255] for p in nonempty], np.uint8)
+        coloured = np.array([k not in uv_of for k in range(len(nonempty))])
+        col_view = None
+        if coloured.any():
+            col_view = b.view(np.repeat(rgba[coloured], 4 * m[coloured], axis=0).tobytes(), _ARRAY_BUFFER, 4)
+        col_offset = 0
+        for k, p in enumerate(nonempty):
+            count = int(4 * m[k])
+            attributes = {
+                "POSITION": b.accessor(
+                    pos_view, 12 * int(vstart[k]), _FLOAT, "VEC3", count, lo[k].tolist(), hi[k].tolist()
+                )
+            }
+            if k in uv_of:
+                attributes["TEXCOORD_0"] = uv_of[k]
+                view = best[k]
+                mat = material(
+                    ("view", view),
+                    {
+                        "name": f"view_{view}",
+                        "doubleSided": True,
+                        "pbrMetallicRoughness": {
+                            "baseColorTexture": {"index": image_index[view]},
+                            "metallicFactor": 0.0,
+                            "roughnessFactor": 1.0,
+                        },
+                    },
+                )
+            else:
+                attributes["COLOR_0"] = b.accessor(
+                    col_view, col_offset, _UBYTE, "VEC4", count, rgba[k].tolist(), rgba[k].tolist(), True
+                )
+                col_offset += 4 * count
+                mat = material("plane", _PLANE_MATERIAL)
+            indices = b.accessor(idx_view, 0, _UINT, "SCALAR", int(6 * m[k]), [0], [count - 1])
+            extras = plane_extras(p)
+            name = f"plane_{p.id:03d}"
+            mesh = b.mesh(
+                {
+                    "name": name,
+                    "extras": extras,
+                    "primitives": [
+                        {"attributes": attributes, "indices": indices, "mode": _TRIANGLES, "material": mat}
+                    ],
+                }
+            )
+            b.tree["nodes"][root]["children"].append(b.node({"name": name, "mesh": mesh, "extras": extras}))
+    for p in planes:
+        if not len(p.members):  # an instance without members has no geometry: a node with its extras only
+            node = b.node({"name": f"plane_{p.id:03d}", "extras": plane_extras(p)})
+            b.tree["nodes"][root]["children"].append(node)
+
+    if recon.views:
+        segs = [
+            frustum_segments(np.asarray(v.K, float), v.width, v.height, FRUSTUM_DEPTH_M).reshape(-1, 3)
+            for v in recon.views
+        ]
+        F32 = np.concatenate(segs).astype(np.float32)
+        f_view = b.view(F32.tobytes(), _ARRAY_BUFFER, 12)
+        line_mat = material("frustum", _FRUSTUM_MATERIAL)
+        for k, view in enumerate(recon.views):
+            part = F32[16 * k : 16 * (k + 1)]
+            pos = b.accessor(
+                f_view, 12 * 16 * k, _FLOAT, "VEC3", 16, part.min(0).tolist(), part.max(0).tolist()
+            )
+            name = f"camera_{view.index}"
+            mesh = b.mesh(
+                {
+                    "name": f"{name}_frustum",
+                    "primitives": [{"attributes": {"POSITION": pos}, "mode": _LINES, "material": line_mat}],
+                    "extras": {"view_index": view.index},
+                }
+            )
+            T = np.asarray(view.T_1_from_k, float)
+            camera: dict[str, Any] = {"name": name, "children": []}
+            if not np.array_equal(T, np.eye(4)):
+                camera["matrix"] = _column_major(T)
+            camera["extras"] = {
+                "view_index": view.index,
+                "width": view.width,
+                "height": view.height,
+                "K": np.asarray(view.K, float).tolist(),
+                "T_1_from_k": T.tolist(),
+            }
+            cam = b.node(camera)
+            b.tree["nodes"][root]["children"].append(cam)
+            b.tree["nodes"][cam]["children"].append(b.node({"name": f"{name}_frustum", "mesh": mesh}))
+    b.tree["scene"] = 0
+    b.tree["scenes"] = [{"nodes": [root], "extras": _scene_extras(recon)}]
+    if not b.tree["nodes"][root]["children"]:
+        del b.tree["nodes"][root]["children"]
+    data = b.glb()
+    log.debug("GLB: %d planes, %d views, %d bytes", len(recon.planes), len(recon.views), len(data))
+    return data
+
+
+def _texture_images(recon: Reconstruction) -> dict[int, np.ndarray]:
+    """Per view, the RGB image as a texture (longest side at most TEXTURE_MAX_SIDE, bilinear)."""
     out = {}
     for view in recon.views:
-        img = Image.fromarray(np.ascontiguousarray(view.image[..., :3]).astype(np.uint8))
-        scale = TEXTURE_MAX_SIDE / max(img.size)
+        rgb = np.ascontiguousarray(view.image[..., :3]).astype(np.uint8)
+        scale = TEXTURE_MAX_SIDE / max(rgb.shape[:2])
         if scale < 1:
-            img = img.resize(
-                (max(1, round(img.width * scale)), max(1, round(img.height * scale))), Image.BILINEAR
-            )
-        out[view.index] = img
+            img = Image.fromarray(rgb)
+            size = (max(1, round(img.width * scale)), max(1, round(img.height * scale)))
+            rgb = np.asarray(img.resize(size, Image.BILINEAR))
+        out[view.index] = rgb
     return out
 
 
-def _texture_visual(
-    recon: Reconstruction, k: int, V: np.ndarray, image: Image.Image
-) -> trimesh.visual.TextureVisuals:
+def _png(rgb: np.ndarray) -> bytes:
+    from plana3r_core.export.images import rgb_png
+
+    return rgb_png(np.ascontiguousarray(rgb))
+
+
+def _texture_uv(recon: Reconstruction, k: int, V: np.ndarray) -> np.ndarray:
+    """[N, 2] glTF texture coordinates of vertices V (camera 1 frame) in view k."""
     view = recon.views[k]
     T_k_from_1 = np.linalg.inv(np.asarray(view.T_1_from_k, float))
     Xk = V @ T_k_from_1[:3, :3].T + T_k_from_1[:3, 3]
     z = np.maximum(Xk[:, 2], 1e-6)
     uvw = Xk @ np.asarray(view.K, float).T
     u, v = uvw[:, 0] / z, uvw[:, 1] / z
-    # pixel centres at integer coordinates: texture coordinate = (u + 0.5) / W.  trimesh keeps UVs with v up
-    # (OBJ convention) and writes 1 - v on export, so the file gets glTF's v-down (v + 0.5) / H
-    uv = np.stack([(u + 0.5) / view.width, 1.0 - (v + 0.5) / view.height], 1).clip(0, 1)
-    material = trimesh.visual.material.PBRMaterial(
-        name=f"view_{k}", baseColorTexture=image, metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True
-    )
-    return trimesh.visual.TextureVisuals(uv=uv, material=material)
-
-
-def _postprocess(tree: dict[str, Any]) -> None:
-    """Shared materials: a double-sided matte one for the vertex-coloured planes, red for the frusta."""
-    materials = tree.setdefault("materials", [])
-    plane_mat = len(materials)
-    materials.append(
-        {
-            "name": "plane",
-            "doubleSided": True,
-            "pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": 1.0},
-        }
-    )
-    line_mat = len(materials)
-    materials.append(
-        {"name": "frustum", "pbrMetallicRoughness": {"baseColorFactor": FRUSTUM_RGBA, "metallicFactor": 0.0}}
-    )
-    for mesh in tree.get("meshes", []):
-        for prim in mesh.get("primitives", []):
-            mode = prim.get("mode", 4)
-            if mode == 4 and "COLOR_0" in prim.get("attributes", {}):
-                prim["material"] = plane_mat
-            elif mode in (1, 3):
-                prim["material"] = line_mat
-    # drop materials nothing references any more (trimesh's default one)
-    prims = [p for m in tree.get("meshes", []) for p in m.get("primitives", [])]
-    keep = sorted({p["material"] for p in prims if "material" in p})
-    remap = {old: new for new, old in enumerate(keep)}
-    tree["materials"] = [materials[i] for i in keep]
-    for prim in prims:
-        if "material" in prim:
-            prim["material"] = remap[prim["material"]]
-    if not tree["materials"]:
-        del tree["materials"]
-
-
-def export_glb(recon: Reconstruction, textured: bool = False) -> bytes:
-    """The GLB bytes of a reconstruction (planes must have been built)."""
-    scene = build_scene(recon, textured=textured)
-    data = trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=_postprocess)
-    log.debug("GLB: %d planes, %d views, %d bytes", len(recon.planes), len(recon.views), len(data))
-    return data
+    # pixel centres at integer coordinates; glTF's texture origin is the image's top-left corner, v down
+    return np.stack([(u + 0.5) / view.width, (v + 0.5) / view.height], 1).clip(0, 1)
 
 
 def read_glb_json(data: bytes) -> dict[str, Any]:
     """The JSON chunk of a GLB (for inspection and tests)."""
-    import json
-    import struct
-
     magic, version, _ = struct.unpack_from("<4sII", data, 0)
     if magic != b"glTF" or version != 2:
         raise ValueError("not a glTF 2.0 binary")

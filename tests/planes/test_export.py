@@ -236,3 +236,30 @@ def test_artifacts_are_readable_by_other_processes(artifacts):
     os.umask(umask)
     for path in artifacts[1].values():
         assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
+
+
+def test_textured_glb_mixes_textured_and_vertex_coloured_planes(planes_recon, tmp_path):
+    import copy
+
+    recon = copy.deepcopy(planes_recon)
+    recon.planes[1].pixel_counts = {}  # seen in no view: vertex-coloured, not textured
+    path = tmp_path / "mixed.glb"
+    data = glb.export_glb(recon, textured=True)
+    path.write_bytes(data)
+    report = validate(path)
+    assert errors(report) == [] and report["issues"]["numWarnings"] == 0, report["issues"]["messages"]
+    tree = glb.read_glb_json(data)
+    nodes = {n["name"]: n for n in tree["nodes"]}
+    for k, plane in enumerate(recon.planes):
+        prim = tree["meshes"][nodes[f"plane_{plane.id:03d}"]["mesh"]]["primitives"][0]
+        material = tree["materials"][prim["material"]]
+        V = _accessor(data, tree, prim["attributes"]["POSITION"])
+        faces = _accessor(data, tree, prim["indices"]).reshape(-1, 3)
+        assert len(V) == 4 * len(plane.members) and len(faces) == 2 * len(plane.members)
+        assert faces.max() == len(V) - 1
+        assert np.abs(plane.distance(V.astype(float))).max() < 1e-5
+        if k == 1:
+            assert "TEXCOORD_0" not in prim["attributes"] and material["name"] == "plane"
+            assert (_accessor(data, tree, prim["attributes"]["COLOR_0"])[:, :3] == plane.colour).all()
+        else:
+            assert "COLOR_0" not in prim["attributes"] and material["name"].startswith("view_")
