@@ -11,19 +11,40 @@
 namespace plana3r {
 namespace {
 
+constexpr int kTilePixels = kTileSize * kTileSize;
+
 struct TileEntry {
   float key;  // lower bound of the primitive's hit depth in the tile
   int32_t id;
   int32_t x0, x1, y0, y1;  // the primitive's footprint box clipped to the tile (inclusive pixels)
 };
 
+struct BinnedEntry {  // a TileEntry before the counting sort by tile
+  TileEntry e;
+  int32_t tile;
+};
+
+// Scratch of one forward call, kept per calling thread and reused by its next call: no per-call allocation
+// or zero fill once the buffers have grown to the scene size.
 template <typename T>
-struct Bins {
-  int gx = 0, gy = 0;
-  std::vector<Prim<T>> prims;     // [P]
-  std::vector<Footprint> fps;      // [P] screen footprints (polygon + box)
-  std::vector<int64_t> offsets;   // [gx * gy + 1] CSR offsets into entries
-  std::vector<TileEntry> entries;  // per tile, unsorted until the tile is rendered
+struct ForwardScratch {
+  std::vector<Prim<T>> prims;                   // [P]
+  std::vector<std::vector<BinnedEntry>> pairs;  // per OpenMP thread: its primitives' (tile, key) entries
+  std::vector<int64_t> counts;                  // [threads, tiles] entries per tile, then scatter positions
+  std::vector<int64_t> offsets;                 // [tiles + 1] CSR offsets into entries
+  std::vector<TileEntry> entries;               // per tile, unsorted until the tile is rendered
+};
+
+// The contributor lists of one tile's pixels, interleaved (entry k of pixel q at [k][q]): the first entries
+// of all pixels, which most pixels never go beyond, share a few cache lines.
+template <typename T>
+struct TileLists {
+  int32_t n[kTilePixels];
+  bool closed[kTilePixels];
+  T zclose[kTilePixels];  // depth of the last entry of a closed list, +inf while open (see accepts_from)
+  T z[kMaxContributors + 1][kTilePixels];
+  T a[kMaxContributors + 1][kTilePixels];
+  int32_t id[kMaxContributors + 1][kTilePixels];
 };
 
 template <typename T>
@@ -33,21 +54,15 @@ void load_prims(const RasterArgs& a, const T* means, const T* frames, const T* r
   for (int i = 0; i < a.num_prims; ++i) prims[i] = load_prim(means, frames, radii, i);
 }
 
+// Primitives [lo, hi): their Prim and footprint; their (tile, key) entries are appended to `out`.
 template <typename T>
-void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* radii, Bins<T>& b) {
-  const int P = a.num_prims;
-  b.gx = (a.width + kTileSize - 1) / kTileSize;
-  b.gy = (a.height + kTileSize - 1) / kTileSize;
-  load_prims(a, means, frames, radii, b.prims);
-
-  // Footprints in parallel; each primitive's (tile, key) pairs into a per-primitive slice.
-  std::vector<std::vector<TileEntry>> pairs(P);
-  b.fps.resize(P);
-#pragma omp parallel for num_threads(a.num_threads) schedule(dynamic, 16)
-  for (int i = 0; i < P; ++i) {
-    Footprint& fp = b.fps[i];
+void bin_range(const RasterArgs& a, const ForwardIO<T>& io, int gx, int lo, int hi, ForwardScratch<T>& s,
+               std::vector<BinnedEntry>& out) {
+  for (int i = lo; i < hi; ++i) {
+    s.prims[i] = load_prim(io.means, io.frames, io.radii, i);
+    Footprint fp;
     double n[3], nc;
-    if (!prim_footprint(means, frames, radii, i, a, fp, n, nc)) continue;
+    if (!prim_footprint(io.means, io.frames, io.radii, i, a, fp, n, nc)) continue;
     for (int ty = fp.y0 / kTileSize; ty <= fp.y1 / kTileSize; ++ty)
       for (int tx = fp.x0 / kTileSize; tx <= fp.x1 / kTileSize; ++tx) {
         // The part of the tile inside the footprint box: the only pixels this primitive can touch.
@@ -55,22 +70,101 @@ void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* ra
         const int py0 = std::max(ty * kTileSize, fp.y0), py1 = std::min(ty * kTileSize + kTileSize - 1, fp.y1);
         float key;
         if (tile_key(n, nc, fp.zmin, px0, py0, px1, py1, a, key))
-          pairs[i].push_back(TileEntry{key, ty * b.gx + tx, px0, px1, py0, py1});  // id field: tile for now
+          out.push_back(BinnedEntry{TileEntry{key, i, px0, px1, py0, py1}, ty * gx + tx});
       }
   }
-  // Counting sort by tile (primitive order is kept inside a tile).
-  const int tiles = b.gx * b.gy;
-  b.offsets.assign(tiles + 1, 0);
-  for (int i = 0; i < P; ++i)
-    for (const auto& e : pairs[i]) ++b.offsets[e.id + 1];
-  for (int t = 0; t < tiles; ++t) b.offsets[t + 1] += b.offsets[t];
-  b.entries.resize(b.offsets[tiles]);
-  std::vector<int64_t> fill(b.offsets.begin(), b.offsets.end() - 1);
-  for (int i = 0; i < P; ++i)
-    for (TileEntry e : pairs[i]) {
-      const int t = e.id;
-      e.id = i;
-      b.entries[fill[t]++] = e;
+}
+
+// One tile: sort its entries by depth key, walk them primitive-major into the pixels' sorted lists (each
+// entry visits only the row spans of its support polygon), then composite the tile's pixels.
+template <typename T>
+void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScratch<T>& s, int gx, int t,
+                 TileEntry* first, TileEntry* last, TileLists<T>& L) {
+  std::sort(first, last, [](const TileEntry& l, const TileEntry& r) {
+    return l.key < r.key || (l.key == r.key && l.id < r.id);
+  });
+  const T lam = T(a.lambda_edge), fx = T(a.fx), fy = T(a.fy), cx = T(a.cx), cy = T(a.cy);
+  // A hit with w = lambda (r - |offset|) below this has alpha < kAlphaMin: reject it before any exp().
+  const T w_reject = T(-kEdgeSupport) - T(1e-3);
+  const int tx = t % gx, ty = t / gx;
+  const int bx = tx * kTileSize, by = ty * kTileSize;
+  const int x1 = std::min(a.width, bx + kTileSize), y1 = std::min(a.height, by + kTileSize);
+  T dxs[kTileSize], dys[kTileSize];  // ray directions of the tile's columns and rows
+  for (int i = 0; i < kTileSize; ++i) {
+    dxs[i] = (T(bx + i) - cx) / fx;
+    dys[i] = (T(by + i) - cy) / fy;
+  }
+  for (int q = 0; q < kTilePixels; ++q) {
+    L.n[q] = 0;
+    L.closed[q] = false;
+    L.zclose[q] = T(INFINITY);
+  }
+  int row_open[kTileSize];  // per tile row: pixels whose list is not closed yet
+  T row_zc[kTileSize];      // per tile row: an upper bound of its closed pixels' closing depths
+  for (int r = 0; r < kTileSize; ++r) {
+    row_open[r] = by + r < y1 ? x1 - bx : 0;
+    row_zc[r] = T(0);
+  }
+  int open = (x1 - bx) * (y1 - by);  // pixels whose list is not closed yet
+  T zc_max = T(0);                    // an upper bound of the closing depths of closed pixels
+  T z_row[kTileSize], wx_row[kTileSize], wy_row[kTileSize];
+  int ok_row[kTileSize];
+  for (const TileEntry* e = first; e != last; ++e) {
+    // Keys are lower bounds of the hit depths and sorted: past every closing depth, nothing can enter.
+    const T key = T(e->key);
+    if (open == 0 && key > zc_max) break;
+    const Prim<T> p = s.prims[e->id];
+    const int c0 = e->x0 - bx, c1 = e->x1 - bx;  // the entry's columns in the tile
+    for (int y = e->y0; y <= e->y1; ++y) {
+      const int r = y - by;
+      if (row_open[r] == 0 && key > row_zc[r]) continue;  // behind every pixel of this row
+      const T dy = dys[r];
+      const T* zc = L.zclose + r * kTileSize;
+      // Branch-free pass over the whole tile row (fixed length, vectorised): the hits, and which of them
+      // can enter their pixel's list.
+#pragma omp simd
+      for (int i = 0; i < kTileSize; ++i) {
+        T nd, z, dax, day, u, v, wx, wy;
+        hit_core(p, dxs[i], dy, lam, nd, z, dax, day, u, v, wx, wy);
+        z_row[i] = z;
+        wx_row[i] = wx;
+        wy_row[i] = wy;
+        ok_row[i] = hit_facing(nd, z) & (wx >= w_reject) & (wy >= w_reject) & !(z > zc[i]);
+      }
+      for (int i = c0; i <= c1; ++i) {
+        if (!ok_row[i]) continue;
+        bool active_x;
+        const T alpha = alpha_of(wx_row[i], wy_row[i], active_x);
+        if (!(alpha >= T(kAlphaMin))) continue;
+        const int q = r * kTileSize + i;
+        const bool was_closed = L.closed[q];
+        int n = L.n[q];
+        bool closed = was_closed;
+        list_insert(&L.z[0][q], &L.a[0][q], &L.id[0][q], kTilePixels, n, closed, z_row[i], alpha, e->id);
+        L.n[q] = n;
+        if (closed) {
+          const T zc_q = L.z[n - 1][q];
+          L.closed[q] = true;
+          L.zclose[q] = zc_q;
+          if (!was_closed) {
+            --open;
+            --row_open[r];
+          }
+          zc_max = std::max(zc_max, zc_q);
+          row_zc[r] = std::max(row_zc[r], zc_q);
+        }
+      }
+    }
+  }
+  const int HW = a.height * a.width, C = a.num_channels;
+  const Prim<T>* prims = s.prims.data();
+  auto prim_at = [prims](int32_t id) -> const Prim<T>& { return prims[id]; };
+  for (int y = by; y < y1; ++y)
+    for (int x = bx; x < x1; ++x) {
+      const int q = (y - by) * kTileSize + (x - bx);
+      composite(L.n[q], &L.z[0][q], &L.a[0][q], &L.id[0][q], kTilePixels, prim_at, io.features, C, a.hard,
+                y * a.width + x, HW, io.depth, io.alpha, io.normal, io.median, io.prim_id, io.features_out,
+                io.n_contrib, io.contrib);
     }
 }
 
@@ -78,83 +172,53 @@ void bin_prims(const RasterArgs& a, const T* means, const T* frames, const T* ra
 
 template <typename T>
 void rasterize_forward_cpu(const RasterArgs& a, const ForwardIO<T>& io) {
-  Bins<T> b;
-  bin_prims(a, io.means, io.frames, io.radii, b);
-  const int HW = a.height * a.width, C = a.num_channels;
-  const T lam = T(a.lambda_edge), fx = T(a.fx), fy = T(a.fy), cx = T(a.cx), cy = T(a.cy);
-  // A hit with w = lambda (r - |offset|) below this has alpha < kAlphaMin: reject it before any exp().
-  const T w_reject = T(-kEdgeSupport) - T(1e-3);
-  const Prim<T>* prims = b.prims.data();
-  auto prim_at = [prims](int32_t id) -> const Prim<T>& { return prims[id]; };
-#pragma omp parallel num_threads(a.num_threads)
+  // The calling thread's scratch (a reference: inside the parallel region the name of a thread_local
+  // would resolve to each worker's own copy).
+  static thread_local ForwardScratch<T> scratch;
+  ForwardScratch<T>& s = scratch;
+  const int P = a.num_prims;
+  const int gx = (a.width + kTileSize - 1) / kTileSize, gy = (a.height + kTileSize - 1) / kTileSize;
+  const int tiles = gx * gy;
+  const int nt = std::max(1, a.num_threads);
+  s.prims.resize(P);
+  if (int(s.pairs.size()) < nt) s.pairs.resize(nt);
+  s.counts.resize(size_t(nt) * tiles);
+  s.offsets.resize(tiles + 1);
+  // One parallel region (each fork/join wakes the sleeping workers under OMP_WAIT_POLICY=PASSIVE).
+#pragma omp parallel num_threads(nt)
   {
-    // Primitive-major inside a tile: each (depth-sorted) primitive visits only the pixels of its
-    // footprint box; every pixel keeps its own sorted contributor list.
-    std::vector<PixelList<T>> lists(kTileSize * kTileSize);
-    T z_row[kTileSize], wx_row[kTileSize], wy_row[kTileSize], nd_row[kTileSize];
-#pragma omp for schedule(dynamic, 1)
-    for (int t = 0; t < b.gx * b.gy; ++t) {
-      TileEntry* first = b.entries.data() + b.offsets[t];
-      TileEntry* last = b.entries.data() + b.offsets[t + 1];
-      std::sort(first, last, [](const TileEntry& l, const TileEntry& r) {
-        return l.key < r.key || (l.key == r.key && l.id < r.id);
-      });
-      const int tx = t % b.gx, ty = t / b.gx;
-      const int bx = tx * kTileSize, by = ty * kTileSize;
-      const int x1 = std::min(a.width, bx + kTileSize), y1 = std::min(a.height, by + kTileSize);
-      for (int k = 0; k < kTileSize * kTileSize; ++k) {
-        lists[k].n = 0;
-        lists[k].closed = false;
-      }
-      int open = (x1 - bx) * (y1 - by);  // pixels whose list is not closed yet
-      T zc_max = T(0);                    // an upper bound of the closing depths of closed pixels
-      for (TileEntry* e = first; e != last; ++e) {
-        if (open == 0 && T(e->key) > zc_max) break;  // sorted keys: nothing further can enter any pixel
-        const Prim<T> p = prims[e->id];
-        const Footprint& fp = b.fps[e->id];
-        for (int y = e->y0; y <= e->y1; ++y) {
-          int xa, xb;  // the row's span of the support polygon, inside this tile
-          if (!row_span(fp, y, xa, xb)) continue;
-          xa = std::max(xa, e->x0);
-          xb = std::min(xb, e->x1);
-          if (xa > xb) continue;
-          const T dy = (T(y) - cy) / fy;
-          const int nx = xb - xa + 1;
-          // Branch-free pass over the row (vectorisable); the same operations as eval_hit.
-#pragma omp simd
-          for (int i = 0; i < nx; ++i) {
-            const T dx = (T(xa + i) - cx) / fx;
-            const T nd = p.n[0] * dx + p.n[1] * dy + p.n[2];
-            const T z = p.nc / (nd < T(0) ? nd : T(-1));
-            const T u = z * (p.ax[0] * dx + p.ax[1] * dy + p.ax[2]) - p.cax;
-            const T v = z * (p.ay[0] * dx + p.ay[1] * dy + p.ay[2]) - p.cay;
-            nd_row[i] = nd;
-            z_row[i] = z;
-            wx_row[i] = lam * (p.rx - std::fabs(u));
-            wy_row[i] = lam * (p.ry - std::fabs(v));
-          }
-          for (int i = 0; i < nx; ++i) {
-            if (!(nd_row[i] < T(0)) || !(z_row[i] >= T(kNearZ)) || wx_row[i] < w_reject || wy_row[i] < w_reject)
-              continue;
-            const T phx = phi(wx_row[i]), phy = phi(wy_row[i]);
-            const T alpha = phx < phy ? phx : phy;
-            if (!(alpha >= T(kAlphaMin))) continue;
-            PixelList<T>& L = lists[(y - by) * kTileSize + (xa + i - bx)];
-            const bool was_closed = L.closed;
-            if (!L.accepts_from(z_row[i])) continue;
-            L.insert(z_row[i], alpha, e->id);
-            if (L.closed) {
-              if (!was_closed) --open;
-              zc_max = std::max(zc_max, L.z[L.n - 1]);
-            }
-          }
+    const int tid = omp_get_thread_num(), nth = omp_get_num_threads();
+    // 1. Footprints and (tile, key) entries, a contiguous block of primitives per thread.
+    std::vector<BinnedEntry>& mine = s.pairs[tid];
+    mine.clear();
+    bin_range(a, io, gx, int(int64_t(P) * tid / nth), int(int64_t(P) * (tid + 1) / nth), s, mine);
+    int64_t* cnt = s.counts.data() + size_t(tid) * tiles;
+    std::fill(cnt, cnt + tiles, 0);
+    for (const BinnedEntry& b : mine) ++cnt[b.tile];
+#pragma omp barrier
+    // 2. Counting sort by tile: CSR offsets, then each thread scatters its entries.
+#pragma omp single
+    {
+      int64_t total = 0;
+      for (int t = 0; t < tiles; ++t) {
+        s.offsets[t] = total;
+        for (int k = 0; k < nth; ++k) {
+          int64_t& c = s.counts[size_t(k) * tiles + t];
+          const int64_t here = c;
+          c = total;  // thread k's first slot in tile t
+          total += here;
         }
       }
-      for (int y = by; y < y1; ++y)
-        for (int x = bx; x < x1; ++x)
-          composite(lists[(y - by) * kTileSize + (x - bx)], prim_at, io.features, C, a.hard, y * a.width + x, HW,
-                    io.depth, io.alpha, io.normal, io.median, io.prim_id, io.features_out, io.n_contrib, io.contrib);
-    }
+      s.offsets[tiles] = total;
+      s.entries.resize(total);
+    }  // implicit barrier
+    for (const BinnedEntry& b : mine) s.entries[cnt[b.tile]++] = b.e;
+#pragma omp barrier
+    // 3. Tiles, dynamically scheduled.
+    static thread_local TileLists<T> lists;
+#pragma omp for schedule(dynamic, 1)
+    for (int t = 0; t < tiles; ++t)
+      render_tile(a, io, s, gx, t, s.entries.data() + s.offsets[t], s.entries.data() + s.offsets[t + 1], lists);
   }
 }
 

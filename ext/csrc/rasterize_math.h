@@ -90,20 +90,41 @@ struct Hit {
   bool active_x;  // alpha comes from the x edge (phi_x < phi_y strictly), else from y
 };
 
+// The branch-free part of a hit (vectorisable over a row of pixels): n.d, the depth of a facing hit (the
+// value for a non-facing one is a placeholder), a_x.d, a_y.d, the offsets u, v and w = lambda (r - |offset|).
+template <typename T>
+PLANA3R_HD void hit_core(const Prim<T>& p, T dx, T dy, T lam, T& nd, T& z, T& dax, T& day, T& u, T& v, T& wx,
+                         T& wy) {
+  nd = p.n[0] * dx + p.n[1] * dy + p.n[2];
+  z = p.nc / (nd < T(0) ? nd : T(-1));
+  dax = p.ax[0] * dx + p.ax[1] * dy + p.ax[2];
+  day = p.ay[0] * dx + p.ay[1] * dy + p.ay[2];
+  u = z * dax - p.cax;
+  v = z * day - p.cay;
+  wx = lam * (p.rx - fabs(u));
+  wy = lam * (p.ry - fabs(v));
+}
+
+// Is the hit drawn at all (facing, not nearer than kNearZ)?  alpha_of() then gives its opacity.
+template <typename T>
+PLANA3R_HD bool hit_facing(T nd, T z) {
+  return (nd < T(0)) & (z >= T(kNearZ));  // no short-circuit: keeps vectorised row loops branch-free
+}
+
+// alpha of a hit from its two edge terms; active_x: alpha comes from the x edge (phi_x < phi_y strictly).
+template <typename T>
+PLANA3R_HD T alpha_of(T wx, T wy, bool& active_x) {
+  const T phx = phi(wx), phy = phi(wy);
+  active_x = phx < phy;
+  return active_x ? phx : phy;
+}
+
 template <typename T>
 PLANA3R_HD bool eval_hit(const Prim<T>& p, T dx, T dy, T lam, Hit<T>& h) {
-  h.nd = p.n[0] * dx + p.n[1] * dy + p.n[2];
-  if (!(h.nd < T(0))) return false;  // back-facing or edge-on (one-sided primitives)
-  h.z = p.nc / h.nd;
-  if (!(h.z >= T(kNearZ))) return false;
-  h.dax = p.ax[0] * dx + p.ax[1] * dy + p.ax[2];
-  h.day = p.ay[0] * dx + p.ay[1] * dy + p.ay[2];
-  h.u = h.z * h.dax - p.cax;
-  h.v = h.z * h.day - p.cay;
-  const T phx = phi(lam * (p.rx - fabs(h.u)));
-  const T phy = phi(lam * (p.ry - fabs(h.v)));
-  h.active_x = phx < phy;
-  h.alpha = h.active_x ? phx : phy;
+  T wx, wy;
+  hit_core(p, dx, dy, lam, h.nd, h.z, h.dax, h.day, h.u, h.v, wx, wy);
+  if (!hit_facing(h.nd, h.z)) return false;  // back-facing or edge-on (one-sided primitives), or too near
+  h.alpha = alpha_of(wx, wy, h.active_x);
   return h.alpha >= T(kAlphaMin);
 }
 
@@ -156,40 +177,57 @@ PLANA3R_HD void hit_backward(const Prim<T>& p, const T c[3], const Hit<T>& h, T 
 
 // A pixel's contributors, kept sorted by (z, primitive index), truncated where compositing would stop:
 // after the entry that takes the transmittance below kTransmittanceMin, or after kMaxContributors.
+// Entry k of a list lives at z[k * s], a[k * s], id[k * s] (s = 1 for one pixel's own arrays; the CPU keeps
+// a tile's lists interleaved, s = pixels per tile).  closed: the last entry is where compositing stops, so
+// later (deeper) hits cannot enter.
+template <typename T>
+PLANA3R_HD bool list_before(T z0, int32_t i0, T z1, int32_t i1) {
+  return z0 < z1 || (z0 == z1 && i0 < i1);
+}
+
+template <typename T>
+PLANA3R_HD void list_insert(T* z, T* a, int32_t* id, int s, int& n, bool& closed, T zz, T aa, int32_t ii) {
+  if (n == 0) {  // the common case, the same arithmetic as below
+    z[0] = zz;
+    a[0] = aa;
+    id[0] = ii;
+    n = 1;
+    closed = T(1) - aa < T(kTransmittanceMin) || kMaxContributors == 1;
+    return;
+  }
+  if (closed && !list_before(zz, ii, z[(n - 1) * s], id[(n - 1) * s])) return;
+  int j = n;
+  while (j > 0 && list_before(zz, ii, z[(j - 1) * s], id[(j - 1) * s])) {
+    z[j * s] = z[(j - 1) * s];
+    a[j * s] = a[(j - 1) * s];
+    id[j * s] = id[(j - 1) * s];
+    --j;
+  }
+  z[j * s] = zz;
+  a[j * s] = aa;
+  id[j * s] = ii;
+  ++n;
+  T tr = T(1);
+  closed = false;
+  for (int k = 0; k < n; ++k) {
+    tr = tr * (T(1) - a[k * s]);
+    if (tr < T(kTransmittanceMin) || k + 1 == kMaxContributors) {  // compositing stops after entry k
+      n = k + 1;
+      closed = true;
+      return;
+    }
+  }
+}
+
 template <typename T>
 struct PixelList {
   int n = 0;
-  bool closed = false;  // the last entry is where compositing stops: later (deeper) hits cannot enter
+  bool closed = false;
   T z[kMaxContributors + 1];
   T a[kMaxContributors + 1];
   int32_t id[kMaxContributors + 1];
 
-  PLANA3R_HD static bool before(T z0, int32_t i0, T z1, int32_t i1) { return z0 < z1 || (z0 == z1 && i0 < i1); }
-
-  PLANA3R_HD void insert(T zz, T aa, int32_t ii) {
-    if (closed && !before(zz, ii, z[n - 1], id[n - 1])) return;
-    int j = n;
-    while (j > 0 && before(zz, ii, z[j - 1], id[j - 1])) {
-      z[j] = z[j - 1];
-      a[j] = a[j - 1];
-      id[j] = id[j - 1];
-      --j;
-    }
-    z[j] = zz;
-    a[j] = aa;
-    id[j] = ii;
-    ++n;
-    T tr = T(1);
-    closed = false;
-    for (int k = 0; k < n; ++k) {
-      tr = tr * (T(1) - a[k]);
-      if (tr < T(kTransmittanceMin) || k + 1 == kMaxContributors) {  // compositing stops after entry k
-        n = k + 1;
-        closed = true;
-        return;
-      }
-    }
-  }
+  PLANA3R_HD void insert(T zz, T aa, int32_t ii) { list_insert(z, a, id, 1, n, closed, zz, aa, ii); }
   // Can a hit whose depth is at least `zmin` still enter the list?
   PLANA3R_HD bool accepts_from(T zmin) const { return !closed || !(zmin > z[n - 1]); }
 };
@@ -200,30 +238,7 @@ struct PixelList {
 struct Footprint {
   int x0, x1, y0, y1;  // inclusive pixel range (empty if x0 > x1 or y0 > y1)
   double zmin;
-  int m;                 // vertices of the projected (convex) support polygon
-  double px[5], py[5];   // its pixel coordinates
 };
-
-// Inclusive pixel span [xa, xb] of a footprint's polygon on row y (a superset: floor/ceil); false if empty.
-PLANA3R_HD bool row_span(const Footprint& fp, int y, int& xa, int& xb) {
-  double xl = 1e300, xr = -1e300;
-  const double yy = double(y);
-  for (int i = 0; i < fp.m; ++i) {
-    const int j = i + 1 == fp.m ? 0 : i + 1;
-    const double y0 = fp.py[i], y1 = fp.py[j];
-    if ((yy < y0 && yy < y1) || (yy > y0 && yy > y1)) continue;
-    double x0 = fp.px[i], x1 = fp.px[j];
-    if (y0 != y1) x0 = x1 = fp.px[i] + (yy - y0) * (fp.px[j] - fp.px[i]) / (y1 - y0);
-    // plain comparisons: fmin/fmax are library calls without -ffast-math
-    const double lo = x0 < x1 ? x0 : x1, hi = x0 < x1 ? x1 : x0;
-    xl = lo < xl ? lo : xl;
-    xr = hi > xr ? hi : xr;
-  }
-  if (!(xl <= xr)) return false;
-  xa = int(fmax(double(fp.x0), floor(xl) - 1.0));  // one pixel of slack for the rounding of the edges
-  xb = int(fmin(double(fp.x1), ceil(xr) + 1.0));
-  return xa <= xb;
-}
 
 PLANA3R_HD bool footprint(const double c[3], const double ax[3], const double ay[3], const double n[3], double rx,
                           double ry, const RasterArgs& a, Footprint& fp) {
@@ -255,12 +270,9 @@ PLANA3R_HD bool footprint(const double c[3], const double ax[3], const double ay
   }
   if (m == 0) return false;
   double xmin = 1e300, xmax = -1e300, ymin = 1e300, ymax = -1e300, zmin = 1e300;
-  fp.m = m;
   for (int i = 0; i < m; ++i) {
     const double X = a.fx * Q[i][0] / Q[i][2] + a.cx;
     const double Y = a.fy * Q[i][1] / Q[i][2] + a.cy;
-    fp.px[i] = X;
-    fp.py[i] = Y;
     xmin = fmin(xmin, X);
     xmax = fmax(xmax, X);
     ymin = fmin(ymin, Y);
@@ -319,29 +331,49 @@ PLANA3R_HD bool tile_key(const double n[3], double nc, double zmin, int px0, int
 
 // ------------------------------------------------------------------------------------ pixel compositing
 // Composite a pixel's list; writes the per-pixel outputs.  normals: the prims' n (via load_prim).
+// The list is given as in list_insert (n entries, stride s).
 template <typename T, typename PrimAt>
-PLANA3R_HD void composite(const PixelList<T>& L, PrimAt prim_at, const T* features, int C, bool hard, int pix,
-                          int HW, T* depth, T* alpha, T* normal, T* median, int64_t* prim_id, T* feat_out,
-                          int32_t* n_contrib, int32_t* contrib) {
+PLANA3R_HD void composite(int n, const T* lz, const T* la, const int32_t* lid, int s, PrimAt prim_at,
+                          const T* features, int C, bool hard, int pix, int HW, T* depth, T* alpha, T* normal,
+                          T* median, int64_t* prim_id, T* feat_out, int32_t* n_contrib, int32_t* contrib) {
+  n_contrib[pix] = n;
+  if (n == 0 && C == 0) {
+    depth[pix] = alpha[pix] = normal[pix] = normal[HW + pix] = normal[2 * HW + pix] = median[pix] = T(0);
+    prim_id[pix] = -1;
+    return;
+  }
+  if (n == 1 && C == 0) {  // the common case without features: the loop below, unrolled
+    const T w = la[0];     // a * 1
+    const Prim<T>& p = prim_at(lid[0]);
+    depth[pix] = T(0) + w * lz[0];
+    alpha[pix] = T(1) - (T(1) - w);
+    normal[pix] = T(0) + w * p.n[0];
+    normal[HW + pix] = T(0) + w * p.n[1];
+    normal[2 * HW + pix] = T(0) + w * p.n[2];
+    median[pix] = lz[0];
+    prim_id[pix] = lid[0];
+    if (contrib != nullptr) contrib[pix] = lid[0];
+    return;
+  }
   T tr = T(1), D = T(0), N0 = T(0), N1 = T(0), N2 = T(0), med = T(0), best_w = T(-1);
   int32_t best = -1;
   for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] = T(0);
-  for (int k = 0; k < L.n; ++k) {
-    const Prim<T>& p = prim_at(L.id[k]);
-    const T w = L.a[k] * tr;
-    D += w * L.z[k];
+  for (int k = 0; k < n; ++k) {
+    const Prim<T>& p = prim_at(lid[k * s]);
+    const T w = la[k * s] * tr;
+    D += w * lz[k * s];
     N0 += w * p.n[0];
     N1 += w * p.n[1];
     N2 += w * p.n[2];
-    if (tr > T(0.5)) med = L.z[k];
+    if (tr > T(0.5)) med = lz[k * s];
     if (w > best_w) {
       best_w = w;
-      best = L.id[k];
+      best = lid[k * s];
     }
     if (!hard)
-      for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] += w * features[int64_t(L.id[k]) * C + ch];
-    tr = tr * (T(1) - L.a[k]);
-    if (contrib != nullptr) contrib[int64_t(k) * HW + pix] = L.id[k];
+      for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] += w * features[int64_t(lid[k * s]) * C + ch];
+    tr = tr * (T(1) - la[k * s]);
+    if (contrib != nullptr) contrib[int64_t(k) * HW + pix] = lid[k * s];
   }
   if (hard && best >= 0)
     for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] = features[int64_t(best) * C + ch];
@@ -352,7 +384,14 @@ PLANA3R_HD void composite(const PixelList<T>& L, PrimAt prim_at, const T* featur
   normal[2 * HW + pix] = N2;
   median[pix] = med;
   prim_id[pix] = best;
-  n_contrib[pix] = L.n;
+}
+
+template <typename T, typename PrimAt>
+PLANA3R_HD void composite(const PixelList<T>& L, PrimAt prim_at, const T* features, int C, bool hard, int pix,
+                          int HW, T* depth, T* alpha, T* normal, T* median, int64_t* prim_id, T* feat_out,
+                          int32_t* n_contrib, int32_t* contrib) {
+  composite(L.n, L.z, L.a, L.id, 1, prim_at, features, C, hard, pix, HW, depth, alpha, normal, median, prim_id,
+            feat_out, n_contrib, contrib);
 }
 
 // Reverse pass of one pixel over its stored contributors (ids in `contrib`, plane-major).  Calls
