@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 
@@ -155,29 +156,36 @@ def segment_view(
 def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7, bgr: bool = False) -> np.ndarray:
     """[H, W, 3] uint8: alpha·colour + (1 - alpha)·image on labelled pixels, the image elsewhere.
 
-    `bgr=True` returns the same pixels in BGR channel order (what OpenCV encodes), without a copy.
+    `bgr=True` returns the same pixels in BGR channel order (what OpenCV encodes).
     """
     from plana3r_core import palette
 
     if image.shape[:2] != labels.shape:
         raise ValueError(f"image {image.shape[:2]} and labels {labels.shape} differ in size")
-    # integer blend, round(a·colour + (1 - a)·image) with a in 1/100 steps, through a 2-D lookup table:
-    # row r holds the blend of one palette channel value with every image value 0..255 (row 0: the image
-    # unchanged, for label 0), and each pixel channel is one gather at row(label, channel)·256 + image
     wa = int(round(alpha * 100))
-    n_labels = int(labels.max()) + 1 if labels.size else 1
+    if labels.size == 0:
+        return np.array(image[..., ::-1] if bgr else image, np.uint8)
+    n_labels = int(labels.max()) + 1
     colours = palette.lookup_table(n_labels)
     if bgr:
         colours = colours[:, ::-1]
-    values, rows = np.unique(colours[1:], return_inverse=True)
-    x = np.arange(256, dtype=np.int32)
-    table = np.empty((len(values) + 1, 256), np.uint8)
-    table[0] = x
-    table[1:] = (wa * values.astype(np.int32)[:, None] + (100 - wa) * x + 50) // 100
-    index_dtype = np.uint16 if table.size <= 65536 else np.int32
-    base = np.zeros((n_labels, 3), index_dtype)
-    base[1:] = (rows.reshape(-1, 3) + 1) * 256
-    idx = base[labels]
-    img = np.asarray(image, np.uint8)
-    idx += img[..., ::-1] if bgr else img
-    return table.ravel().take(idx)
+    img = np.ascontiguousarray(image, np.uint8)
+    if bgr:
+        img = np.ascontiguousarray(img[..., ::-1])
+    colour = np.take(np.ascontiguousarray(colours), labels, axis=0)  # [H, W, 3]
+    out = blend_percent(colour, img, wa)
+    cv2.copyTo(img, (labels == 0).view(np.uint8), out)  # unlabelled pixels: the image itself
+    return out
+
+
+def blend_percent(a: np.ndarray, b: np.ndarray, wa: int) -> np.ndarray:
+    """round((wa·a + (100 - wa)·b) / 100), halves up, for uint8 arrays a, b of one shape (wa in 0..100).
+
+    OpenCV's addWeighted computes wa/100·a + (100 - wa)/100·b + γ in single precision and rounds to nearest
+    (ties to even).  The exact value is a multiple of 1/100 and the float error below 1e-4, so γ = 1/200
+    turns ties into round-half-up without moving any other value across a rounding boundary (checked
+    exhaustively in the tests).
+    """
+    if not 0 <= wa <= 100:
+        raise ValueError(f"blend weight must be in 0..100 percent, got {wa}")
+    return cv2.addWeighted(a, wa / 100, b, (100 - wa) / 100, 0.005)

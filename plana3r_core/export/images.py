@@ -69,7 +69,8 @@ def normal_to_rgb(normal: np.ndarray) -> np.ndarray:
     nonzero = bits[..., 0] | bits[..., 1]
     nonzero |= bits[..., 2]
     nonzero <<= 1  # drop the sign bit
-    rgb *= (nonzero != 0)[..., None]
+    if rgb.size:  # black where zero, by a masked copy (a broadcast multiply is ~10x slower)
+        rgb = cv2.copyTo(np.zeros_like(rgb), (nonzero == 0).view(np.uint8), rgb)
     return rgb
 
 

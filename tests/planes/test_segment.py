@@ -9,7 +9,7 @@ from planes_fixtures import K, room_reconstruction
 from plana3r_core import palette
 from plana3r_core.options import ReconstructOptions
 from plana3r_core.planes import build_planes
-from plana3r_core.segment import min_mask_pixels, overlay, plane_maps
+from plana3r_core.segment import blend_percent, min_mask_pixels, overlay, plane_maps
 
 
 def test_build_planes_fills_planes_labels_and_maps(planes_run):
@@ -84,6 +84,19 @@ def test_overlay_blends_only_planar_pixels():
     np.testing.assert_array_equal(out[0, 1], np.round(0.7 * c1 + 0.3 * 100).astype(np.uint8))
     with pytest.raises(ValueError):
         overlay(img, labels[:1])
+    np.testing.assert_array_equal(overlay(img, labels, bgr=True), out[..., ::-1])
+
+
+@pytest.mark.parametrize("wa", [0, 30, 50, 70, 99, 100])
+def test_blend_rounds_half_up_exactly_for_every_value_pair(wa):
+    # every (a, b) pair of uint8 values, in a long array (vectorised body) and a short one (scalar tail)
+    a, b = (x.astype(np.uint8) for x in np.meshgrid(np.arange(256), np.arange(256), indexing="ij"))
+    a3, b3 = np.repeat(a[..., None], 3, -1), np.repeat(b[..., None], 3, -1)
+    expected = (wa * a3.astype(np.int32) + (100 - wa) * b3.astype(np.int32) + 50) // 100
+    np.testing.assert_array_equal(blend_percent(a3, b3, wa), expected)
+    np.testing.assert_array_equal(blend_percent(a3[:1, :5], b3[:1, :5], wa), expected[:1, :5])
+    with pytest.raises(ValueError):
+        blend_percent(a3, b3, 101)
 
 
 def test_plane_maps_hand_computed():
