@@ -142,8 +142,9 @@ def segment_view(
     # per-primitive tables (last row: no primitive): pixel counts per primitive give those per instance
     plane_of = np.zeros(P + 1, np.int64)
     plane_of[:P] = merged.primitive_plane
-    prim_px = np.bincount(pid.ravel() % (P + 1), minlength=P + 1)
-    counts = np.bincount(plane_of, weights=prim_px, minlength=n_planes + 1).astype(np.int64)
+    # pixels per primitive, shifted by one (pid + 1 = 0: no primitive; cheaper than pid % (P + 1))
+    prim_px = np.bincount(pid.ravel() + 1, minlength=P + 1)
+    counts = np.bincount(np.roll(plane_of, 1), weights=prim_px, minlength=n_planes + 1).astype(np.int64)
     keep = counts >= max(min_mask_pixels(min_mask_px, H, W), 1)
     keep[0] = False
     label_of = np.where(keep[plane_of], plane_of, 0).astype(np.uint16)
