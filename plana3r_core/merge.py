@@ -33,8 +33,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import torch
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from plana3r_core import palette
@@ -195,10 +193,29 @@ def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: 
 
 
 def _components(n: int, edges: np.ndarray) -> np.ndarray:
-    if len(edges) == 0:
-        return np.arange(n)
-    graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    return connected_components(graph, directed=False)[1]
+    """Connected components of an undirected graph: per node, the smallest node index of its component.
+
+    Union-find in numpy rounds: every edge whose two ends still carry different labels hooks the larger
+    label (a root) onto the smaller one (np.minimum.at), then labels are shortcut to their roots until
+    every node points at one; edges inside a component drop out.  Several times faster than building
+    scipy's sparse graph for ~100k edges; the result is a function of the edge set alone.
+    """
+    lab = np.arange(n)
+    a, b = edges[:, 0], edges[:, 1]
+    while len(a):
+        la, lb = lab[a], lab[b]
+        cross = la != lb
+        if not cross.all():
+            a, b, la, lb = a[cross], b[cross], la[cross], lb[cross]
+            if not len(a):
+                break
+        np.minimum.at(lab, np.maximum(la, lb), np.minimum(la, lb))
+        while True:  # shortcut: after this loop lab[x] is a root (lab[lab[x]] == lab[x])
+            nxt = lab[lab]
+            if np.array_equal(nxt, lab):
+                break
+            lab = nxt
+    return lab
 
 
 def _refit(g: _Geometry, labels: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

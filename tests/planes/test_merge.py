@@ -217,3 +217,24 @@ def test_union_rasterisation_in_chunks_gives_the_same_areas(monkeypatch):
     assert [p.area_m2 for p in res.planes] == [p.area_m2 for p in ref.planes]
     for a, b in zip(ref.planes, res.planes, strict=True):
         np.testing.assert_array_equal(a.boundary, b.boundary)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 400), st.floats(0, 3))
+def test_components_match_scipy(seed, n, density):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from plana3r_core.merge import _components, _relabel
+
+    rng = np.random.default_rng(seed)
+    edges = rng.integers(0, n, (int(density * n), 2))
+    ours = _components(n, edges)
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    ref = connected_components(graph, directed=False)[1]
+    np.testing.assert_array_equal(_relabel(ours)[0], _relabel(ref)[0])
+    # every label is the smallest node of its component
+    assert (ours <= np.arange(n)).all() and (ours[ours] == ours).all()
+    # a long path in random order (many hooking rounds) is one component
+    perm = rng.permutation(n)
+    assert (_components(n, np.stack([perm[:-1], perm[1:]], 1)) == 0).all()
