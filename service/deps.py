@@ -35,15 +35,24 @@ def get_state(request: Request) -> AppState:
     return request.app.state.plana3r
 
 
-StateDep = Annotated[AppState, Depends(get_state)]
+async def state_dep(request: Request) -> AppState:
+    """`get_state` as a dependency. Dependencies that do no I/O are `async def`: FastAPI runs a plain `def`
+    dependency in the thread pool, a thread hand-off per request for a dict lookup."""
+    return request.app.state.plana3r
+
+
+StateDep = Annotated[AppState, Depends(state_dep)]
 
 _bearer = HTTPBearer(auto_error=False, description="an API key from PLANA3R_API_KEYS")
 
 
-def get_owner(
+async def get_owner(
     state: StateDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> str:
-    """The caller's identity: the hash of its API key (keys are never stored or logged in clear)."""
+    """The caller's identity: the hash of its API key (keys are never stored or logged in clear).
+
+    `async def` on purpose: one SHA-256 of a short key and constant-time compares, no I/O, so it runs on the
+    event loop instead of taking a thread-pool hop per request."""
     if not state.settings.auth_enabled:
         return ANONYMOUS
     if credentials is None or credentials.scheme.lower() != "bearer" or not credentials.credentials:
