@@ -142,6 +142,27 @@ def jpeg_bytes(w: int = 64, h: int = 48) -> bytes:
     return buf.getvalue()
 
 
+def photo_jpeg(w: int = 320, h: int = 240, mode: str = "RGB", seed: int = 0) -> bytes:
+    """A photo-like JPEG (gradient + noise: a long entropy-coded stream, unlike a flat test colour)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    base = np.linspace(0, 255, w * h * 3).reshape(h, w, 3)
+    px = (base + rng.normal(0, 20, base.shape)).clip(0, 255).astype(np.uint8)
+    img = Image.fromarray(px)
+    if mode != "RGB":
+        img = img.convert(mode)
+    buf = io.BytesIO()
+    img.save(buf, format="JPEG", quality=90)
+    return buf.getvalue()
+
+
+def jpeg_scan_start(data: bytes) -> int:
+    """Offset of the first byte after a JPEG's SOS segment (where the entropy-coded data begins)."""
+    sos = data.index(b"\xff\xda")
+    return sos + 2 + int.from_bytes(data[sos + 2 : sos + 4], "big")
+
+
 def intr(w: int = 64, h: int = 48) -> dict[str, float]:
     return {"fx": 0.9 * w, "fy": 0.9 * w, "cx": (w - 1) / 2, "cy": (h - 1) / 2}
 

@@ -13,7 +13,7 @@ import pytest
 from conftest import AUTH_A, AUTH_B, make_settings
 from fastapi.testclient import TestClient
 from PIL import Image
-from svc_helpers import intr, jpeg_bytes, png_bytes
+from svc_helpers import intr, jpeg_bytes, jpeg_scan_start, photo_jpeg, png_bytes
 
 from service.app import create_app
 
@@ -82,11 +82,20 @@ def _one_by_one() -> bytes:
     return buf.getvalue()
 
 
+def _corrupt_mid_scan(data: bytes) -> bytes:
+    """A marker that is not allowed inside entropy-coded data, halfway through the scan."""
+    mid = (jpeg_scan_start(data) + len(data)) // 2
+    return data[:mid] + b"\xff\xc4" + data[mid:]
+
+
 GOOD = png_bytes()
+PHOTO = photo_jpeg()
 BAD_CASES = {
     "zero bytes": dict(blobs=[b"", GOOD], status=422, kind="invalid-image"),
     "truncated jpeg": dict(blobs=[jpeg_bytes(256, 192)[:300], GOOD], status=422, kind="invalid-image"),
     "half a jpeg": dict(blobs=[jpeg_bytes(256, 192)[:600], GOOD], status=422, kind="invalid-image"),
+    "jpeg cut before EOI": dict(blobs=[PHOTO[:-2], GOOD], status=422, kind="invalid-image"),
+    "jpeg corrupted mid-scan": dict(blobs=[_corrupt_mid_scan(PHOTO), GOOD], status=422, kind="invalid-image"),
     "text named png": dict(
         blobs=[b"hello, I am not an image\n" * 10, GOOD], status=415, kind="unsupported-media-type"
     ),
