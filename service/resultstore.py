@@ -51,20 +51,29 @@ class ResultStore:
 
     # ---- inputs (API side)
     def write_inputs(self, job_id: str, images: list[tuple[bytes, str]], request: dict[str, Any]) -> None:
-        """Write the images (bytes, extension) and the request atomically: temp folder, fsync, rename."""
-        self.ensure()
-        final = self.inputs_dir(job_id)
-        final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".inputs-", dir=final.parent))
+        """Write the images (bytes, extension) and the request atomically: temp folder, (fsync), rename.
+
+        The job folder is new (job ids are random), so the temp folder inside it needs no random name; on any
+        failure the whole job folder is removed, leaving nothing behind."""
+        job_dir = self.job_dir(job_id)
         try:
+            os.mkdir(job_dir)
+        except FileNotFoundError:  # the store's root was removed (or never made): recreate it once
+            self.ensure()
+            os.mkdir(job_dir)
+        try:
+            tmp = os.path.join(job_dir, ".inputs-tmp")
+            os.mkdir(tmp)
             for k, (data, ext) in enumerate(images):
-                _write(tmp / f"{k}.{ext}", data, self.fsync)
-            _write(tmp / "request.json", json.dumps(request, sort_keys=True).encode(), self.fsync)
-            os.rename(tmp, final)
+                _write(os.path.join(tmp, f"{k}.{ext}"), data, self.fsync)
+            req = json.dumps(request, sort_keys=True).encode()
+            _write(os.path.join(tmp, "request.json"), req, self.fsync)
+            os.rename(tmp, os.path.join(job_dir, "inputs"))
             if self.fsync:
-                _fsync_dir(final.parent)
+                _fsync_dir(job_dir)
+                _fsync_dir(self.jobs)
         except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.rmtree(job_dir, ignore_errors=True)
             raise
 
     # ---- inputs (worker side)
@@ -115,7 +124,7 @@ class ResultStore:
         shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
 
 
-def _write(path: Path, data: bytes, fsync: bool) -> None:
+def _write(path: str | Path, data: bytes, fsync: bool) -> None:
     with open(path, "wb") as f:
         f.write(data)
         if fsync:
@@ -123,7 +132,7 @@ def _write(path: Path, data: bytes, fsync: bool) -> None:
             os.fsync(f.fileno())
 
 
-def _fsync_dir(path: Path) -> None:
+def _fsync_dir(path: str | Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
