@@ -112,7 +112,6 @@ async def submit_job(
     """Validate the upload, store it and queue a reconstruction."""
     state = get_state(request)
     settings = state.settings
-    queued = await run_in_threadpool(check_rate, state, owner)
     ctype = request.headers.get("content-type", "")
     if not ctype.lower().startswith("multipart/form-data"):
         raise ProblemError("unsupported-media-type", "send multipart/form-data with 'images' file fields")
@@ -145,7 +144,8 @@ async def submit_job(
             if len(vals) > 1 or any(not isinstance(v, str) for v in vals):
                 raise ProblemError("invalid-request", f"'{name}' must be one text field")
             fields[name] = vals[0] if vals else None  # type: ignore[assignment]
-        return await run_in_threadpool(_submit, state, owner, files, fields, idempotency_key, queued)
+        # one thread-pool hop for all the blocking work (rate limit, decode checks, file writes, Redis)
+        return await run_in_threadpool(_submit, state, owner, files, fields, idempotency_key)
     finally:
         await form.close()
 
@@ -156,9 +156,11 @@ def _submit(
     files: list[UploadFile],
     fields: dict[str, str | None],
     idem_key: str | None,
-    queued: int,
 ) -> JSONResponse:
     settings = state.settings
+    # the rate limit comes before any image is decoded (the multipart body is parsed by then: a malformed
+    # request is refused as such whatever the rate); the queue length is read in the same round trip
+    queued = check_rate(state, owner)
     n = len(files)
     if not settings.min_images <= n <= settings.max_images:
         raise ProblemError(
