@@ -10,14 +10,23 @@ backend (no model: the worker's compute is a few milliseconds of artifact writin
    end-to-end = (POST sent -> job record finished_at) and overhead = end-to-end - compute_ms (the time the
    worker spent inside the backend), p50/p95.
 
+The client runs on the same machine (on a 2-core machine, on the same 2 cores as the server), so it is kept
+cheap: each client thread holds one keep-alive HTTP/1.1 connection (`http.client`), and the multipart body
+is encoded once (by httpx's encoder, the same bytes `httpx` would send) and then sent whole with every POST.
+Every request is still a complete upload: the server receives, parses, validates, stores and queues all of
+it and creates a new job each time (no Idempotency-Key); the client reads every response and counts any
+status other than 202 as an error.
+
 Goals (issue 6): overhead <= 50 ms p50, >= 200 submissions/s on 2 cores.
 """
 
 from __future__ import annotations
 
 import argparse
+import http.client
 import io
 import json
+import logging
 import os
 import shutil
 import statistics
@@ -32,6 +41,7 @@ from service.processes import api_argv, free_port, redis_server_argv
 
 GOAL_OVERHEAD_P50_MS = 50.0
 GOAL_SUBMISSIONS_PER_S = 200.0
+API_KEY = "bench-key-0123456789abcdef"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -40,7 +50,52 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--concurrency", type=int, default=8, help="client threads in the throughput phase")
     parser.add_argument("--jobs", type=int, default=100, help="jobs in the overhead phase")
     parser.add_argument("--workers", type=int, default=2, help="worker processes in the overhead phase")
-    parser.add_argument("--api-processes", type=int, default=1, help="uvicorn processes")
+    parser.add_argument(
+        "--api-processes",
+        "--api-workers",
+        dest="api_processes",
+        type=int,
+        default=2,
+        help="API (uvicorn) processes (default 2: one per core of a 2-core machine)",
+    )
+
+
+class RawClient:
+    """One keep-alive HTTP/1.1 connection sending pre-encoded requests (far cheaper per request than httpx,
+    which matters when the client shares the server's cores)."""
+
+    def __init__(self, port: int, timeout: float = 60.0):
+        self.conn = http.client.HTTPConnection("127.0.0.1", port, timeout=timeout)
+
+    def post(self, path: str, body: bytes, headers: dict[str, str]) -> tuple[int, bytes]:
+        # a bytes body goes out in the same send() as the headers (no Nagle/delayed-ACK stall)
+        self.conn.request("POST", path, body=body, headers=headers)
+        resp = self.conn.getresponse()
+        return resp.status, resp.read()
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> RawClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def encode_submission(images: list[bytes], intrinsics: str, api_key: str) -> tuple[bytes, dict[str, str]]:
+    """The multipart body and headers of one POST /v1/jobs, encoded by httpx once."""
+    import httpx
+
+    files = [("images", (f"v{k}.jpg", b, "image/jpeg")) for k, b in enumerate(images)]
+    req = httpx.Request("POST", "http://bench/v1/jobs", files=files, data={"intrinsics": intrinsics})
+    body = req.read()
+    headers = {
+        "Content-Type": req.headers["content-type"],
+        "Content-Length": str(len(body)),
+        "Authorization": f"Bearer {api_key}",
+    }
+    return body, headers
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -99,7 +154,7 @@ class Stack:
                 "PLANA3R_REDIS_URL": f"redis://127.0.0.1:{self.redis_port}/0",
                 "PLANA3R_DATA_DIR": str(root / "data"),
                 "PLANA3R_PIPELINE": "worker.backends:SimulatedBackend",
-                "PLANA3R_API_KEYS": "bench-key-0123456789abcdef",
+                "PLANA3R_API_KEYS": API_KEY,
                 "PLANA3R_RATE_LIMIT_PER_MINUTE": "1000000",
                 "PLANA3R_MAX_QUEUE_LENGTH": "1000000",
             }
@@ -176,22 +231,24 @@ def run(args: argparse.Namespace) -> int:
     if shutil.which("redis-server") is None:
         print("plana3r bench service: redis-server is not installed", file=sys.stderr)  # noqa: T201
         return 2
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # the start-up polls, not a line per request
     root = Path(tempfile.mkdtemp(prefix="plana3r-bench-"))
     stack = Stack(root, args.api_processes)
-    headers = {"Authorization": "Bearer bench-key-0123456789abcdef"}
     images = [_jpeg(1), _jpeg(2)]
     intr = json.dumps({"fx": 520.0, "fy": 520.0, "cx": 319.5, "cy": 239.5})
-    files = [("images", (f"v{k}.jpg", b, "image/jpeg")) for k, b in enumerate(images)]
+    body, post_headers = encode_submission(images, intr, API_KEY)
     try:
         stack.start()
-        with httpx.Client(base_url=stack.url, headers=headers, timeout=30) as c:
+        with RawClient(stack.api_port) as c:
             for _ in range(20):  # warm-up
-                c.get("/healthz")
-                c.post("/v1/jobs", files=files, data={"intrinsics": intr})
+                status, _ = c.post("/v1/jobs", body, post_headers)
+                if status != 202:
+                    raise RuntimeError(f"warm-up submission answered {status}")
+        with httpx.Client(base_url=stack.url, timeout=30) as hc:
             health = []
             for _ in range(300):
                 t = time.perf_counter()
-                c.get("/healthz")
+                hc.get("/healthz")
                 health.append((time.perf_counter() - t) * 1000)
 
         # ---- throughput: API alone (nothing consumes the queue)
@@ -199,25 +256,29 @@ def run(args: argparse.Namespace) -> int:
         errors = 0
         lock = threading.Lock()
         per = [args.submissions // args.concurrency] * args.concurrency
+        start = threading.Barrier(args.concurrency + 1)
 
         def client_loop(n: int) -> None:
             nonlocal errors
-            with httpx.Client(base_url=stack.url, headers=headers, timeout=60) as cl:
+            with RawClient(stack.api_port) as cl:
+                cl.conn.connect()
+                start.wait()
                 for _ in range(n):
                     t = time.perf_counter()
-                    r = cl.post("/v1/jobs", files=files, data={"intrinsics": intr})
+                    status, _ = cl.post("/v1/jobs", body, post_headers)
                     dt = (time.perf_counter() - t) * 1000
                     with lock:
                         lat.append(dt)
-                        errors += r.status_code != 202
+                        errors += status != 202
 
         threads = [threading.Thread(target=client_loop, args=(n,)) for n in per]
+        for th in threads:
+            th.start()
         server_pids = [p.pid for p in stack.procs]  # redis-server + uvicorn (and its children)
+        start.wait()  # every client connected
         cpu0 = _cpu_s(server_pids)
         client0 = time.process_time()
         t0 = time.perf_counter()
-        for th in threads:
-            th.start()
         for th in threads:
             th.join()
         wall = time.perf_counter() - t0
@@ -231,11 +292,14 @@ def run(args: argparse.Namespace) -> int:
             conn.delete(key)  # drop the throughput phase's backlog
         stack.start_workers(args.workers)
         e2e, overhead, compute, observed = [], [], [], []
-        with httpx.Client(base_url=stack.url, headers=headers, timeout=30) as c:
+        with RawClient(stack.api_port) as c:
             for _ in range(args.jobs):
                 t_send = time.time()
-                r = c.post("/v1/jobs", files=files, data={"intrinsics": intr})
-                job_id = r.json()["id"]
+                status, resp = c.post("/v1/jobs", body, post_headers)
+                if status != 202:
+                    errors += 1
+                    continue
+                job_id = json.loads(resp)["id"]
                 key = f"plana3r:job:{job_id}"
                 while conn.hget(key, "status") not in ("succeeded", "failed"):
                     time.sleep(0.002)
@@ -264,6 +328,7 @@ def run(args: argparse.Namespace) -> int:
         "projected_submissions_per_s_2_dedicated_cores": 2000.0 / server_cpu_ms if server_cpu_ms else None,
         "load_average_1min": os.getloadavg()[0],
         "concurrency": args.concurrency,
+        "api_processes": args.api_processes,
         "submissions": len(lat),
         "end_to_end_ms": {"p50": _pct(e2e, 50), "p95": _pct(e2e, 95)},
         "worker_compute_ms": {"p50": _pct(compute, 50), "p95": _pct(compute, 95)},

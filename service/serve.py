@@ -35,7 +35,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--data-dir", type=Path, default=None, help="result store (default PLANA3R_DATA_DIR or ./data)"
     )
-    parser.add_argument("--api-processes", type=int, default=1, help="uvicorn worker processes (default 1)")
+    parser.add_argument(
+        "--api-processes",
+        "--api-workers",
+        dest="api_processes",
+        type=int,
+        default=1,
+        help="API (uvicorn) processes (default 1; 2 uses both cores of a 2-core machine for uploads)",
+    )
 
 
 def _port_in_use(host: str, port: int) -> bool:
