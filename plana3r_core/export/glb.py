@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from plana3r_core.merge import PlaneInstance, as_float64
-from plana3r_core.primitives import Primitives
+from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
+from plana3r_core.merge import PlaneInstance
 from plana3r_core.reconstruction import Reconstruction
 
 log = logging.getLogger(__name__)
@@ -39,7 +39,6 @@ ROOT = "opencv_to_gltf"
 FRUSTUM_DEPTH_M = 0.25
 FRUSTUM_RGBA = [0.9, 0.1, 0.1, 1.0]
 TEXTURE_MAX_SIDE = 1024
-_CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
 
 # glTF enums
 _FLOAT, _UBYTE, _UINT = 5126, 5121, 5125
@@ -56,23 +55,12 @@ _FRUSTUM_MATERIAL = {
 }
 
 
-def rectangle_arrays(prims: Primitives) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(centres [P, 3], rotations [P, 3, 3], radii [P, 2]) as float64 numpy, computed once per export."""
-    C = as_float64(prims.centers)
-    R = as_float64(prims.rotations)
-    r = as_float64(prims.radii)
-    return C, R, r
-
-
 def plane_mesh_arrays(
     rects: tuple[np.ndarray, np.ndarray, np.ndarray], members: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Vertices [4m, 3] and faces [2m, 3] of the member rectangles (CCW seen from the normal side)."""
     C, R, r = (a[members] for a in rects)
-    local = _CORNERS[None] * r[:, None, :]  # [m, 4, 2]
-    # R[:, :, :2] @ local per corner, written out (numpy's einsum is several times slower here)
-    V = C[:, None, :] + (R[:, None, :, 0] * local[:, :, 0:1] + R[:, None, :, 1] * local[:, :, 1:2])
-    return V.reshape(-1, 3), _faces(len(members))
+    return rectangle_corners(C, R, r).reshape(-1, 3), _faces(len(members))
 
 
 def _faces(m: int) -> np.ndarray:

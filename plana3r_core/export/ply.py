@@ -10,10 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from plana3r_core import palette
-from plana3r_core.merge import as_float64
+from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
 from plana3r_core.primitives import Primitives
-
-_CORNERS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
 
 VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
 FACE = np.dtype([("n", "u1"), ("v", "<i4", (3,)), ("primitive", "<i4"), ("plane_id", "<i4"), ("view", "<i4")])
@@ -21,13 +19,8 @@ FACE = np.dtype([("n", "u1"), ("v", "<i4", (3,)), ("primitive", "<i4"), ("plane_
 
 def ply_bytes(prims: Primitives, primitive_plane: np.ndarray | None = None) -> bytes:
     P = len(prims)
-    C = as_float64(prims.centers)
-    R = as_float64(prims.rotations)
-    r = as_float64(prims.radii)
-    local = _CORNERS[None] * r[:, None, :]  # [P, 4, 2]
-    V = C[:, None, :] + (R[:, None, :, 0] * local[:, :, 0:1] + R[:, None, :, 1] * local[:, :, 1:2])
+    V = rectangle_corners(*rectangle_arrays(prims)).reshape(-1, 3)
     verts = np.zeros(4 * P, VERTEX)
-    V = V.reshape(-1, 3)
     verts["x"], verts["y"], verts["z"] = V[:, 0], V[:, 1], V[:, 2]
     col = np.repeat(palette.colours(np.arange(1, P + 1)), 4, axis=0) if P else np.zeros((0, 3), np.uint8)
     verts["red"], verts["green"], verts["blue"] = col[:, 0], col[:, 1], col[:, 2]
