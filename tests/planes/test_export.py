@@ -263,3 +263,14 @@ def test_textured_glb_mixes_textured_and_vertex_coloured_planes(planes_recon, tm
             assert (_accessor(data, tree, prim["attributes"]["COLOR_0"])[:, :3] == plane.colour).all()
         else:
             assert "COLOR_0" not in prim["attributes"] and material["name"].startswith("view_")
+
+
+def test_rectangle_corners_equal_the_signed_radius_products_bit_for_bit():
+    from plana3r_core.export.rectangles import rectangle_corners
+
+    rng = np.random.default_rng(5)
+    C, R, r = rng.normal(size=(500, 3)), rng.normal(size=(500, 3, 3)), rng.uniform(0, 1, (500, 2))
+    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
+    local = signs[None] * r[:, None, :]
+    expected = C[:, None, :] + (R[:, None, :, 0] * local[:, :, 0:1] + R[:, None, :, 1] * local[:, :, 1:2])
+    np.testing.assert_array_equal(rectangle_corners(C, R, r), expected)
