@@ -173,7 +173,11 @@ def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7, bgr: bool
     img = np.ascontiguousarray(image, np.uint8)
     if bgr:
         img = np.ascontiguousarray(img[..., ::-1])
-    colour = np.take(np.ascontiguousarray(colours), labels, axis=0)  # [H, W, 3]
+    # colour image [H, W, 3]: one 4-byte gather per pixel (RGB0 packed in a uint32), then drop the 4th byte
+    packed = np.zeros((n_labels, 4), np.uint8)
+    packed[:, :3] = colours
+    colour = packed.view(np.uint32).ravel().take(labels).view(np.uint8).reshape(*labels.shape, 4)
+    colour = cv2.cvtColor(colour, cv2.COLOR_RGBA2RGB)
     out = blend_percent(colour, img, wa)
     cv2.copyTo(img, (labels == 0).view(np.uint8), out)  # unlabelled pixels: the image itself
     return out
