@@ -4,13 +4,15 @@ Scene: `scenes.large_scene()` (a room corner plus 6 boxes, two overlapping views
 primitives, ~5.9k rectangles), two 640x480 views.  Each stage is run `--repeat` times after one warm-up;
 the median (with --stat min: the fastest) wall time is reported.  The id render is timed with the
 compiled renderer and, as the baseline in the same run, against the PyTorch reference renderer on view 1 at
-a quarter of the size; the total is compared with the 150 ms goal.  Process CPU time is printed next to wall
-time: on a shared machine wall time is inflated by the load (printed), CPU time much less so.
+a quarter of the size; the total is compared with the 150 ms goal.  `write_artifacts` writes into a new
+directory each run, as a job does.  Process CPU time is printed next to wall time: on a shared machine
+wall time is inflated by the load (printed), CPU time much less so.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import statistics
@@ -124,7 +126,10 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         from plana3r_core.export import write_artifacts
 
-        write_ms = timed(lambda: write_artifacts(recon, Path(tmp), options))
+        # every run writes into a new directory, as every job does (replacing the previous run's files
+        # would add the kernel's cost of freeing them, ~3 ms CPU here, which a job never pays)
+        runs = itertools.count()
+        write_ms = timed(lambda: write_artifacts(recon, Path(tmp) / f"run{next(runs)}", options))
     rows: list[tuple[str, tuple[float, float]]] = [
         ("merge", timed(lambda: merge_primitives(prims, options.merge))),
         ("render ids (compiled, 2 views)", timed(lambda: render(None))),
