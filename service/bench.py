@@ -5,7 +5,10 @@ backend (no model: the worker's compute is a few milliseconds of artifact writin
 
 1. baseline: GET /healthz latency (the cheapest request this server answers), same run, same client;
 2. submit: POST /v1/jobs with two 640x480 JPEGs + intrinsics, at a fixed client concurrency, with no
-   worker consuming (the API alone): latency p50/p95 and submissions per second;
+   worker consuming (the API alone): latency p50/p95 and submissions per second. With `--api-processes N`
+   (default 2) each API process listens on its own port and the client threads are spread evenly over
+   them, as a round-robin load balancer in front of N replicas would (`--shared-socket`: one port shared
+   by `uvicorn --workers N`, as `plana3r serve --api-workers N` runs it);
 3. overhead: jobs submitted one at a time with the workers running; for each job
    end-to-end = (POST sent -> job record finished_at) and overhead = end-to-end - compute_ms (the time the
    worker spent inside the backend), p50/p95.
@@ -57,6 +60,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=2,
         help="API (uvicorn) processes (default 2: one per core of a 2-core machine)",
+    )
+    parser.add_argument(
+        "--shared-socket",
+        action="store_true",
+        help="run the API processes as `uvicorn --workers N` on one port (as `plana3r serve` does) instead "
+        "of one port each with the client threads spread evenly over them",
     )
 
 
@@ -142,10 +151,15 @@ def _jpeg(seed: int) -> bytes:
 class Stack:
     """redis-server + API + workers, all private to this run."""
 
-    def __init__(self, root: Path, api_processes: int):
+    def __init__(self, root: Path, api_processes: int, shared_socket: bool = False):
         self.root = root
         self.redis_port = free_port()
-        self.api_port = free_port()
+        # one port per API process (clients spread evenly over them, as a round-robin load balancer
+        # would), or one port shared by `uvicorn --workers N` (the kernel hands each new connection to
+        # whichever process accepts first: with a few keep-alive connections the split is often 6:2)
+        self.shared_socket = shared_socket
+        self.api_ports = [free_port() for _ in range(1 if shared_socket else api_processes)]
+        self.api_port = self.api_ports[0]
         self.procs: list[subprocess.Popen] = []
         self.workers: list[subprocess.Popen] = []
         self.env = {k: v for k, v in os.environ.items() if not k.startswith("PLANA3R_")}
@@ -172,24 +186,27 @@ class Stack:
                 stderr=subprocess.DEVNULL,
             )
         )
-        self.procs.append(
-            subprocess.Popen(
-                api_argv("127.0.0.1", self.api_port, processes=self.api_processes, log_level="warning"),
-                env=self.env,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+        per_port = self.api_processes if self.shared_socket else 1
+        for port in self.api_ports:
+            self.procs.append(
+                subprocess.Popen(
+                    api_argv("127.0.0.1", port, processes=per_port, log_level="warning"),
+                    env=self.env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
             )
-        )
         deadline = time.time() + 60
-        while True:
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.time() > deadline:
-                raise RuntimeError("the API did not start")
-            time.sleep(0.2)
+        for port in self.api_ports:
+            while True:
+                try:
+                    if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if time.time() > deadline:
+                    raise RuntimeError("the API did not start")
+                time.sleep(0.2)
 
     @property
     def url(self) -> str:
@@ -233,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     logging.getLogger("httpx").setLevel(logging.WARNING)  # the start-up polls, not a line per request
     root = Path(tempfile.mkdtemp(prefix="plana3r-bench-"))
-    stack = Stack(root, args.api_processes)
+    stack = Stack(root, args.api_processes, shared_socket=args.shared_socket)
     images = [_jpeg(1), _jpeg(2)]
     intr = json.dumps({"fx": 520.0, "fy": 520.0, "cx": 319.5, "cy": 239.5})
     body, post_headers = encode_submission(images, intr, API_KEY)
@@ -258,9 +275,9 @@ def run(args: argparse.Namespace) -> int:
         per = [args.submissions // args.concurrency] * args.concurrency
         start = threading.Barrier(args.concurrency + 1)
 
-        def client_loop(n: int) -> None:
+        def client_loop(n: int, port: int) -> None:
             nonlocal errors
-            with RawClient(stack.api_port) as cl:
+            with RawClient(port) as cl:
                 cl.conn.connect()
                 start.wait()
                 for _ in range(n):
@@ -271,7 +288,10 @@ def run(args: argparse.Namespace) -> int:
                         lat.append(dt)
                         errors += status != 202
 
-        threads = [threading.Thread(target=client_loop, args=(n,)) for n in per]
+        ports = stack.api_ports
+        threads = [
+            threading.Thread(target=client_loop, args=(n, ports[k % len(ports)])) for k, n in enumerate(per)
+        ]
         for th in threads:
             th.start()
         server_pids = [p.pid for p in stack.procs]  # redis-server + uvicorn (and its children)
@@ -329,6 +349,7 @@ def run(args: argparse.Namespace) -> int:
         "load_average_1min": os.getloadavg()[0],
         "concurrency": args.concurrency,
         "api_processes": args.api_processes,
+        "api_ports": "one shared" if args.shared_socket else "one per process",
         "submissions": len(lat),
         "end_to_end_ms": {"p50": _pct(e2e, 50), "p95": _pct(e2e, 95)},
         "worker_compute_ms": {"p50": _pct(compute, 50), "p95": _pct(compute, 95)},
