@@ -86,7 +86,8 @@ def _fake_fwd(means, frames, radii, features, fx, fy, cx, cy, height, width, lam
     e = lambda *s, dtype=means.dtype: means.new_empty(s, dtype=dtype)  # noqa: E731
     return (
         e(H, W), e(H, W), e(3, H, W), e(H, W), e(H, W, dtype=torch.int64), e(features.shape[1], H, W),
-        e(H, W, dtype=torch.int32), e(MAX_CONTRIBUTORS if need_backward else 0, H, W, dtype=torch.int32),
+        e(H if need_backward else 0, W if need_backward else 0, dtype=torch.int32),
+        e(MAX_CONTRIBUTORS if need_backward else 0, H, W, dtype=torch.int32),
     )  # fmt: skip
 
 

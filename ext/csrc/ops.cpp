@@ -74,8 +74,8 @@ Fwd alloc_forward(const Tensor& means, const RasterArgs& a, bool need_backward) 
              at::empty({H, W}, opt),
              at::empty({H, W}, opt.dtype(at::kLong)),
              at::empty({a.num_channels, H, W}, opt),
-             at::empty({H, W}, opt.dtype(at::kInt)),
-             // contributor ids for the backward; not allocated for inference-only calls
+             // contributor counts and ids, for the backward only: empty for inference-only calls
+             at::empty({need_backward ? H : 0, need_backward ? W : 0}, opt.dtype(at::kInt)),
              at::empty({need_backward ? kMaxContributors : 0, H, W}, opt.dtype(at::kInt))};
 }
 
@@ -93,7 +93,7 @@ ForwardIO<T> forward_io(const Tensor& means, const Tensor& frames, const Tensor&
   io.median = std::get<3>(out).data_ptr<T>();
   io.prim_id = std::get<4>(out).data_ptr<int64_t>();
   io.features_out = std::get<5>(out).numel() ? std::get<5>(out).data_ptr<T>() : nullptr;
-  io.n_contrib = std::get<6>(out).data_ptr<int32_t>();
+  io.n_contrib = std::get<6>(out).numel() ? std::get<6>(out).data_ptr<int32_t>() : nullptr;
   io.contrib = std::get<7>(out).numel() ? std::get<7>(out).data_ptr<int32_t>() : nullptr;
   return io;
 }

@@ -22,7 +22,7 @@ struct ForwardIO {
   T* median;          // [H, W]
   int64_t* prim_id;   // [H, W]
   T* features_out;    // [C, H, W]
-  int32_t* n_contrib; // [H, W] number of contributors
+  int32_t* n_contrib; // [H, W] number of contributors, or null (inference only: no backward)
   int32_t* contrib;   // [kMaxContributors, H, W] contributor ids, plane-major (first n_contrib used), or null
 };
 

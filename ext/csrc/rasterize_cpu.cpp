@@ -47,6 +47,14 @@ struct TileLists {
   int32_t id[kMaxContributors + 1][kTilePixels];
 };
 
+// This thread's tile lists (looked up once per parallel region: every access to a thread_local in a shared
+// library is a __tls_get_addr call).
+template <typename T>
+__attribute__((noinline)) TileLists<T>& thread_tile_lists() {
+  static thread_local TileLists<T> lists;
+  return lists;
+}
+
 template <typename T>
 void load_prims(const RasterArgs& a, const T* means, const T* frames, const T* radii, std::vector<Prim<T>>& prims) {
   prims.resize(a.num_prims);
@@ -98,6 +106,9 @@ void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScrat
     L.n[q] = 0;
     L.closed[q] = false;
     L.zclose[q] = T(INFINITY);
+    L.z[0][q] = T(0);  // an empty list's first slot (read by the one-entry composite)
+    L.a[0][q] = T(0);
+    L.id[0][q] = -1;
   }
   int row_open[kTileSize];  // per tile row: pixels whose list is not closed yet
   T row_zc[kTileSize];      // per tile row: an upper bound of its closed pixels' closing depths
@@ -159,13 +170,46 @@ void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScrat
   const int HW = a.height * a.width, C = a.num_channels;
   const Prim<T>* prims = s.prims.data();
   auto prim_at = [prims](int32_t id) -> const Prim<T>& { return prims[id]; };
-  for (int y = by; y < y1; ++y)
-    for (int x = bx; x < x1; ++x) {
-      const int q = (y - by) * kTileSize + (x - bx);
-      composite(L.n[q], &L.z[0][q], &L.a[0][q], &L.id[0][q], kTilePixels, prim_at, io.features, C, a.hard,
-                y * a.width + x, HW, io.depth, io.alpha, io.normal, io.median, io.prim_id, io.features_out,
-                io.n_contrib, io.contrib);
+  const int w = x1 - bx;
+  for (int y = by; y < y1; ++y) {
+    const int q0 = (y - by) * kTileSize, pix0 = y * a.width + bx;
+    int most = 0;  // the longest list of the row
+    for (int i = 0; i < w; ++i) most = std::max(most, L.n[q0 + i]);
+    if (most > 1 || C > 0) {  // the general per-pixel path
+      for (int i = 0; i < w; ++i)
+        composite(L.n[q0 + i], &L.z[0][q0 + i], &L.a[0][q0 + i], &L.id[0][q0 + i], kTilePixels, prim_at,
+                  io.features, C, a.hard, pix0 + i, HW, io.depth, io.alpha, io.normal, io.median, io.prim_id,
+                  io.features_out, io.n_contrib, io.contrib);
+      continue;
     }
+    // Every list of the row has at most one entry (most rows): composite_single() over the row, vectorised.
+    // An empty list's first slot holds (z, a, id) = (0, 0, -1) (set when the tile starts), which gives the
+    // outputs of an empty list.
+    T n0[kTileSize], n1[kTileSize], n2[kTileSize];
+    for (int i = 0; i < w; ++i) {  // gather the normals
+      const int32_t id = L.id[0][q0 + i];
+      const Prim<T>& p = prims[id < 0 ? 0 : id];
+      n0[i] = id < 0 ? T(0) : p.n[0];
+      n1[i] = id < 0 ? T(0) : p.n[1];
+      n2[i] = id < 0 ? T(0) : p.n[2];
+      if (io.contrib != nullptr && id >= 0) io.contrib[pix0 + i] = id;
+    }
+    T* depth = io.depth + pix0;
+    T* alpha = io.alpha + pix0;
+    T* nx = io.normal + pix0;
+    T* median = io.median + pix0;
+    int64_t* prim_id = io.prim_id + pix0;
+#pragma omp simd
+    for (int i = 0; i < w; ++i) {
+      const T z = L.z[0][q0 + i];
+      composite_single(L.a[0][q0 + i], z, n0[i], n1[i], n2[i], depth[i], alpha[i], nx[i], nx[HW + i],
+                       nx[2 * HW + i]);
+      median[i] = z;
+      prim_id[i] = L.id[0][q0 + i];
+    }
+    if (io.n_contrib != nullptr)
+      for (int i = 0; i < w; ++i) io.n_contrib[pix0 + i] = L.n[q0 + i];
+  }
 }
 
 }  // namespace
@@ -215,7 +259,7 @@ void rasterize_forward_cpu(const RasterArgs& a, const ForwardIO<T>& io) {
     for (const BinnedEntry& b : mine) s.entries[cnt[b.tile]++] = b.e;
 #pragma omp barrier
     // 3. Tiles, dynamically scheduled.
-    static thread_local TileLists<T> lists;
+    TileLists<T>& lists = thread_tile_lists<T>();
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < tiles; ++t)
       render_tile(a, io, s, gx, t, s.entries.data() + s.offsets[t], s.entries.data() + s.offsets[t + 1], lists);

@@ -185,6 +185,12 @@ PLANA3R_HD bool list_before(T z0, int32_t i0, T z1, int32_t i1) {
   return z0 < z1 || (z0 == z1 && i0 < i1);
 }
 
+// Does the first entry of a list, of opacity aa, close it?  (tr = 1 * (1 - aa) in list_insert.)
+template <typename T>
+PLANA3R_HD bool first_closes(T aa) {
+  return (T(1) - aa < T(kTransmittanceMin)) | (kMaxContributors == 1);
+}
+
 template <typename T>
 PLANA3R_HD void list_insert(T* z, T* a, int32_t* id, int s, int& n, bool& closed, T zz, T aa, int32_t ii) {
   if (n == 0) {  // the common case, the same arithmetic as below
@@ -192,7 +198,7 @@ PLANA3R_HD void list_insert(T* z, T* a, int32_t* id, int s, int& n, bool& closed
     a[0] = aa;
     id[0] = ii;
     n = 1;
-    closed = T(1) - aa < T(kTransmittanceMin) || kMaxContributors == 1;
+    closed = first_closes(aa);
     return;
   }
   if (closed && !list_before(zz, ii, z[(n - 1) * s], id[(n - 1) * s])) return;
@@ -331,25 +337,32 @@ PLANA3R_HD bool tile_key(const double n[3], double nc, double zmin, int px0, int
 
 // ------------------------------------------------------------------------------------ pixel compositing
 // Composite a pixel's list; writes the per-pixel outputs.  normals: the prims' n (via load_prim).
+// composite() of a one-entry list (alpha w, depth z, normal n0..2; its median depth is z): the loop's
+// arithmetic with tr = 1.  With w = z = n = 0 it gives the outputs of an empty list (all zero).
+template <typename T>
+PLANA3R_HD void composite_single(T w, T z, T n0, T n1, T n2, T& depth, T& alpha, T& N0, T& N1, T& N2) {
+  depth = T(0) + w * z;  // w = a * tr with tr = 1
+  alpha = T(1) - (T(1) - w);
+  N0 = T(0) + w * n0;
+  N1 = T(0) + w * n1;
+  N2 = T(0) + w * n2;
+}
+
 // The list is given as in list_insert (n entries, stride s).
 template <typename T, typename PrimAt>
 PLANA3R_HD void composite(int n, const T* lz, const T* la, const int32_t* lid, int s, PrimAt prim_at,
                           const T* features, int C, bool hard, int pix, int HW, T* depth, T* alpha, T* normal,
                           T* median, int64_t* prim_id, T* feat_out, int32_t* n_contrib, int32_t* contrib) {
-  n_contrib[pix] = n;
+  if (n_contrib != nullptr) n_contrib[pix] = n;
   if (n == 0 && C == 0) {
     depth[pix] = alpha[pix] = normal[pix] = normal[HW + pix] = normal[2 * HW + pix] = median[pix] = T(0);
     prim_id[pix] = -1;
     return;
   }
   if (n == 1 && C == 0) {  // the common case without features: the loop below, unrolled
-    const T w = la[0];     // a * 1
     const Prim<T>& p = prim_at(lid[0]);
-    depth[pix] = T(0) + w * lz[0];
-    alpha[pix] = T(1) - (T(1) - w);
-    normal[pix] = T(0) + w * p.n[0];
-    normal[HW + pix] = T(0) + w * p.n[1];
-    normal[2 * HW + pix] = T(0) + w * p.n[2];
+    composite_single(la[0], lz[0], p.n[0], p.n[1], p.n[2], depth[pix], alpha[pix], normal[pix],
+                     normal[HW + pix], normal[2 * HW + pix]);
     median[pix] = lz[0];
     prim_id[pix] = lid[0];
     if (contrib != nullptr) contrib[pix] = lid[0];
