@@ -117,15 +117,15 @@ def _geometry(prims: Primitives) -> _Geometry:
     return _Geometry(C=C, R=R, N=N, r=r, d=d, area=area, keys=keys, soa=soa)
 
 
-def _candidate_pairs(g: _Geometry, gap: float) -> np.ndarray:
-    """[E, 2] pairs i < j whose bounding spheres (grown by gap) overlap.
+def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i [E], j [E]), i < j, whose bounding spheres (grown by gap) overlap.
 
     Primitives are bucketed by bounding radius (powers of two) and each pair of buckets is queried with
     its own search radius, so a few large rectangles do not inflate the search among many small ones.
     """
     P = len(g.C)
     if P < 2:
-        return np.zeros((0, 2), np.int64)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     rho = np.linalg.norm(g.r, axis=1)
     cls = np.floor(np.log2(np.maximum(rho, 1e-3))).astype(np.int64)
     buckets = [np.flatnonzero(cls == c) for c in np.unique(cls)]
@@ -147,20 +147,22 @@ def _candidate_pairs(g: _Geometry, gap: float) -> np.ndarray:
             f"{P} primitives overlap too much to merge ({total} candidate pairs > {MAX_CANDIDATE_PAIRS}); "
             "the primitives are implausibly large"
         )
-    pairs = []
+    first, second = [], []  # 1-D index arrays throughout: row selections of [E, 2] arrays are slow
     for a, (ia, ta) in enumerate(zip(buckets, trees, strict=True)):
         pa = ta.query_pairs(2 * rmax[a] + gap, output_type="ndarray")
-        pairs.append(np.stack([ia[pa[:, 0]], ia[pa[:, 1]]], 1))
+        first.append(ia[pa[:, 0]])
+        second.append(ia[pa[:, 1]])
         for b in range(a + 1, len(buckets)):
             m = ta.sparse_distance_matrix(trees[b], rmax[a] + rmax[b] + gap, output_type="ndarray")
-            pairs.append(np.stack([ia[m["i"]], buckets[b][m["j"]]], 1))
-    e = np.concatenate(pairs).astype(np.int64)
-    i, j = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
+            first.append(ia[m["i"]])
+            second.append(buckets[b][m["j"]])
+    e0, e1 = np.concatenate(first).astype(np.int64), np.concatenate(second).astype(np.int64)
+    i, j = np.minimum(e0, e1), np.maximum(e0, e1)
     S = g.soa
     dx, dy, dz = S[9][i] - S[9][j], S[10][i] - S[10][j], S[11][i] - S[11][j]
     reach = (rho[i] + rho[j] + gap).astype(np.float32)
     keep = (dx * dx + dy * dy + dz * dz <= reach * reach) & (i != j)
-    return np.stack([i[keep], j[keep]], 1)
+    return i[keep], j[keep]
 
 
 def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: float) -> np.ndarray:
@@ -192,8 +194,9 @@ def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: 
     return ok
 
 
-def _components(n: int, edges: np.ndarray) -> np.ndarray:
-    """Connected components of an undirected graph: per node, the smallest node index of its component.
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of the undirected graph with edges (a[k], b[k]): per node, the smallest node
+    index of its component.
 
     Union-find in numpy rounds: every edge whose two ends still carry different labels hooks the larger
     label (a root) onto the smaller one (np.minimum.at), then labels are shortcut to their roots until
@@ -201,7 +204,6 @@ def _components(n: int, edges: np.ndarray) -> np.ndarray:
     scipy's sparse graph for ~100k edges; the result is a function of the edge set alone.
     """
     lab = np.arange(n)
-    a, b = edges[:, 0], edges[:, 1]
     while len(a):
         la, lb = lab[a], lab[b]
         cross = la != lb
@@ -248,19 +250,16 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     cos2 = np.cos(np.deg2rad(opt.fine_normal_angle_deg))
 
     # --- candidate neighbours and the adjacency test (shared by both passes)
-    e = _candidate_pairs(g, ADJACENCY_GAP_M)
-    i, j = e[:, 0], e[:, 1]
+    i, j = _candidate_pairs(g, ADJACENCY_GAP_M)
     S = g.soa
     ncos = S[6][i] * S[6][j] + S[7][i] * S[7][j] + S[8][i] * S[8][j]
     keep = ncos > min(cos1, cos2)
-    e, ncos = e[keep], ncos[keep]
-    i, j = e[:, 0], e[:, 1]
-    adj = np.zeros(len(e), bool)
-    for s0 in range(0, len(e), _PAIR_CHUNK):  # bounded temporaries on very large scenes
+    i, j, ncos = i[keep], j[keep], ncos[keep]
+    adj = np.zeros(len(i), bool)
+    for s0 in range(0, len(i), _PAIR_CHUNK):  # bounded temporaries on very large scenes
         s1 = s0 + _PAIR_CHUNK
         adj[s0:s1] = _touches(g, i[s0:s1], j[s0:s1], ADJACENCY_GAP_M, opt.distance_m)
-    e, ncos = e[adj], ncos[adj]
-    i, j = e[:, 0], e[:, 1]
+    i, j, ncos = i[adj], j[adj], ncos[adj]
 
     # --- coarse pass
     ni = [S[6][i], S[7][i], S[8][i]]
@@ -271,17 +270,18 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
         np.abs(nj[0] * ci[0] + nj[1] * ci[1] + nj[2] * ci[2] + S[14][j]),
         np.abs(ni[0] * cj[0] + ni[1] * cj[1] + ni[2] * cj[2] + S[14][i]),
     )
-    coarse = e[(ncos > cos1) & (pd < opt.distance_m)]
-    labels, G = _relabel(_components(P, coarse))
+    linked = (ncos > cos1) & (pd < opt.distance_m)
+    ca, cb = i[linked], j[linked]
+    labels, G = _relabel(_components(P, ca, cb))
 
     # anti-chaining split: members far from their group's refit plane leave it
     n_g, d_g, _ = _refit(g, labels, G)
     dist = np.abs((n_g[labels] * g.C).sum(1) + d_g[labels])
     outlier = ((g.N * n_g[labels]).sum(1) <= cos1) | (dist >= opt.distance_m)
     if outlier.any():
-        a, b = coarse[:, 0], coarse[:, 1]
-        coarse = coarse[(labels[a] == labels[b]) & (outlier[a] == outlier[b])]
-        labels, G = _relabel(_components(P, coarse))
+        keep = (labels[ca] == labels[cb]) & (outlier[ca] == outlier[cb])
+        ca, cb = ca[keep], cb[keep]
+        labels, G = _relabel(_components(P, ca, cb))
 
     # --- fine pass over groups
     n_g, d_g, _ = _refit(g, labels, G)
@@ -316,8 +316,8 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
         if ok.any():
             dist_st[ok] = mean_dist(s[ok], t[ok])
             dist_ts[ok] = mean_dist(t[ok], s[ok])
-        fine = gpairs[ok & (np.minimum(dist_st, dist_ts) < opt.fine_distance_m)]
-        glabels = _components(G, fine)
+        fine = ok & (np.minimum(dist_st, dist_ts) < opt.fine_distance_m)
+        glabels = _components(G, s[fine], t[fine])
         labels, G = _relabel(glabels[labels])
 
     return _finish(prims, g, labels, G, opt)

@@ -229,7 +229,7 @@ def test_components_match_scipy(seed, n, density):
 
     rng = np.random.default_rng(seed)
     edges = rng.integers(0, n, (int(density * n), 2))
-    ours = _components(n, edges)
+    ours = _components(n, edges[:, 0], edges[:, 1])
     graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
     ref = connected_components(graph, directed=False)[1]
     np.testing.assert_array_equal(_relabel(ours)[0], _relabel(ref)[0])
@@ -237,4 +237,4 @@ def test_components_match_scipy(seed, n, density):
     assert (ours <= np.arange(n)).all() and (ours[ours] == ours).all()
     # a long path in random order (many hooking rounds) is one component
     perm = rng.permutation(n)
-    assert (_components(n, np.stack([perm[:-1], perm[1:]], 1)) == 0).all()
+    assert (_components(n, perm[:-1], perm[1:]) == 0).all()
