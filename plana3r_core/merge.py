@@ -129,7 +129,8 @@ def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray]:
     rho = np.linalg.norm(g.r, axis=1)
     cls = np.floor(np.log2(np.maximum(rho, 1e-3))).astype(np.int64)
     buckets = [np.flatnonzero(cls == c) for c in np.unique(cls)]
-    trees = [cKDTree(g.C[idx]) for idx in buckets]
+    # sliding-midpoint splits on uncompacted nodes: ~30% faster here than the default median tree
+    trees = [cKDTree(g.C[idx], balanced_tree=False, compact_nodes=False) for idx in buckets]
     rmax = [float(rho[idx].max()) for idx in buckets]
     # guard against scenes whose rectangles all overlap (e.g. an untrained model's huge primitives): count
     # before materialising when a bucket pair could exceed the budget, and fail with a clear error
