@@ -1,4 +1,4 @@
-"""Validation of an upload before anything is queued: images (format, size, pixel count, full decode),
+"""Validation of an upload before anything is queued: images (format, size, pixel count, decode),
 intrinsics (finite, positive focal, principal point inside its image) and options.
 
 Every failure raises `ProblemError` with a stable type; nothing here touches Redis or the filesystem.
@@ -17,6 +17,7 @@ from PIL import Image
 from pydantic import ValidationError
 
 from plana3r_core.options import ReconstructOptions
+from service.png_check import png_data_complete
 from service.problems import ProblemError
 from service.settings import Settings
 
@@ -105,7 +106,10 @@ def check_image(data: bytes, content_type: str | None, index: int, settings: Set
             # colour JPEG, only the luma plane taken to pixels: ~1.3 ms instead of ~2.6 ms for 640x480.
             img.draft("L" if mode == "RGB" else mode, (max(1, w // 8), max(1, h // 8)))
         try:
-            img.load()  # decode: truncated or corrupt data fails here
+            # a PNG proven complete by the inflate-only check needs no pixels; any other file is decoded
+            # (truncated or corrupt data fails here)
+            if not (fmt == "PNG" and png_data_complete(data)):
+                img.load()
         except Exception as exc:
             raise ProblemError(
                 "invalid-image", f"image {index} cannot be decoded ({type(exc).__name__})", index=index

@@ -1,4 +1,4 @@
-"""Upload validation without a server: the reduced-size JPEG check is exactly as strict as a full decode.
+"""Upload validation without a server: the cheap image checks are exactly as strict as a full decode.
 
 `check_image` decodes a JPEG with the DCT scaled to 1/8 (and only luma taken to pixels for a colour JPEG).
 libjpeg still walks the whole entropy-coded stream, so every damaged file a full decode rejects must be
@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import io
 import random
+import struct
+import zlib
 
+import numpy as np
 import pytest
 from PIL import Image
 from svc_helpers import jpeg_scan_start, photo_jpeg
 
+from service import png_check
 from service.problems import ProblemError
 from service.settings import Settings
 from service.uploads import check_image
@@ -103,3 +107,88 @@ def test_pixel_cap_checked_from_the_header_before_decoding():
     with pytest.raises(ProblemError) as exc:
         check_image(GOOD[: jpeg_scan_start(GOOD) + 10], "image/jpeg", 0, small)  # no decodable data at all
     assert exc.value.kind.slug == "image-too-large"
+
+
+# ---------------------------------------------------------------- PNG: inflate-only proof, else full decode
+
+
+def _png(mode: str, w: int = 160, h: int = 120) -> bytes:
+    img = Image.open(io.BytesIO(photo_jpeg(w, h)))
+    img = Image.fromarray(np.asarray(img.convert("L")).astype(np.uint16) * 257) if mode == "I;16" else img
+    img = img if mode in ("RGB", "I;16") else img.convert(mode)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _png_chunk(kind: bytes, body: bytes) -> bytes:
+    return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+
+def _png_from_rows(w: int, h: int, rows: bytes) -> bytes:
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)  # 8-bit grey
+    return (
+        png_check.SIGNATURE
+        + _png_chunk(b"IHDR", ihdr)
+        + _png_chunk(b"IDAT", zlib.compress(rows))
+        + _png_chunk(b"IEND", b"")
+    )
+
+
+@pytest.mark.parametrize("mode", ["RGB", "RGBA", "L", "LA", "P", "I;16"])
+def test_valid_pngs_proven_complete_without_decoding(mode):
+    data = _png(mode)
+    assert png_check.png_data_complete(data)
+    img = check_image(data, "image/png", 0, SETTINGS)
+    assert (img.width, img.height, img.ext) == (160, 120, "png")
+
+
+def test_png_not_proven_complete_falls_back_to_pillow():
+    """A bad filter byte or a missing row is not proven complete; Pillow's decode then decides: it refuses
+    the bad filter byte, and (leniently) accepts a stream that ends one row early."""
+    w, h = 40, 40
+    good = bytes([0] + [7] * w) * h
+    assert png_check.png_data_complete(_png_from_rows(w, h, good))
+    bad_filter = _png_from_rows(w, h, good[: 10 * (w + 1)] + bytes([9]) + good[10 * (w + 1) + 1 :])
+    assert not png_check.png_data_complete(bad_filter) and not _full_decode_ok(bad_filter)
+    with pytest.raises(ProblemError) as exc:
+        check_image(bad_filter, "image/png", 0, SETTINGS)
+    assert exc.value.kind.slug == "invalid-image"
+    short = _png_from_rows(w, h, good[: -(w + 1)])
+    assert not png_check.png_data_complete(short) and _full_decode_ok(short)
+    assert check_image(short, "image/png", 0, SETTINGS).height == h
+
+
+def test_png_check_agrees_with_a_full_decode_on_damaged_files():
+    """Seeded damage anywhere after the signature: check_image's verdict equals open + full decode's on
+    every file (the inflate-only proof never accepts a file Pillow refuses)."""
+    rng = random.Random(11)
+    verdicts = {True: 0, False: 0}
+    for mode in ("RGB", "P", "L"):
+        good = _png(mode)
+        for _ in range(120):
+            op = rng.choice(["truncate", "overwrite", "insert", "delete", "flip"])
+            at = rng.randrange(8, len(good))
+            n = rng.randrange(1, 300)
+            junk = bytes(rng.randrange(256) for _ in range(n))
+            if op == "truncate":
+                data = good[:at]
+            elif op == "overwrite":
+                data = good[:at] + junk + good[at + n :]
+            elif op == "insert":
+                data = good[:at] + junk + good[at:]
+            elif op == "delete":
+                data = good[:at] + good[at + n :]
+            else:
+                flipped = bytearray(good)
+                flipped[at] ^= 1 << rng.randrange(8)
+                data = bytes(flipped)
+            full = _full_decode_ok(data)
+            try:
+                check_image(data, "image/png", 0, SETTINGS)
+                ours = True
+            except ProblemError:
+                ours = False
+            assert ours == full, (mode, op, at, n)
+            verdicts[full] += 1
+    assert verdicts[True] > 0 and verdicts[False] > 0, verdicts
