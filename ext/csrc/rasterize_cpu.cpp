@@ -128,7 +128,15 @@ void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScrat
     const int c0 = e->x0 - bx, c1 = e->x1 - bx;  // the entry's columns in the tile
     for (int y = e->y0; y <= e->y1; ++y) {
       const int r = y - by;
-      if (row_open[r] == 0 && key > row_zc[r]) continue;  // behind every pixel of this row
+      if (row_open[r] == 0) {  // every pixel of this row is closed: is the entry behind all of them?
+        if (key > row_zc[r]) continue;
+        // The least hit depth on this row's segment (1/z = n.d / n.c is linear in x: its maximum is at an
+        // end), rounded down well beyond the float rounding of the depths computed below.
+        const T inv0 = (p.n[0] * dxs[c0] + p.n[1] * dys[r] + p.n[2]) / p.nc;
+        const T inv1 = (p.n[0] * dxs[c1] + p.n[1] * dys[r] + p.n[2]) / p.nc;
+        const T inv = inv0 > inv1 ? inv0 : inv1;
+        if (inv > T(0) && T(1) / inv * T(1 - 1e-5) > row_zc[r]) continue;
+      }
       const T dy = dys[r];
       const T* zc = L.zclose + r * kTileSize;
       // Branch-free pass over the whole tile row (fixed length, vectorised): the hits, and which of them

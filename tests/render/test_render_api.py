@@ -111,3 +111,9 @@ def test_opcheck_registration(compiled: None) -> None:
         test_utils=("test_schema", "test_autograd_registration", "test_faketensor"),
     )
     assert set(result.values()) == {"SUCCESS"}
+    # inference only (need_backward=False): empty contributor buffers, the fake kernel must agree
+    plain = (cc, frames, r, torch.zeros(3, 0, dtype=dt), 30.0, 30.0, 10.0, 8.0, 16, 20, 50.0, False, False)
+    result = torch.library.opcheck(
+        torch.ops.plana3r.rasterize_fwd.default, plain, test_utils=("test_schema", "test_faketensor")
+    )
+    assert set(result.values()) == {"SUCCESS"}

@@ -156,3 +156,51 @@ def test_many_soft_contributors_hit_the_cap(compiled: None) -> None:
         torch.testing.assert_close(getattr(o_cmp, name), getattr(o_ref, name), rtol=1e-9, atol=1e-9, msg=name)
     for a, b in zip(g_cmp, g_ref, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-8 * float(b.abs().max()))
+
+
+INFERENCE_CASES = [("room", 190, 5, 1500.0), ("room", 150, 6, 200.0), ("confetti", 40, 7, 300.0)]
+
+
+@pytest.mark.parametrize("kind,P,seed,lam", INFERENCE_CASES)
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_inference_only_forward_matches(
+    compiled: None, kind: str, P: int, seed: int, lam: float, dtype: torch.dtype
+) -> None:
+    """Without features and without grad the CPU op takes its inference path: no contributor buffers, and
+    rows whose lists hold at most one entry composited together.  Its maps must equal the training
+    path's (same op, buffers saved for backward) bit for bit, and the reference's (float64 to 1e-9)."""
+    scene = (confetti if kind == "confetti" else room)(P, seed, dtype=dtype)
+    args = (scene["centers"], scene["quats"], scene["radii"], scene["K"], scene["T"], scene["H"], scene["W"])
+    with torch.no_grad():
+        o_inf = render_primitives(*args, lambda_edge=lam, backend="compiled")
+        o_ref = render_primitives(*args, lambda_edge=lam, backend="reference")
+    leaves = [t.clone().requires_grad_() for t in args[:3]]
+    o_train = render_primitives(*leaves, *args[3:], lambda_edge=lam, backend="compiled")
+    for name in ("depth", "alpha", "normal", "median_depth", "prim_id"):
+        assert torch.equal(getattr(o_inf, name), getattr(o_train, name).detach()), name
+    assert int((o_inf.prim_id >= 0).sum()) > 0.3 * scene["H"] * scene["W"]
+    if dtype == torch.float64:
+        assert bool((o_inf.prim_id == o_ref.prim_id).all())
+        for name in ("depth", "alpha", "normal", "median_depth"):
+            torch.testing.assert_close(getattr(o_inf, name), getattr(o_ref, name), rtol=1e-9, atol=1e-9)
+    else:
+        assert float((o_inf.prim_id == o_ref.prim_id).float().mean()) >= 0.999
+
+
+def test_inference_only_outputs_have_no_backward_buffers(compiled: None) -> None:
+    """need_backward=False: the contributor counts and ids are not allocated (they are what the backward
+    reads; writing them would cost memory traffic on every inference render)."""
+    from plana3r_ext.common import intrinsics_tuple, to_camera_frame
+
+    scene = room(120, 8, dtype=torch.float32)
+    c, axes = to_camera_frame(scene["centers"], scene["quats"], scene["T"])
+    frames = axes.transpose(-1, -2).contiguous()
+    feats = c.new_zeros(c.shape[0], 0)
+    K, H, W = scene["K"], scene["H"], scene["W"]
+    common = (c, frames, scene["radii"], feats, *intrinsics_tuple(K), H, W, 1500.0, False)
+    inf = torch.ops.plana3r.rasterize_fwd(*common, False)
+    train = torch.ops.plana3r.rasterize_fwd(*common, True)
+    assert inf[6].numel() == 0 and inf[7].numel() == 0
+    assert tuple(train[6].shape) == (H, W) and int(train[6].max()) >= 1
+    for a, b in zip(inf[:6], train[:6], strict=True):
+        assert torch.equal(a, b)
