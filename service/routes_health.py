@@ -14,8 +14,9 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health, summary="Liveness")
-def healthz() -> Health:
+async def healthz() -> Health:
     """The API process is up (says nothing about Redis or workers)."""
+    # async: no I/O, so no thread-pool hop (a plain `def` route runs in the thread pool)
     return Health()
 
 
