@@ -392,10 +392,18 @@ def _rasterise_groups(
     # member geometry in cell units of its group's grid (cell centres at integers)
     rs = res[labels]
     gc = (c_uv - lo[labels]) / rs[:, None] + _GRID_MARGIN
-    ra, rb = r[:, 0] / rs, r[:, 1] / rs
     ey = ext[:, 1] / rs
     row0 = np.ceil(gc[:, 1] - ey).astype(np.int64)
     nrows = np.maximum(np.floor(gc[:, 1] + ey).astype(np.int64) - row0 + 1, 0)  # one span per row
+    # per axis (a_u, a_v) of radius rad: |(x - gc_x)·a_u + dy·a_v| <= rad is the x interval
+    # gc_x + dy·slope ± half with slope = -a_v / a_u, half = rad / |a_u|; an axis along v (a_u = 0) does
+    # not bound x, only the rows (|dy·a_v| <= rad)
+    axes = []
+    for a, rad in ((ax, r[:, 0] / rs), (ay, r[:, 1] / rs)):
+        flat = np.abs(a[:, 0]) < 1e-12
+        safe = np.where(flat, 1.0, a[:, 0])
+        axes.append((flat, np.where(flat, 0.0, -a[:, 1] / safe), np.where(flat, np.inf, rad / np.abs(safe)),
+                     a[:, 1], rad))  # fmt: skip
 
     # chunks of groups: bounded cells and spans per chunk
     group_spans = np.bincount(labels, nrows, G)
@@ -406,6 +414,7 @@ def _rasterise_groups(
     base = np.zeros(G, np.int64)
     covered = []
     area = np.zeros(G)
+    cols_m = shape[labels, 1]
     for c in range(n_chunks):
         gsel = np.flatnonzero(chunk == c)
         gcells = cells[gsel]
@@ -413,31 +422,32 @@ def _rasterise_groups(
         total = int(gcells.sum())
         msel = np.flatnonzero(chunk[labels] == c)
         cnt = nrows[msel]
-        m = np.repeat(msel, cnt)
-        row = row0[m] + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-        dy = row - gc[m, 1]
-        lo_x = np.full(len(m), -np.inf)
-        hi_x = np.full(len(m), np.inf)
-        for a, rad in ((ax, ra), (ay, rb)):
-            # |(x - gc_x)·a_u + dy·a_v| <= rad  ->  an interval of x (or all / nothing when a_u = 0)
-            au, av, rr = a[m, 0], a[m, 1], rad[m]
-            off = dy * av
-            flat_axis = np.abs(au) < 1e-12
-            safe = np.where(flat_axis, 1.0, au)
-            x1 = (-rr - off) / safe
-            x2 = (rr - off) / safe
-            inside = np.abs(off) <= rr
-            lo_a = np.where(flat_axis, np.where(inside, -np.inf, np.inf), np.minimum(x1, x2))
-            hi_a = np.where(flat_axis, np.where(inside, np.inf, -np.inf), np.maximum(x1, x2))
-            np.maximum(lo_x, lo_a, out=lo_x)
-            np.minimum(hi_x, hi_a, out=hi_x)
-        cols = shape[labels[m], 1]
-        x0 = np.ceil(np.maximum(lo_x + gc[m, 0], 0)).astype(np.int64)
-        x1_ = np.floor(np.minimum(hi_x + gc[m, 0], cols - 2)).astype(np.int64)
-        ok = x0 <= x1_
-        start = base[labels[m]] + row * cols + x0
+
+        def rep(x: np.ndarray, msel: np.ndarray = msel, cnt: np.ndarray = cnt) -> np.ndarray:
+            return np.repeat(x[msel], cnt)  # per member -> per span
+
+        first = np.cumsum(cnt) - cnt
+        row_off = np.arange(int(cnt.sum())) - np.repeat(first, cnt)
+        dy = rep(row0 - gc[:, 1]) + row_off
+        gx = rep(gc[:, 0])
+        lo_x = np.full(len(dy), -np.inf)
+        hi_x = np.full(len(dy), np.inf)
+        empty = np.zeros(len(dy), bool)
+        for flat, slope, half, av, rad in axes:
+            mid = dy * rep(slope)
+            h = rep(half)
+            np.maximum(lo_x, mid - h, out=lo_x)
+            np.minimum(hi_x, mid + h, out=hi_x)
+            if flat[msel].any():
+                f = rep(flat)
+                empty[f] |= np.abs(dy[f] * rep(av)[f]) > rep(rad)[f]
+        cols = rep(cols_m)
+        x0 = np.ceil(np.maximum(lo_x + gx, 0)).astype(np.int64)
+        x1 = np.floor(np.minimum(hi_x + gx, cols - 2)).astype(np.int64)
+        ok = (x0 <= x1) & ~empty
+        start = rep(base[labels] + row0 * cols_m) + row_off * cols + x0
         diff = np.bincount(start[ok], minlength=total + 1)
-        diff -= np.bincount((start + (x1_ - x0) + 1)[ok], minlength=total + 1)
+        diff -= np.bincount((start + (x1 - x0) + 1)[ok], minlength=total + 1)
         cov = np.cumsum(diff[:total]) > 0
         covered.append(cov)
         if len(gsel):
