@@ -151,14 +151,15 @@ def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray]:
     first, second = [], []  # 1-D index arrays throughout: row selections of [E, 2] arrays are slow
     for a, (ia, ta) in enumerate(zip(buckets, trees, strict=True)):
         pa = ta.query_pairs(2 * rmax[a] + gap, output_type="ndarray")
-        first.append(ia[pa[:, 0]])
+        first.append(ia[pa[:, 0]])  # ia is increasing and pa[:, 0] < pa[:, 1]: already i < j
         second.append(ia[pa[:, 1]])
         for b in range(a + 1, len(buckets)):
             m = ta.sparse_distance_matrix(trees[b], rmax[a] + rmax[b] + gap, output_type="ndarray")
-            first.append(ia[m["i"]])
-            second.append(buckets[b][m["j"]])
-    e0, e1 = np.concatenate(first).astype(np.int64), np.concatenate(second).astype(np.int64)
-    i, j = np.minimum(e0, e1), np.maximum(e0, e1)
+            e0, e1 = ia[m["i"]], buckets[b][m["j"]]
+            first.append(np.minimum(e0, e1))
+            second.append(np.maximum(e0, e1))
+    i = np.concatenate(first).astype(np.int64, copy=False)
+    j = np.concatenate(second).astype(np.int64, copy=False)
     S = g.soa
     dx, dy, dz = S[9][i] - S[9][j], S[10][i] - S[10][j], S[11][i] - S[11][j]
     reach = (rho[i] + rho[j] + gap).astype(np.float32)
