@@ -12,6 +12,7 @@ namespace plana3r {
 namespace {
 
 constexpr int kTilePixels = kTileSize * kTileSize;
+constexpr int kLanes = 4;  // columns per vectorised group in the row pass (one SSE register of floats)
 
 struct TileEntry {
   float key;  // lower bound of the primitive's hit depth in the tile
@@ -106,9 +107,6 @@ void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScrat
     L.n[q] = 0;
     L.closed[q] = false;
     L.zclose[q] = T(INFINITY);
-    L.z[0][q] = T(0);  // an empty list's first slot (read by the one-entry composite)
-    L.a[0][q] = T(0);
-    L.id[0][q] = -1;
   }
   int row_open[kTileSize];  // per tile row: pixels whose list is not closed yet
   T row_zc[kTileSize];      // per tile row: an upper bound of its closed pixels' closing depths
@@ -139,16 +137,18 @@ void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScrat
       }
       const T dy = dys[r];
       const T* zc = L.zclose + r * kTileSize;
-      // Branch-free pass over the whole tile row (fixed length, vectorised): the hits, and which of them
-      // can enter their pixel's list.
+      // Branch-free pass over the groups of kLanes columns that hold the entry's columns (fixed length,
+      // vectorised): the hits, and which of them can enter their pixel's list.
+      for (int g = c0 / kLanes * kLanes; g <= c1; g += kLanes) {
 #pragma omp simd
-      for (int i = 0; i < kTileSize; ++i) {
-        T nd, z, dax, day, u, v, wx, wy;
-        hit_core(p, dxs[i], dy, lam, nd, z, dax, day, u, v, wx, wy);
-        z_row[i] = z;
-        wx_row[i] = wx;
-        wy_row[i] = wy;
-        ok_row[i] = hit_facing(nd, z) & (wx >= w_reject) & (wy >= w_reject) & !(z > zc[i]);
+        for (int i = g; i < g + kLanes; ++i) {
+          T nd, z, dax, day, u, v, wx, wy;
+          hit_core(p, dxs[i], dy, lam, nd, z, dax, day, u, v, wx, wy);
+          z_row[i] = z;
+          wx_row[i] = wx;
+          wy_row[i] = wy;
+          ok_row[i] = hit_facing(nd, z) & (wx >= w_reject) & (wy >= w_reject) & !(z > zc[i]);
+        }
       }
       for (int i = c0; i <= c1; ++i) {
         if (!ok_row[i]) continue;
@@ -183,38 +183,40 @@ void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScrat
     const int q0 = (y - by) * kTileSize, pix0 = y * a.width + bx;
     int most = 0;  // the longest list of the row
     for (int i = 0; i < w; ++i) most = std::max(most, L.n[q0 + i]);
-    if (most > 1 || C > 0) {  // the general per-pixel path
+    if (most > 2 || C > 0) {  // the general per-pixel path
       for (int i = 0; i < w; ++i)
         composite(L.n[q0 + i], &L.z[0][q0 + i], &L.a[0][q0 + i], &L.id[0][q0 + i], kTilePixels, prim_at,
                   io.features, C, a.hard, pix0 + i, HW, io.depth, io.alpha, io.normal, io.median, io.prim_id,
                   io.features_out, io.n_contrib, io.contrib);
       continue;
     }
-    // Every list of the row has at most one entry (most rows): composite_single() over the row, vectorised.
-    // An empty list's first slot holds (z, a, id) = (0, 0, -1) (set when the tile starts), which gives the
-    // outputs of an empty list.
-    T n0[kTileSize], n1[kTileSize], n2[kTileSize];
-    for (int i = 0; i < w; ++i) {  // gather the normals
-      const int32_t id = L.id[0][q0 + i];
-      const Prim<T>& p = prims[id < 0 ? 0 : id];
-      n0[i] = id < 0 ? T(0) : p.n[0];
-      n1[i] = id < 0 ? T(0) : p.n[1];
-      n2[i] = id < 0 ? T(0) : p.n[2];
-      if (io.contrib != nullptr && id >= 0) io.contrib[pix0 + i] = id;
+    // Every list of the row has at most two entries (most rows): composite_upto2() over the row, vectorised.
+    // Its inputs are gathered first into local arrays, missing entries as zeros (and id -1).
+    T ea[2][kTileSize], ez[2][kTileSize], en[2][3][kTileSize];
+    int32_t eid[2][kTileSize], best[kTileSize];
+    for (int i = 0; i < w; ++i) {
+      const int q = q0 + i, n = L.n[q];
+      for (int k = 0; k < 2; ++k) {
+        const bool has = k < n;
+        const Prim<T>* p = has ? &prims[L.id[k][q]] : nullptr;
+        ea[k][i] = has ? L.a[k][q] : T(0);
+        ez[k][i] = has ? L.z[k][q] : T(0);
+        eid[k][i] = has ? L.id[k][q] : -1;
+        for (int j = 0; j < 3; ++j) en[k][j][i] = has ? p->n[j] : T(0);
+      }
+      if (io.contrib != nullptr)
+        for (int k = 0; k < n; ++k) io.contrib[int64_t(k) * HW + pix0 + i] = L.id[k][q];
     }
     T* depth = io.depth + pix0;
     T* alpha = io.alpha + pix0;
     T* nx = io.normal + pix0;
     T* median = io.median + pix0;
-    int64_t* prim_id = io.prim_id + pix0;
 #pragma omp simd
-    for (int i = 0; i < w; ++i) {
-      const T z = L.z[0][q0 + i];
-      composite_single(L.a[0][q0 + i], z, n0[i], n1[i], n2[i], depth[i], alpha[i], nx[i], nx[HW + i],
-                       nx[2 * HW + i]);
-      median[i] = z;
-      prim_id[i] = L.id[0][q0 + i];
-    }
+    for (int i = 0; i < w; ++i)
+      composite_upto2(ea[0][i], ez[0][i], eid[0][i], en[0][0][i], en[0][1][i], en[0][2][i], ea[1][i], ez[1][i],
+                      eid[1][i], en[1][0][i], en[1][1][i], en[1][2][i], depth[i], alpha[i], nx[i], nx[HW + i],
+                      nx[2 * HW + i], median[i], best[i]);
+    for (int i = 0; i < w; ++i) io.prim_id[pix0 + i] = best[i];
     if (io.n_contrib != nullptr)
       for (int i = 0; i < w; ++i) io.n_contrib[pix0 + i] = L.n[q0 + i];
   }

@@ -337,15 +337,26 @@ PLANA3R_HD bool tile_key(const double n[3], double nc, double zmin, int px0, int
 
 // ------------------------------------------------------------------------------------ pixel compositing
 // Composite a pixel's list; writes the per-pixel outputs.  normals: the prims' n (via load_prim).
-// composite() of a one-entry list (alpha w, depth z, normal n0..2; its median depth is z): the loop's
-// arithmetic with tr = 1.  With w = z = n = 0 it gives the outputs of an empty list (all zero).
+// composite() of a list of at most two entries (entry k: alpha a_k, depth z_k, normal (nx_k, ny_k, nz_k),
+// id_k): the loop's arithmetic, written without branches so that the CPU can run it over a row of pixels.
+// A missing entry is given as a = z = 0, normal 0, id -1 (entry 0 of an empty list, entry 1 of a one-entry
+// list): it then adds exactly nothing (w = 0; the sums are never -0, so + 0 is exact; tr * (1 - 0) = tr).
 template <typename T>
-PLANA3R_HD void composite_single(T w, T z, T n0, T n1, T n2, T& depth, T& alpha, T& N0, T& N1, T& N2) {
-  depth = T(0) + w * z;  // w = a * tr with tr = 1
-  alpha = T(1) - (T(1) - w);
-  N0 = T(0) + w * n0;
-  N1 = T(0) + w * n1;
-  N2 = T(0) + w * n2;
+PLANA3R_HD void composite_upto2(T a0, T z0, int32_t id0, T nx0, T ny0, T nz0, T a1, T z1, int32_t id1, T nx1,
+                                T ny1, T nz1, T& depth, T& alpha, T& N0, T& N1, T& N2, T& median,
+                                int32_t& prim_id) {
+  // k = 0: tr = 1, w = a0 * 1; the median takes z0 (tr > 0.5); w > best_w = -1 always.
+  const T w0 = a0;
+  const T tr1 = T(1) - a0;  // 1 * (1 - a0)
+  // k = 1
+  const T w1 = a1 * tr1;
+  depth = (T(0) + w0 * z0) + w1 * z1;
+  N0 = (T(0) + w0 * nx0) + w1 * nx1;
+  N1 = (T(0) + w0 * ny0) + w1 * ny1;
+  N2 = (T(0) + w0 * nz0) + w1 * nz1;
+  median = (a1 > T(0)) & (tr1 > T(0.5)) ? z1 : z0;  // a real entry has a >= kAlphaMin > 0
+  prim_id = w1 > w0 ? id1 : id0;
+  alpha = T(1) - tr1 * (T(1) - a1);
 }
 
 // The list is given as in list_insert (n entries, stride s).
@@ -354,18 +365,17 @@ PLANA3R_HD void composite(int n, const T* lz, const T* la, const int32_t* lid, i
                           const T* features, int C, bool hard, int pix, int HW, T* depth, T* alpha, T* normal,
                           T* median, int64_t* prim_id, T* feat_out, int32_t* n_contrib, int32_t* contrib) {
   if (n_contrib != nullptr) n_contrib[pix] = n;
-  if (n == 0 && C == 0) {
-    depth[pix] = alpha[pix] = normal[pix] = normal[HW + pix] = normal[2 * HW + pix] = median[pix] = T(0);
-    prim_id[pix] = -1;
-    return;
-  }
-  if (n == 1 && C == 0) {  // the common case without features: the loop below, unrolled
-    const Prim<T>& p = prim_at(lid[0]);
-    composite_single(la[0], lz[0], p.n[0], p.n[1], p.n[2], depth[pix], alpha[pix], normal[pix],
-                     normal[HW + pix], normal[2 * HW + pix]);
-    median[pix] = lz[0];
-    prim_id[pix] = lid[0];
-    if (contrib != nullptr) contrib[pix] = lid[0];
+  if (n <= 2 && C == 0) {  // the common cases without features: the loop below, unrolled
+    const Prim<T>* p0 = n >= 1 ? &prim_at(lid[0]) : nullptr;
+    const Prim<T>* p1 = n >= 2 ? &prim_at(lid[s]) : nullptr;
+    int32_t best;
+    composite_upto2(n >= 1 ? la[0] : T(0), n >= 1 ? lz[0] : T(0), n >= 1 ? lid[0] : -1, p0 ? p0->n[0] : T(0),
+                    p0 ? p0->n[1] : T(0), p0 ? p0->n[2] : T(0), n >= 2 ? la[s] : T(0), n >= 2 ? lz[s] : T(0),
+                    n >= 2 ? lid[s] : -1, p1 ? p1->n[0] : T(0), p1 ? p1->n[1] : T(0), p1 ? p1->n[2] : T(0),
+                    depth[pix], alpha[pix], normal[pix], normal[HW + pix], normal[2 * HW + pix], median[pix], best);
+    prim_id[pix] = best;
+    if (contrib != nullptr)
+      for (int k = 0; k < n; ++k) contrib[int64_t(k) * HW + pix] = lid[k * s];
     return;
   }
   T tr = T(1), D = T(0), N0 = T(0), N1 = T(0), N2 = T(0), med = T(0), best_w = T(-1);
