@@ -41,11 +41,15 @@ def overlay_png(image: np.ndarray, labels: np.ndarray) -> bytes:
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     """uint16 millimetres (rounded); 0 where invalid (<= 0, non-finite, or beyond 65.535 m)."""
-    d = np.asarray(depth_m, np.float64)
-    with np.errstate(invalid="ignore"):
-        mm = np.rint(d * 1000.0)
-        ok = (mm > 0) & (mm <= DEPTH_MAX_MM)  # False for NaN
-    return np.where(ok, mm, 0).astype(np.uint16)
+    mm = np.asarray(depth_m, np.float64) * 1000.0
+    np.rint(mm, out=mm)
+    if mm.size:
+        # zero outside (0, DEPTH_MAX_MM], in place (also NaN: both comparisons are false for it); OpenCV's
+        # thresholds copy the values exactly and take ~1/3 of the time of the equivalent np.where
+        flat = mm.reshape(-1)
+        cv2.threshold(flat, 0, 0, cv2.THRESH_TOZERO, dst=flat)
+        cv2.threshold(flat, DEPTH_MAX_MM, 0, cv2.THRESH_TOZERO_INV, dst=flat)
+    return mm.astype(np.uint16)
 
 
 def depth_png(depth_m: np.ndarray) -> bytes:
