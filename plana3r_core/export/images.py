@@ -43,11 +43,12 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     """uint16 millimetres (rounded); 0 where invalid (<= 0, non-finite, or beyond 65.535 m)."""
     mm = np.asarray(depth_m, np.float64) * 1000.0
     np.rint(mm, out=mm)
+    # zero outside (0, DEPTH_MAX_MM], in place: fmax takes NaN and negatives to 0, then OpenCV's threshold
+    # (an exact copy of the values it keeps) zeroes everything above the limit, infinities included;
+    # ~1/3 of the time of the equivalent np.where
+    np.fmax(mm, 0.0, out=mm)
     if mm.size:
-        # zero outside (0, DEPTH_MAX_MM], in place (also NaN: both comparisons are false for it); OpenCV's
-        # thresholds copy the values exactly and take ~1/3 of the time of the equivalent np.where
         flat = mm.reshape(-1)
-        cv2.threshold(flat, 0, 0, cv2.THRESH_TOZERO, dst=flat)
         cv2.threshold(flat, DEPTH_MAX_MM, 0, cv2.THRESH_TOZERO_INV, dst=flat)
     return mm.astype(np.uint16)
 
