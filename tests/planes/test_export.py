@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import struct
+import warnings
 
 import numpy as np
 import pytest
@@ -148,8 +149,10 @@ def test_png_encoders_hand_computed():
     d = np.array([[0.0, 1.2344], [70.0, np.nan]])
     np.testing.assert_array_equal(images.depth_to_mm(d), [[0, 1234], [0, 0]])
     # edges: halves to even (rint), the 65.535 m limit, infinities, negatives, 1-D and 3-D input
-    d = np.array([0.0005, 0.0015, 65.535, 65.5356, np.inf, -np.inf, -1.0, -0.0])
-    np.testing.assert_array_equal(images.depth_to_mm(d), [0, 2, 65535, 0, 0, 0, 0, 0])
+    d = np.array([0.0005, 0.0015, 65.535, 65.5356, np.inf, -np.inf, -1.0, -0.0, np.nan])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # invalid values are zeroed before the integer cast, not by it
+        np.testing.assert_array_equal(images.depth_to_mm(d), [0, 2, 65535, 0, 0, 0, 0, 0, 0])
     assert images.depth_to_mm(np.full((2, 3, 4), 0.002)).tolist() == np.full((2, 3, 4), 2).tolist()
     n = np.array([[[0, 0, -1.0], [0, 0, 0]]])
     np.testing.assert_array_equal(images.normal_to_rgb(n), [[[128, 128, 0], [0, 0, 0]]])
