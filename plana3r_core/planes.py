@@ -70,4 +70,3 @@ def build_planes(
         len(recon.primitives), len(merged.planes), (t1 - t0) * 1e3, (t2 - t1) * 1e3,
     )  # fmt: skip
     return recon
-
