@@ -36,3 +36,28 @@ def test_dockerfiles():
     assert wk.count("FROM nvidia/cuda:") == 2 and "AS builder" in wk and "-runtime-" in wk
     assert "TORCH_CUDA_ARCH_LIST" in wk and "9.0" in wk and "8.0" in wk and "plana3r build-ext" in wk
     assert "torch==2.13.0" in wk
+
+
+def test_worker_runtime_loads_the_prebuilt_extension_without_nvcc():
+    wk = (REPO / "docker" / "Dockerfile.worker").read_text()
+    builder, runtime = wk.split("AS builder", 1)[1].split("AS worker", 1)
+    for stage in (builder, runtime):  # the same build environment in both, or ninja would rebuild
+        assert "TORCH_EXTENSION_SKIP_NVCC_GEN_DEPENDENCIES=1" in stage
+        assert "PLANA3R_EXT_CACHE=/opt/plana3r-ext" in stage and "CUDA_HOME=/usr/local/cuda" in stage
+    # the runtime stage proves at build time, as the runtime user, that the library loads there
+    assert runtime.index("USER plana3r") < runtime.index("RUN plana3r build-ext")
+
+
+def test_dockerignore_keeps_only_what_the_images_copy():
+    lines = [
+        ln.strip()
+        for ln in (REPO / ".dockerignore").read_text().splitlines()
+        if ln.strip() and not ln.startswith("#")
+    ]
+    assert lines[0] == "*"  # everything else (.venv, data, runs) stays out of the build context
+    allowed = {ln[1:] for ln in lines if ln.startswith("!")}
+    for name in ("Dockerfile.api", "Dockerfile.worker"):
+        for ln in (REPO / "docker" / name).read_text().splitlines():
+            if ln.startswith("COPY ") and "--from=" not in ln:
+                for src in ln.split()[1:-1]:
+                    assert src in allowed, (name, src)
