@@ -5,6 +5,8 @@
 #include <torch/library.h>
 #include <torch/types.h>
 
+#include <cstdlib>
+#include <mutex>
 #include <tuple>
 #include <vector>
 
@@ -65,18 +67,77 @@ RasterArgs make_args(const Tensor& means, const Tensor& features, double fx, dou
   return a;
 }
 
+// Host memory for the CPU op's output maps, recycled: a freed output's block goes back to this cache (the
+// most recent kMaxCached bytes are kept) and the next call of the same image size reuses it.  With plain at::empty every call
+// got fresh pages from the kernel (glibc hands multi-MB blocks back to the OS when they are freed), and
+// the page faults and zeroing cost about as much as a fifth of the whole render at 512 x 384.
+class OutputBlocks {
+ public:
+  static OutputBlocks& get() {
+    static OutputBlocks* cache = new OutputBlocks();  // never destroyed: outputs may outlive static destructors
+    return *cache;
+  }
+  void* take(size_t bytes) {
+    {
+      const std::lock_guard<std::mutex> lock(mu_);
+      for (size_t i = 0; i < free_.size(); ++i)
+        if (free_[i].first == bytes) {
+          void* p = free_[i].second;
+          free_.erase(free_.begin() + i);
+          cached_ -= bytes;
+          return p;
+        }
+    }
+    void* p = std::aligned_alloc(64, (bytes + 63) / 64 * 64);
+    TORCH_CHECK(p != nullptr, "out of memory allocating ", bytes, " bytes");
+    return p;
+  }
+  void give(void* p, size_t bytes) {
+    std::vector<void*> evicted;  // the oldest blocks beyond the cap (freed outside the lock)
+    {
+      const std::lock_guard<std::mutex> lock(mu_);
+      free_.emplace_back(bytes, p);
+      cached_ += bytes;
+      size_t drop = 0;
+      while (cached_ > kMaxCached && drop < free_.size()) {
+        cached_ -= free_[drop].first;
+        evicted.push_back(free_[drop].second);
+        ++drop;
+      }
+      free_.erase(free_.begin(), free_.begin() + drop);
+    }
+    for (void* q : evicted) std::free(q);
+  }
+
+ private:
+  static constexpr size_t kMaxCached = size_t(64) << 20;
+  std::mutex mu_;
+  std::vector<std::pair<size_t, void*>> free_;
+  size_t cached_ = 0;
+};
+
+Tensor output_empty(at::IntArrayRef sizes, const at::TensorOptions& opt) {
+  if (!opt.device().is_cpu()) return at::empty(sizes, opt);
+  int64_t numel = 1;
+  for (const int64_t s : sizes) numel *= s;
+  const size_t bytes = size_t(numel) * c10::elementSize(c10::typeMetaToScalarType(opt.dtype()));
+  if (bytes == 0) return at::empty(sizes, opt);
+  void* p = OutputBlocks::get().take(bytes);
+  return at::from_blob(p, sizes, [bytes](void* q) { OutputBlocks::get().give(q, bytes); }, opt);
+}
+
 Fwd alloc_forward(const Tensor& means, const RasterArgs& a, bool need_backward) {
   auto opt = means.options();
   const int64_t H = a.height, W = a.width;
-  return Fwd{at::empty({H, W}, opt),
-             at::empty({H, W}, opt),
-             at::empty({3, H, W}, opt),
-             at::empty({H, W}, opt),
-             at::empty({H, W}, opt.dtype(at::kLong)),
-             at::empty({a.num_channels, H, W}, opt),
+  return Fwd{output_empty({H, W}, opt),
+             output_empty({H, W}, opt),
+             output_empty({3, H, W}, opt),
+             output_empty({H, W}, opt),
+             output_empty({H, W}, opt.dtype(at::kLong)),
+             output_empty({a.num_channels, H, W}, opt),
              // contributor counts and ids, for the backward only: empty for inference-only calls
-             at::empty({need_backward ? H : 0, need_backward ? W : 0}, opt.dtype(at::kInt)),
-             at::empty({need_backward ? kMaxContributors : 0, H, W}, opt.dtype(at::kInt))};
+             output_empty({need_backward ? H : 0, need_backward ? W : 0}, opt.dtype(at::kInt)),
+             output_empty({need_backward ? kMaxContributors : 0, H, W}, opt.dtype(at::kInt))};
 }
 
 template <typename T>

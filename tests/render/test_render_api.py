@@ -117,3 +117,29 @@ def test_opcheck_registration(compiled: None) -> None:
         torch.ops.plana3r.rasterize_fwd.default, plain, test_utils=("test_schema", "test_faketensor")
     )
     assert set(result.values()) == {"SUCCESS"}
+
+
+def test_cpu_output_blocks_are_recycled(compiled: None) -> None:
+    """The CPU op keeps freed output blocks for the next call of the same size (no fresh pages, no page
+    faults per call); a recycled block is fully overwritten, so a render after a different one is exact."""
+    from plana3r_core.bench.room_layout import room_scene
+    from plana3r_core.render import render_primitives
+
+    a, b = room_scene(90, height=64, width=96, seed=1), room_scene(60, height=64, width=96, seed=2)
+
+    def draw(s):
+        with torch.no_grad():
+            return render_primitives(s.centers, s.quats, s.radii, s.K, s.T_cam_from_world, s.height, s.width)
+
+    first = draw(b)
+    expect = [t.clone() for t in (first.depth, first.alpha, first.normal, first.median_depth, first.prim_id)]
+    ptrs = {t.data_ptr() for t in (first.depth, first.alpha, first.normal, first.median_depth, first.prim_id)}
+    del first
+    other = draw(a)  # reuses b's blocks, writes a
+    assert {t.data_ptr() for t in (other.depth, other.normal, other.prim_id)} <= ptrs
+    del other
+    again = draw(b)  # reuses blocks holding a's maps
+    for got, want in zip((again.depth, again.alpha, again.normal, again.median_depth, again.prim_id), expect,
+                         strict=True):  # fmt: skip
+        assert torch.equal(got, want)
+    assert again.depth.is_contiguous() and again.prim_id.dtype == torch.int64
