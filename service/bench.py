@@ -273,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
         errors = 0
         lock = threading.Lock()
         per = [args.submissions // args.concurrency] * args.concurrency
-        start = threading.Barrier(args.concurrency + 1)
+        start = threading.Barrier(args.concurrency + 1, timeout=60)  # a client that cannot connect: fail
 
         def client_loop(n: int, port: int) -> None:
             nonlocal errors
