@@ -123,18 +123,27 @@ def render_primitives(
 
 @torch.no_grad()
 def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: Tensor) -> None:
-    """Finite inputs, non-negative radii, non-degenerate quaternions and a usable K (one host sync)."""
-    fx, fy = K[0, 0], K[1, 1]
-    flags = torch.stack(
-        [
-            torch.isfinite(centers).all() & torch.isfinite(quats).all() & torch.isfinite(radii).all(),
-            (radii >= 0).all(),
-            (quats.norm(dim=-1) > 1e-8).all() if quats.numel() else quats.new_ones((), dtype=torch.bool),
-            torch.isfinite(K).all() & (fx > 0) & (fy > 0),
-            (K[0, 1] == 0) & (K[1, 0] == 0) & (K[2, 0] == 0) & (K[2, 1] == 0) & (K[2, 2] == 1),
-            torch.isfinite(T).all(),
-        ]
-    ).cpu()
+    """Finite inputs, non-negative radii, non-degenerate quaternions and a usable K (one host transfer).
+
+    Few tensor ops (each costs ~10 us on a CPU, next to a few-ms render): the three [P, *] inputs share a
+    dtype and are checked as one flat copy; K and T travel to the host with the flags and are checked there.
+    """
+    flat = torch.cat([centers.reshape(-1), quats.reshape(-1), radii.reshape(-1)])
+    norms_ok = (quats.norm(dim=-1) > 1e-8).all() if quats.numel() else quats.new_ones((), dtype=torch.bool)
+    flags = torch.stack([torch.isfinite(flat).all(), (radii >= 0).all(), norms_ok])
+    host = torch.cat([flags.to(torch.float64), K.detach().reshape(-1).to(torch.float64),
+                      T.detach().reshape(-1).to(torch.float64)]).cpu().tolist()  # fmt: skip
+    finite, radii_ok, quats_ok = (v != 0 for v in host[:3])
+    k, t = host[3:12], host[12:]
+    fx, fy = k[0], k[4]
+    checks = [
+        finite,
+        radii_ok,
+        quats_ok,
+        all(math.isfinite(v) for v in k) and fx > 0 and fy > 0,
+        k[1] == 0 and k[3] == 0 and k[6] == 0 and k[7] == 0 and k[8] == 1,
+        all(math.isfinite(v) for v in t),
+    ]
     problems = [
         "centers, quats_wxyz and radii must be finite",
         "radii must be >= 0",
@@ -143,6 +152,6 @@ def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: T
         "K must be a pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)",
         "T_cam_from_world must be finite",
     ]
-    bad = [msg for ok, msg in zip(flags.tolist(), problems, strict=True) if not ok]
+    bad = [msg for ok, msg in zip(checks, problems, strict=True) if not ok]
     if bad:
         raise ValueError("render_primitives: " + "; ".join(bad))
