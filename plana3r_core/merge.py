@@ -117,15 +117,16 @@ def _geometry(prims: Primitives) -> _Geometry:
     return _Geometry(C=C, R=R, N=N, r=r, d=d, area=area, keys=keys, soa=soa)
 
 
-def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs (i [E], j [E]), i < j, whose bounding spheres (grown by gap) overlap.
+def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs (i [E], j [E]), i < j, whose bounding spheres (grown by gap) overlap, and their squared centre
+    distances [E] (float32, from the float32 centres the pair tests use).
 
     Primitives are bucketed by bounding radius (powers of two) and each pair of buckets is queried with
     its own search radius, so a few large rectangles do not inflate the search among many small ones.
     """
     P = len(g.C)
     if P < 2:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
     rho = np.linalg.norm(g.r, axis=1)
     cls = np.floor(np.log2(np.maximum(rho, 1e-3))).astype(np.int64)
     buckets = [np.flatnonzero(cls == c) for c in np.unique(cls)]
@@ -163,8 +164,9 @@ def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray]:
     S = g.soa
     dx, dy, dz = S[9][i] - S[9][j], S[10][i] - S[10][j], S[11][i] - S[11][j]
     reach = (rho[i] + rho[j] + gap).astype(np.float32)
-    keep = (dx * dx + dy * dy + dz * dz <= reach * reach) & (i != j)
-    return i[keep], j[keep]
+    d2 = dx * dx + dy * dy + dz * dz
+    keep = (d2 <= reach * reach) & (i != j)
+    return i[keep], j[keep], d2[keep]
 
 
 def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: float) -> np.ndarray:
@@ -194,6 +196,31 @@ def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: 
         ext = M[0][k] * rb[0] + M[1][k] * rb[1] + (ra[k] + gap if k < 2 else np.float32(off_plane))
         ok &= np.abs(dot(d, A[k])) <= ext
     return ok
+
+
+def _adjacent(
+    g: _Geometry, i: np.ndarray, j: np.ndarray, ncos: np.ndarray, d2: np.ndarray, gap: float, off_plane: float
+) -> np.ndarray:  # fmt: skip
+    """`_touches` for every pair, skipping the full test where the centres are provably close enough.
+
+    Each of the separating-axis conditions bounds |d·axis| <= ‖d‖ from above by an extent that is at least
+    r_min(b) + gap + |n_a·n_b|·r_min(a) along b's in-plane axes (b's axis projects onto a's plane with
+    length >= |n_a·n_b|, and |A_x·B_k| + |A_y·B_k| >= that length), the same with a and b swapped along
+    a's, and off_plane along the normals.  Pairs whose centre distance is below 99% of the smallest of
+    these bounds pass every condition (the 1% margin is far above the float32 rounding of both sides), so
+    the result is exactly that of `_touches` on all pairs; on the bench scene ~60% of the pairs skip it.
+    """
+    rmin = np.minimum(g.soa[12], g.soa[13])
+    ra, rb = rmin[i], rmin[j]
+    c = np.abs(ncos)
+    bound = np.minimum(np.minimum(rb + c * ra, ra + c * rb) + np.float32(gap), np.float32(off_plane))
+    bound *= np.float32(0.99)
+    adj = d2 <= bound * bound
+    rest = np.flatnonzero(~adj)
+    for s0 in range(0, len(rest), _PAIR_CHUNK):  # bounded temporaries on very large scenes
+        k = rest[s0 : s0 + _PAIR_CHUNK]
+        adj[k] = _touches(g, i[k], j[k], gap, off_plane)
+    return adj
 
 
 def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -252,15 +279,12 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     cos2 = np.cos(np.deg2rad(opt.fine_normal_angle_deg))
 
     # --- candidate neighbours and the adjacency test (shared by both passes)
-    i, j = _candidate_pairs(g, ADJACENCY_GAP_M)
+    i, j, d2 = _candidate_pairs(g, ADJACENCY_GAP_M)
     S = g.soa
     ncos = S[6][i] * S[6][j] + S[7][i] * S[7][j] + S[8][i] * S[8][j]
     keep = ncos > min(cos1, cos2)
-    i, j, ncos = i[keep], j[keep], ncos[keep]
-    adj = np.zeros(len(i), bool)
-    for s0 in range(0, len(i), _PAIR_CHUNK):  # bounded temporaries on very large scenes
-        s1 = s0 + _PAIR_CHUNK
-        adj[s0:s1] = _touches(g, i[s0:s1], j[s0:s1], ADJACENCY_GAP_M, opt.distance_m)
+    i, j, ncos, d2 = i[keep], j[keep], ncos[keep], d2[keep]
+    adj = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, opt.distance_m)
     i, j, ncos = i[adj], j[adj], ncos[adj]
 
     # --- coarse pass

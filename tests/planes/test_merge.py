@@ -238,3 +238,34 @@ def test_components_match_scipy(seed, n, density):
     # a long path in random order (many hooking rounds) is one component
     perm = rng.permutation(n)
     assert (_components(n, perm[:-1], perm[1:]) == 0).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.3, 1.0, 30.0]), st.floats(5, 90))
+def test_adjacency_shortcut_equals_the_full_test(seed, scale, max_tilt_deg):
+    # near-coplanar and tilted rectangles at several scales: the distance shortcut must never change a
+    # decision of the separating-axis test
+    from plana3r_core.merge import ADJACENCY_GAP_M, _adjacent, _candidate_pairs, _geometry, _touches
+
+    rng = np.random.default_rng(seed)
+    n = 300
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    half = np.deg2rad(rng.uniform(0, max_tilt_deg, n)) / 2
+    q = np.concatenate([np.cos(half)[:, None], np.sin(half)[:, None] * axis], 1)
+    prims = Primitives(
+        centers=torch.as_tensor(rng.uniform(-1, 1, (n, 3)) * scale + [0, 0, 3 * scale]),
+        quats=torch.as_tensor(q),
+        radii=torch.as_tensor(rng.uniform(0, 0.2, (n, 2)) * scale * (rng.uniform(size=(n, 1)) > 0.05)),
+        view=torch.zeros(n, dtype=torch.long),
+        cell=torch.as_tensor(np.stack([np.arange(n), np.zeros(n, int)], 1)),
+        level=torch.zeros(n, dtype=torch.long),
+    )
+    g = _geometry(prims)
+    i, j, d2 = _candidate_pairs(g, ADJACENCY_GAP_M)
+    S = g.soa
+    ncos = S[6][i] * S[6][j] + S[7][i] * S[7][j] + S[8][i] * S[8][j]
+    off_plane = 0.1 * scale
+    fast = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, off_plane)
+    np.testing.assert_array_equal(fast, _touches(g, i, j, ADJACENCY_GAP_M, off_plane))
+    assert fast.any() and not fast.all()  # both outcomes occur
