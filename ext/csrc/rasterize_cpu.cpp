@@ -290,7 +290,11 @@ void rasterize_backward_cpu(const RasterArgs& a, const BackwardIO<T>& io) {
     for (int k = 0; k < 3; ++k) c[k] = means[3 * int64_t(id) + k];
   };
   const int nt = std::max(1, a.num_threads);
-  std::vector<double> acc(size_t(nt) * P * S, 0.0);  // per-thread accumulators (no atomics)
+  // Per-thread accumulators (no atomics), in a buffer kept by the calling thread: a fresh one would be
+  // new pages from the kernel on every call.
+  static thread_local std::vector<double> acc_buffer;
+  std::vector<double>& acc = acc_buffer;
+  acc.assign(size_t(nt) * P * S, 0.0);
   const T lam = T(a.lambda_edge), fx = T(a.fx), fy = T(a.fy), cx = T(a.cx), cy = T(a.cy);
 #pragma omp parallel num_threads(nt)
   {
