@@ -194,18 +194,22 @@ void render_tile(const RasterArgs& a, const ForwardIO<T>& io, const ForwardScrat
     // Its inputs are gathered first into local arrays, missing entries as zeros (and id -1).
     T ea[2][kTileSize], ez[2][kTileSize], en[2][3][kTileSize];
     int32_t eid[2][kTileSize], best[kTileSize];
-    for (int i = 0; i < w; ++i) {
-      const int q = q0 + i, n = L.n[q];
-      for (int k = 0; k < 2; ++k) {
-        const bool has = k < n;
-        const Prim<T>* p = has ? &prims[L.id[k][q]] : nullptr;
-        ea[k][i] = has ? L.a[k][q] : T(0);
-        ez[k][i] = has ? L.z[k][q] : T(0);
-        eid[k][i] = has ? L.id[k][q] : -1;
-        for (int j = 0; j < 3; ++j) en[k][j][i] = has ? p->n[j] : T(0);
+    for (int k = 0; k < 2; ++k)
+      for (int i = 0; i < kTileSize; ++i) {
+        ea[k][i] = ez[k][i] = en[k][0][i] = en[k][1][i] = en[k][2][i] = T(0);
+        eid[k][i] = -1;
       }
-      if (io.contrib != nullptr)
-        for (int k = 0; k < n; ++k) io.contrib[int64_t(k) * HW + pix0 + i] = L.id[k][q];
+    for (int i = 0; i < w; ++i) {  // the entries and their normals (and the ids for the backward)
+      const int q = q0 + i, n = L.n[q];
+      for (int k = 0; k < n; ++k) {
+        const int32_t id = L.id[k][q];
+        const Prim<T>& p = prims[id];
+        ea[k][i] = L.a[k][q];
+        ez[k][i] = L.z[k][q];
+        eid[k][i] = id;
+        for (int j = 0; j < 3; ++j) en[k][j][i] = p.n[j];
+        if (io.contrib != nullptr) io.contrib[int64_t(k) * HW + pix0 + i] = id;
+      }
     }
     T* depth = io.depth + pix0;
     T* alpha = io.alpha + pix0;

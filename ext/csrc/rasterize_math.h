@@ -114,6 +114,10 @@ PLANA3R_HD bool hit_facing(T nd, T z) {
 // alpha of a hit from its two edge terms; active_x: alpha comes from the x edge (phi_x < phi_y strictly).
 template <typename T>
 PLANA3R_HD T alpha_of(T wx, T wy, bool& active_x) {
+  if (wx >= T(0) && wy >= T(0)) {  // inside on both axes (most hits): phi_x = phi_y = 1, no exp()
+    active_x = false;
+    return T(1);
+  }
   const T phx = phi(wx), phy = phi(wy);
   active_x = phx < phy;
   return active_x ? phx : phy;
