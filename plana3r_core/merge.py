@@ -445,40 +445,59 @@ def _rasterise_groups(
         gcells = cells[gsel]
         base[gsel] = np.cumsum(gcells) - gcells
         total = int(gcells.sum())
-        msel = np.flatnonzero(chunk[labels] == c)
-        cnt = nrows[msel]
-
-        def rep(x: np.ndarray, msel: np.ndarray = msel, cnt: np.ndarray = cnt) -> np.ndarray:
-            return np.repeat(x[msel], cnt)  # per member -> per span
-
-        first = np.cumsum(cnt) - cnt
-        row_off = np.arange(int(cnt.sum())) - np.repeat(first, cnt)
-        dy = rep(row0 - gc[:, 1]) + row_off
-        gx = rep(gc[:, 0])
-        lo_x = np.full(len(dy), -np.inf)
-        hi_x = np.full(len(dy), np.inf)
-        empty = np.zeros(len(dy), bool)
-        for flat, slope, half, av, rad in axes:
-            mid = dy * rep(slope)
-            h = rep(half)
-            np.maximum(lo_x, mid - h, out=lo_x)
-            np.minimum(hi_x, mid + h, out=hi_x)
-            if flat[msel].any():
-                f = rep(flat)
-                empty[f] |= np.abs(dy[f] * rep(av)[f]) > rep(rad)[f]
-        cols = rep(cols_m)
-        x0 = np.ceil(np.maximum(lo_x + gx, 0)).astype(np.int64)
-        x1 = np.floor(np.minimum(hi_x + gx, cols - 2)).astype(np.int64)
-        ok = (x0 <= x1) & ~empty
-        start = rep(base[labels] + row0 * cols_m) + row_off * cols + x0
-        diff = np.bincount(start[ok], minlength=total + 1)
-        diff -= np.bincount((start + (x1 - x0) + 1)[ok], minlength=total + 1)
+        start_m = base[labels] + row0 * cols_m  # flat index of each member's first row, column 0
+        diff = None
+        members = np.flatnonzero(chunk[labels] == c)
+        # members in batches of bounded span count (one group of many huge rectangles stays bounded too)
+        batch = np.cumsum(nrows[members]) // _RASTER_CHUNK
+        for b in np.unique(batch):
+            first, after = _spans(members[batch == b], nrows, row0, gc, axes, cols_m, start_m)
+            if diff is None:
+                diff = np.bincount(first, minlength=total + 1)
+            else:
+                diff += np.bincount(first, minlength=total + 1)
+            diff -= np.bincount(after, minlength=total + 1)
+        if diff is None:
+            diff = np.zeros(total + 1, np.int64)
         cov = np.cumsum(diff[:total]) > 0
         covered.append(cov)
         if len(gsel):
             counts = np.add.reduceat(cov, base[gsel], dtype=np.int64) if total else np.zeros(len(gsel))
             area[gsel] = counts * res[gsel] ** 2
     return _Grids(covered, chunk, base, shape, res, lo, u, v, cen, area)
+
+
+def _spans(
+    msel: np.ndarray, nrows: np.ndarray, row0: np.ndarray, gc: np.ndarray, axes: list, cols_m: np.ndarray,
+    start_m: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The non-empty row spans of members `msel`: flat indices of each span's first cell and of the cell
+    after its last."""
+    cnt = nrows[msel]
+
+    def rep(x: np.ndarray) -> np.ndarray:
+        return np.repeat(x[msel], cnt)  # per member -> per span
+
+    row_off = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    dy = rep(row0 - gc[:, 1]) + row_off
+    gx = rep(gc[:, 0])
+    lo_x = np.full(len(dy), -np.inf)
+    hi_x = np.full(len(dy), np.inf)
+    empty = np.zeros(len(dy), bool)
+    for flat, slope, half, av, rad in axes:
+        mid = dy * rep(slope)
+        h = rep(half)
+        np.maximum(lo_x, mid - h, out=lo_x)
+        np.minimum(hi_x, mid + h, out=hi_x)
+        if flat[msel].any():
+            f = rep(flat)
+            empty[f] |= np.abs(dy[f] * rep(av)[f]) > rep(rad)[f]
+    cols = rep(cols_m)
+    x0 = np.ceil(np.maximum(lo_x + gx, 0)).astype(np.int64)
+    x1 = np.floor(np.minimum(hi_x + gx, cols - 2)).astype(np.int64)
+    ok = (x0 <= x1) & ~empty
+    start = (rep(start_m) + row_off * cols + x0)[ok]
+    return start, start + (x1 - x0)[ok] + 1
 
 
 def _boundary(grids: _Grids, k: int) -> np.ndarray:
