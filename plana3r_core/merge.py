@@ -46,7 +46,8 @@ ADJACENCY_GAP_M = 0.05  # in-plane slack of the adjacency test (the published "d
 _RASTER_MAX_PX = 512  # union-area raster: at most this many cells along an instance's long side
 _RASTER_MIN_RES_M = 0.01
 _GRID_MARGIN = 1.5  # cell coordinate of an instance's lowest (u, v): its outline stays off cell centres
-_RASTER_CHUNK = 1 << 21  # grid cells (and row spans) per batch of the union rasterisation
+_RASTER_CHUNK = 1 << 21  # grid cells per batch of groups in the union rasterisation
+_RASTER_SPANS = 1 << 19  # row spans per batch of members (~12 temporaries of 8 bytes each per span)
 _PAIR_CHUNK = 1 << 18  # candidate pairs per adjacency-test batch
 MAX_CANDIDATE_PAIRS = 20_000_000  # beyond this the merge refuses (memory ~ 1 GB) instead of thrashing
 
@@ -394,7 +395,7 @@ def _rasterise_groups(
     rectangle, from its two in-plane axes); the spans of all rectangles of all groups go into one
     difference buffer (+1 at the first cell, -1 after the last), whose running sum is the coverage count.
     Spans never leave their row, so one flat cumulative sum serves every grid.  Groups are processed in
-    chunks of bounded buffer size.
+    chunks of bounded buffer size, and their members' spans in batches of bounded count.
     """
     u, v = _plane_bases(n)
     ul, vl = u[labels], v[labels]
@@ -431,9 +432,7 @@ def _rasterise_groups(
                      a[:, 1], rad))  # fmt: skip
 
     # chunks of groups: bounded cells and spans per chunk
-    group_spans = np.bincount(labels, nrows, G)
-    cost = np.maximum(cells, group_spans)
-    chunk = (np.cumsum(cost) - cost) // _RASTER_CHUNK
+    chunk = (np.cumsum(cells) - cells) // _RASTER_CHUNK
     chunk = np.unique(chunk, return_inverse=True)[1]
     n_chunks = int(chunk.max()) + 1 if G else 0
     base = np.zeros(G, np.int64)
@@ -449,7 +448,7 @@ def _rasterise_groups(
         diff = None
         members = np.flatnonzero(chunk[labels] == c)
         # members in batches of bounded span count (one group of many huge rectangles stays bounded too)
-        batch = np.cumsum(nrows[members]) // _RASTER_CHUNK
+        batch = np.cumsum(nrows[members]) // _RASTER_SPANS
         for b in np.unique(batch):
             first, after = _spans(members[batch == b], nrows, row0, gc, axes, cols_m, start_m)
             if diff is None:

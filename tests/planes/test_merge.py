@@ -212,7 +212,8 @@ def test_union_rasterisation_in_chunks_gives_the_same_areas(monkeypatch):
 
     prims = scenes.room_scene((8, 6), views=2, offset_m=0.01, tilt_deg=3.0, seed=1)
     ref = merge_primitives(prims)
-    monkeypatch.setattr(merge_mod, "_RASTER_CHUNK", 1000)  # every group in its own batch (or several)
+    monkeypatch.setattr(merge_mod, "_RASTER_CHUNK", 1000)  # every group in its own batch
+    monkeypatch.setattr(merge_mod, "_RASTER_SPANS", 100)  # and its members' spans in several
     res = merge_primitives(prims)
     assert [p.area_m2 for p in res.planes] == [p.area_m2 for p in ref.planes]
     for a, b in zip(ref.planes, res.planes, strict=True):
