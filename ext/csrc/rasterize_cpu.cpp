@@ -272,10 +272,12 @@ void rasterize_forward_cpu(const RasterArgs& a, const ForwardIO<T>& io) {
     }  // implicit barrier
     for (const BinnedEntry& b : mine) s.entries[cnt[b.tile]++] = b.e;
 #pragma omp barrier
-    // 3. Tiles, dynamically scheduled by rows of tiles: with single tiles, two threads work on neighbouring
-    // tiles whose output rows share cache lines (5.5 instead of 4.2 ms on 2 cores at 512 x 384).
+    // 3. Tiles, dynamically scheduled in runs of half a row of tiles: with single tiles, two threads work on
+    // neighbouring tiles at the same time, which contend for cache lines (5.5 instead of 4.2 ms on 2 cores
+    // at 512 x 384); half rows balance the end better than whole rows.
     TileLists<T>& lists = thread_tile_lists<T>();
-#pragma omp for schedule(dynamic, gx)
+    const int run = std::max(1, gx / 2);
+#pragma omp for schedule(dynamic, run)
     for (int t = 0; t < tiles; ++t)
       render_tile(a, io, s, gx, t, s.entries.data() + s.offsets[t], s.entries.data() + s.offsets[t + 1], lists);
   }
