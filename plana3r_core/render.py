@@ -129,7 +129,8 @@ def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: T
     dtype and are checked as one flat copy; K and T travel to the host with the flags and are checked there.
     """
     flat = torch.cat([centers.reshape(-1), quats.reshape(-1), radii.reshape(-1)])
-    norms_ok = (quats.norm(dim=-1) > 1e-8).all() if quats.numel() else quats.new_ones((), dtype=torch.bool)
+    norms = torch.linalg.vector_norm(quats, dim=-1)  # = quats.norm(dim=-1), without its Python wrapper
+    norms_ok = (norms > 1e-8).all() if quats.numel() else quats.new_ones((), dtype=torch.bool)
     flags = torch.stack([torch.isfinite(flat).all(), (radii >= 0).all(), norms_ok])
     host = torch.cat([flags.to(torch.float64), K.detach().reshape(-1).to(torch.float64),
                       T.detach().reshape(-1).to(torch.float64)]).cpu().tolist()  # fmt: skip
