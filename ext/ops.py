@@ -12,11 +12,23 @@ from __future__ import annotations
 import threading
 
 import torch
-from plana3r_ext.common import RasterOutput, intrinsics_tuple, to_camera_frame
+from plana3r_ext.common import RasterOutput, camera_frames, intrinsics_tuple
 from torch import Tensor
 
 _registered = False
+_fwd_handle: tuple[object, bool] | None = None
 _reg_lock = threading.Lock()
+
+
+def _op_handles() -> tuple[object, bool]:
+    """(torch.ops.plana3r.rasterize_fwd.default, has_cuda) after the first successful load; cached."""
+    global _fwd_handle
+    if _fwd_handle is None:
+        from plana3r_ext.loader import load
+
+        load()
+        _fwd_handle = (torch.ops.plana3r.rasterize_fwd.default, bool(torch.ops.plana3r.has_cuda()))
+    return _fwd_handle
 
 
 def rasterize(
@@ -31,24 +43,34 @@ def rasterize(
     lambda_edge: float = 1500.0,
     features: Tensor | None = None,  # [P, C]
     hard: bool = False,
+    intrinsics: tuple[float, float, float, float] | None = None,
 ) -> RasterOutput:
-    """Render with the compiled op (CPU or CUDA by the tensors' device)."""
-    from plana3r_ext.loader import ExtensionBuildError, load
+    """Render with the compiled op (CPU or CUDA by the tensors' device).
 
-    load()
-    if centers.is_cuda and not torch.ops.plana3r.has_cuda():
+    `intrinsics` = (fx, fy, cx, cy) of K as Python floats when the caller already has them on the host
+    (`render_primitives` does, from its input checks); otherwise they are read from K here.
+    """
+    fwd, has_cuda = _op_handles()
+    if centers.is_cuda and not has_cuda:
+        from plana3r_ext.loader import ExtensionBuildError
+
         raise ExtensionBuildError(
             "the plana3r native extension was built without CUDA (torch without CUDA, or no CUDA toolkit "
             "found); CUDA tensors cannot be rendered with the compiled backend"
         )
     dtype = centers.dtype
-    c, axes = to_camera_frame(centers, quats_wxyz, T_cam_from_world.to(dtype))
-    frames = axes.transpose(-1, -2).contiguous()  # [P, 3, 3] rows a_x, a_y, n
-    feats = features.contiguous() if features is not None else c.new_zeros(c.shape[0], 0)
-    fx, fy, cx, cy = intrinsics_tuple(K)
-    c, radii = c.contiguous(), radii.contiguous()
-    need_backward = torch.is_grad_enabled() and any(t.requires_grad for t in (c, frames, radii, feats))
-    depth, alpha, normal, median, prim_id, feats_out, _, _ = torch.ops.plana3r.rasterize_fwd(
+    T = T_cam_from_world if T_cam_from_world.dtype == dtype else T_cam_from_world.to(dtype)
+    c, frames = camera_frames(centers, quats_wxyz, T)  # both contiguous, frames rows a_x, a_y, n
+    feats = c.new_zeros(c.shape[0], 0) if features is None else features
+    if not feats.is_contiguous():
+        feats = feats.contiguous()
+    if not radii.is_contiguous():
+        radii = radii.contiguous()
+    fx, fy, cx, cy = intrinsics_tuple(K) if intrinsics is None else intrinsics
+    need_backward = torch.is_grad_enabled() and (
+        c.requires_grad or frames.requires_grad or radii.requires_grad or feats.requires_grad
+    )
+    depth, alpha, normal, median, prim_id, feats_out, _, _ = fwd(
         c, frames, radii, feats, fx, fy, cx, cy, int(height), int(width), float(lambda_edge), bool(hard),
         need_backward,
     )  # fmt: skip
