@@ -12,7 +12,6 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-
 NEAR_Z = 0.1  # a pixel's ray-plane hit nearer than this (metres, camera z) is not drawn
 ALPHA_MIN = 1e-4  # contributions with alpha below this are skipped
 TRANSMITTANCE_MIN = 1e-4  # compositing stops after the contributor that takes T below this
@@ -35,43 +34,49 @@ class RasterOutput(NamedTuple):
     features: Tensor | None  # [C, H, W] blended (soft) or picked (hard) features, None if not given
 
 
-# R(q) - I for a unit quaternion q = (w, x, y, z) is linear in the products q_a q_b (a <= b):
-# _ROT_TERMS[i][j] lists (coefficient, a, b) of entry (i, j), e.g. R_00 = 1 - 2 (y y + z z).
+# R(q) - I for a unit quaternion q = (w, x, y, z) is linear in the ten products q_a q_b (a <= b, in the
+# order of _PAIRS): _ROT_TERMS[3 i + j] lists (coefficient, a, b) of entry (i, j), e.g.
+# R_00 = 1 - 2 (y y + z z).  For q of any norm, R(q) - I = L(q q^T) / |q|^2.
+_PAIRS = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3))
 _ROT_TERMS = (
     ((-2, 2, 2), (-2, 3, 3)), ((2, 1, 2), (-2, 0, 3)), ((2, 1, 3), (2, 0, 2)),
     ((2, 1, 2), (2, 0, 3)), ((-2, 1, 1), (-2, 3, 3)), ((2, 2, 3), (-2, 0, 1)),
     ((2, 1, 3), (-2, 0, 2)), ((2, 2, 3), (2, 0, 1)), ((-2, 1, 1), (-2, 2, 2)),
 )  # fmt: skip
-_basis_cache: dict[tuple[torch.dtype, torch.device], Tensor] = {}
+_basis_cache: dict[tuple[torch.dtype, torch.device], tuple[Tensor, Tensor, Tensor]] = {}
 
 
-def _rot_basis_t(dtype: torch.dtype, device: torch.device) -> Tensor:
-    """[16, 3, 3] B with B[4a + b][j, i] = d(R(q) - I)[i, j] / d(q_a q_b) (transposed; cached)."""
+def _rot_basis(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+    """(first, second, basis): index vectors of _PAIRS and the [10, 3, 3] basis with
+    basis[k][j, i] = d(R(q) - I)[i, j] / d(q_a q_b) for _PAIRS[k] = (a, b) (transposed; cached)."""
     key = (dtype, device)
-    basis = _basis_cache.get(key)
-    if basis is None:
-        b = torch.zeros(16, 3, 3, dtype=torch.float64)
+    hit = _basis_cache.get(key)
+    if hit is None:
+        b = torch.zeros(len(_PAIRS), 3, 3, dtype=torch.float64)
         for e, terms in enumerate(_ROT_TERMS):
             for coef, qa, qb in terms:
-                b[4 * qa + qb, e % 3, e // 3] = coef
-        basis = _basis_cache[key] = b.to(device=device, dtype=dtype)
-    return basis
+                b[_PAIRS.index((qa, qb)), e % 3, e // 3] = coef
+        first, second = (torch.tensor(ix, device=device) for ix in zip(*_PAIRS, strict=True))
+        hit = _basis_cache[key] = (first, second, b.to(device=device, dtype=dtype))
+    return hit
 
 
 def camera_frames(centers: Tensor, quats_wxyz: Tensor, T_cam_from_world: Tensor) -> tuple[Tensor, Tensor]:
     """Centres and local frames in the camera frame, in a few fused ops (differentiable; both backends).
 
     Returns (c_cam [P, 3], frames [P, 3, 3] contiguous) with frames[p] = rows (a_x, a_y, n) in camera
-    coordinates, i.e. (R_cw R(q_p))^T.  With R(q) = I + L(q q^T) (L linear, `_ROT_TERMS`), the frames are
-    one matrix product: frames = R_cw^T + (q q^T)[P, 16] @ (L^T R_cw^T)[16, 9]; the centres are one
-    c @ R_cw^T + t.  (About 8 tensor ops instead of ~35 for the element-wise quaternion-to-matrix route.)
+    coordinates, i.e. (R_cw R(q_p))^T.  With R(q) = I + L(q q^T) / |q|^2 (L linear, `_ROT_TERMS`), the
+    frames are one matrix product and one scaled add: frames = R_cw^T + ((q q)[P, 10] @ (L^T R_cw^T)[10, 9])
+    / |q|^2; the centres are one c @ R_cw^T + t.  (About 10 tensor ops instead of ~35 for the element-wise
+    quaternion-to-matrix route.)  A zero quaternion gives R(q) = I, as normalising with a clamped norm did.
     """
     R_cw = T_cam_from_world[:3, :3]
     c_cam = torch.addmm(T_cam_from_world[:3, 3], centers, R_cw.T)
-    q = quats_wxyz / torch.linalg.vector_norm(quats_wxyz, dim=-1, keepdim=True).clamp_min(1e-12)
-    qq = (q.unsqueeze(-1) * q.unsqueeze(-2)).reshape(-1, 16)
-    lin = torch.matmul(_rot_basis_t(q.dtype, q.device), R_cw.T).reshape(16, 9)
-    frames = torch.addmm(R_cw.T.reshape(1, 9), qq, lin).reshape(-1, 3, 3)
+    first, second, basis = _rot_basis(quats_wxyz.dtype, quats_wxyz.device)
+    qq = quats_wxyz.index_select(1, first) * quats_wxyz.index_select(1, second)  # [P, 10]
+    norm2 = torch.linalg.vecdot(quats_wxyz, quats_wxyz).unsqueeze(-1).clamp_min(1e-24)
+    lin = torch.matmul(basis, R_cw.T).reshape(len(_PAIRS), 9)
+    frames = torch.addcdiv(R_cw.T.reshape(1, 9), torch.mm(qq, lin), norm2).reshape(-1, 3, 3)
     return c_cam, frames
 
 

@@ -99,7 +99,7 @@ def render_primitives(
         raise TypeError(f"hard must be a bool, got {type(hard).__name__}")
     if backend not in (None, "reference", "compiled"):
         raise ValueError(f"backend must be 'reference', 'compiled' or None, got {backend!r}")
-    _check_values(centers, quats_wxyz, radii, K, T_cam_from_world)
+    intrinsics = _check_values(centers, quats_wxyz, radii, K, T_cam_from_world)
 
     args = (centers, quats_wxyz, radii, K, T_cam_from_world, height, width)
     kwargs = {"lambda_edge": float(lambda_edge), "features": features, "hard": hard}
@@ -110,7 +110,7 @@ def render_primitives(
     else:
         from plana3r_ext.ops import rasterize
 
-        out = rasterize(*args, **kwargs)
+        out = rasterize(*args, **kwargs, intrinsics=intrinsics)
     return RenderOutput(
         depth=out.depth,
         alpha=out.alpha,
@@ -122,25 +122,31 @@ def render_primitives(
 
 
 @torch.no_grad()
-def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: Tensor) -> None:
+def _check_values(
+    centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: Tensor
+) -> tuple[float, float, float, float]:
     """Finite inputs, non-negative radii, non-degenerate quaternions and a usable K (one host transfer).
 
-    Few tensor ops (each costs ~10 us on a CPU, next to a few-ms render): the three [P, *] inputs share a
-    dtype and are checked as one flat copy; K and T travel to the host with the flags and are checked there.
+    Returns K's (fx, fy, cx, cy) as Python floats (the compiled op takes them so).  Few tensor ops (each
+    costs ~10 us on a CPU, next to a few-ms render): the three [P, *] inputs share a dtype and are checked
+    as one flat copy by its min and max (NaN propagates, so both are finite iff every value is); the radii
+    and quaternion norms by their minima; K and T travel to the host with these and are checked there.
     """
-    flat = torch.cat([centers.reshape(-1), quats.reshape(-1), radii.reshape(-1)])
-    norms = torch.linalg.vector_norm(quats, dim=-1)  # = quats.norm(dim=-1), without its Python wrapper
-    norms_ok = (norms > 1e-8).all() if quats.numel() else quats.new_ones((), dtype=torch.bool)
-    flags = torch.stack([torch.isfinite(flat).all(), (radii >= 0).all(), norms_ok])
-    host = torch.cat([flags.to(torch.float64), K.detach().reshape(-1).to(torch.float64),
-                      T.detach().reshape(-1).to(torch.float64)]).cpu().tolist()  # fmt: skip
-    finite, radii_ok, quats_ok = (v != 0 for v in host[:3])
-    k, t = host[3:12], host[12:]
+    if centers.shape[0]:
+        flat = torch.cat([centers.reshape(-1), quats.reshape(-1), radii.reshape(-1)])
+        lo, hi = torch.aminmax(flat)
+        norm_min = torch.linalg.vector_norm(quats, dim=-1).amin()  # = quats.norm(dim=-1), no Python wrapper
+        stats = torch.stack([lo, hi, radii.amin(), norm_min])
+    else:
+        stats = centers.new_tensor([0.0, 0.0, 0.0, 1.0])
+    host = torch.cat([stats, K.detach().reshape(-1), T.detach().reshape(-1)]).tolist()  # dtypes promote
+    lo, hi, radii_min, norm_min = host[:4]
+    k, t = host[4:13], host[13:]
     fx, fy = k[0], k[4]
     checks = [
-        finite,
-        radii_ok,
-        quats_ok,
+        math.isfinite(lo) and math.isfinite(hi),
+        radii_min >= 0,
+        norm_min > 1e-8,
         all(math.isfinite(v) for v in k) and fx > 0 and fy > 0,
         k[1] == 0 and k[3] == 0 and k[6] == 0 and k[7] == 0 and k[8] == 1,
         all(math.isfinite(v) for v in t),
@@ -156,3 +162,4 @@ def _check_values(centers: Tensor, quats: Tensor, radii: Tensor, K: Tensor, T: T
     bad = [msg for ok, msg in zip(checks, problems, strict=True) if not ok]
     if bad:
         raise ValueError("render_primitives: " + "; ".join(bad))
+    return fx, fy, k[2], k[5]
