@@ -25,6 +25,27 @@ from service.uploads import check_image
 SETTINGS = Settings()
 
 
+def _corrupt(rng: random.Random, good: bytes, start: int, max_len: int, ops: tuple[str, ...]):
+    """One seeded corruption of `good` at or after byte `start`: (data, description)."""
+    op = rng.choice(ops)
+    at = rng.randrange(start, len(good) - 2)
+    n = rng.randrange(1, max_len)
+    junk = bytes(rng.randrange(256) for _ in range(n))
+    if op == "truncate":
+        data = good[:at]
+    elif op == "overwrite":
+        data = good[:at] + junk + good[at + n :]
+    elif op == "insert":
+        data = good[:at] + junk + good[at:]
+    elif op == "delete":
+        data = good[:at] + good[at + n :]
+    else:  # flip one bit
+        flipped = bytearray(good)
+        flipped[at] ^= 1 << rng.randrange(8)
+        data = bytes(flipped)
+    return data, (op, at, n)
+
+
 def _full_decode_ok(data: bytes) -> bool:
     try:
         with Image.open(io.BytesIO(data)) as im:
@@ -83,20 +104,9 @@ def test_reduced_decode_as_strict_as_full_decode():
     start = jpeg_scan_start(GOOD)
     verdicts = {True: 0, False: 0}
     for _ in range(60):
-        op = rng.choice(["truncate", "overwrite", "insert", "delete"])
-        at = rng.randrange(start, len(GOOD) - 2)
-        n = rng.randrange(1, 400)
-        junk = bytes(rng.randrange(256) for _ in range(n))
-        if op == "truncate":
-            data = GOOD[:at]
-        elif op == "overwrite":
-            data = GOOD[:at] + junk + GOOD[at + n :]
-        elif op == "insert":
-            data = GOOD[:at] + junk + GOOD[at:]
-        else:
-            data = GOOD[:at] + GOOD[at + n :]
+        data, what = _corrupt(rng, GOOD, start, 400, ("truncate", "overwrite", "insert", "delete"))
         full = _full_decode_ok(data)
-        assert _check_ok(data) == full, (op, at, n)
+        assert _check_ok(data) == full, what
         verdicts[full] += 1
     assert verdicts[True] > 0 and verdicts[False] > 0, verdicts
 
@@ -167,28 +177,13 @@ def test_png_check_agrees_with_a_full_decode_on_damaged_files():
     for mode in ("RGB", "P", "L"):
         good = _png(mode)
         for _ in range(120):
-            op = rng.choice(["truncate", "overwrite", "insert", "delete", "flip"])
-            at = rng.randrange(8, len(good))
-            n = rng.randrange(1, 300)
-            junk = bytes(rng.randrange(256) for _ in range(n))
-            if op == "truncate":
-                data = good[:at]
-            elif op == "overwrite":
-                data = good[:at] + junk + good[at + n :]
-            elif op == "insert":
-                data = good[:at] + junk + good[at:]
-            elif op == "delete":
-                data = good[:at] + good[at + n :]
-            else:
-                flipped = bytearray(good)
-                flipped[at] ^= 1 << rng.randrange(8)
-                data = bytes(flipped)
+            data, what = _corrupt(rng, good, 8, 300, ("truncate", "overwrite", "insert", "delete", "flip"))
             full = _full_decode_ok(data)
             try:
                 check_image(data, "image/png", 0, SETTINGS)
                 ours = True
             except ProblemError:
                 ours = False
-            assert ours == full, (mode, op, at, n)
+            assert ours == full, (mode, *what)
             verdicts[full] += 1
     assert verdicts[True] > 0 and verdicts[False] > 0, verdicts
