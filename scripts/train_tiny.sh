@@ -11,6 +11,15 @@
 #   TRAIN_STEPS          LR-schedule horizon (default 30000 steps of 4 samples)
 #   TRAIN_EXPORT         where the latest weights are exported at each checkpoint
 #                        (default: plana3r_core/weights/tiny.safetensors in this checkout)
+#   TRAIN_INIT           weights to start a NEW run folder from (default: the committed
+#                        plana3r_core/weights/tiny.safetensors when it exists; "none" = from scratch).
+#                        Run folders outside the repository do not survive a machine change, so a new
+#                        session continues from the shipped weights with a fresh optimizer and schedule.
+#   TRAIN_SEED_OFFSET    first synthetic training seed (default 0; give each continued run new seeds,
+#                        e.g. 1000000 × the number of earlier runs)
+#   TRAIN_NO_RENDER_EPOCHS  warm-up epochs without rendering (default 1 from scratch, 0 when continuing)
+#   TRAIN_RENDER_EVERY   render losses every n steps (default 1)
+#   TRAIN_WORKERS        data-generating worker processes (default 0)
 # Checkpoints (checkpoint-last.pt, checkpoint-best.pt), metrics.jsonl and config.json go to RUN_DIR, which
 # should be outside git-tracked paths.  A crashed run is restarted (resuming) up to 5 times.
 set -euo pipefail
@@ -21,12 +30,28 @@ THREADS="${TRAIN_THREADS:-1}"
 AFTER="${TRAIN_THREADS_AFTER:-$THREADS}"
 mkdir -p "$RUN"
 
+SHIPPED="$REPO/plana3r_core/weights/tiny.safetensors"
+INIT="${TRAIN_INIT:-}"
+if [ -z "$INIT" ] && [ -f "$SHIPPED" ]; then INIT="$SHIPPED"; fi
+if [ "$INIT" = "none" ]; then INIT=""; fi
+if [ -n "$INIT" ] && [ ! -f "$RUN/checkpoint-last.pt" ] && [ ! -f "$RUN/init.safetensors" ]; then
+  cp "$INIT" "$RUN/init.safetensors"  # a copy: the export below may overwrite the shipped file
+fi
+NO_RENDER="${TRAIN_NO_RENDER_EPOCHS:-1}"
+init_args=()
+if [ -f "$RUN/init.safetensors" ]; then
+  init_args=(--init-weights "$RUN/init.safetensors")  # ignored by the trainer when it resumes
+  NO_RENDER="${TRAIN_NO_RENDER_EPOCHS:-0}"
+fi
+
 args=(
   --out "$RUN" --model tiny --steps "${TRAIN_STEPS:-30000}" --batch-size 4
   --lr 3e-4 --min-lr 1e-6 --warmup-steps 300 --weight-decay 0.05 --grad-clip 1.0
-  --epoch-steps 500 --no-render-epochs 1 --render-every 1
+  --epoch-steps 500 --no-render-epochs "$NO_RENDER" --render-every "${TRAIN_RENDER_EVERY:-1}"
   --ckpt-every 50 --keep-every 1000 --val-every 250 --val-pairs 8 --log-every 10
-  --export-weights "${TRAIN_EXPORT:-$REPO/plana3r_core/weights/tiny.safetensors}"
+  --seed-offset "${TRAIN_SEED_OFFSET:-0}" --workers "${TRAIN_WORKERS:-0}"
+  --export-weights "${TRAIN_EXPORT:-$SHIPPED}"
+  "${init_args[@]}"
 )
 
 train() {  # train THREADS [extra args...]
