@@ -52,12 +52,15 @@ def _rot_basis(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor
     key = (dtype, device)
     hit = _basis_cache.get(key)
     if hit is None:
-        b = torch.zeros(len(_PAIRS), 3, 3, dtype=torch.float64)
-        for e, terms in enumerate(_ROT_TERMS):
-            for coef, qa, qb in terms:
-                b[_PAIRS.index((qa, qb)), e % 3, e // 3] = coef
-        first, second = (torch.tensor(ix, device=device) for ix in zip(*_PAIRS, strict=True))
-        hit = _basis_cache[key] = (first, second, b.to(device=device, dtype=dtype))
+        # Cached tensors outlive the call: never make them inference tensors (a first call under
+        # torch.inference_mode would otherwise poison every later call that autograd records).
+        with torch.inference_mode(False):
+            b = torch.zeros(len(_PAIRS), 3, 3, dtype=torch.float64)
+            for e, terms in enumerate(_ROT_TERMS):
+                for coef, qa, qb in terms:
+                    b[_PAIRS.index((qa, qb)), e % 3, e // 3] = coef
+            first, second = (torch.tensor(ix, device=device) for ix in zip(*_PAIRS, strict=True))
+            hit = _basis_cache[key] = (first, second, b.to(device=device, dtype=dtype))
     return hit
 
 

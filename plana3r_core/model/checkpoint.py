@@ -118,13 +118,24 @@ def _describe_mismatch(cfg: Plana3RConfig, state: Mapping[str, Tensor]) -> str:
     return "; ".join(parts)
 
 
+_ALIGN = 64  # bytes: what torch's CPU allocator gives a fresh tensor
+
+
+def _aligned(t: Tensor) -> Tensor:
+    """`t`, or a copy of it in fresh memory when its data are not 64-byte aligned.  safetensors hands out
+    views into one file buffer at arbitrary offsets; kept as parameters (assign=True) they take other SIMD
+    code paths than freshly allocated ones, so a reloaded model would differ from the saved one in the last
+    bit of its outputs."""
+    return t if t.data_ptr() % _ALIGN == 0 else t.clone(memory_format=torch.contiguous_format)
+
+
 def model_from_state_dict(state: Mapping[str, Tensor], cfg: Plana3RConfig) -> Plana3R:
     """Strictly load a state dict into a new model of `cfg` (built on the meta device: no wasted random
     init)."""
     problems = _describe_mismatch(cfg, state)
     if problems:
         raise ValueError(f"checkpoint does not match model {cfg.name!r}: {problems}")
-    state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
+    state = {k: _aligned(v.float() if v.is_floating_point() else v) for k, v in state.items()}
     with torch.device("meta"):
         model = Plana3R(cfg)
     model.load_state_dict(state, strict=True, assign=True)

@@ -102,3 +102,23 @@ def test_compiled_intrinsics_hand_off_is_exact(compiled: None) -> None:
     assert float(a.alpha.sum()) > 10
     for name in ("depth", "alpha", "normal", "median_depth", "prim_id"):
         assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_first_call_in_inference_mode_does_not_poison_autograd(monkeypatch) -> None:
+    """The cached basis of `camera_frames` must not be an inference tensor even when the very first call
+    (e.g. the service's first job) runs under torch.inference_mode: a later training call must backprop."""
+    from plana3r_ext import common
+
+    monkeypatch.setattr(common, "_basis_cache", {})
+    g = torch.Generator().manual_seed(3)
+    c = torch.randn(5, 3, generator=g, dtype=torch.float64)
+    q = torch.randn(5, 4, generator=g, dtype=torch.float64)
+    T = _pose(torch.float64)
+    with torch.inference_mode():
+        common.camera_frames(c, q, T)
+    assert not any(t.is_inference() for t in common._basis_cache[(torch.float64, c.device)])
+    c.requires_grad_(True)
+    q.requires_grad_(True)
+    c_cam, frames = common.camera_frames(c, q, T)
+    (c_cam.sum() + frames.sum()).backward()
+    assert q.grad is not None and torch.isfinite(q.grad).all() and q.grad.abs().sum() > 0
