@@ -38,7 +38,7 @@ def get_state(request: Request) -> AppState:
 async def state_dep(request: Request) -> AppState:
     """`get_state` as a dependency. Dependencies that do no I/O are `async def`: FastAPI runs a plain `def`
     dependency in the thread pool, a thread hand-off per request for a dict lookup."""
-    return request.app.state.plana3r
+    return get_state(request)
 
 
 StateDep = Annotated[AppState, Depends(state_dep)]
