@@ -364,6 +364,23 @@ def _finished_artifact(state: AppState, owner: str, job_id: str) -> JobRecord:
 _CACHE = {"Cache-Control": "private, max-age=3600"}
 
 
+def _artifact_response(
+    state: AppState,
+    owner: str,
+    job_id: str,
+    name: str,
+    media_type: str,
+    filename: str | None = None,
+) -> FileResponse:
+    """A finished job's artifact `name` as a cached file response (404 problem when it has none)."""
+    _finished_artifact(state, owner, job_id)
+    path = state.results.artifact(job_id, name)
+    if path is None:
+        optional = "" if name == "result.json" else " (not in options.outputs)"
+        raise ProblemError("artifact-not-found", f"this job produced no {name}{optional}")
+    return FileResponse(path, media_type=media_type, filename=filename, headers=_CACHE)
+
+
 @router.get(
     "/jobs/{job_id}/result",
     summary="JSON summary of a finished job",
@@ -377,11 +394,7 @@ _CACHE = {"Cache-Control": "private, max-age=3600"}
 )
 def get_result(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
     """The result summary (`result.json`)."""
-    _finished_artifact(state, owner, job_id)
-    path = state.results.artifact(job_id, "result.json")
-    if path is None:
-        raise ProblemError("artifact-not-found", "this job produced no result.json")
-    return FileResponse(path, media_type="application/json", headers=_CACHE)
+    return _artifact_response(state, owner, job_id, "result.json", "application/json")
 
 
 @router.get(
@@ -394,11 +407,7 @@ def get_result(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
 )
 def get_scene(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
     """One mesh node per plane instance plus camera frusta (glTF axes, metric)."""
-    _finished_artifact(state, owner, job_id)
-    path = state.results.artifact(job_id, "scene.glb")
-    if path is None:
-        raise ProblemError("artifact-not-found", "this job produced no scene.glb (not in options.outputs)")
-    return FileResponse(path, media_type="model/gltf-binary", headers=_CACHE)
+    return _artifact_response(state, owner, job_id, "scene.glb", "model/gltf-binary")
 
 
 @router.get(
@@ -411,13 +420,7 @@ def get_scene(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
 )
 def get_scene_textured(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
     """Like scene.glb, with image textures (only when "glb_textured" is in options.outputs)."""
-    _finished_artifact(state, owner, job_id)
-    path = state.results.artifact(job_id, "scene_textured.glb")
-    if path is None:
-        raise ProblemError(
-            "artifact-not-found", "this job produced no scene_textured.glb (not in options.outputs)"
-        )
-    return FileResponse(path, media_type="model/gltf-binary", headers=_CACHE)
+    return _artifact_response(state, owner, job_id, "scene_textured.glb", "model/gltf-binary")
 
 
 @router.get(
@@ -430,14 +433,13 @@ def get_scene_textured(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileR
 )
 def get_primitives(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
     """The selected primitives, two triangles each, in view 1's camera frame."""
-    _finished_artifact(state, owner, job_id)
-    path = state.results.artifact(job_id, "primitives.ply")
-    if path is None:
-        raise ProblemError(
-            "artifact-not-found", "this job produced no primitives.ply (not in options.outputs)"
-        )
-    return FileResponse(
-        path, media_type="application/octet-stream", filename=f"{job_id}-primitives.ply", headers=_CACHE
+    return _artifact_response(
+        state,
+        owner,
+        job_id,
+        "primitives.ply",
+        "application/octet-stream",
+        filename=f"{job_id}-primitives.ply",
     )
 
 

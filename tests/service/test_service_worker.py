@@ -89,7 +89,14 @@ def test_job_runs_to_success_with_progress_and_artifacts(env, procs, rconn, tmp_
         assert c.get(links["result"], headers=AUTH_A).json()["views"][1]["index"] == 1
         glb = c.get(links["scene_glb"], headers=AUTH_A)
         assert glb.headers["content-type"] == "model/gltf-binary" and glb.content[:4] == b"glTF"
-        assert c.get(links["primitives_ply"], headers=AUTH_A).content.startswith(b"ply")
+        ply = c.get(links["primitives_ply"], headers=AUTH_A)
+        assert ply.content.startswith(b"ply")
+        assert f"{job_id}-primitives.ply" in ply.headers["content-disposition"]
+        assert ply.headers["cache-control"] == "private, max-age=3600"
+        # scene_textured.glb is not among the default outputs
+        textured = c.get(f"/v1/jobs/{job_id}/scene_textured.glb", headers=AUTH_A)
+        assert textured.status_code == 404 and textured.headers["content-type"] == "application/problem+json"
+        assert textured.json()["detail"] == "this job produced no scene_textured.glb (not in options.outputs)"
         png = c.get(links["views"][0]["depth"], headers=AUTH_A)
         assert png.headers["content-type"] == "image/png" and png.content[:4] == b"\x89PNG"
         assert c.get(f"/v1/jobs/{job_id}/views/2/depth.png", headers=AUTH_A).status_code == 404
