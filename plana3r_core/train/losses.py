@@ -137,14 +137,17 @@ def render_losses(
     zero = renders[0]["depth"].sum() * 0
     out = {"render_depth": zero, "render_tv": zero, "render_normal_l1": zero, "render_normal_cos": zero}
     for r in renders:
-        for v in range(V):
-            mask = (r["alpha"][v] > 1e-5) & (gt_normal[v].abs().sum(0) > 0)
+        # unbind, not r[...][v]: the backward of each index would allocate and zero a whole [V, ...] tensor
+        # (24 of them per step: ~20% of a rendering training step on CPU); unbind's backward stacks once
+        views = zip(r["depth"].unbind(0), r["alpha"].unbind(0), r["normal"].unbind(0), strict=True)
+        for v, (depth, alpha, normal) in enumerate(views):
+            mask = (alpha > 1e-5) & (gt_normal[v].abs().sum(0) > 0)
             out["render_depth"] = out["render_depth"] + metric_depth_loss(
-                r["depth"][v], gt_depth[v], mask, w.max_depth
+                depth, gt_depth[v], mask, w.max_depth
             )
-            out["render_tv"] = out["render_tv"] + tv_loss(r["depth"][v], weight=w.render_tv_inner)
+            out["render_tv"] = out["render_tv"] + tv_loss(depth, weight=w.render_tv_inner)
             l1, cos = normal_loss(
-                r["normal"][v].permute(1, 2, 0), gt_normal[v].permute(1, 2, 0), mask & (gt_depth[v] > 0)
+                normal.permute(1, 2, 0), gt_normal[v].permute(1, 2, 0), mask & (gt_depth[v] > 0)
             )
             out["render_normal_l1"] = out["render_normal_l1"] + l1
             out["render_normal_cos"] = out["render_normal_cos"] + cos
