@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import redis
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
@@ -27,20 +29,39 @@ async def healthz() -> Health:
     responses={503: {"model": Ready, "description": "Redis unreachable or no worker ready"}},
 )
 def readyz(request: Request) -> JSONResponse:
-    """Ready = Redis reachable and at least one live worker that loaded the model and the extension."""
+    """Ready = Redis reachable and at least one live worker that loaded the model and the extension.
+
+    `models` breaks the workers down by the model they serve (one queue per model), so a deployment that
+    accepts several models can see which of them has no worker."""
     state = get_state(request)
+    served = state.settings.models
     try:
         state.text.ping()
         workers = [w for w in state.store.live_workers() if w.get("ext_loaded") == "1"]
     except redis.RedisError as exc:
-        body = Ready(ready=False, redis=False, workers=0, detail=f"Redis unreachable ({type(exc).__name__})")
+        body = Ready(
+            ready=False,
+            redis=False,
+            workers=0,
+            models=dict.fromkeys(served, 0),
+            detail=f"Redis unreachable ({type(exc).__name__})",
+        )
         return JSONResponse(body.model_dump(), status_code=503)
+    per_model = Counter(w.get("model", "") for w in workers)
     ok = bool(workers)
+    idle = [m for m in served if per_model[m] == 0]
+    if not ok:
+        detail = "no live worker with the extension loaded"
+    elif idle:
+        detail = "no live worker for model " + ", ".join(idle)
+    else:
+        detail = None
     body = Ready(
         ready=ok,
         redis=True,
         workers=len(workers),
-        detail=None if ok else "no live worker with the extension loaded",
+        models={m: per_model[m] for m in served},
+        detail=detail,
     )
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
 

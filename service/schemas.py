@@ -129,6 +129,11 @@ class Ready(BaseModel):
     ready: bool
     redis: bool
     workers: int = Field(..., description="live workers with the extension loaded")
+    models: dict[str, int] = Field(
+        default_factory=dict,
+        description="live workers with the extension loaded, per model this server accepts (0: jobs for "
+        "that model wait in its queue until a worker for it starts)",
+    )
     detail: str | None = None
 
 

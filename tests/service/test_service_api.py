@@ -16,6 +16,7 @@ from PIL import Image
 from svc_helpers import intr, jpeg_bytes, jpeg_scan_start, photo_jpeg, png_bytes
 
 from service.app import create_app
+from service.jobstore import JobStore
 
 PROBLEM = "application/problem+json"
 
@@ -279,6 +280,26 @@ def test_rate_limit_is_429(redis_srv, data_dir, rconn):
         assert submit(c, headers=AUTH_B).status_code == 202  # per key
 
 
+def test_readiness_per_model(redis_srv, data_dir, rconn):
+    """/readyz counts live workers (extension loaded) per accepted model and names a model without one."""
+    rconn.flushdb()
+    settings = make_settings(redis_srv, data_dir, models="tiny,plana3r-v2")
+    store = JobStore(rconn, settings.queue_prefix)
+    with TestClient(create_app(settings)) as c:
+        store.heartbeat("w1", {"name": "w1", "model": "tiny", "ext_loaded": True}, ttl_s=30)
+        store.heartbeat("w2", {"name": "w2", "model": "tiny", "ext_loaded": True}, ttl_s=30)
+        store.heartbeat("w3", {"name": "w3", "model": "plana3r-v2", "ext_loaded": False}, ttl_s=30)
+        r = c.get("/readyz")
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["workers"] == 2 and body["models"] == {"tiny": 2, "plana3r-v2": 0}
+        assert body["detail"] == "no live worker for model plana3r-v2"
+        store.heartbeat("w4", {"name": "w4", "model": "plana3r-v2", "ext_loaded": True}, ttl_s=30)
+        body = c.get("/readyz").json()
+        assert body["models"] == {"tiny": 2, "plana3r-v2": 1} and body["detail"] is None
+    rconn.flushdb()
+
+
 def test_unknown_job_and_bad_ids(client):
     r = client.get("/v1/jobs/" + "A" * 24, headers=AUTH_A)
     assert r.status_code == 404 and r.json()["type"].endswith("/job-not-found")
@@ -291,6 +312,7 @@ def test_health_ready_metrics_openapi(client):
     assert client.get("/healthz").json() == {"status": "ok"}
     r = client.get("/readyz")
     assert r.status_code == 503 and r.json()["redis"] is True and r.json()["workers"] == 0
+    assert r.json()["models"] == {"tiny": 0}
     submit(client)
     m = client.get("/metrics")
     assert m.status_code == 200

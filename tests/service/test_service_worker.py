@@ -67,7 +67,8 @@ def test_job_runs_to_success_with_progress_and_artifacts(env, procs, rconn, tmp_
     procs.append(start_worker(env, log))
     wait_workers(rconn, 1)
     with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
-        assert c.get("/readyz").status_code == 200
+        ready = c.get("/readyz")
+        assert ready.status_code == 200 and ready.json()["models"] == {"tiny": 1}, ready.text
         job_id = _submit(c)
         stages = set()
         deadline = time.time() + 30
