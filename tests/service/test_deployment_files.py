@@ -38,6 +38,20 @@ def test_dockerfiles():
     assert "torch==2.13.0" in wk
 
 
+def test_api_image_pins_match_pyproject():
+    """The API image installs its dependencies by hand (no torch): same pins as pyproject.toml, and the C
+    HTTP parser / event loop uvicorn uses when present."""
+    import tomllib
+
+    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    pins = dict(d.split("==", 1) for d in deps)
+    api = (REPO / "docker" / "Dockerfile.api").read_text()
+    block = api.split("RUN pip install", 1)[1].split("COPY")[0]
+    listed = dict(tok.split("==", 1) for tok in block.replace("\\", " ").split() if "==" in tok)
+    assert {"fastapi", "uvicorn", "httptools", "uvloop", "redis", "rq"} <= set(listed)
+    assert {name: pins.get(name) for name in listed} == listed
+
+
 def test_worker_runtime_loads_the_prebuilt_extension_without_nvcc():
     wk = (REPO / "docker" / "Dockerfile.worker").read_text()
     builder, runtime = wk.split("AS builder", 1)[1].split("AS worker", 1)
