@@ -17,29 +17,25 @@ import sys
 
 import torch
 
-from plana3r_core.data.synthetic import generate_pair
+from plana3r_core.data.synthetic import HELDOUT_SEED_BASE, generate_pair
+from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.model import load_model
-from plana3r_core.train.losses import rotmat_to_quat
-
-HELD_OUT_SEED = 2_000_000_000
 
 
 def collect(checkpoint: str | None, pairs: int) -> dict[str, torch.Tensor]:
     model = load_model("tiny", checkpoint=checkpoint).eval()
     rows: dict[str, list[torch.Tensor]] = {"q": [], "q_gt": [], "t": [], "t_gt": []}
     for i in range(pairs):
-        p = generate_pair(HELD_OUT_SEED + i)
+        p = generate_pair(HELDOUT_SEED_BASE + i)
         img = p["rgb"] * 2 - 1
         with torch.inference_mode():
             out = model(img[:1], img[1:], p["K"][:1], p["K"][1:], with_primitives=False)
-        rows["q"].append(out["pose"]["quat"][0])
+        # both quaternions from their rotation matrices: the same hemisphere (w >= 0) for prediction and GT
+        rows["q"].append(rotmat_to_quat(out["pose"]["T_1_from_2"][:, :3, :3])[0])
         rows["t"].append(out["pose"]["t"][0])
         rows["q_gt"].append(rotmat_to_quat(p["T_1_from_2"][None, :3, :3])[0])
         rows["t_gt"].append(p["T_1_from_2"][:3, 3])
-    out = {k: torch.stack(v).double() for k, v in rows.items()}
-    flip = (out["q"][:, :1] < 0).double() * -2 + 1  # same hemisphere as the GT (w >= 0)
-    out["q"] = out["q"] * flip
-    return out
+    return {k: torch.stack(v).double() for k, v in rows.items()}
 
 
 def table(pred: torch.Tensor, gt: torch.Tensor, names: str) -> list[str]:
