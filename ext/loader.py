@@ -86,10 +86,6 @@ def source_hash(with_cuda: bool) -> str:
     return h.hexdigest()
 
 
-def is_loaded() -> bool:
-    return _info is not None
-
-
 def load(verbose: bool = False) -> BuildInfo:
     """Build (if needed) and load the native op, attach autograd; raise ExtensionBuildError on failure."""
     global _info, _error

@@ -82,11 +82,6 @@ def invert_pose(T: Tensor) -> Tensor:
     return make_pose(Rt, -(Rt @ t[..., None])[..., 0])
 
 
-def transform_points(T: Tensor, X: Tensor) -> Tensor:
-    """Apply a 4x4 transform to points.  T: [4, 4], X: [..., 3] -> [..., 3]."""
-    return X @ T[:3, :3].T + T[:3, 3]
-
-
 def grid_rays(K: Tensor, h: int, w: int, stride: int) -> Tensor:
     """Unit-depth rays K^-1 (s*i, s*j, 1) of an h x w grid of stride s.
 
