@@ -84,7 +84,7 @@ class _Timer:
 def _one_pair(model, images, K, variant: str, render_backend, encode: Callable, decode: Callable) -> dict:
     import torch
 
-    from plana3r_core.hppa import boundary_mask, select_primitives
+    from plana3r_core.model.hppa import boundary_mask, select_primitives
     from plana3r_core.preprocess import prepare_image
     from plana3r_core.render import render_primitives
 

@@ -19,10 +19,10 @@ import torch
 from torch import Tensor, nn
 
 from plana3r_core.geometry import fov_to_intrinsics, grid_rays, make_pose, quat_normalize, quat_to_rotmat
-from plana3r_core.hppa import boundary_mask, select_primitives
 from plana3r_core.model.backbone import CroCoBackbone
 from plana3r_core.model.configs import Plana3RConfig
 from plana3r_core.model.heads import CameraHead, FovHead, PlaneHead, Points3dHead, UpsampleHead
+from plana3r_core.model.hppa import boundary_mask, select_primitives
 
 
 class Plana3R(nn.Module):

@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from plana3r_core.geometry import invert_pose, quat_normalize
-from plana3r_core.hppa import grid_primitives
+from plana3r_core.model.hppa import grid_primitives
 from plana3r_core.primitives import LEVEL_HIGH, LEVEL_LOW
 from plana3r_core.train.losses import (
     LossWeights,

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from plana3r_core.geometry import grid_rays, make_pose, quat_normalize, quat_to_rotmat
-from plana3r_core.hppa import boundary_mask, normal_gradient_magnitude, select_primitives
 from plana3r_core.model import build_model
 from plana3r_core.model.configs import TINY, Plana3RConfig
+from plana3r_core.model.hppa import boundary_mask, normal_gradient_magnitude, select_primitives
 from plana3r_core.model.plana3r import Plana3R
 from plana3r_core.primitives import LEVEL_HIGH, LEVEL_LOW
 
