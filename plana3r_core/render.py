@@ -17,25 +17,18 @@ published PlanarSplatting kernel and the gradient convention are in docs/rendere
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Literal
 
 import torch
+from plana3r_ext.common import RasterOutput
 from torch import Tensor
 
 Backend = Literal["reference", "compiled"]
 
 
-@dataclass
-class RenderOutput:
-    """Rendered maps of one view (H x W pixels)."""
-
-    depth: Tensor  # [H, W] sum of w * z (camera z-depth, metres; not divided by alpha)
-    alpha: Tensor  # [H, W] accumulated opacity 1 - T_final
-    normal: Tensor  # [3, H, W] camera-frame sum of w * n (not renormalised)
-    median_depth: Tensor  # [H, W] depth of the last contributor with T > 0.5 (0 where none)
-    prim_id: Tensor  # [H, W] int64 index of the max-weight contributor (-1 where none)
-    features: Tensor | None = None  # [C, H, W] soft: sum of w * f; hard: f of the max-weight contributor
+# The output type is the kernel package's (one definition for both backends and this API):
+# depth, alpha, normal, median_depth, prim_id, features -- see plana3r_ext.common.RasterOutput.
+RenderOutput = RasterOutput
 
 
 def _check_tensor(name: str, t: object, shape: tuple[int | None, ...]) -> Tensor:
@@ -106,19 +99,10 @@ def render_primitives(
     if backend == "reference":
         from plana3r_ext.reference import rasterize_reference
 
-        out = rasterize_reference(*args, **kwargs)
-    else:
-        from plana3r_ext.ops import rasterize
+        return rasterize_reference(*args, **kwargs)
+    from plana3r_ext.ops import rasterize
 
-        out = rasterize(*args, **kwargs, intrinsics=intrinsics)
-    return RenderOutput(
-        depth=out.depth,
-        alpha=out.alpha,
-        normal=out.normal,
-        median_depth=out.median_depth,
-        prim_id=out.prim_id,
-        features=out.features,
-    )
+    return rasterize(*args, **kwargs, intrinsics=intrinsics)
 
 
 @torch.no_grad()
