@@ -105,31 +105,16 @@ class RealBackend:
 
 
 def check_render(device: str) -> str:
-    """Render two rectangles with the compiled op on `device` and compare with the torch reference.
+    """The kernel package's self-check (`plana3r_ext.selfcheck`) on `device`.
 
-    Raises RuntimeError when they disagree (e.g. a CUDA build without kernels for this GPU)."""
-    import torch
+    Raises RuntimeError when compiled and reference disagree (e.g. a CUDA build without kernels for this
+    GPU)."""
+    from plana3r_ext.selfcheck import self_check
 
-    from plana3r_core.render import render_primitives
-
-    dt = torch.float32
-    centers = torch.tensor([[0.0, 0.0, 2.0], [0.3, 0.1, 3.0]], dtype=dt, device=device)
-    quats = torch.tensor([[0.0, 1.0, 0.0, 0.0], [0.1, 0.97, 0.05, -0.2]], dtype=dt, device=device)
-    quats = quats / quats.norm(dim=1, keepdim=True)
-    radii = torch.tensor([[0.5, 0.4], [0.6, 0.6]], dtype=dt, device=device)
-    K = torch.tensor([[100.0, 0, 40], [0, 110.0, 29], [0, 0, 1]], dtype=dt, device=device)
-    T = torch.eye(4, dtype=dt, device=device)
-    with torch.no_grad():
-        got = render_primitives(centers, quats, radii, K, T, 60, 80, backend="compiled")
-        ref = render_primitives(centers, quats, radii, K, T, 60, 80, backend="reference")
-    diff = max(float((getattr(got, k) - getattr(ref, k)).abs().max()) for k in ("depth", "alpha"))
-    covered = float(got.alpha[29, 40])
-    if not (diff < 1e-3 and covered > 0.5):
-        raise RuntimeError(
-            f"compiled renderer self-check failed on {device}: max |compiled - reference| = {diff:.2e}, "
-            f"centre coverage {covered:.2f}"
-        )
-    return f"ok (max |compiled - reference| = {diff:.1e})"
+    result = self_check(device)
+    if not result.ok:
+        raise RuntimeError(f"compiled renderer {result.message()}")
+    return f"ok ({result.message()})"
 
 
 def _describe(ext: Any) -> str:
