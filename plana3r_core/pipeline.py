@@ -116,7 +116,8 @@ def reconstruct(
     intrinsics: one 3x3 K per image in uploaded pixels (or one K for all), or None for a FoV model (v2).
     model: a Plana3R module (its device is used).  progress(stage, fraction) is called for the stages
     preprocess, encode, decode, primitives (and merge, segment when the planes module runs).
-    render_backend: passed to `plana3r_core.render.render_primitives` (None = compiled).
+    render_backend: the renderer backend of every render, the views' and the planes' id renders
+    (`plana3r_core.render.render_primitives`'s `backend`; None = compiled).
     Returns poses T_1_from_k, primitives in camera 1's frame and per-view maps at the uploaded resolution.
     """
     from plana3r_core.render import render_primitives
@@ -254,5 +255,5 @@ def reconstruct(
     if importlib.util.find_spec("plana3r_core.planes") is not None:
         from plana3r_core.planes import build_planes
 
-        recon = build_planes(recon, options, progress)
+        recon = build_planes(recon, options, progress, backend=render_backend)
     return recon

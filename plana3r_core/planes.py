@@ -10,7 +10,6 @@ entry per view.  Progress is reported as progress("merge", f) and progress("segm
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Callable
 
@@ -23,27 +22,20 @@ log = logging.getLogger(__name__)
 
 Progress = Callable[[str, float], None]
 
-# Renderer backend for the id renders: None = the compiled op (a loud error if it cannot be built, never a
-# silent slow fallback).  PLANA3R_RENDER_BACKEND=reference forces the PyTorch reference explicitly.
-BACKEND_ENV = "PLANA3R_RENDER_BACKEND"
-
-
-def _backend(explicit: str | None) -> str | None:
-    value = explicit or os.environ.get(BACKEND_ENV) or None
-    if value not in (None, "compiled", "reference"):
-        raise ValueError(f"{BACKEND_ENV} must be 'compiled' or 'reference', got {value!r}")
-    return value
-
 
 def build_planes(
     recon: Reconstruction, options: ReconstructOptions, progress: Progress | None = None, *,
     backend: str | None = None,
 ) -> Reconstruction:  # fmt: skip
-    """Merge `recon.primitives` (frame 0) into plane instances and segment every view (in place; returned)."""
+    """Merge `recon.primitives` (frame 0) into plane instances and segment every view (in place; returned).
+
+    `backend` is the renderer backend of the id renders, as `plana3r_core.pipeline.reconstruct`'s
+    `render_backend`: None = the compiled op (a loud error if it cannot be built, never a silent slow
+    fallback), "reference" = the PyTorch reference.
+    """
     report = progress or (lambda stage, fraction: None)
     if recon.primitives.frame != 0:
         raise ValueError(f"primitives must be in camera 1's frame (frame 0), not {recon.primitives.frame}")
-    backend = _backend(backend)
 
     t0 = time.perf_counter()
     report("merge", 0.0)
