@@ -34,8 +34,10 @@ class RasterOutput(NamedTuple):
     features: Tensor | None  # [C, H, W] blended (soft) or picked (hard) features, None if not given
 
 
-# R(q) - I for a unit quaternion q = (w, x, y, z) is linear in the ten products q_a q_b (a <= b, in the
-# order of _PAIRS): _ROT_TERMS[3 i + j] lists (coefficient, a, b) of entry (i, j), e.g.
+# The one statement of the quaternion -> rotation matrix map in this repository (`quat_to_rotmat` below and
+# the renderer's fused `camera_frames` both derive from it; `plana3r_core.geometry.quat_to_rotmat` is this
+# function).  R(q) - I for a unit quaternion q = (w, x, y, z) is linear in the ten products q_a q_b (a <= b,
+# in the order of _PAIRS): _ROT_TERMS[3 i + j] lists (coefficient, a, b) of entry (i, j), e.g.
 # R_00 = 1 - 2 (y y + z z).  For q of any norm, R(q) - I = L(q q^T) / |q|^2.
 _PAIRS = ((0, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3), (2, 2), (2, 3), (3, 3))
 _ROT_TERMS = (
@@ -62,6 +64,24 @@ def _rot_basis(dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor
             first, second = (torch.tensor(ix, device=device) for ix in zip(*_PAIRS, strict=True))
             hit = _basis_cache[key] = (first, second, b.to(device=device, dtype=dtype))
     return hit
+
+
+def quat_to_rotmat(q: Tensor, eps: float = 1e-12) -> Tensor:
+    """Rotation matrix of a (not necessarily unit) quaternion, element-wise from `_ROT_TERMS`.
+
+    q: [..., 4] (w, x, y, z), normalised first (q / max(|q|, eps)) -> [..., 3, 3].  Every entry is
+    [1 +] c1 q_a q_b + c2 q_c q_d with c = ±2 (scaling by 2 is exact, so this equals the textbook
+    1 - 2 (y y + z z), 2 (x y - w z), ... bit for bit).  Differentiable; for many small batches of
+    quaternions with a camera pose, `camera_frames` is the fused form of the same map.
+    """
+    u = q / q.norm(dim=-1, keepdim=True).clamp_min(eps)
+    comps = u.unbind(-1)
+    prod = {pair: comps[pair[0]] * comps[pair[1]] for pair in _PAIRS}
+    entries = []
+    for e, ((c1, a1, b1), (c2, a2, b2)) in enumerate(_ROT_TERMS):
+        v = c1 * prod[(a1, b1)] + c2 * prod[(a2, b2)]
+        entries.append(1 + v if e % 4 == 0 else v)  # diagonal entries e = 0, 4, 8
+    return torch.stack(entries, dim=-1).reshape(*q.shape[:-1], 3, 3)
 
 
 def camera_frames(centers: Tensor, quats_wxyz: Tensor, T_cam_from_world: Tensor) -> tuple[Tensor, Tensor]:

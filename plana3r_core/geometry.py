@@ -6,6 +6,7 @@ All functions take and return torch tensors and broadcast over leading dimension
 from __future__ import annotations
 
 import torch
+from plana3r_ext.common import quat_to_rotmat as quat_to_rotmat  # the one owner of q -> R (re-exported)
 from torch import Tensor
 
 
@@ -17,17 +18,6 @@ def quat_normalize(q: Tensor, eps: float = 1e-12) -> Tensor:
 def quat_canonical(q: Tensor) -> Tensor:
     """The same rotation with w >= 0 (JSON convention).  q: [..., 4] unit."""
     return torch.where(q[..., :1] < 0, -q, q)
-
-
-def quat_to_rotmat(q: Tensor) -> Tensor:
-    """Rotation matrix of a (not necessarily unit) quaternion.  q: [..., 4] -> [..., 3, 3]."""
-    w, x, y, z = quat_normalize(q).unbind(-1)
-    rows = (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    )  # fmt: skip
-    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
 
 
 def rotmat_to_quat(R: Tensor) -> Tensor:
@@ -91,8 +81,14 @@ def grid_rays(K: Tensor, h: int, w: int, stride: int) -> Tensor:
     """
     ys = torch.arange(h, device=K.device, dtype=K.dtype) * stride
     xs = torch.arange(w, device=K.device, dtype=K.dtype) * stride
-    pix = torch.stack([xs[None, :].expand(h, w), ys[:, None].expand(h, w), torch.ones(h, w, dtype=K.dtype,
-                      device=K.device)], dim=-1)  # [h, w, 3]
+    pix = torch.stack(
+        [
+            xs[None, :].expand(h, w),
+            ys[:, None].expand(h, w),
+            torch.ones(h, w, dtype=K.dtype, device=K.device),
+        ],
+        dim=-1,
+    )  # [h, w, 3]
     rays = torch.einsum("bij,hwj->bhwi", torch.linalg.inv(K), pix)
     return rays / rays[..., 2:3]
 
