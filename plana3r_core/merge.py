@@ -83,6 +83,35 @@ class MergeResult:
 
 
 @dataclass
+class _Rows32:
+    """The pair tests' float32 structure of arrays: every field is a view of one contiguous [15, P] array,
+    so a component (e.g. `n[2]`, the normals' z) is a contiguous 1-D array over the primitives and a pair
+    gather `n[2][i]` is one fast take."""
+
+    ax: np.ndarray  # [3, P] local x axes (components x, y, z)
+    ay: np.ndarray  # [3, P] local y axes
+    n: np.ndarray  # [3, P] normals
+    c: np.ndarray  # [3, P] centres
+    r: np.ndarray  # [2, P] radii (x, y)
+    d: np.ndarray  # [P] own plane offsets
+
+    @staticmethod
+    def of(C: np.ndarray, R: np.ndarray, r: np.ndarray, d: np.ndarray) -> _Rows32:
+        rows = np.concatenate([R[:, :, 0].T, R[:, :, 1].T, R[:, :, 2].T, C.T, r.T, d[None]])
+        rows = rows.astype(np.float32)
+        return _Rows32(ax=rows[0:3], ay=rows[3:6], n=rows[6:9], c=rows[9:12], r=rows[12:14], d=rows[14])
+
+
+def _take(rows: np.ndarray, idx: np.ndarray) -> list[np.ndarray]:
+    """Per component row, the entries of `idx`: [k, P] rows -> k arrays [E]."""
+    return [row[idx] for row in rows]
+
+
+def _dot3(x: list[np.ndarray], y: list[np.ndarray]) -> np.ndarray:
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+
+
+@dataclass
 class _Geometry:
     C: np.ndarray  # [P, 3]
     R: np.ndarray  # [P, 3, 3]
@@ -91,7 +120,7 @@ class _Geometry:
     d: np.ndarray  # [P] own offsets
     area: np.ndarray  # [P]
     keys: np.ndarray  # [P, 4] (view, level, row, col)
-    soa: np.ndarray  # [15, P] float32 rows: axes x, y, n (3 each), centre, radii, offset (pair tests)
+    f32: _Rows32  # the same geometry as float32 rows (pair tests)
 
 
 def as_float64(t: torch.Tensor) -> np.ndarray:
@@ -113,9 +142,8 @@ def _geometry(prims: Primitives) -> _Geometry:
     ).astype(np.int64)
     N = np.ascontiguousarray(N)
     d = -(N * C).sum(1)
-    soa = np.concatenate([R[:, :, 0].T, R[:, :, 1].T, R[:, :, 2].T, C.T, r.T, d[None]]).astype(np.float32)
     area = 4 * r[:, 0] * r[:, 1]
-    return _Geometry(C=C, R=R, N=N, r=r, d=d, area=area, keys=keys, soa=soa)
+    return _Geometry(C=C, R=R, N=N, r=r, d=d, area=area, keys=keys, f32=_Rows32.of(C, R, r, d))
 
 
 def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -162,10 +190,9 @@ def _candidate_pairs(g: _Geometry, gap: float) -> tuple[np.ndarray, np.ndarray, 
             second.append(np.maximum(e0, e1))
     i = np.concatenate(first).astype(np.int64, copy=False)
     j = np.concatenate(second).astype(np.int64, copy=False)
-    S = g.soa
-    dx, dy, dz = S[9][i] - S[9][j], S[10][i] - S[10][j], S[11][i] - S[11][j]
+    delta = [ci - cj for ci, cj in zip(_take(g.f32.c, i), _take(g.f32.c, j), strict=True)]
     reach = (rho[i] + rho[j] + gap).astype(np.float32)
-    d2 = dx * dx + dy * dy + dz * dz
+    d2 = _dot3(delta, delta)
     keep = (d2 <= reach * reach) & (i != j)
     return i[keep], j[keep], d2[keep]
 
@@ -177,25 +204,22 @@ def _touches(g: _Geometry, a: np.ndarray, b: np.ndarray, gap: float, off_plane: 
     the two normals (with off_plane slack).
     """
     # structure-of-arrays, float32: every operand below is a contiguous 1-D array over the pairs
-    A = [[g.soa[3 * k + c][a] for c in range(3)] for k in range(3)]  # a's axes x, y, n (components)
-    B = [[g.soa[3 * k + c][b] for c in range(3)] for k in range(3)]
-    d = [g.soa[9 + c][a] - g.soa[9 + c][b] for c in range(3)]
-    ra = [g.soa[12][a], g.soa[13][a]]
-    rb = [g.soa[12][b], g.soa[13][b]]
-
-    def dot(x: list[np.ndarray], y: list[np.ndarray]) -> np.ndarray:
-        return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+    S = g.f32
+    A = [_take(axis, a) for axis in (S.ax, S.ay, S.n)]  # a's axes x, y, n (components)
+    B = [_take(axis, b) for axis in (S.ax, S.ay, S.n)]
+    d = [ca - cb for ca, cb in zip(_take(S.c, a), _take(S.c, b), strict=True)]
+    ra, rb = _take(S.r, a), _take(S.r, b)
 
     # |B_k · A_l| (the normal-normal entry is not needed)
-    M = [[np.abs(dot(B[k], A[l])) if k < 2 or l < 2 else None for l in range(3)] for k in range(3)]
+    M = [[np.abs(_dot3(B[k], A[l])) if k < 2 or l < 2 else None for l in range(3)] for k in range(3)]
     ok = np.ones(len(a), bool)
     for k in range(3):
         # along b's axis k: a's extent + b's (its radius, or off_plane along the normal)
         ext = M[k][0] * ra[0] + M[k][1] * ra[1] + (rb[k] + gap if k < 2 else np.float32(off_plane))
-        ok &= np.abs(dot(d, B[k])) <= ext
+        ok &= np.abs(_dot3(d, B[k])) <= ext
         # along a's axis k
         ext = M[0][k] * rb[0] + M[1][k] * rb[1] + (ra[k] + gap if k < 2 else np.float32(off_plane))
-        ok &= np.abs(dot(d, A[k])) <= ext
+        ok &= np.abs(_dot3(d, A[k])) <= ext
     return ok
 
 
@@ -211,7 +235,7 @@ def _adjacent(
     these bounds pass every condition (the 1% margin is far above the float32 rounding of both sides), so
     the result is exactly that of `_touches` on all pairs; on the bench scene ~60% of the pairs skip it.
     """
-    rmin = np.minimum(g.soa[12], g.soa[13])
+    rmin = np.minimum(g.f32.r[0], g.f32.r[1])
     ra, rb = rmin[i], rmin[j]
     c = np.abs(ncos)
     bound = np.minimum(np.minimum(rb + c * ra, ra + c * rb) + np.float32(gap), np.float32(off_plane))
@@ -281,22 +305,17 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
 
     # --- candidate neighbours and the adjacency test (shared by both passes)
     i, j, d2 = _candidate_pairs(g, ADJACENCY_GAP_M)
-    S = g.soa
-    ncos = S[6][i] * S[6][j] + S[7][i] * S[7][j] + S[8][i] * S[8][j]
+    S = g.f32
+    ncos = _dot3(_take(S.n, i), _take(S.n, j))
     keep = ncos > min(cos1, cos2)
     i, j, ncos, d2 = i[keep], j[keep], ncos[keep], d2[keep]
     adj = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, opt.distance_m)
     i, j, ncos = i[adj], j[adj], ncos[adj]
 
     # --- coarse pass
-    ni = [S[6][i], S[7][i], S[8][i]]
-    nj = [S[6][j], S[7][j], S[8][j]]
-    ci = [S[9][i], S[10][i], S[11][i]]
-    cj = [S[9][j], S[10][j], S[11][j]]
-    pd = np.maximum(
-        np.abs(nj[0] * ci[0] + nj[1] * ci[1] + nj[2] * ci[2] + S[14][j]),
-        np.abs(ni[0] * cj[0] + ni[1] * cj[1] + ni[2] * cj[2] + S[14][i]),
-    )
+    ni, nj = _take(S.n, i), _take(S.n, j)
+    ci, cj = _take(S.c, i), _take(S.c, j)
+    pd = np.maximum(np.abs(_dot3(nj, ci) + S.d[j]), np.abs(_dot3(ni, cj) + S.d[i]))
     linked = (ncos > cos1) & (pd < opt.distance_m)
     ca, cb = i[linked], j[linked]
     labels, G = _relabel(_components(P, ca, cb))
