@@ -23,6 +23,7 @@ import io
 import json
 import logging
 import struct
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,8 @@ from PIL import Image
 
 from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
 from plana3r_core.merge import PlaneInstance
-from plana3r_core.reconstruction import Reconstruction
+from plana3r_core.primitives import Primitives
+from plana3r_core.reconstruction import Reconstruction, ViewResult
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +117,7 @@ class _GltfBuilder:
     def __init__(self) -> None:
         self.blobs: list[bytes] = []
         self.length = 0
+        self.shared: dict[Any, int] = {}  # material key -> index (`shared_material`)
         self.tree: dict[str, Any] = {
             "asset": {"version": "2.0", "generator": "plana3r"},
             "bufferViews": [],
@@ -166,6 +169,18 @@ class _GltfBuilder:
         self.tree["nodes"].append(entry)
         return len(self.tree["nodes"]) - 1
 
+    def child(self, parent: int, entry: dict[str, Any]) -> int:
+        """A new node, appended to `parent`'s children; its index."""
+        node = self.node(entry)
+        self.tree["nodes"][parent]["children"].append(node)
+        return node
+
+    def shared_material(self, key: Any, entry: dict[str, Any]) -> int:
+        """The material registered under `key`, added (from `entry`) on first use."""
+        if key not in self.shared:
+            self.shared[key] = self.material(entry)
+        return self.shared[key]
+
     def glb(self) -> bytes:
         tree = {k: v for k, v in self.tree.items() if v != []}
         if self.length:
@@ -195,146 +210,14 @@ def export_glb(recon: Reconstruction, textured: bool = False) -> bytes:
     prims = recon.plane_primitives if recon.plane_primitives is not None else recon.primitives
     b = _GltfBuilder()
     root = b.node({"name": ROOT, "children": [], "matrix": _column_major(GLTF_FROM_OPENCV)})
-    planes = list(recon.planes)
-    counts = np.array([len(p.members) for p in planes], np.int64)
-    nonempty = [p for p in planes if len(p.members)]
-    materials: dict[Any, int] = {}
-
-    def material(key: Any, entry: dict[str, Any]) -> int:
-        if key not in materials:
-            materials[key] = b.material(entry)
-        return materials[key]
-
+    nonempty = [p for p in recon.planes if len(p.members)]
     if nonempty:
-        members = np.concatenate([p.members for p in nonempty])
-        m = counts[counts > 0]
-        V, _ = plane_mesh_arrays(rectangle_arrays(prims), members)
-        V32 = V.astype(np.float32)
-        vstart = 4 * (np.cumsum(m) - m)  # first vertex of each plane
-        lo, hi = _vec_bounds(V32, vstart)
-        faces = _faces(int(m.max())).astype(np.uint32)
-        idx_view = b.view(faces.tobytes(), _ELEMENT_ARRAY_BUFFER)
-        pos_view = b.view(V32.tobytes(), _ARRAY_BUFFER, 12)
-        uv_of: dict[int, int] = {}  # plane -> its TEXCOORD_0 accessor
-        best: dict[int, int] = {}  # plane -> the view it is textured from
-        image_index: dict[int, int] = {}  # view -> texture
-        if textured:
-            textures = _texture_images(recon)
-            for k, p in enumerate(nonempty):
-                if p.pixel_counts and max(p.pixel_counts.values()) > 0:
-                    best[k] = max(sorted(p.pixel_counts), key=lambda v, p=p: p.pixel_counts[v])
-            if best:
-                uvs = [_texture_uv(recon, best[k], V[vstart[k] : vstart[k] + 4 * m[k]]) for k in sorted(best)]
-                uv_all = np.concatenate(uvs).astype(np.float32)
-                uv_view = b.view(uv_all.tobytes(), _ARRAY_BUFFER, 8)
-                offset = 0
-                for k, uv in zip(sorted(best), uvs, strict=True):
-                    uv32 = uv_all[offset : offset + len(uv)]
-                    uv_of[k] = b.accessor(
-                        uv_view,
-                        8 * offset,
-                        _FLOAT,
-                        "VEC2",
-                        len(uv),
-                        uv32.min(0).tolist(),
-                        uv32.max(0).tolist(),
-                    )
-                    offset += len(uv)
-                for view in sorted(set(best.values())):
-                    png = _png(textures[view])
-                    b.tree.setdefault("images", []).append(
-                        {"bufferView": b.view(png), "mimeType": "image/png"}
-                    )
-                    b.tree.setdefault("textures", []).append({"source": len(b.tree["images"]) - 1})
-                    image_index[view] = len(b.tree["textures"]) - 1
-        # vertex colours of the planes without a texture, in plane order
-        rgba = np.array([[*p.colour, 255] for p in nonempty], np.uint8)
-        coloured = np.array([k not in uv_of for k in range(len(nonempty))])
-        col_view = None
-        if coloured.any():
-            col_view = b.view(np.repeat(rgba[coloured], 4 * m[coloured], axis=0).tobytes(), _ARRAY_BUFFER, 4)
-        col_offset = 0
-        for k, p in enumerate(nonempty):
-            count = int(4 * m[k])
-            attributes = {
-                "POSITION": b.accessor(
-                    pos_view, 12 * int(vstart[k]), _FLOAT, "VEC3", count, lo[k].tolist(), hi[k].tolist()
-                )
-            }
-            if k in uv_of:
-                attributes["TEXCOORD_0"] = uv_of[k]
-                view = best[k]
-                mat = material(
-                    ("view", view),
-                    {
-                        "name": f"view_{view}",
-                        "doubleSided": True,
-                        "pbrMetallicRoughness": {
-                            "baseColorTexture": {"index": image_index[view]},
-                            "metallicFactor": 0.0,
-                            "roughnessFactor": 1.0,
-                        },
-                    },
-                )
-            else:
-                attributes["COLOR_0"] = b.accessor(
-                    col_view, col_offset, _UBYTE, "VEC4", count, rgba[k].tolist(), rgba[k].tolist(), True
-                )
-                col_offset += 4 * count
-                mat = material("plane", _PLANE_MATERIAL)
-            indices = b.accessor(idx_view, 0, _UINT, "SCALAR", int(6 * m[k]), [0], [count - 1])
-            extras = plane_extras(p)
-            name = f"plane_{p.id:03d}"
-            mesh = b.mesh(
-                {
-                    "name": name,
-                    "extras": extras,
-                    "primitives": [
-                        {"attributes": attributes, "indices": indices, "mode": _TRIANGLES, "material": mat}
-                    ],
-                }
-            )
-            b.tree["nodes"][root]["children"].append(b.node({"name": name, "mesh": mesh, "extras": extras}))
-    for p in planes:
+        _add_plane_meshes(b, root, recon, _plane_vertices(prims, nonempty), textured)
+    for p in recon.planes:
         if not len(p.members):  # an instance without members has no geometry: a node with its extras only
-            node = b.node({"name": f"plane_{p.id:03d}", "extras": plane_extras(p)})
-            b.tree["nodes"][root]["children"].append(node)
-
+            b.child(root, {"name": f"plane_{p.id:03d}", "extras": plane_extras(p)})
     if recon.views:
-        segs = [
-            frustum_segments(np.asarray(v.K, float), v.width, v.height, FRUSTUM_DEPTH_M).reshape(-1, 3)
-            for v in recon.views
-        ]
-        F32 = np.concatenate(segs).astype(np.float32)
-        f_view = b.view(F32.tobytes(), _ARRAY_BUFFER, 12)
-        line_mat = material("frustum", _FRUSTUM_MATERIAL)
-        for k, view in enumerate(recon.views):
-            part = F32[16 * k : 16 * (k + 1)]
-            pos = b.accessor(
-                f_view, 12 * 16 * k, _FLOAT, "VEC3", 16, part.min(0).tolist(), part.max(0).tolist()
-            )
-            name = f"camera_{view.index}"
-            mesh = b.mesh(
-                {
-                    "name": f"{name}_frustum",
-                    "primitives": [{"attributes": {"POSITION": pos}, "mode": _LINES, "material": line_mat}],
-                    "extras": {"view_index": view.index},
-                }
-            )
-            T = np.asarray(view.T_1_from_k, float)
-            camera: dict[str, Any] = {"name": name, "children": []}
-            if not np.array_equal(T, np.eye(4)):
-                camera["matrix"] = _column_major(T)
-            camera["extras"] = {
-                "view_index": view.index,
-                "width": view.width,
-                "height": view.height,
-                "K": np.asarray(view.K, float).tolist(),
-                "T_1_from_k": T.tolist(),
-            }
-            cam = b.node(camera)
-            b.tree["nodes"][root]["children"].append(cam)
-            b.tree["nodes"][cam]["children"].append(b.node({"name": f"{name}_frustum", "mesh": mesh}))
+        _add_cameras(b, root, recon.views)
     b.tree["scene"] = 0
     b.tree["scenes"] = [{"nodes": [root], "extras": _scene_extras(recon)}]
     if not b.tree["nodes"][root]["children"]:
@@ -342,6 +225,148 @@ def export_glb(recon: Reconstruction, textured: bool = False) -> bytes:
     data = b.glb()
     log.debug("GLB: %d planes, %d views, %d bytes", len(recon.planes), len(recon.views), len(data))
     return data
+
+
+@dataclass
+class _PlaneVertices:
+    """The vertices of every plane with members, in plane order: plane k owns 4·m[k] rows from vstart[k]."""
+
+    planes: list[PlaneInstance]
+    V: np.ndarray  # [4 sum(m), 3] float64 (texture coordinates are computed from these)
+    V32: np.ndarray  # the same, float32 (what the file stores)
+    m: np.ndarray  # [planes] member rectangles per plane
+    vstart: np.ndarray  # [planes] first vertex of each plane
+    lo: np.ndarray  # [planes, 3] per-plane float32 bounds (accessor min / max)
+    hi: np.ndarray
+
+
+def _plane_vertices(prims: Primitives, planes: list[PlaneInstance]) -> _PlaneVertices:
+    """All planes' member rectangles as vertices, computed in one go."""
+    m = np.array([len(p.members) for p in planes], np.int64)
+    V, _ = plane_mesh_arrays(rectangle_arrays(prims), np.concatenate([p.members for p in planes]))
+    V32 = V.astype(np.float32)
+    vstart = 4 * (np.cumsum(m) - m)
+    lo, hi = _vec_bounds(V32, vstart)
+    return _PlaneVertices(planes, V, V32, m, vstart, lo, hi)
+
+
+@dataclass
+class _Textures:
+    """Which planes are textured: plane -> TEXCOORD_0 accessor and source view, view -> texture index."""
+
+    uv_of: dict[int, int] = field(default_factory=dict)
+    best: dict[int, int] = field(default_factory=dict)
+    image_index: dict[int, int] = field(default_factory=dict)
+
+
+def _add_plane_meshes(
+    b: _GltfBuilder, root: int, recon: Reconstruction, pv: _PlaneVertices, textured: bool
+) -> None:
+    """Buffer views shared by the planes (one index run, positions, texture data, colours), then one mesh
+    node per plane."""
+    faces = _faces(int(pv.m.max())).astype(np.uint32)
+    idx_view = b.view(faces.tobytes(), _ELEMENT_ARRAY_BUFFER)
+    pos_view = b.view(pv.V32.tobytes(), _ARRAY_BUFFER, 12)
+    tex = _add_textures(b, recon, pv) if textured else _Textures()
+    # vertex colours of the planes without a texture, in plane order
+    rgba = np.array([[*p.colour, 255] for p in pv.planes], np.uint8)
+    coloured = np.array([k not in tex.uv_of for k in range(len(pv.planes))])
+    col_view = None
+    if coloured.any():
+        col_view = b.view(np.repeat(rgba[coloured], 4 * pv.m[coloured], axis=0).tobytes(), _ARRAY_BUFFER, 4)
+    col_offset = 0
+    for k, p in enumerate(pv.planes):
+        count = int(4 * pv.m[k])
+        position = b.accessor(
+            pos_view, 12 * int(pv.vstart[k]), _FLOAT, "VEC3", count, pv.lo[k].tolist(), pv.hi[k].tolist()
+        )
+        attributes = {"POSITION": position}
+        if k in tex.uv_of:
+            attributes["TEXCOORD_0"] = tex.uv_of[k]
+            mat = _view_material(b, tex.best[k], tex.image_index)
+        else:
+            attributes["COLOR_0"] = b.accessor(
+                col_view, col_offset, _UBYTE, "VEC4", count, rgba[k].tolist(), rgba[k].tolist(), True
+            )
+            col_offset += 4 * count
+            mat = b.shared_material("plane", _PLANE_MATERIAL)
+        indices = b.accessor(idx_view, 0, _UINT, "SCALAR", int(6 * pv.m[k]), [0], [count - 1])
+        extras = plane_extras(p)
+        name = f"plane_{p.id:03d}"
+        primitive = {"attributes": attributes, "indices": indices, "mode": _TRIANGLES, "material": mat}
+        mesh = b.mesh({"name": name, "extras": extras, "primitives": [primitive]})
+        b.child(root, {"name": name, "mesh": mesh, "extras": extras})
+
+
+def _add_textures(b: _GltfBuilder, recon: Reconstruction, pv: _PlaneVertices) -> _Textures:
+    """Texture each plane from the view where it covers the most pixels: one UV buffer view for all, then
+    one PNG image (and texture) per view used."""
+    tex = _Textures()
+    textures = _texture_images(recon)
+    for k, p in enumerate(pv.planes):
+        if p.pixel_counts and max(p.pixel_counts.values()) > 0:
+            tex.best[k] = max(sorted(p.pixel_counts), key=lambda v, p=p: p.pixel_counts[v])
+    if not tex.best:
+        return tex
+    order = sorted(tex.best)
+    uvs = [_texture_uv(recon, tex.best[k], pv.V[pv.vstart[k] : pv.vstart[k] + 4 * pv.m[k]]) for k in order]
+    uv_all = np.concatenate(uvs).astype(np.float32)
+    uv_view = b.view(uv_all.tobytes(), _ARRAY_BUFFER, 8)
+    offset = 0
+    for k, uv in zip(order, uvs, strict=True):
+        uv32 = uv_all[offset : offset + len(uv)]
+        lo, hi = uv32.min(0).tolist(), uv32.max(0).tolist()
+        tex.uv_of[k] = b.accessor(uv_view, 8 * offset, _FLOAT, "VEC2", len(uv), lo, hi)
+        offset += len(uv)
+    for view in sorted(set(tex.best.values())):
+        png = _png(textures[view])
+        b.tree.setdefault("images", []).append({"bufferView": b.view(png), "mimeType": "image/png"})
+        b.tree.setdefault("textures", []).append({"source": len(b.tree["images"]) - 1})
+        tex.image_index[view] = len(b.tree["textures"]) - 1
+    return tex
+
+
+def _view_material(b: _GltfBuilder, view: int, image_index: dict[int, int]) -> int:
+    """The (shared) material textured with view `view`'s image."""
+    pbr = {"baseColorTexture": {"index": image_index[view]}, "metallicFactor": 0.0, "roughnessFactor": 1.0}
+    return b.shared_material(
+        ("view", view), {"name": f"view_{view}", "doubleSided": True, "pbrMetallicRoughness": pbr}
+    )
+
+
+def _add_cameras(b: _GltfBuilder, root: int, views: list[ViewResult]) -> None:
+    """One node per camera (matrix T_1_from_k) with its frustum lines as a child mesh node."""
+    segs = [
+        frustum_segments(np.asarray(v.K, float), v.width, v.height, FRUSTUM_DEPTH_M).reshape(-1, 3)
+        for v in views
+    ]
+    F32 = np.concatenate(segs).astype(np.float32)
+    f_view = b.view(F32.tobytes(), _ARRAY_BUFFER, 12)
+    line_mat = b.shared_material("frustum", _FRUSTUM_MATERIAL)
+    for k, view in enumerate(views):
+        part = F32[16 * k : 16 * (k + 1)]
+        pos = b.accessor(f_view, 12 * 16 * k, _FLOAT, "VEC3", 16, part.min(0).tolist(), part.max(0).tolist())
+        name = f"camera_{view.index}"
+        mesh = b.mesh(
+            {
+                "name": f"{name}_frustum",
+                "primitives": [{"attributes": {"POSITION": pos}, "mode": _LINES, "material": line_mat}],
+                "extras": {"view_index": view.index},
+            }
+        )
+        T = np.asarray(view.T_1_from_k, float)
+        camera: dict[str, Any] = {"name": name, "children": []}
+        if not np.array_equal(T, np.eye(4)):
+            camera["matrix"] = _column_major(T)
+        camera["extras"] = {
+            "view_index": view.index,
+            "width": view.width,
+            "height": view.height,
+            "K": np.asarray(view.K, float).tolist(),
+            "T_1_from_k": T.tolist(),
+        }
+        cam = b.child(root, camera)
+        b.child(cam, {"name": f"{name}_frustum", "mesh": mesh})
 
 
 def _texture_images(recon: Reconstruction) -> dict[int, np.ndarray]:
