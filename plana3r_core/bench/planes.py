@@ -18,7 +18,10 @@ import os
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 GOAL_MS = 150.0
 
@@ -75,78 +78,130 @@ def _time_ms(fn, repeat: int, stat: str) -> tuple[float, float]:
     return pick(walls), pick(cpus)
 
 
+Timing = tuple[float, float]  # (wall ms, process CPU ms)
+
+
+@dataclass
+class _Bench:
+    """The benchmark input, merged and labelled once (as a job would have it before export)."""
+
+    args: argparse.Namespace
+    prims: Any
+    views: list
+    options: Any
+    recon: Any
+    merged: Any
+    T_k_from_1: list
+
+    def timed(self, fn: Callable[[], object]) -> Timing:
+        return _time_ms(fn, self.args.repeat, self.args.stat)
+
+    def render(self, backend: str | None) -> list:
+        """The id render of every view."""
+        from plana3r_core.segment import render_prim_ids
+
+        return [
+            render_prim_ids(self.merged, v.K, T, v.height, v.width, backend)
+            for v, T in zip(self.views, self.T_k_from_1, strict=True)
+        ]
+
+    def label(self, ids: list) -> None:
+        """Labels, depth and normal maps of every view from its id render."""
+        from plana3r_core.segment import segment_view
+
+        for v, pid in zip(self.views, ids, strict=True):
+            seg = segment_view(v, self.merged, self.options.min_mask_px, prim_id=pid)
+            v.labels, v.plane_depth, v.plane_normal = seg.labels, seg.depth, seg.normal
+
+
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
     import torch
 
+    torch.set_num_threads(args.threads)
+    bench = _prepare(args)
+    ids = bench.render(None)
+    bench.label(ids)
+    write_ms = _time_write_artifacts(bench)
+    rows: list[tuple[str, Timing]] = [
+        ("merge", bench.timed(lambda: _merge(bench))),
+        ("render ids (compiled, 2 views)", bench.timed(lambda: bench.render(None))),
+        ("labels + depth/normal maps", bench.timed(lambda: bench.label(ids))),
+        ("export: write_artifacts", write_ms),
+    ]
+    parts = _export_parts(bench)
+    result = _report(bench, rows, parts)
+    if not args.no_baseline:
+        result["baseline"] = _baseline(bench)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+def _prepare(args: argparse.Namespace) -> _Bench:
+    """The scene (`scenes.large_scene`), two views, and the merge a job would have done."""
+    import numpy as np
+
     from plana3r_core.bench import scenes
-    from plana3r_core.export import glb, images, ply, summary
-    from plana3r_core.merge import merge_primitives
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.reconstruction import Reconstruction
-    from plana3r_core.segment import render_prim_ids, segment_view
-
-    torch.set_num_threads(args.threads)
-
-    def timed(fn) -> tuple[float, float]:
-        return _time_ms(fn, args.repeat, args.stat)
 
     prims = scenes.large_scene(args.primitives)
     views = _views(args.width, args.height)
     options = ReconstructOptions()
     recon = Reconstruction(model="bench", views=views, primitives=prims)
-    merged = merge_primitives(prims, options.merge)
+    bench = _Bench(args, prims, views, options, recon, None, [np.linalg.inv(v.T_1_from_k) for v in views])
+    bench.merged = _merge(bench)
     recon.planes, recon.primitive_plane, recon.plane_primitives = (
-        merged.planes, merged.primitive_plane, merged.flattened,
+        bench.merged.planes, bench.merged.primitive_plane, bench.merged.flattened,
     )  # fmt: skip
-    T_k_from_1 = [np.linalg.inv(v.T_1_from_k) for v in views]
+    return bench
 
-    def render(backend: str | None) -> list[np.ndarray]:
-        return [
-            render_prim_ids(merged, v.K, T, v.height, v.width, backend)
-            for v, T in zip(views, T_k_from_1, strict=True)
-        ]
 
-    ids = render(None)
+def _merge(bench: _Bench):
+    from plana3r_core.merge import merge_primitives
 
-    def label() -> None:
-        for v, pid in zip(views, ids, strict=True):
-            seg = segment_view(v, merged, options.min_mask_px, prim_id=pid)
-            v.labels, v.plane_depth, v.plane_normal = seg.labels, seg.depth, seg.normal
+    return merge_primitives(bench.prims, bench.options.merge)
 
-    label()
+
+def _time_write_artifacts(bench: _Bench) -> Timing:
+    from plana3r_core.export import write_artifacts
+
+    with tempfile.TemporaryDirectory() as tmp:
+        # every run writes into a new directory, as every job does (replacing the previous run's files
+        # would add the kernel's cost of freeing them, ~3 ms CPU here, which a job never pays)
+        runs = itertools.count()
+        return bench.timed(
+            lambda: write_artifacts(bench.recon, Path(tmp) / f"run{next(runs)}", bench.options)
+        )
+
+
+def _export_parts(bench: _Bench) -> list[tuple[str, Timing]]:
+    """Each deliverable's encoder alone."""
+    from plana3r_core.export import glb, images, ply, summary
 
     def pngs() -> None:
-        for v in views:
+        for v in bench.views:
             images.overlay_png(v.image, v.labels)
             images.labels_png(v.labels)
             images.depth_png(v.plane_depth)
             images.normal_png(v.plane_normal)
 
-    with tempfile.TemporaryDirectory() as tmp:
-        from plana3r_core.export import write_artifacts
+    return [
+        ("scene.glb", bench.timed(lambda: glb.export_glb(bench.recon))),
+        ("primitives.ply", bench.timed(lambda: ply.ply_bytes(bench.prims, bench.merged.primitive_plane))),
+        ("view PNGs (4 x 2 views)", bench.timed(pngs)),
+        ("result.json", bench.timed(lambda: summary.summary_json(bench.recon))),
+    ]
 
-        # every run writes into a new directory, as every job does (replacing the previous run's files
-        # would add the kernel's cost of freeing them, ~3 ms CPU here, which a job never pays)
-        runs = itertools.count()
-        write_ms = timed(lambda: write_artifacts(recon, Path(tmp) / f"run{next(runs)}", options))
-    rows: list[tuple[str, tuple[float, float]]] = [
-        ("merge", timed(lambda: merge_primitives(prims, options.merge))),
-        ("render ids (compiled, 2 views)", timed(lambda: render(None))),
-        ("labels + depth/normal maps", timed(label)),
-        ("export: write_artifacts", write_ms),
-    ]
-    parts: list[tuple[str, tuple[float, float]]] = [
-        ("scene.glb", timed(lambda: glb.export_glb(recon))),
-        ("primitives.ply", timed(lambda: ply.ply_bytes(prims, merged.primitive_plane))),
-        ("view PNGs (4 x 2 views)", timed(pngs)),
-        ("result.json", timed(lambda: summary.summary_json(recon))),
-    ]
+
+def _report(bench: _Bench, rows: list[tuple[str, Timing]], parts: list[tuple[str, Timing]]) -> dict:
+    """Print the table; the JSON result (without the baseline)."""
+    args = bench.args
     total = sum(w for _, (w, _) in rows)
     total_cpu = sum(c for _, (_, c) in rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
-    print(f"plana3r bench planes: {len(prims)} primitives -> {len(merged.planes)} planes, "
+    print(f"plana3r bench planes: {len(bench.prims)} primitives -> {len(bench.merged.planes)} planes, "
           f"2 views {args.width}x{args.height}, {args.threads} threads, {args.stat} of {args.repeat}, "
           f"load average {load:.1f} on {os.cpu_count()} cores")  # fmt: skip
     print(f"{'stage':<36}{'wall ms':>9}{'cpu ms':>9}{'share':>7}")
@@ -157,9 +212,9 @@ def run(args: argparse.Namespace) -> int:
     print("export breakdown (each part alone, sequential):")
     for name, (w, c) in parts:
         print(f"  {name:<34}{w:>9.1f}{c:>9.1f}")
-    result = {
-        "primitives": len(prims),
-        "planes": len(merged.planes),
+    return {
+        "primitives": len(bench.prims),
+        "planes": len(bench.merged.planes),
         "views": [args.width, args.height, 2],
         "threads": args.threads,
         "repeat": args.repeat,
@@ -171,27 +226,28 @@ def run(args: argparse.Namespace) -> int:
         "total_cpu_ms": total_cpu,
         "goal_ms": GOAL_MS,
     }
-    if not args.no_baseline:
-        # baseline in the same run: the PyTorch reference renderer on view 1 at a quarter of the size each
-        # way (the full size takes minutes), against the compiled renderer on the same input
-        v = views[0]
-        h, w_ = max(8, args.height // 4), max(8, args.width // 4)
-        Ks = v.K.copy()
-        Ks[:2] *= np.array([[w_ / args.width], [h / args.height]])
-        small = lambda backend: render_prim_ids(merged, Ks, T_k_from_1[0], h, w_, backend)  # noqa: E731
-        comp_ms = timed(lambda: small(None))[0]
-        t0 = time.perf_counter()
-        ref = small("reference")
-        ref_ms = (time.perf_counter() - t0) * 1e3
-        agree = float(np.mean(ref == small(None)))
-        print(f"baseline ({w_}x{h}, view 1): reference renderer {ref_ms:.0f} ms, compiled {comp_ms:.1f} ms "
-              f"-> x{ref_ms / comp_ms:.0f}; prim_id agreement {agree:.4f}")  # fmt: skip
-        result["baseline"] = {
-            "size": [w_, h],
-            "reference_ms": ref_ms,
-            "compiled_ms": comp_ms,
-            "agreement": agree,
-        }
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=2))
-    return 0
+
+
+def _baseline(bench: _Bench) -> dict:
+    """The PyTorch reference renderer on view 1 at a quarter of the size each way (the full size takes
+    minutes), against the compiled renderer on the same input, in the same run."""
+    import numpy as np
+
+    from plana3r_core.segment import render_prim_ids
+
+    args, v = bench.args, bench.views[0]
+    h, w_ = max(8, args.height // 4), max(8, args.width // 4)
+    Ks = v.K.copy()
+    Ks[:2] *= np.array([[w_ / args.width], [h / args.height]])
+
+    def small(backend: str | None):
+        return render_prim_ids(bench.merged, Ks, bench.T_k_from_1[0], h, w_, backend)
+
+    comp_ms = bench.timed(lambda: small(None))[0]
+    t0 = time.perf_counter()
+    ref = small("reference")
+    ref_ms = (time.perf_counter() - t0) * 1e3
+    agree = float(np.mean(ref == small(None)))
+    print(f"baseline ({w_}x{h}, view 1): reference renderer {ref_ms:.0f} ms, compiled {comp_ms:.1f} ms "
+          f"-> x{ref_ms / comp_ms:.0f}; prim_id agreement {agree:.4f}")  # fmt: skip
+    return {"size": [w_, h], "reference_ms": ref_ms, "compiled_ms": comp_ms, "agreement": agree}
