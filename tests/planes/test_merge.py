@@ -264,8 +264,8 @@ def test_adjacency_shortcut_equals_the_full_test(seed, scale, max_tilt_deg):
     )
     g = _geometry(prims)
     i, j, d2 = _candidate_pairs(g, ADJACENCY_GAP_M)
-    S = g.soa
-    ncos = S[6][i] * S[6][j] + S[7][i] * S[7][j] + S[8][i] * S[8][j]
+    nrm = g.f32.n  # [3, P] float32 normals
+    ncos = nrm[0][i] * nrm[0][j] + nrm[1][i] * nrm[1][j] + nrm[2][i] * nrm[2][j]
     off_plane = 0.1 * scale
     fast = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, off_plane)
     np.testing.assert_array_equal(fast, _touches(g, i, j, ADJACENCY_GAP_M, off_plane))
