@@ -1,8 +1,10 @@
-"""The kernel package (`plana3r_ext`, folder ext/) imports nothing from the library or the applications.
+"""Import layers (docs/architecture.md): ext/ below plana3r_core below the applications.
 
-It sits below `plana3r_core`: the library imports the kernels, never the other way round (so the kernels
-can be built, tested and self-checked alone).  Checked on the source, every import statement of every
-module (function-level imports included), and on string literals naming a module for importlib.
+The kernel package (`plana3r_ext`, folder ext/) imports nothing from the library or the applications: the
+library imports the kernels, never the other way round (so the kernels can be built, tested and
+self-checked alone).  The library (`plana3r_core`) imports no application package.  Checked on the source:
+every import statement of every module (function-level imports included), and string literals naming a
+module for importlib.
 """
 
 from __future__ import annotations
@@ -12,8 +14,15 @@ from pathlib import Path
 
 import plana3r_ext
 
+import plana3r_core
+
 EXT = Path(plana3r_ext.__file__).resolve().parent
-FORBIDDEN = ("plana3r_core", "service", "worker", "jobs")
+CORE = Path(plana3r_core.__file__).resolve().parent
+APPS = ("service", "worker", "jobs")
+FORBIDDEN = ("plana3r_core", *APPS)
+# The command table names the service's and worker's modules for importlib; the CLI entry point is to move
+# above all three packages (issue 15), which removes this exception.
+CORE_EXCEPTIONS = {"cli.py"}
 
 
 def _imports(tree: ast.AST) -> list[tuple[int, str]]:
@@ -42,13 +51,22 @@ def test_scanner_sees_every_kind_of_import() -> None:
     assert names == ["plana3r_core", "plana3r_core.render", "service.app", "worker.tasks"]
 
 
-def test_kernel_package_imports_nothing_from_the_library() -> None:
-    files = sorted(EXT.rglob("*.py"))
+def _violations(root: Path, forbidden: tuple[str, ...], exceptions: set[str] = frozenset()) -> list[str]:
+    files = sorted(p for p in root.rglob("*.py") if str(p.relative_to(root)) not in exceptions)
     assert len(files) >= 6, files  # the scan really covers the package
-    bad = [
-        f"{path.relative_to(EXT)}:{line}: {module}"
+    return [
+        f"{path.relative_to(root)}:{line}: {module}"
         for path in files
         for line, module in _imports(ast.parse(path.read_text(), str(path)))
-        if _top(module) in FORBIDDEN
+        if _top(module) in forbidden
     ]
+
+
+def test_kernel_package_imports_nothing_from_the_library() -> None:
+    bad = _violations(EXT, FORBIDDEN)
     assert not bad, "plana3r_ext must not import the library or the applications:\n" + "\n".join(bad)
+
+
+def test_library_imports_no_application_package() -> None:
+    bad = _violations(CORE, APPS, CORE_EXCEPTIONS)
+    assert not bad, "plana3r_core must not import service, worker or jobs:\n" + "\n".join(bad)
