@@ -254,17 +254,18 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     Union-find in numpy rounds: every edge whose two ends still carry different labels hooks the larger
     label (a root) onto the smaller one (np.minimum.at), then labels are shortcut to their roots until
-    every node points at one; edges inside a component drop out.  Several times faster than building
-    scipy's sparse graph for ~100k edges; the result is a function of the edge set alone.
+    every node points at one; edges inside a component drop out (every round, also the first: skipping
+    the filter when no edge drops saved ~0.5 ms per job at 6k primitives, not worth a second path).
+    Several times faster than building scipy's sparse graph for ~100k edges; the result is a function of
+    the edge set alone.
     """
     lab = np.arange(n)
     while len(a):
         la, lb = lab[a], lab[b]
         cross = la != lb
-        if not cross.all():
-            a, b, la, lb = a[cross], b[cross], la[cross], lb[cross]
-            if not len(a):
-                break
+        a, b, la, lb = a[cross], b[cross], la[cross], lb[cross]
+        if not len(a):
+            break
         np.minimum.at(lab, np.maximum(la, lb), np.minimum(la, lb))
         while True:  # shortcut: after this loop lab[x] is a root (lab[lab[x]] == lab[x])
             nxt = lab[lab]

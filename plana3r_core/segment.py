@@ -154,25 +154,18 @@ def segment_view(
     return ViewSegmentation(labels, depth, normal, pixel_counts)
 
 
-def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7, bgr: bool = False) -> np.ndarray:
-    """[H, W, 3] uint8: alpha·colour + (1 - alpha)·image on labelled pixels, the image elsewhere.
-
-    `bgr=True` returns the same pixels in BGR channel order (what OpenCV encodes).
-    """
+def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7) -> np.ndarray:
+    """[H, W, 3] uint8 RGB: alpha·colour + (1 - alpha)·image on labelled pixels, the image elsewhere."""
     from plana3r_core import palette
 
     if image.shape[:2] != labels.shape:
         raise ValueError(f"image {image.shape[:2]} and labels {labels.shape} differ in size")
     wa = int(round(alpha * 100))
     if labels.size == 0:
-        return np.array(image[..., ::-1] if bgr else image, np.uint8)
+        return np.array(image, np.uint8)
     n_labels = int(labels.max()) + 1
     colours = palette.lookup_table(n_labels)
-    if bgr:
-        colours = colours[:, ::-1]
     img = np.ascontiguousarray(image, np.uint8)
-    if bgr:
-        img = np.ascontiguousarray(img[..., ::-1])
     # colour image [H, W, 3]: one 4-byte gather per pixel (RGB0 packed in a uint32), then drop the 4th byte
     packed = np.zeros((n_labels, 4), np.uint8)
     packed[:, :3] = colours

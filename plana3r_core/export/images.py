@@ -7,11 +7,7 @@ import zlib
 
 import cv2
 import numpy as np
-
-try:
-    from isal import isal_zlib as _isal_zlib
-except ImportError:  # pragma: no cover - isal is a pinned dependency
-    _isal_zlib = None
+from isal import isal_zlib
 
 DEPTH_MAX_MM = 65535
 
@@ -25,11 +21,11 @@ def labels_png(labels: np.ndarray) -> bytes:
     return _encode(labels.astype(np.uint16, copy=False))
 
 
-def rgb_png(rgb: np.ndarray, photo: bool = True) -> bytes:
-    """RGB uint8 PNG (`photo` picks the row filter suited to camera images)."""
+def rgb_png(rgb: np.ndarray) -> bytes:
+    """RGB uint8 PNG."""
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"expected [H, W, 3] uint8, got {rgb.shape} {rgb.dtype}")
-    return _encode(rgb, photo=photo)
+    return _encode(rgb)
 
 
 def overlay_png(image: np.ndarray, labels: np.ndarray) -> bytes:
@@ -82,7 +78,7 @@ def normal_to_rgb(normal: np.ndarray) -> np.ndarray:
 def normal_png(normal: np.ndarray) -> bytes:
     if normal.ndim != 3 or normal.shape[2] != 3:
         raise ValueError(f"normal must be [H, W, 3], got {normal.shape}")
-    return rgb_png(normal_to_rgb(normal), photo=False)
+    return rgb_png(normal_to_rgb(normal))
 
 
 def read_png(data: bytes) -> np.ndarray:
@@ -93,16 +89,14 @@ def read_png(data: bytes) -> np.ndarray:
     return arr[..., ::-1].copy() if arr.ndim == 3 else arr
 
 
-def _encode(arr: np.ndarray, photo: bool = False) -> bytes:
+def _encode(arr: np.ndarray) -> bytes:
     """PNG of a uint8 / uint16 [H, W] or [H, W, 3] (RGB) array.
 
     Written here with the Sub row filter (one vectorised subtraction) and ISA-L's deflate at level 1:
     measured on a 640x480 photo-like overlay, 3 ms against 14-17 ms for OpenCV's libpng (zlib level 1,
     RLE, Paeth) at about 10% more bytes; the piecewise-constant maps come out smaller than before.
-    OpenCV is the fallback where isal is missing.
+    (isal is a pinned dependency: there is no second, OpenCV-encoded path.)
     """
-    if _isal_zlib is None:
-        return _encode_cv2(arr, photo)
     if arr.dtype not in (np.uint8, np.uint16) or arr.ndim not in (2, 3) or arr.shape[2:] not in ((), (3,)):
         raise ValueError(f"cannot encode {arr.shape} {arr.dtype} as PNG")
     h, w = arr.shape[:2]
@@ -118,7 +112,7 @@ def _encode(arr: np.ndarray, photo: bool = False) -> bytes:
     rows[:, 1 : 1 + bpp] = raw[:, :bpp]
     np.subtract(raw[:, bpp:], raw[:, :-bpp], out=rows[:, 1 + bpp :])
     ihdr = struct.pack(">IIBBBBB", w, h, depth, 0 if channels == 1 else 2, 0, 0, 0)
-    idat = _isal_zlib.compress(rows, 1)
+    idat = isal_zlib.compress(rows, 1)
     return b"".join([_PNG_SIGNATURE, _chunk(b"IHDR", ihdr), _chunk(b"IDAT", idat), _chunk(b"IEND", b"")])
 
 
@@ -127,20 +121,3 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
-
-
-def _encode_cv2(arr: np.ndarray, photo: bool = False) -> bytes:
-    # zlib level 1 with the RLE strategy and one fixed row filter (no per-row filter search): Paeth for
-    # photo-like images, Sub for the piecewise-constant label / depth / normal maps.  Measured on a real
-    # 640x480 view: 25-60% faster than the default adaptive filter at about the same size.
-    params = [
-        cv2.IMWRITE_PNG_COMPRESSION, 1,
-        cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
-        cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH if photo else cv2.IMWRITE_PNG_FILTER_SUB,
-    ]  # fmt: skip
-    if arr.ndim == 3:
-        arr = arr[..., ::-1]  # OpenCV takes BGR
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr), params)
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()

@@ -84,7 +84,6 @@ def test_overlay_blends_only_planar_pixels():
     np.testing.assert_array_equal(out[0, 1], np.round(0.7 * c1 + 0.3 * 100).astype(np.uint8))
     with pytest.raises(ValueError):
         overlay(img, labels[:1])
-    np.testing.assert_array_equal(overlay(img, labels, bgr=True), out[..., ::-1])
 
 
 @pytest.mark.parametrize("wa", [0, 30, 50, 70, 99, 100])
