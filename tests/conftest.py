@@ -1,4 +1,5 @@
-"""Shared test fixtures.  Real data is read from ../shared (never copied into the repository)."""
+"""Shared test fixtures.  Real data comes from the small fixture in tests/data/real (see its SOURCE.md);
+the tests never read outside the repository (.ci/run checks it)."""
 
 from __future__ import annotations
 
@@ -11,14 +12,12 @@ import pytest
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("PLANA3R_SHARED", REPO.parent / "shared"))
-REAL_DATA = SHARED / "data" / "real"
+REAL_DATA = REPO / "tests" / "data" / "real"
 
 
 @pytest.fixture(scope="session")
 def real_data_dir() -> Path:
-    if not REAL_DATA.is_dir():
-        pytest.fail(f"real data folder missing: {REAL_DATA} (set PLANA3R_SHARED)")
+    """The real-data fixture root: the layout of the full evaluation sets, a few frames per source."""
     return REAL_DATA
 
 

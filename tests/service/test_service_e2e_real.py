@@ -1,5 +1,5 @@
 """End to end with the real pipeline: the `tiny` model and the compiled extension in a real worker process,
-a real Redis, the API, and a real indoor pair from ../shared/data/real."""
+a real Redis, the API, and a real indoor pair from the fixture tests/data/real."""
 
 from __future__ import annotations
 

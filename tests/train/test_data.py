@@ -175,17 +175,25 @@ def test_real_pair_reader_is_consistent(real_pair_dir) -> None:
 
 
 def test_scene_json_with_separate_depth_camera(real_data_dir) -> None:
-    sc = load_scene(real_data_dir / "scannet_deltas" / "scene0707_00")
+    # ScanNet-style: 1024x768 colour with K, 640x480 depth with K_depth (fixture generated from TUM frames)
+    sc = load_scene(real_data_dir / "kdepth_tum" / "kdepth_0000")
+    assert sc.depth_size == (640, 480) and not np.allclose(sc.K, sc.K_depth)
     rgb, depth, K = sc.read("0")
     assert rgb.shape == (480, 640, 3) and depth.shape == (480, 640)
     assert np.allclose(K, sc.K_depth)
+    # colour registered to the depth camera: it matches the original TUM colour image on that grid
+    tum = load_scene(real_data_dir / "tum_fr3_long_office" / "fr3_long_office_household")
+    ref, ref_depth, _ = tum.read("1341847980.786856")
+    assert np.array_equal(depth, ref_depth)
+    inner = (slice(40, 440), slice(40, 600))  # away from the borders the colour camera does not see
+    assert np.abs(rgb[inner].astype(int) - ref[inner]).mean() < 6
     with pytest.raises(DataFormatError):
         sc.read("nope")
 
 
 def test_scannet_folder_reader(real_data_dir, tmp_path) -> None:
-    src = load_scene(real_data_dir / "scannet_deltas" / "scene0707_00")
-    root = tmp_path / "scene0707_00"
+    src = load_scene(real_data_dir / "kdepth_tum" / "kdepth_0000")
+    root = tmp_path / "scene0000_00"
     for sub in ("color", "depth", "pose", "intrinsic"):
         (root / sub).mkdir(parents=True)
     for fid, f in src.frames.items():
@@ -204,7 +212,7 @@ def test_scannet_folder_reader(real_data_dir, tmp_path) -> None:
         np.array_equal(a[1], b[1]) and np.allclose(a[2], b[2]) and np.abs(a[0].astype(int) - b[0]).max() <= 1
     )
     refs = compute_pairs(sc, max_gap=2)
-    assert len(refs) == 3 and all(r.overlap > 0.8 for r in refs)  # ~1.5 cm baselines
+    assert len(refs) == 3 and all(r.overlap > 0.8 for r in refs)  # 1–3 mm baselines
     with pytest.raises(DataFormatError):
         load_scannet_folder(tmp_path)
 

@@ -26,20 +26,26 @@ def test_synthetic_set_uses_held_out_seeds() -> None:
 
 
 def test_real_root_gives_the_three_sources(real_data_dir) -> None:
-    sets = {s.name: s for s in resolve(str(real_data_dir), max_pairs=20)}
+    # the fixture holds 2 DeMoN pairs, 3 HoloLens frames (3 pairs) and 3 TUM fr3 frames (2 RGB-D + 1 RGB-only)
+    sets = {s.name: s for s in resolve(str(real_data_dir), max_pairs=2)}
     assert set(sets) == {"demon_tum_rgbd", "hololens_dvmvs", "tum_fr3_long_office"}
-    assert len(sets["demon_tum_rgbd"]) == 80 and len(sets["hololens_dvmvs"]) == 20
+    assert len(sets["demon_tum_rgbd"]) == 2  # every DeMoN pair, whatever max_pairs says
+    assert len(sets["hololens_dvmvs"]) == 2  # sampled down to max_pairs
     tum = sets["tum_fr3_long_office"]
-    assert len(tum) == 20 and max(r.baseline_m for r in tum.refs) > 0.1  # includes wide pose-only pairs
-    ov = [r.overlap for r in sets["hololens_dvmvs"].refs]
-    assert min(ov) < 0.3 and max(ov) > 0.7  # sampled across overlaps
+    assert len(tum) == 2 and min(r.baseline_m for r in tum.refs) < 0.05  # one RGB-D pair (2 cm) ...
+    assert max(r.baseline_m for r in tum.refs) > 0.1  # ... and one wide pose-only pair
+    all_holo = resolve(str(real_data_dir / "hololens_dvmvs"), max_pairs=3)[0]
+    ov = [r.overlap for r in all_holo.refs]
+    assert len(ov) == 3 and min(ov) < 0.3 and max(ov) > 0.7  # sampled across overlaps
+    (kd,) = resolve(str(real_data_dir / "kdepth_tum" / "kdepth_0000"))  # a single scene folder
+    assert len(kd) == 3 and all(r.overlap > 0.8 for r in kd.refs)
     with pytest.raises(DataFormatError):
         resolve(str(real_data_dir / "no-such-folder"))
 
 
 def test_sift_baseline_on_a_real_pair(real_data_dir) -> None:
     (s,) = resolve(str(real_data_dir / "demon_tum_rgbd"))
-    pair = next(iter(s))
+    pair = next(p for p in s if ":pair_00028:" in p.name)  # 17 deg apart, 55 % overlap
     c = sift_essential_pose(pair.images[0], pair.images[1], pair.K[0], pair.K[1])
     assert c.T_1_from_2 is not None and c.inliers >= 20
     assert abs(np.linalg.norm(c.T_1_from_2[:3, 3]) - 1) < 1e-6  # direction only
