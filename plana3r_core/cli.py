@@ -35,11 +35,30 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
 }
 
 
-def _usage() -> str:
-    width = max(len(" ".join(k)) for k in COMMANDS)
-    lines = ["usage: plana3r COMMAND [options]", "", "commands:"]
-    lines += [f"  {' '.join(k):<{width}}  {h}" for k, (_, h) in COMMANDS.items()]
+def _usage(group: str | None = None) -> str:
+    keys = [k for k in COMMANDS if group is None or k[0] == group]
+    width = max(len(" ".join(k)) for k in keys)
+    head = f"usage: plana3r {group} COMMAND [options]" if group else "usage: plana3r COMMAND [options]"
+    lines = [head, "", "commands:"]
+    lines += [f"  {' '.join(k):<{width}}  {COMMANDS[k][1]}" for k in keys]
+    lines += ["", "`plana3r COMMAND --help` describes a command's options."]
+    if group is None:
+        lines += ["`plana3r --version` prints the version."]
     return "\n".join(lines)
+
+
+def _groups() -> set[str]:
+    return {k[0] for k in COMMANDS if len(k) > 1}
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("plana3r")
+    except PackageNotFoundError:  # run from a checkout that was not installed
+        return "unknown (not installed)"
 
 
 def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]] | None:
@@ -58,9 +77,16 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0
+    if argv[0] in ("-V", "--version"):
+        print(f"plana3r {version()}")
+        return 0
+    if argv[0] in _groups() and (len(argv) == 1 or argv[1] in ("-h", "--help")):
+        print(_usage(argv[0]))
+        return 0
     found = _resolve(argv)
     if found is None:
-        print(f"plana3r: unknown command {' '.join(argv[:2])!r}\n\n{_usage()}", file=sys.stderr)
+        group = argv[0] if argv[0] in _groups() else None
+        print(f"plana3r: unknown command {' '.join(argv[:2])!r}\n\n{_usage(group)}", file=sys.stderr)
         return 2
     key, rest = found
     module_name, help_text = COMMANDS[key]

@@ -1,7 +1,11 @@
-"""`plana3r reconstruct IMG1 IMG2 [IMG...] [--intrinsics FILE] [--model NAME] [--checkpoint PATH] --out DIR`
+"""`plana3r reconstruct IMG [IMG...] [--intrinsics FILE] [--model NAME] [--checkpoint PATH] --out DIR`
 
 Runs the whole pipeline on local images and writes the same artifacts as the service:
 DIR/result.json, DIR/scene.glb, DIR/primitives.ply, DIR/views/{k}/{segmentation,labels,depth,normal}.png.
+The printed lines number views from 1 (view 1 = the first image, the reference frame); file paths and
+result.json count from 0 (view 1's files are in views/0/).
+
+One image is run as the pair (image, image): it gives that view's planes and depth, and no pose.
 
 --intrinsics: a text file holding one 3x3 K (used for every view; whitespace-separated rows, as read by
 numpy.loadtxt), or a JSON file holding one 3x3 matrix, a list with one 3x3 matrix per image, or an object
@@ -30,7 +34,10 @@ def _say(message: str, err: bool = False) -> None:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "images", nargs="+", type=Path, help="two or more images of one scene (JPEG/PNG/WebP)"
+        "images",
+        nargs="+",
+        type=Path,
+        help="1-16 images of one scene (JPEG/PNG/WebP); one image gives its planes and depth but no pose",
     )
     parser.add_argument(
         "--intrinsics", type=Path, help="3x3 K text file (all views) or JSON (one K per view)"
@@ -45,7 +52,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--g-th", type=float, default=None, help="HPPA normal-gradient threshold (default 0.5)"
     )
-    parser.add_argument("--render-backend", choices=["compiled", "reference"], default=None)
+    parser.add_argument(
+        "--render-backend",
+        choices=["compiled", "reference"],
+        default=None,
+        help="renderer of the per-view depth/normal maps: 'compiled' (default: the native extension, built "
+        "on first use and cached) or 'reference' (its pure-PyTorch twin, far slower; for checks)",
+    )
 
 
 def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
@@ -89,8 +102,6 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.preprocess import load_image
 
     try:
-        if len(args.images) < 2:
-            raise ValueError("need at least two images")
         for p in args.images:
             if not p.is_file():
                 raise ValueError(f"image not found: {p}")
@@ -124,9 +135,12 @@ def run(args: argparse.Namespace) -> int:
     paths = write_artifacts(recon, args.out, options)
     _say(f"model {recon.model}: {len(recon.views)} views, {len(recon.primitives)} primitives, "
           f"{len(recon.planes)} planes")  # fmt: skip
+    if len(recon.views) == 1:
+        _say("  one image: planes and depth of view 1 only, no pose (run as the pair (image, image))")
     for v in recon.views:
         t = v.T_1_from_k[:3, 3]
-        _say(f"  view {v.index}: {v.width}x{v.height}, t = ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m")
+        _say(f"  view {v.index + 1} (views/{v.index}/): {v.width}x{v.height}, "
+             f"t = ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m")  # fmt: skip
     _say(f"wrote {len(paths)} files to {args.out}")
     stages = ", ".join(f"{k} {v:.0f}" for k, v in recon.timings_ms.items())
     _say(f"timings (ms): {stages}")

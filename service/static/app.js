@@ -235,7 +235,7 @@ async function onSubmit(event) {
   hideError();
   if ($('api-key').value.trim() !== api.getKey()) api.setKey($('api-key').value.trim());
   try {
-    if (state.files.length < 2) throw new api.ApiError('Please choose at least two photos of the same room.');
+    if (state.files.length < 1) throw new api.ApiError('Please choose at least one photo of the room (two or more give the camera motion).');
     const intrinsics = collectIntrinsics();
     const outputs = ['glb', 'ply', 'views', 'json'];
     if ($('want-textured').checked) outputs.push('glb_textured');

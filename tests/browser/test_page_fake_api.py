@@ -128,7 +128,7 @@ def test_client_side_checks(page, real_pair_dir: Path) -> None:
         page.goto(api.url + "/")
         page.wait_for_selector("body[data-ready=true]")
         page.click("#submit")
-        assert "at least two photos" in page.inner_text("#error")
+        assert "at least one photo" in page.inner_text("#error")
         page.set_input_files("#file-input", _pair(real_pair_dir))
         page.wait_for_selector("#k-table tbody tr")
         page.uncheck("#k-shared")

@@ -44,6 +44,25 @@ def test_reconstruct_real_pair_end_to_end(real_pair_dir, tmp_path, capsys):
     assert errors(validate(out / "scene.glb")) == []
 
 
+def test_reconstruct_one_photo(real_pair_dir, tmp_path, capsys):
+    """One image runs as the pair (image, image): planes and depth of that view, no pose."""
+    scene = json.loads((real_pair_dir / "scene.json").read_text())
+    out = tmp_path / "one"
+    image, K = real_pair_dir / "rgb" / "0000.jpg", real_pair_dir / "intrinsics.txt"
+    args = [str(image), "--intrinsics", str(K), "--outputs", "views,json", "--out", str(out)]
+    rc = main(["reconstruct", *args])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "1 views" in text and "no pose" in text and "view 1 (views/0/)" in text
+    summary = ResultSummary.model_validate_json((out / "result.json").read_text())
+    assert summary.counts.views == 1 and len(summary.views) == 1
+    np.testing.assert_allclose(summary.views[0].T_1_from_k, np.eye(4), atol=1e-9)
+    assert summary.counts.planes >= 1 and len(summary.planes) == summary.counts.planes
+    depth = images.read_png((out / "views" / "0" / "depth.png").read_bytes())
+    assert depth.shape == (scene["height"], scene["width"]) and (depth > 0).mean() > 0.5  # mm, 0 = none
+    assert not (out / "views" / "1").exists()
+
+
 def test_read_intrinsics_formats(tmp_path):
     K = np.array([[500.0, 0, 320], [0, 510.0, 240], [0, 0, 1]])
     txt = tmp_path / "K.txt"
