@@ -1,6 +1,6 @@
 """Pieces shared by the torch reference and the compiled op: constants, output type, camera-frame setup.
 
-The constants are duplicated as `constexpr`s in `csrc/rasterize_math.h`; `tests/render/test_constants.py`
+The constants are duplicated as `constexpr`s in `csrc/rasterize_math.h`; `tests/render/test_render_hygiene.py`
 checks that both sides agree.
 """
 

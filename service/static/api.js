@@ -1,4 +1,4 @@
-// Talking to the Plana3R REST API (ARCHITECTURE.md section 4): bearer key, problem+json errors in plain words.
+// Talking to the Plana3R REST API (docs/api.md): bearer key, problem+json errors in plain words.
 
 const KEY_STORAGE = 'plana3r.apiKey';
 

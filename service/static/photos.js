@@ -1,6 +1,6 @@
 // Reading the photos a user picked: their size in stored pixels, and a typical K for that size.
 //
-// Intrinsics are in pixels of the image *as uploaded* (ARCHITECTURE.md section 3), i.e. as stored in the
+// Intrinsics are in pixels of the image *as uploaded* (docs/api.md, `intrinsics`), i.e. as stored in the
 // file: the server does not apply EXIF orientation. Browsers do when they decode, so for a JPEG whose EXIF
 // orientation swaps the axes (5..8, e.g. a portrait phone photo stored landscape) the decoded size is
 // swapped back here.
