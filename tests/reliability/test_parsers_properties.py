@@ -89,6 +89,18 @@ def _images(wh: list[tuple[int, int]]) -> list[ImageIn]:
     return [ImageIn(b"", "png", w, h) for w, h in wh]
 
 
+class _Verdicts:
+    """Counts both outcomes of a property test: a check that passes for a parser that rejects (or accepts)
+    everything proves nothing, so each test asserts that both verdicts occurred."""
+
+    def __init__(self) -> None:
+        self.accepted = 0
+        self.rejected = 0
+
+    def assert_both(self) -> None:
+        assert self.accepted > 0 and self.rejected > 0, vars(self)
+
+
 def _is_clean_4xx(exc: ProblemError) -> None:
     assert 400 <= exc.kind.status < 500, exc.kind
     assert exc.detail and isinstance(exc.detail, str)
@@ -98,25 +110,33 @@ def _is_clean_4xx(exc: ProblemError) -> None:
 # ---------------------------------------------------------------- intrinsics
 
 
-@settings(max_examples=1500, deadline=None)
-@given(raw=raw_json, wh=st.lists(dims, min_size=1, max_size=4), fov=st.booleans())
-def test_intrinsics_parser_never_raises_unexpectedly(raw: str, wh: list, fov: bool) -> None:
-    images = _images(wh)
-    try:
-        out = parse_intrinsics(raw, images, fov)
-    except ProblemError as exc:
-        _is_clean_4xx(exc)
-        return
-    if out is None:
-        assert fov and raw.strip() == ""
-        return
-    assert len(out) == len(images)
-    for k, img in zip(out, images, strict=True):
-        assert set(k) == {"fx", "fy", "cx", "cy"}
-        assert all(isinstance(v, float) and math.isfinite(v) for v in k.values())
-        assert k["fx"] > 0 and k["fy"] > 0
-        assert -0.5 <= k["cx"] <= img.width - 0.5 and -0.5 <= k["cy"] <= img.height - 0.5
-    json.dumps(out, allow_nan=False)  # what is stored must be strict JSON
+def test_intrinsics_parser_never_raises_unexpectedly() -> None:
+    seen = _Verdicts()
+
+    @settings(max_examples=1500, deadline=None)
+    @given(raw=raw_json, wh=st.lists(dims, min_size=1, max_size=4), fov=st.booleans())
+    def check(raw: str, wh: list, fov: bool) -> None:
+        images = _images(wh)
+        try:
+            out = parse_intrinsics(raw, images, fov)
+        except ProblemError as exc:
+            _is_clean_4xx(exc)
+            seen.rejected += 1
+            return
+        seen.accepted += 1
+        if out is None:
+            assert fov and raw.strip() == ""
+            return
+        assert len(out) == len(images)
+        for k, img in zip(out, images, strict=True):
+            assert set(k) == {"fx", "fy", "cx", "cy"}
+            assert all(isinstance(v, float) and math.isfinite(v) for v in k.values())
+            assert k["fx"] > 0 and k["fy"] > 0
+            assert -0.5 <= k["cx"] <= img.width - 0.5 and -0.5 <= k["cy"] <= img.height - 0.5
+        json.dumps(out, allow_nan=False)  # what is stored must be strict JSON
+
+    check()
+    seen.assert_both()
 
 
 @pytest.mark.parametrize(
@@ -144,16 +164,24 @@ options_shapes = st.one_of(
 )
 
 
-@settings(max_examples=800, deadline=None)
-@given(raw=st.one_of(options_shapes.map(_dump), st.text(max_size=40), nasty_json))
-def test_options_parser_never_raises_unexpectedly(raw: str) -> None:
-    try:
-        opts = parse_options(raw, SETTINGS)
-    except ProblemError as exc:
-        _is_clean_4xx(exc)
-        return
-    assert opts.model in SETTINGS.models
-    json.dumps(opts.model_dump(mode="json"), allow_nan=False)
+def test_options_parser_never_raises_unexpectedly() -> None:
+    seen = _Verdicts()
+
+    @settings(max_examples=800, deadline=None)
+    @given(raw=st.one_of(options_shapes.map(_dump), st.text(max_size=40), nasty_json))
+    def check(raw: str) -> None:
+        try:
+            opts = parse_options(raw, SETTINGS)
+        except ProblemError as exc:
+            _is_clean_4xx(exc)
+            seen.rejected += 1
+            return
+        seen.accepted += 1
+        assert opts.model in SETTINGS.models
+        json.dumps(opts.model_dump(mode="json"), allow_nan=False)
+
+    check()
+    seen.assert_both()
 
 
 # ---------------------------------------------------------------- images
@@ -216,20 +244,28 @@ content_types = st.one_of(
 )
 
 
-@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=image_bytes, ctype=content_types)
-def test_image_check_never_raises_unexpectedly(data: bytes, ctype: str | None) -> None:
-    try:
-        img = check_image(data, ctype, 0, SETTINGS)
-    except ProblemError as exc:
-        _is_clean_4xx(exc)
-        return
-    assert img.ext in ("png", "jpg", "webp")
-    assert img.width * img.height <= SETTINGS.max_image_pixels
-    assert min(img.width, img.height) >= SETTINGS.min_image_side
-    with Image.open(io.BytesIO(img.data)) as again:  # what was accepted decodes to the size reported
-        again.load()
-        assert again.size == (img.width, img.height)
+def test_image_check_never_raises_unexpectedly() -> None:
+    seen = _Verdicts()
+
+    @settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(data=image_bytes, ctype=content_types)
+    def check(data: bytes, ctype: str | None) -> None:
+        try:
+            img = check_image(data, ctype, 0, SETTINGS)
+        except ProblemError as exc:
+            _is_clean_4xx(exc)
+            seen.rejected += 1
+            return
+        seen.accepted += 1
+        assert img.ext in ("png", "jpg", "webp")
+        assert img.width * img.height <= SETTINGS.max_image_pixels
+        assert min(img.width, img.height) >= SETTINGS.min_image_side
+        with Image.open(io.BytesIO(img.data)) as again:  # what was accepted decodes to the size reported
+            again.load()
+            assert again.size == (img.width, img.height)
+
+    check()
+    seen.assert_both()
 
 
 # ---------------------------------------------------------------- whole uploads through the app
@@ -263,39 +299,43 @@ def roomy_client(redis_srv, data_dir, rconn):
         yield c
 
 
-@settings(
-    max_examples=150,
-    deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
-@given(upload=uploads())
-def test_upload_endpoint_gives_clean_4xx_or_a_valid_job(roomy_client, rconn, data_dir, upload) -> None:
-    client = roomy_client
-    files, data = upload
-    jobs_dir = data_dir / "jobs"
-    before = {p.name for p in jobs_dir.iterdir()} if jobs_dir.exists() else set()
-    queued_before = rconn.llen("rq:queue:plana3r-tiny")
-    r = client.post("/v1/jobs", files=files or None, data=data, headers=AUTH_A)
-    assert r.status_code < 500, r.text[:500]
-    assert_no_leak(r.text)
-    after = {p.name for p in jobs_dir.iterdir()} if jobs_dir.exists() else set()
-    if r.status_code != 202:
-        assert 400 <= r.status_code < 500
-        assert_problem(r)
-        assert rconn.llen("rq:queue:plana3r-tiny") == queued_before  # nothing enqueued
-        assert after == before  # nothing written
-        return
-    body = r.json()
-    assert body["status"] == "queued" and body["n_images"] == len(files)
-    assert after - before == {body["id"]}
-    assert rconn.llen("rq:queue:plana3r-tiny") == queued_before + 1
-    inputs = jobs_dir / body["id"] / "inputs"
-    names = sorted(p.name for p in inputs.iterdir())
-    assert "request.json" in names and len(names) == len(files) + 1  # client file names never used
-    req = json.loads((inputs / "request.json").read_text())
-    assert len(req["intrinsics"]) == len(files)
-    for k, (w, h) in zip(req["intrinsics"], req["sizes"], strict=True):
-        assert k["fx"] > 0 and k["fy"] > 0 and -0.5 <= k["cx"] <= w - 0.5 and -0.5 <= k["cy"] <= h - 0.5
+def test_upload_endpoint_gives_clean_4xx_or_a_valid_job(roomy_client, rconn, data_dir) -> None:
+    seen = _Verdicts()
+
+    @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(upload=uploads())
+    def check(upload) -> None:
+        client = roomy_client
+        files, data = upload
+        jobs_dir = data_dir / "jobs"
+        before = {p.name for p in jobs_dir.iterdir()} if jobs_dir.exists() else set()
+        queued_before = rconn.llen("rq:queue:plana3r-tiny")
+        r = client.post("/v1/jobs", files=files or None, data=data, headers=AUTH_A)
+        assert r.status_code < 500, r.text[:500]
+        assert_no_leak(r.text)
+        after = {p.name for p in jobs_dir.iterdir()} if jobs_dir.exists() else set()
+        if r.status_code != 202:
+            assert 400 <= r.status_code < 500
+            assert_problem(r)
+            assert rconn.llen("rq:queue:plana3r-tiny") == queued_before  # nothing enqueued
+            assert after == before  # nothing written
+            seen.rejected += 1
+            return
+        seen.accepted += 1
+        body = r.json()
+        assert body["status"] == "queued" and body["n_images"] == len(files)
+        assert after - before == {body["id"]}
+        assert rconn.llen("rq:queue:plana3r-tiny") == queued_before + 1
+        inputs = jobs_dir / body["id"] / "inputs"
+        names = sorted(p.name for p in inputs.iterdir())
+        assert "request.json" in names and len(names) == len(files) + 1  # client file names never used
+        req = json.loads((inputs / "request.json").read_text())
+        assert len(req["intrinsics"]) == len(files)
+        for k, (w, h) in zip(req["intrinsics"], req["sizes"], strict=True):
+            assert k["fx"] > 0 and k["fy"] > 0 and -0.5 <= k["cx"] <= w - 0.5 and -0.5 <= k["cy"] <= h - 0.5
+
+    check()
+    seen.assert_both()
 
 
 @pytest.mark.parametrize(

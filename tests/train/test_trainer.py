@@ -77,6 +77,7 @@ def test_render_losses_backpropagate_to_plane_head(tmp_path) -> None:
     terms["render_depth"].backward()
     g = tr.model.plane_head.mlp_radii[0].weight.grad
     assert g is not None and torch.isfinite(g).all()
+    assert float(g.abs().max()) > 1e-8 and float((g != 0).float().mean()) > 0.01  # the loss reaches the head
 
 
 def test_checkpoint_resume_is_bit_exact(tmp_path) -> None:
