@@ -14,7 +14,10 @@ $(STAMP): pyproject.toml setup.py $(wildcard tools/package-lock.json)
 	if [ -f tools/package-lock.json ]; then npm ci --silent --prefix tools; fi   # gltf-validator (tests)
 	touch $(STAMP)
 
+# The native extension is built here (cached per user, keyed by its sources; a no-op load when built), so
+# neither the first job of `make serve` nor the first `plana3r reconstruct` pays for the compile.
 install: system-deps $(STAMP)
+	$(BIN)/plana3r build-ext
 
 system-deps:
 	bash scripts/install-system-deps.sh
@@ -27,11 +30,11 @@ test: install
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
+# Options pass through ARGS, e.g. make serve ARGS="--port 8080 --host 0.0.0.0 --workers 2"
 serve: install
-	$(BIN)/plana3r serve
+	$(BIN)/plana3r serve $(ARGS)
 
 build-ext: install
-	$(BIN)/plana3r build-ext
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     has_cuda = bool(torch.ops.plana3r.has_cuda())
     kind = "CPU + CUDA" if has_cuda else "CPU only"
-    print(f"native extension: {info.directory} ({kind}, {info.seconds:.1f} s)")  # noqa: T201
+    how = "compiled" if info.compiled else "loaded (cached build)"
+    print(f"native extension {how}: {info.directory} ({kind}, {info.seconds:.1f} s)")  # noqa: T201
     if args.no_check:
         return 0
     devices = ["cpu"] + (["cuda"] if has_cuda and torch.cuda.is_available() else [])

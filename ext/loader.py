@@ -7,18 +7,29 @@ autograd.  A later process with unchanged sources, flags and torch finds the lib
 A failed build raises `ExtensionBuildError` and the failure is cached for the life of the process, so a
 broken toolchain fails fast instead of recompiling on every call.
 
+One build serves every entry point (`plana3r serve`'s workers, `plana3r reconstruct`, `build-ext`, the
+tests): the build always runs the `ninja` pinned in the project's dependencies (the pip package's binary),
+never whichever `ninja` comes first on PATH. Two ninja versions write incompatible `.ninja_log` files, and a
+ninja that cannot read the log rebuilds everything: that is how a worker started by `make serve` (PATH
+without `.venv/bin`: Debian's ninja 1.11) and a `plana3r reconstruct` from an activated venv (ninja 1.13)
+rebuilt each other's extension in the same cache folder.  The cache key also covers the absolute paths the
+build file names (the checkout's sources, torch, the Python headers), so two checkouts or venvs sharing
+one cache each keep their own build instead of rebuilding each other's.
+
 CUDA sources are compiled in when torch itself has CUDA and a CUDA toolkit is found (set
 PLANA3R_EXT_CUDA=0 to force a CPU-only build).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +57,7 @@ class BuildInfo:
     with_cuda: bool
     seconds: float  # time spent in this process building/loading
     source_hash: str
+    compiled: bool = False  # this process compiled (part of) the library; False = loaded a cached build
 
 
 _lock = threading.Lock()
@@ -71,7 +83,10 @@ def wants_cuda() -> bool:
 
 
 def source_hash(with_cuda: bool) -> str:
-    """Hash of everything that determines the binary: sources, flags, torch and Python versions."""
+    """Hash of everything that determines the binary and its build commands: sources, flags, torch and Python
+    versions, and the folders the build file names (sources, torch, Python headers, compiler)."""
+    import sysconfig
+
     import torch
 
     h = hashlib.sha256()
@@ -79,11 +94,53 @@ def source_hash(with_cuda: bool) -> str:
     for name in files:
         h.update(name.encode())
         h.update((CSRC / name).read_bytes())
-    extras = [torch.__version__, sys.version, str(with_cuda), *CFLAGS, *LDFLAGS]
+    # torch writes these absolute paths into build.ninja; two checkouts (or venvs) sharing one cache folder
+    # would otherwise rewrite each other's build file and recompile in turn
+    where = [str(CSRC), str(Path(torch.__file__).resolve().parent), sysconfig.get_paths()["include"]]
+    extras = [
+        torch.__version__,
+        sys.version,
+        str(with_cuda),
+        *CFLAGS,
+        *LDFLAGS,
+        *where,
+        os.environ.get("CXX", ""),
+    ]
     if with_cuda:
         extras += [*CUDA_CFLAGS, os.environ.get("TORCH_CUDA_ARCH_LIST", "")]
     h.update("\0".join(extras).encode())
     return h.hexdigest()
+
+
+@contextlib.contextmanager
+def _pinned_ninja() -> Iterator[None]:
+    """PATH with the pinned ninja first, for the duration of a build (torch runs `ninja` from PATH)."""
+    try:
+        import ninja  # the pip package (pyproject pins it)
+
+        bin_dir = ninja.BIN_DIR
+    except (ImportError, AttributeError):
+        logger.warning("the ninja package is not installed; building with the ninja on PATH")
+        yield
+        return
+    old = os.environ.get("PATH")
+    os.environ["PATH"] = os.pathsep.join([bin_dir, *([old] if old else [])])
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("PATH", None)
+        else:
+            os.environ["PATH"] = old
+
+
+def _library_stamp(directory: Path, name: str) -> tuple[int, int] | None:
+    """(mtime_ns, size) of the built library, None if there is none: tells a rebuild from a load."""
+    so = directory / f"{name}.so"
+    if not so.is_file():
+        return None
+    st = so.stat()
+    return st.st_mtime_ns, st.st_size
 
 
 def is_loaded() -> bool:
@@ -119,23 +176,24 @@ def _build_and_load(verbose: bool) -> BuildInfo:
     directory = cache_root() / name
     directory.mkdir(parents=True, exist_ok=True)
     sources = [str(CSRC / s) for s in CPU_SOURCES + (CUDA_SOURCES if with_cuda else ())]
-    fresh = not any(directory.glob(f"{name}*.so"))
-    if fresh:
+    before = _library_stamp(directory, name)
+    if before is None:
         logger.info("compiling the plana3r native extension into %s (takes about a minute)", directory)
     start = time.perf_counter()
     try:
-        cpp_extension.load(
-            name=name,
-            sources=sources,
-            extra_cflags=list(CFLAGS) + (["-DPLANA3R_WITH_CUDA"] if with_cuda else []),
-            extra_cuda_cflags=list(CUDA_CFLAGS) if with_cuda else None,
-            extra_ldflags=list(LDFLAGS),
-            extra_include_paths=[str(CSRC)],
-            build_directory=str(directory),
-            with_cuda=with_cuda,
-            is_python_module=False,
-            verbose=verbose,
-        )
+        with _pinned_ninja():
+            cpp_extension.load(
+                name=name,
+                sources=sources,
+                extra_cflags=list(CFLAGS) + (["-DPLANA3R_WITH_CUDA"] if with_cuda else []),
+                extra_cuda_cflags=list(CUDA_CFLAGS) if with_cuda else None,
+                extra_ldflags=list(LDFLAGS),
+                extra_include_paths=[str(CSRC)],
+                build_directory=str(directory),
+                with_cuda=with_cuda,
+                is_python_module=False,
+                verbose=verbose,
+            )
     except Exception as e:
         raise ExtensionBuildError(
             f"building the plana3r native extension failed (build folder {directory}; run "
@@ -147,6 +205,14 @@ def _build_and_load(verbose: bool) -> BuildInfo:
 
     ops.register_autograd()
     seconds = time.perf_counter() - start
-    verb = "built" if fresh else "loaded"
+    compiled = _library_stamp(directory, name) != before
+    verb = "compiled" if compiled else "loaded (cached build)"
     logger.info("plana3r native extension %s in %.1f s (%s)", verb, seconds, directory)
-    return BuildInfo(name=name, directory=directory, with_cuda=with_cuda, seconds=seconds, source_hash=digest)
+    return BuildInfo(
+        name=name,
+        directory=directory,
+        with_cuda=with_cuda,
+        seconds=seconds,
+        source_hash=digest,
+        compiled=compiled,
+    )

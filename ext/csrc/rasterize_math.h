@@ -27,7 +27,7 @@ using std::floor;
 using std::fmax;
 using std::fmin;
 
-// Keep in sync with plana3r_ext/common.py (checked by tests/render/test_constants.py).
+// Keep in sync with plana3r_ext/common.py (checked by tests/render/test_render_hygiene.py).
 constexpr double kNearZ = 0.1;
 constexpr double kAlphaMin = 1e-4;
 constexpr double kTransmittanceMin = 1e-4;
