@@ -8,7 +8,7 @@ of time with `plana3r build-ext`.
 from setuptools import find_packages, setup
 
 packages = find_packages(
-    include=["plana3r_core", "plana3r_core.*", "service", "service.*", "worker", "worker.*"]
+    include=["plana3r_core", "plana3r_core.*", "jobs", "jobs.*", "service", "service.*", "worker", "worker.*"]
 )
 packages += ["plana3r_ext"] + ["plana3r_ext." + p for p in find_packages(where="ext")]
 package_dir = {"plana3r_ext": "ext"}

@@ -27,6 +27,7 @@ from plana3r_core.options import ReconstructOptions
 from plana3r_core.preprocess import Geometry, check_image, check_intrinsics, prepare_image
 from plana3r_core.primitives import Primitives
 from plana3r_core.reconstruction import Reconstruction, ViewResult
+from plana3r_core.resolution import MAX_OUTPUT_SIDE, bound_view
 
 logger = logging.getLogger(__name__)
 
@@ -110,6 +111,7 @@ def reconstruct(
     progress: Progress | None = None,
     *,
     render_backend: str | None = None,
+    max_output_side: int | None = MAX_OUTPUT_SIDE,
 ) -> Reconstruction:
     """Reconstruct the scene seen by `images` (uint8 RGB [H, W, 3], as uploaded; N >= 1).
 
@@ -117,12 +119,15 @@ def reconstruct(
     model: a Plana3R module (its device is used).  progress(stage, fraction) is called for the stages
     preprocess, encode, decode, primitives (and merge, segment when the planes module runs).
     render_backend: passed to `plana3r_core.render.render_primitives` (None = compiled).
+    max_output_side: long side of the per-view maps (`plana3r_core.resolution`; None = as uploaded).
     Returns poses T_1_from_k, primitives in camera 1's frame and per-view maps at the uploaded resolution.
     """
     from plana3r_core.render import render_primitives
 
     options = options or ReconstructOptions(model=getattr(getattr(model, "config", None), "name", "tiny"))
     Ks = _validate(images, intrinsics, model)
+    bounded = [bound_view(im, K, max_output_side) for im, K in zip(images, Ks, strict=True)]
+    images, Ks = [b[0] for b in bounded], [b[1] for b in bounded]
     cfg = model.config
     if options.model != cfg.name:
         logger.warning(

@@ -23,6 +23,8 @@ import torch
 from PIL import Image, ImageOps
 from torch import Tensor
 
+from plana3r_core.intrinsics import Intrinsics
+
 MIN_TOKENS_PER_SIDE = 2  # HPPA's gradient needs at least a 2x2 low-resolution grid
 
 
@@ -123,24 +125,5 @@ def load_image(path: str | Path) -> np.ndarray:
 
 
 def check_intrinsics(K: object, height: int, width: int, index: int = 0) -> np.ndarray:
-    """A finite pinhole K [3, 3] with positive focal lengths and the principal point inside the image."""
-    try:
-        K = np.asarray(K, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"intrinsics {index}: not a numeric 3x3 matrix") from None
-    if K.shape != (3, 3):
-        raise ValueError(f"intrinsics {index}: expected a 3x3 matrix, got shape {list(K.shape)}")
-    if not np.isfinite(K).all():
-        raise ValueError(f"intrinsics {index}: must be finite")
-    if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise ValueError(f"intrinsics {index}: fx and fy must be positive, got {K[0, 0]}, {K[1, 1]}")
-    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0:
-        raise ValueError(
-            f"intrinsics {index}: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}"
-        )
-    if not (-0.5 <= K[0, 2] <= width - 0.5 and -0.5 <= K[1, 2] <= height - 0.5):
-        raise ValueError(
-            f"intrinsics {index}: principal point ({K[0, 2]}, {K[1, 2]}) lies outside the "
-            f"{width}x{height} image"
-        )
-    return K
+    """A usable pinhole K [3, 3] for a `height` x `width` image (rules: `plana3r_core.intrinsics`)."""
+    return Intrinsics.from_matrix(K, index).checked(width, height, index).matrix()

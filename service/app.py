@@ -19,16 +19,17 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry
 
-from service import lifecycle
+from jobs import lifecycle
+from jobs.metrics import JobMetricsReader
+from jobs.results import ResultStore
+from jobs.settings import Settings, get_settings
+from jobs.store import JobStore
 from service.deps import AppState
-from service.jobstore import JobStore
 from service.limits import BodyLimitMiddleware, BodyTooLargeError, MetricsMiddleware
 from service.metrics import RedisJobCollector, RequestMetrics
 from service.problems import install_handlers, problem_response
-from service.resultstore import ResultStore
 from service.routes_health import router as health_router
 from service.routes_jobs import router as jobs_router
-from service.settings import Settings, get_settings
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ unless the server runs with auth off on loopback.
 """
 
 
-def create_app(settings: Settings | None = None, *, housekeeping: bool = True) -> FastAPI:
+def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     settings.check_auth_binding()
     text, raw = lifecycle.connect(settings.redis_url)
@@ -63,18 +64,15 @@ def create_app(settings: Settings | None = None, *, housekeeping: bool = True) -
     )
     registry.register(
         RedisJobCollector(
-            lambda: text,
-            settings.queue_prefix,
-            lambda: [lifecycle.queue_name(settings, m) for m in settings.models],
+            JobMetricsReader(text, settings.queue_prefix),
+            lambda: lifecycle.queue_depths(text, settings),
             lambda: len(store.live_workers()),
         )
     )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        keeper = lifecycle.Housekeeper(settings, results) if housekeeping else None
-        if keeper:
-            keeper.start()
+        # no background writers here: recovery of abandoned jobs and the cleaner run in the workers
         logger.info(
             "API ready: redis %s, data dir %s, auth %s",
             _redact(settings.redis_url),
@@ -84,8 +82,6 @@ def create_app(settings: Settings | None = None, *, housekeeping: bool = True) -
         try:
             yield
         finally:
-            if keeper:
-                keeper.stop()
             text.close()
             raw.close()
 

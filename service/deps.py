@@ -11,11 +11,11 @@ import redis
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from service.jobstore import JobStore
+from jobs.results import ResultStore
+from jobs.settings import Settings, hash_key
+from jobs.store import JobStore
 from service.metrics import RequestMetrics
 from service.problems import ProblemError
-from service.resultstore import ResultStore
-from service.settings import Settings, hash_key
 
 ANONYMOUS = "anonymous"  # owner of every job when auth is off (loopback only)
 
@@ -71,26 +71,14 @@ async def get_owner(
 OwnerDep = Annotated[str, Depends(get_owner)]
 
 
-def check_rate(state: AppState, owner: str) -> int:
-    """Fixed one-minute window per key, counted in Redis (shared by every API replica). Returns the queue
-    length read in the same round trip (enforced later, after an idempotent replay had its chance)."""
+def check_rate(state: AppState, owner: str) -> None:
+    """Fixed one-minute window per key, counted in Redis (shared by every API replica)."""
     limit = state.settings.rate_limit_per_minute
     now = time.time()
-    window = int(now // 60)
-    key = f"{state.settings.queue_prefix}:rate:{owner}:{window}"
-    prefix = state.settings.queue_prefix
-    with state.text.pipeline(transaction=False) as pipe:
-        pipe.incr(key)
-        pipe.expire(key, 120)
-        for m in state.settings.models:
-            pipe.llen(f"rq:queue:{prefix}-{m}")
-        out = pipe.execute()
-    count, queued = out[0], int(sum(out[2:]))
-    if count > limit:
+    if state.store.count_submission(owner, int(now // 60)) > limit:
         retry = max(1, int(60 - now % 60) + 1)
         raise ProblemError(
             "rate-limited",
             f"more than {limit} submissions per minute with this key",
             headers={"Retry-After": str(retry)},
         )
-    return queued

@@ -1,10 +1,10 @@
-"""RFC 9457 problem details: one stable `type` URI per error kind, and the FastAPI handlers that emit them."""
+"""The FastAPI side of RFC 9457 problem details: `ProblemError` and the handlers that turn every error into
+problem+json. The kinds themselves (one stable `type` per error) are in `jobs.problems`."""
 
 from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass
 from typing import Any
 
 import redis
@@ -13,57 +13,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from jobs.problems import KINDS, PROBLEM_MEDIA_TYPE, problem_body
+
 logger = logging.getLogger(__name__)
-
-PROBLEM_MEDIA_TYPE = "application/problem+json"
-TYPE_BASE = "https://plana3r.dev/problems/"
-
-
-@dataclass(frozen=True)
-class ProblemKind:
-    slug: str
-    status: int
-    title: str
-
-    @property
-    def type(self) -> str:
-        return TYPE_BASE + self.slug
-
-
-KINDS: dict[str, ProblemKind] = {
-    k.slug: k
-    for k in [
-        ProblemKind("bad-request", 400, "Malformed request"),
-        ProblemKind("unauthorized", 401, "Missing or invalid API key"),
-        ProblemKind("job-not-found", 404, "Job not found"),
-        ProblemKind("artifact-not-found", 404, "Artifact not found"),
-        ProblemKind("not-found", 404, "Not found"),
-        ProblemKind("method-not-allowed", 405, "Method not allowed"),
-        ProblemKind("job-not-finished", 409, "Job has no result yet"),
-        ProblemKind(
-            "idempotency-in-progress", 409, "A request with this Idempotency-Key is still being handled"
-        ),
-        ProblemKind("payload-too-large", 413, "Upload too large"),
-        ProblemKind("image-too-large", 413, "Image has too many pixels"),
-        ProblemKind("unsupported-media-type", 415, "Unsupported media type"),
-        ProblemKind("invalid-image", 422, "Image cannot be used"),
-        ProblemKind("invalid-image-count", 422, "Wrong number of images"),
-        ProblemKind("invalid-intrinsics", 422, "Invalid intrinsics"),
-        ProblemKind("invalid-options", 422, "Invalid options"),
-        ProblemKind("invalid-request", 422, "Invalid request"),
-        ProblemKind("invalid-cursor", 422, "Invalid pagination cursor"),
-        ProblemKind("idempotency-key-reused", 422, "Idempotency-Key reused with a different payload"),
-        ProblemKind("rate-limited", 429, "Too many requests"),
-        ProblemKind("internal-error", 500, "Internal server error"),
-        ProblemKind("queue-full", 503, "Queue is full"),
-        ProblemKind("service-unavailable", 503, "Service unavailable"),
-        # failures of a job (in the job body's `error`, never an HTTP response)
-        ProblemKind("job-failed", 500, "Reconstruction failed"),
-        ProblemKind("worker-lost", 500, "The worker running this job stopped"),
-        ProblemKind("job-timeout", 500, "Reconstruction took too long"),
-        ProblemKind("inputs-missing", 500, "The job's inputs are gone"),
-    ]
-}
 
 _BY_STATUS = {
     400: "bad-request",
@@ -87,15 +39,6 @@ class ProblemError(Exception):
         self.detail = detail
         self.headers = headers or {}
         self.extra = extra
-
-
-def problem_body(slug: str, detail: str, instance: str | None = None, **extra: Any) -> dict[str, Any]:
-    kind = KINDS[slug]
-    body: dict[str, Any] = {"type": kind.type, "title": kind.title, "status": kind.status, "detail": detail}
-    if instance:
-        body["instance"] = instance
-    body.update(extra)
-    return body
 
 
 def problem_response(

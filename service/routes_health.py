@@ -29,7 +29,11 @@ async def healthz() -> Health:
     responses={503: {"model": Ready, "description": "Redis unreachable or no worker ready"}},
 )
 def readyz(request: Request) -> JSONResponse:
-    """Ready = Redis reachable and at least one live worker that loaded the model and the extension.
+    """Ready = Redis reachable and at least one live worker ready to run jobs (for the real backend: the
+    model and the native extension loaded and self-checked).
+
+    `backends` counts ready workers by backend (`real`, `simulated`): a deployment running the simulated
+    stand-in is visible here, and `ext_loaded` says how many of them loaded the native extension.
 
     `models` breaks the workers down by the model they serve (one queue per model), so a deployment that
     accepts several models can see which of them has no worker."""
@@ -37,7 +41,7 @@ def readyz(request: Request) -> JSONResponse:
     served = state.settings.models
     try:
         state.text.ping()
-        workers = [w for w in state.store.live_workers() if w.get("ext_loaded") == "1"]
+        live = state.store.live_workers()
     except redis.RedisError as exc:
         body = Ready(
             ready=False,
@@ -47,11 +51,13 @@ def readyz(request: Request) -> JSONResponse:
             detail=f"Redis unreachable ({type(exc).__name__})",
         )
         return JSONResponse(body.model_dump(), status_code=503)
+    workers = [w for w in live if w.get("ready") == "1"]
     per_model = Counter(w.get("model", "") for w in workers)
+    backends = Counter(w.get("backend", "") or "unknown" for w in workers)
     ok = bool(workers)
     idle = [m for m in served if per_model[m] == 0]
     if not ok:
-        detail = "no live worker with the extension loaded"
+        detail = "no live worker ready (model and extension loaded)"
     elif idle:
         detail = "no live worker for model " + ", ".join(idle)
     else:
@@ -61,6 +67,8 @@ def readyz(request: Request) -> JSONResponse:
         redis=True,
         workers=len(workers),
         models={m: per_model[m] for m in served},
+        backends=dict(sorted(backends.items())),
+        ext_loaded=sum(w.get("ext_loaded") == "1" for w in workers),
         detail=detail,
     )
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)

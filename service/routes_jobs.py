@@ -8,6 +8,7 @@ import hashlib
 import json
 import logging
 import time
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated
 
@@ -18,9 +19,12 @@ from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.formparsers import MultiPartException
 
-from service import lifecycle
+from jobs import lifecycle
+from jobs.manifest import VIEW_NAMES, predicts_fov
+from jobs.settings import Settings
+from jobs.store import FINISHED, JobRecord, new_job_id
+from plana3r_core.options import ReconstructOptions
 from service.deps import AppState, OwnerDep, StateDep, check_rate, get_state
-from service.jobstore import FINISHED, JobRecord, new_job_id
 from service.limits import BodyTooLargeError
 from service.multipart import FilePartTooLargeError, parse_form
 from service.problems import ProblemError
@@ -150,6 +154,16 @@ async def submit_job(
         await form.close()
 
 
+@dataclass
+class Upload:
+    """A validated submission: what is stored and queued."""
+
+    images: list[ImageIn]
+    intrinsics: list[dict] | None
+    options: ReconstructOptions
+    fingerprint: str
+
+
 def _submit(
     state: AppState,
     owner: str,
@@ -157,100 +171,131 @@ def _submit(
     fields: dict[str, str | None],
     idem_key: str | None,
 ) -> JSONResponse:
-    settings = state.settings
+    """rate limit -> validate -> fingerprint -> idempotent replay? -> store inputs -> record + enqueue."""
     # the rate limit comes before any image is decoded (the multipart body is parsed by then: a malformed
-    # request is refused as such whatever the rate); the queue length is read in the same round trip
-    queued = check_rate(state, owner)
+    # request is refused as such whatever the rate)
+    check_rate(state, owner)
+    upload = _validate(state.settings, files, fields)
+    key_sha = hashlib.sha256(idem_key.encode()).hexdigest() if idem_key else None
+    job_id = new_job_id()
+    if key_sha:
+        replay = _idempotent_replay(state, owner, key_sha, job_id, upload.fingerprint)
+        if replay is not None:
+            return replay
+    try:
+        rec = _store_and_enqueue(state, owner, job_id, upload)
+    except BaseException:
+        if key_sha:
+            state.store.idem_release(owner, key_sha)
+        raise
+    state.metrics.submissions.inc()
+    logger.info("job %s queued: %d images, model %s", job_id, rec.n_images, rec.model)
+    return _job_response(state, rec, 202, Location=f"/v1/jobs/{job_id}")
+
+
+def _validate(settings: Settings, files: list[UploadFile], fields: dict[str, str | None]) -> Upload:
+    """Image count, options, every image (format, size, pixels, decode), intrinsics; then the fingerprint."""
     n = len(files)
     if not settings.min_images <= n <= settings.max_images:
         raise ProblemError(
             "invalid-image-count", f"{n} images sent; send {settings.min_images} to {settings.max_images}"
         )
     options = parse_options(fields["options"], settings)
-    images: list[ImageIn] = []
-    for k, f in enumerate(files):
-        data = read_limited(f.file, settings.max_image_bytes, k)
-        images.append(check_image(data, f.content_type, k, settings))
-    intrinsics = parse_intrinsics(fields["intrinsics"], images, options.model in settings.fov_models)
-    opts = options.model_dump(mode="json")
-
+    images = [
+        check_image(read_limited(f.file, settings.max_image_bytes, k), f.content_type, k, settings)
+        for k, f in enumerate(files)
+    ]
+    _check_job_pixels(images, settings.max_job_pixels)
+    intrinsics = parse_intrinsics(fields["intrinsics"], images, predicts_fov(options.model))
     fp = hashlib.sha256()
     for img in images:
         fp.update(hashlib.sha256(img.data).digest())
-    fp.update(json.dumps([intrinsics, opts], sort_keys=True).encode())
-    fingerprint = fp.hexdigest()
+    fp.update(json.dumps([intrinsics, options.model_dump(mode="json")], sort_keys=True).encode())
+    return Upload(images, intrinsics, options, fp.hexdigest())
 
-    job_id = new_job_id()
-    key_sha = hashlib.sha256(idem_key.encode()).hexdigest() if idem_key else None
-    if key_sha:
-        earlier = state.store.idem_claim(owner, key_sha, job_id, fingerprint, settings.idempotency_ttl_s)
-        if earlier is not None:
-            if earlier["fingerprint"] != fingerprint:
-                raise ProblemError(
-                    "idempotency-key-reused", "this Idempotency-Key was used with a different payload"
-                )
-            rec = state.store.get_owned(earlier["job_id"], owner)
-            if rec is None:
-                raise ProblemError(
-                    "idempotency-in-progress",
-                    "the first request with this key is still being handled; retry shortly",
-                    headers={"Retry-After": "1"},
-                )
-            return _job_response(
-                state, rec, 200, Location=f"/v1/jobs/{rec.id}", **{"Idempotent-Replayed": "true"}
-            )
-    try:
-        if queued >= settings.max_queue_length:
-            state.metrics.rejections.labels("queue-full").inc()
-            raise ProblemError(
-                "queue-full",
-                f"{settings.max_queue_length} jobs are waiting; retry later",
-                headers={"Retry-After": str(settings.retry_after_s)},
-            )
-        try:
-            state.results.write_inputs(
-                job_id,
-                [(img.data, img.ext) for img in images],
-                {
-                    "intrinsics": intrinsics,
-                    "options": opts,
-                    "sizes": [[img.width, img.height] for img in images],
-                },
-            )
-        except OSError as exc:  # the result store is full, read-only or gone: nothing was queued
-            logger.error("job %s: cannot store the inputs: %s", job_id, exc)
-            why = exc.strerror or type(exc).__name__
-            raise ProblemError(
-                "service-unavailable",
-                f"the result store cannot take uploads now ({why}); retry later",
-                headers={"Retry-After": str(settings.retry_after_s)},
-            ) from None
-        rec = JobRecord(
-            id=job_id,
-            owner=owner,
-            status="queued",
-            created_at=time.time(),
-            model=options.model,
-            n_images=n,
-            options=opts,
-            fingerprint=fingerprint,
-            stage="queued",
+
+def _check_job_pixels(images: list[ImageIn], limit: int) -> None:
+    """The per-job pixel budget: a job's cost in the worker grows with its total pixels."""
+    total = sum(img.width * img.height for img in images)
+    if total > limit:
+        raise ProblemError(
+            "job-too-large",
+            f"the {len(images)} images have {total} pixels together, more than the {limit} a job may have; "
+            "send fewer or smaller images",
+            pixels=total,
+            limit=limit,
         )
-        try:  # the record and the queue entry are written in one MULTI/EXEC: both or neither
-            with state.raw.pipeline() as pipe:
-                lifecycle.enqueue(state.raw, settings, job_id, options.model, attempt=1, pipeline=pipe)
-                state.store.create(rec, settings.result_ttl_s + settings.job_timeout_s, pipe)
-                pipe.execute()
-        except Exception:
-            state.results.remove(job_id)
-            raise
+
+
+def _idempotent_replay(
+    state: AppState, owner: str, key_sha: str, job_id: str, fingerprint: str
+) -> JSONResponse | None:
+    """Claim the Idempotency-Key for `job_id`; when an earlier request holds it, answer with its job."""
+    earlier = state.store.idem_claim(owner, key_sha, job_id, fingerprint, state.settings.idempotency_ttl_s)
+    if earlier is None:
+        return None
+    if earlier["fingerprint"] != fingerprint:
+        raise ProblemError("idempotency-key-reused", "this Idempotency-Key was used with a different payload")
+    rec = state.store.get_owned(earlier["job_id"], owner)
+    if rec is None:
+        raise ProblemError(
+            "idempotency-in-progress",
+            "the first request with this key is still being handled; retry shortly",
+            headers={"Retry-After": "1"},
+        )
+    return _job_response(state, rec, 200, Location=f"/v1/jobs/{rec.id}", **{"Idempotent-Replayed": "true"})
+
+
+def _store_and_enqueue(state: AppState, owner: str, job_id: str, upload: Upload) -> JobRecord:
+    """Write the inputs to the result store, then the record and the queue entry in one transaction that
+    also checks the queue length; on any failure nothing is left behind."""
+    settings = state.settings
+    opts = upload.options.model_dump(mode="json")
+    _write_inputs(state, job_id, upload, opts)
+    rec = JobRecord(
+        id=job_id,
+        owner=owner,
+        status="queued",
+        created_at=time.time(),
+        model=upload.options.model,
+        n_images=len(upload.images),
+        options=opts,
+        fingerprint=upload.fingerprint,
+        stage="queued",
+    )
+    retry = {"Retry-After": str(settings.retry_after_s)}
+    try:
+        lifecycle.submit(state.store, state.raw, settings, rec)
+    except lifecycle.QueueFullError:
+        state.results.remove(job_id)
+        state.metrics.rejections.labels("queue-full").inc()
+        detail = f"{settings.max_queue_length} jobs are waiting; retry later"
+        raise ProblemError("queue-full", detail, headers=retry) from None
+    except lifecycle.QueueBusyError:
+        state.results.remove(job_id)
+        raise ProblemError("service-unavailable", "the queue is busy; retry shortly", headers=retry) from None
     except BaseException:
-        if key_sha:
-            state.store.idem_release(owner, key_sha)
+        state.results.remove(job_id)
         raise
-    state.metrics.submissions.inc()
-    logger.info("job %s queued: %d images, model %s", job_id, n, options.model)
-    return _job_response(state, rec, 202, Location=f"/v1/jobs/{job_id}")
+    return rec
+
+
+def _write_inputs(state: AppState, job_id: str, upload: Upload, opts: dict) -> None:
+    request = {
+        "intrinsics": upload.intrinsics,
+        "options": opts,
+        "sizes": [[img.width, img.height] for img in upload.images],
+    }
+    try:
+        state.results.write_inputs(job_id, [(img.data, img.ext) for img in upload.images], request)
+    except OSError as exc:  # the result store is full, read-only or gone: nothing was queued
+        logger.error("job %s: cannot store the inputs: %s", job_id, exc)
+        why = exc.strerror or type(exc).__name__
+        raise ProblemError(
+            "service-unavailable",
+            f"the result store cannot take uploads now ({why}); retry later",
+            headers={"Retry-After": str(state.settings.retry_after_s)},
+        ) from None
 
 
 def _encode_cursor(rec: JobRecord) -> str:
@@ -299,9 +344,7 @@ def _owned(state: AppState, job_id: str, owner: str) -> JobRecord:
     rec = state.store.get_owned(job_id, owner)
     if rec is None:
         raise ProblemError("job-not-found", "no such job (or it expired, or it is not yours)")
-    if rec.status == "running":
-        rec = lifecycle.abandon_if_dead(state.store, state.raw, state.settings, rec)
-    return rec
+    return rec  # a read never writes: jobs of dead workers are recovered by the workers' reaper
 
 
 @router.get(
@@ -443,11 +486,7 @@ def get_primitives(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileRespo
     )
 
 
-class ViewFile(StrEnum):
-    segmentation = "segmentation.png"
-    labels = "labels.png"
-    depth = "depth.png"
-    normal = "normal.png"
+ViewFile = StrEnum("ViewFile", {name: f"{name}.png" for name in VIEW_NAMES})  # the manifest's view images
 
 
 @router.get(
@@ -488,5 +527,5 @@ def list_models(state: StateDep, owner: OwnerDep) -> ModelList:
     """The model names `options.model` accepts, and whether each needs intrinsics."""
     s = state.settings
     return ModelList(
-        data=[ModelInfo(name=m, predicts_fov=m in s.fov_models) for m in s.models], auth=s.auth_enabled
+        data=[ModelInfo(name=m, predicts_fov=predicts_fov(m)) for m in s.models], auth=s.auth_enabled
     )

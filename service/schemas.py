@@ -5,9 +5,10 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from service.jobstore import JobRecord
+from jobs.manifest import JOB_STAGES, VIEW_NAMES
+from jobs.store import JobRecord
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
 
@@ -29,17 +30,12 @@ class Problem(BaseModel):
 
 
 class JobProgress(BaseModel):
-    stage: str | None = Field(
-        None, description="queued, preprocess, encode, decode, primitives, merge, segment, export, done"
-    )
+    stage: str | None = Field(None, description=", ".join(("queued", *JOB_STAGES, "done")))
     fraction: float = Field(..., ge=0, le=1, description="overall progress 0..1")
 
 
-class ViewLinks(BaseModel):
-    segmentation: str
-    labels: str
-    depth: str
-    normal: str
+# one link per view image of the manifest (segmentation, labels, depth, normal)
+ViewLinks = create_model("ViewLinks", **{name: (str, ...) for name in VIEW_NAMES})  # type: ignore[call-overload]
 
 
 class JobLinks(BaseModel):
@@ -48,7 +44,7 @@ class JobLinks(BaseModel):
     scene_glb: str | None = None
     scene_textured_glb: str | None = None
     primitives_ply: str | None = None
-    views: list[ViewLinks] = Field(default_factory=list)
+    views: list[ViewLinks] = Field(default_factory=list)  # type: ignore[valid-type]
 
 
 class JobPublic(BaseModel):
@@ -81,14 +77,7 @@ class JobPublic(BaseModel):
             for k in range(rec.n_images):
                 if any(a.startswith(f"views/{k}/") for a in have):
                     v = f"{base}/views/{k}"
-                    links.views.append(
-                        ViewLinks(
-                            segmentation=f"{v}/segmentation.png",
-                            labels=f"{v}/labels.png",
-                            depth=f"{v}/depth.png",
-                            normal=f"{v}/normal.png",
-                        )
-                    )
+                    links.views.append(ViewLinks(**{n: f"{v}/{n}.png" for n in VIEW_NAMES}))
         return cls(
             id=rec.id,
             status=rec.status,  # type: ignore[arg-type]
@@ -128,12 +117,17 @@ class Health(BaseModel):
 class Ready(BaseModel):
     ready: bool
     redis: bool
-    workers: int = Field(..., description="live workers with the extension loaded")
+    workers: int = Field(..., description="live workers ready to run jobs")
     models: dict[str, int] = Field(
         default_factory=dict,
-        description="live workers with the extension loaded, per model this server accepts (0: jobs for "
-        "that model wait in its queue until a worker for it starts)",
+        description="ready workers per model this server accepts (0: jobs for that model wait in its "
+        "queue until a worker for it starts)",
     )
+    backends: dict[str, int] = Field(
+        default_factory=dict,
+        description="ready workers per backend: `real` runs the model; `simulated` is a stand-in without one",
+    )
+    ext_loaded: int = Field(0, description="ready workers that loaded the native extension")
     detail: str | None = None
 
 

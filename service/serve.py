@@ -125,7 +125,7 @@ class Supervisor:
         return subprocess.Popen(cmd, env=self.env, stdin=subprocess.DEVNULL, start_new_session=True)
 
     def run(self) -> int:
-        from service.settings import Settings
+        from jobs.settings import Settings
 
         a = self.args
         env = dict(os.environ)

@@ -1,5 +1,6 @@
 """Validation of an upload before anything is queued: images (format, size, pixel count, decode),
-intrinsics (finite, positive focal, principal point inside its image) and options.
+intrinsics (`plana3r_core.intrinsics`: finite, focal lengths in range, principal point inside the image)
+and options.
 
 Every failure raises `ProblemError` with a stable type; nothing here touches Redis or the filesystem.
 """
@@ -8,7 +9,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import warnings
 from dataclasses import dataclass
 from typing import Any, BinaryIO
@@ -16,10 +16,11 @@ from typing import Any, BinaryIO
 from PIL import Image
 from pydantic import ValidationError
 
+from jobs.settings import Settings
+from plana3r_core.intrinsics import Intrinsics, IntrinsicsError
 from plana3r_core.options import ReconstructOptions
 from service.png_check import png_data_complete
 from service.problems import ProblemError
-from service.settings import Settings
 
 FORMATS = {"JPEG": "jpg", "PNG": "png", "WEBP": "webp"}
 ACCEPTED_CONTENT_TYPES = {
@@ -158,34 +159,11 @@ def parse_intrinsics(raw: str | None, images: list[ImageIn], model_predicts_fov:
 
 
 def _check_k(item: Any, img: ImageIn, k: int) -> dict[str, float]:
-    if not isinstance(item, dict):
-        raise ProblemError("invalid-intrinsics", f"intrinsics {k} must be an object {{fx, fy, cx, cy}}")
-    extra = set(item) - {"fx", "fy", "cx", "cy"}
-    if extra:
-        raise ProblemError("invalid-intrinsics", f"intrinsics {k}: unknown fields {sorted(extra)}")
-    vals: dict[str, float] = {}
-    for name in ("fx", "fy", "cx", "cy"):
-        v = item.get(name)
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} must be a number")
-        try:
-            fv = float(v)
-        except OverflowError:  # an integer beyond float range
-            fv = math.inf
-        if not math.isfinite(fv):
-            raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} is not finite")
-        vals[name] = fv
-    for name in ("fx", "fy"):
-        if vals[name] <= 0:
-            raise ProblemError("invalid-intrinsics", f"intrinsics {k}: {name} must be positive")
-    # pixel centres are at integer coordinates, so the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]
-    if not (-0.5 <= vals["cx"] <= img.width - 0.5 and -0.5 <= vals["cy"] <= img.height - 0.5):
-        raise ProblemError(
-            "invalid-intrinsics",
-            f"intrinsics {k}: principal point ({vals['cx']}, {vals['cy']}) is outside the "
-            f"{img.width}x{img.height} image",
-        )
-    return vals
+    """One K: the library's `Intrinsics` rules (finite, focal range, principal point inside), as a 422."""
+    try:
+        return Intrinsics.from_mapping(item, k).checked(img.width, img.height, k).as_dict()
+    except IntrinsicsError as exc:
+        raise ProblemError("invalid-intrinsics", str(exc)) from None
 
 
 def parse_options(raw: str | None, settings: Settings) -> ReconstructOptions:

@@ -1,4 +1,5 @@
-"""What a worker runs a job with. `PLANA3R_PIPELINE` names the backend class as `module:Class`.
+"""What a worker runs a job with. `PLANA3R_PIPELINE` names the backend: `real` (the default), `simulated`,
+or any class as `module:Class`.
 
 - `RealBackend` (the default): the native extension (`plana3r_ext.loader.load`) and the model
   (`plana3r_core.model.load_model`) are loaded once at start-up; jobs run `plana3r_core.pipeline.reconstruct`
@@ -23,6 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from jobs.manifest import ARTIFACT_FILES, PIPELINE_STAGES, VIEW_NAMES
 from plana3r_core.options import ReconstructOptions
 
 logger = logging.getLogger(__name__)
@@ -48,9 +50,12 @@ class Backend(Protocol):
 
 
 def load_backend(spec: str) -> Backend:
+    named = {"real": RealBackend, "simulated": SimulatedBackend}
+    if spec in named:
+        return named[spec]()
     module_name, _, cls_name = spec.partition(":")
     if not cls_name:
-        raise ValueError(f"PLANA3R_PIPELINE must be 'module:Class', got {spec!r}")
+        raise ValueError(f"PLANA3R_PIPELINE must be real, simulated or 'module:Class', got {spec!r}")
     cls = getattr(importlib.import_module(module_name), cls_name)
     return cls()
 
@@ -87,6 +92,7 @@ class RealBackend:
         )
         logger.info("render self-check on %s: %s", self.device, check)
         return {
+            "ext_loaded": True,  # load_ext() and the self-check above raise otherwise
             "ext": _describe(ext),
             "device": self.device,
             "load_s": round(t2 - t0, 2),
@@ -96,7 +102,8 @@ class RealBackend:
     def reconstruct(self, images, intrinsics, options, progress):
         from plana3r_core.pipeline import reconstruct
 
-        return reconstruct(images, intrinsics, self.model, options, progress=progress)
+        # the worker bounded the images (and K) to PLANA3R_MAX_OUTPUT_SIDE when it loaded them
+        return reconstruct(images, intrinsics, self.model, options, progress=progress, max_output_side=None)
 
     def write_artifacts(self, recon, out_dir, options):
         from plana3r_core.export import write_artifacts
@@ -143,9 +150,6 @@ def _describe(ext: Any) -> str:
     return getattr(ext, "__name__", None) or type(ext).__name__
 
 
-STAGES = ("preprocess", "encode", "decode", "primitives", "merge", "segment")
-
-
 class SimulatedBackend:
     """A stand-in pipeline with the real call shape. Env knobs:
     PLANA3R_SIM_STAGE_S    seconds spent in each stage (default 0)
@@ -157,10 +161,12 @@ class SimulatedBackend:
     def start(self, model: str, checkpoint: Path | None, device: str) -> dict[str, Any]:
         self.stage_s = float(os.environ.get("PLANA3R_SIM_STAGE_S", "0") or 0)
         self.fail_stage = os.environ.get("PLANA3R_SIM_FAIL_STAGE", "")
-        return {"ext": "simulated", "device": "cpu", "load_s": 0.0}
+        # no extension is loaded; /readyz counts a simulated worker only when the deployment says
+        # PLANA3R_PIPELINE=simulated (load tests), and shows its backend either way
+        return {"ext_loaded": False, "ext": "simulated", "device": "cpu", "load_s": 0.0}
 
     def reconstruct(self, images, intrinsics, options, progress):
-        for stage in STAGES:
+        for stage in PIPELINE_STAGES:
             progress(stage, 0.0)
             if self.stage_s:
                 time.sleep(self.stage_s)
@@ -190,12 +196,8 @@ class SimulatedBackend:
             vdir = out_dir / "views" / str(k)
             vdir.mkdir(parents=True)
             small = (max(1, w // 8), max(1, h // 8))
-            for name, mode in (
-                ("segmentation", "RGB"),
-                ("labels", "I;16"),
-                ("depth", "I;16"),
-                ("normal", "RGB"),
-            ):
+            for name in VIEW_NAMES:
+                mode = "I;16" if name in ("labels", "depth") else "RGB"
                 Image.new(mode, small).save(vdir / f"{name}.png")
         summary = {
             "model": recon["model"],
@@ -205,12 +207,20 @@ class SimulatedBackend:
             "counts": {"views": len(views), "planes": 0, "primitives": 0},
             "timings_ms": {},
         }
-        (out_dir / "result.json").write_text(json.dumps(summary))
-        (out_dir / "scene.glb").write_bytes(_empty_glb())
-        (out_dir / "primitives.ply").write_text(
-            "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
-            "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
-        )
+        contents = {
+            "result.json": json.dumps(summary).encode(),
+            "scene.glb": _empty_glb(),
+            "primitives.ply": _EMPTY_PLY,
+        }
+        for name in ARTIFACT_FILES:  # the manifest's whole-job files (scene_textured.glb is optional)
+            if name in contents:
+                (out_dir / name).write_bytes(contents[name])
+
+
+_EMPTY_PLY = (
+    b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+    b"property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+)
 
 
 def _empty_glb() -> bytes:

@@ -85,13 +85,14 @@ def _worker_class():
 def run(args: argparse.Namespace) -> int:
     from rq.serializers import JSONSerializer
 
-    from service import lifecycle
-    from service.jobstore import JobStore
-    from service.metrics import JobMetricsWriter
-    from service.resultstore import ResultStore
-    from service.settings import get_settings
+    from jobs import lifecycle
+    from jobs.metrics import JobMetricsWriter
+    from jobs.results import ResultStore
+    from jobs.settings import get_settings
+    from jobs.store import JobStore
     from worker import runtime
     from worker.backends import load_backend
+    from worker.reaper import Housekeeper
 
     for flag, env in (
         ("model", "PLANA3R_MODEL"),
@@ -139,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
             "pid": os.getpid(),
             "model": settings.model,
             "backend": backend.name,
-            "ext_loaded": True,
+            "ready": True,  # backend.start() succeeded: this worker can run jobs
+            "ext_loaded": bool(info.get("ext_loaded", False)),
             "ext": info.get("ext", ""),
             "device": info.get("device", ""),
             "render_check": info.get("render_check", ""),
@@ -150,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     runtime.install(rt)
     heartbeat = runtime.Heartbeat(rt)
     heartbeat.start()
-    keeper = lifecycle.Housekeeper(settings, results)
+    keeper = Housekeeper(settings, results)
     keeper.start()
     queue = lifecycle.get_queue(raw, settings, settings.model)
     ModelWorker = _worker_class()

@@ -4,6 +4,7 @@ before the first job, read by the job function (the worker runs jobs in its own 
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import socket
 import threading
@@ -13,11 +14,13 @@ from typing import Any
 
 import redis
 
-from service.jobstore import JobStore
-from service.metrics import JobMetricsWriter
-from service.resultstore import ResultStore
-from service.settings import Settings
+from jobs.metrics import JobMetricsWriter
+from jobs.results import ResultStore
+from jobs.settings import Settings
+from jobs.store import JobStore
 from worker.backends import Backend
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -80,5 +83,9 @@ class Heartbeat:
 
     def _loop(self) -> None:
         while not self._stop.wait(self.rt.settings.worker_heartbeat_s):
-            with contextlib.suppress(redis.RedisError):  # Redis restarting: the next beat re-creates the key
+            try:
                 self.beat()
+            except redis.RedisError:  # Redis restarting: the next beat re-creates the key
+                pass
+            except Exception:  # e.g. a MemoryError while a job is at its memory cap: beat again next time
+                logger.warning("heartbeat failed", exc_info=True)

@@ -14,6 +14,7 @@ import logging
 import shutil
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +23,13 @@ import redis
 from PIL import Image
 from rq.timeouts import JobTimeoutException
 
+from jobs.manifest import JOB_STAGES
+from jobs.problems import problem_body
 from plana3r_core.options import ReconstructOptions
-from service.problems import problem_body
-from worker import runtime
+from plana3r_core.resolution import bound_view
+from worker import limits, runtime
 
 logger = logging.getLogger(__name__)
-
-STAGES = ("preprocess", "encode", "decode", "primitives", "merge", "segment", "export")
 
 
 class JobCanceledError(Exception):
@@ -52,8 +53,8 @@ class ProgressReporter:
             self._close_stage(now)
             self.stage = stage
         f = 0.0 if fraction is None else min(max(float(fraction), 0.0), 1.0)
-        if stage in STAGES:
-            self.overall = max(self.overall, (STAGES.index(stage) + f) / len(STAGES))
+        if stage in JOB_STAGES:
+            self.overall = max(self.overall, (JOB_STAGES.index(stage) + f) / len(JOB_STAGES))
         try:
             canceled = self.rt.store.progress(self.job_id, stage, round(self.overall, 4))
         except redis.RedisError as exc:  # Redis restarting: progress is best effort, the job goes on
@@ -97,10 +98,60 @@ def _durable(fn: Callable[[], Any], what: str, give_up_s: float = 600.0) -> Any:
             delay = min(delay * 2, 5.0)
 
 
+@dataclass
+class JobInputs:
+    images: list[np.ndarray]
+    intrinsics: list[np.ndarray] | None
+    options: ReconstructOptions
+
+
+class InputsMissingError(Exception):
+    """The job's uploaded inputs are no longer in the result store."""
+
+
 def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
+    """Claim -> load inputs -> reconstruct -> write and publish artifacts -> mark succeeded (or failed)."""
     rt = runtime.current()
-    store, results, settings = rt.store, rt.results, rt.settings
-    started = time.time()
+    if not _claim(rt, job_id, attempt):
+        rec = rt.store.get(job_id)
+        logger.info("job %s: not started (status %s)", job_id, rec.status if rec else "gone")
+        return {"skipped": rec.status if rec else "gone"}
+    reporter = ProgressReporter(rt, job_id)
+    try:
+        inputs = _load_inputs(rt, job_id)
+        logger.info(
+            "job %s: %d images, model %s (attempt %d)",
+            job_id,
+            len(inputs.images),
+            inputs.options.model,
+            attempt,
+        )
+        compute_ms, pipeline_timings = _reconstruct_and_publish(rt, job_id, inputs, reporter)
+        return _mark_succeeded(rt, job_id, reporter, compute_ms, pipeline_timings)
+    except InputsMissingError:
+        return _fail(rt, job_id, "inputs-missing", "the job's uploaded inputs are no longer in the store")
+    except JobCanceledError:
+        return _mark_canceled(rt, job_id, reporter)
+    except JobTimeoutException:
+        logger.error("job %s timed out after %d s", job_id, rt.settings.job_timeout_s)
+        detail = f"the reconstruction took longer than {rt.settings.job_timeout_s} s"
+        _fail(rt, job_id, "job-timeout", detail, reporter)
+        raise
+    except Exception as exc:
+        if limits.is_out_of_memory(exc):
+            logger.error("job %s: over its memory limit in stage %s (%s)", job_id, reporter.stage, exc)
+            _fail(rt, job_id, "job-memory", _memory_message(rt, reporter.stage), reporter)
+        else:
+            logger.exception("job %s failed in stage %s", job_id, reporter.stage)
+            _fail(rt, job_id, "job-failed", _public_message(exc, reporter.stage), reporter)
+        raise
+    finally:
+        _release(rt, job_id)
+
+
+def _claim(rt: runtime.Runtime, job_id: str, attempt: int) -> bool:
+    """queued -> running (compare-and-set), then say so in the running set and the heartbeat."""
+    store, started = rt.store, time.time()
     prev = _durable(
         lambda: store.transition(
             job_id,
@@ -115,88 +166,101 @@ def run_job(job_id: str, attempt: int = 1) -> dict[str, Any]:
         f"job {job_id}: start",
     )
     if prev is None:
-        rec = store.get(job_id)
-        logger.info("job %s: not started (status %s)", job_id, rec.status if rec else "gone")
-        return {"skipped": rec.status if rec else "gone"}
-    _durable(lambda: store.r.sadd(store.running_key, job_id), f"job {job_id}: start")
+        return False
+    _durable(lambda: store.mark_running(job_id), f"job {job_id}: start")
     rt.current_job = job_id
-    _durable(lambda: store.r.hset(store.worker_key(rt.name), "current_job", job_id), f"job {job_id}: start")
-    reporter = ProgressReporter(rt, job_id)
-    tmp: Path | None = None
+    _durable(lambda: store.set_current_job(rt.name, job_id), f"job {job_id}: start")
+    return True
+
+
+def _load_inputs(rt: runtime.Runtime, job_id: str) -> JobInputs:
     try:
-        try:
-            paths, request = results.read_inputs(job_id)
-        except FileNotFoundError:
-            return _fail(rt, job_id, "inputs-missing", "the job's uploaded inputs are no longer in the store")
-        options = ReconstructOptions.model_validate(request["options"])
-        images = [_load_image(p) for p in paths]
-        intrinsics = [_k_matrix(k) for k in request["intrinsics"]] if request.get("intrinsics") else None
-        logger.info("job %s: %d images, model %s (attempt %d)", job_id, len(images), options.model, attempt)
-        # compute_ms = time inside the backend (model + artifacts); everything else is service overhead
+        paths, request = rt.results.read_inputs(job_id)
+    except FileNotFoundError:
+        raise InputsMissingError(job_id) from None
+    options = ReconstructOptions.model_validate(request["options"])
+    Ks = [_k_matrix(k) for k in request["intrinsics"]] if request.get("intrinsics") else [None] * len(paths)
+    # one image decoded at a time, scaled down to the output bound at once (K with it)
+    bound = rt.settings.max_output_side
+    views = [bound_view(_load_image(p), K, bound) for p, K in zip(paths, Ks, strict=True)]
+    intrinsics = [K for _, K in views] if request.get("intrinsics") else None
+    return JobInputs([im for im, _ in views], intrinsics, options)
+
+
+def _reconstruct_and_publish(
+    rt: runtime.Runtime, job_id: str, inputs: JobInputs, reporter: ProgressReporter
+) -> tuple[float, dict[str, Any] | None]:
+    """Run the backend under the job's memory limit and publish its artifacts (temp folder, then one
+    rename). Returns (compute ms, the pipeline's own timings); compute_ms = time inside the backend, the
+    rest is service overhead."""
+    tmp: Path | None = None
+    cpu = rt.info.get("device", "cpu") == "cpu"
+    budget = rt.settings.job_memory_mb * 1024 * 1024 if cpu else 0
+    try:
         t0 = time.perf_counter()
-        recon = rt.backend.reconstruct(images, intrinsics, options, reporter)
-        reporter("export", 0.0)
-        tmp = results.new_artifacts_tmp(job_id)
-        rt.backend.write_artifacts(recon, tmp, options)
+        with limits.job_memory_limit(budget):
+            recon = rt.backend.reconstruct(inputs.images, inputs.intrinsics, inputs.options, reporter)
+            reporter("export", 0.0)
+            tmp = rt.results.new_artifacts_tmp(job_id)
+            rt.backend.write_artifacts(recon, tmp, inputs.options)
         compute_ms = (time.perf_counter() - t0) * 1000.0
         reporter("export", 1.0)  # last cancel check before publishing
-        results.publish(job_id, tmp)
+        rt.results.publish(job_id, tmp)
         tmp = None
-        timings = reporter.finish()
-        extra = getattr(recon, "timings_ms", None)
-        if isinstance(extra, dict):
-            timings.update({f"pipeline.{k}": round(float(v), 2) for k, v in extra.items()})
-        finished = time.time()
-        ok = _durable(
-            lambda: store.transition(
-                job_id,
-                "succeeded",
-                ("running",),
-                finished_at=finished,
-                stage="done",
-                fraction=1.0,
-                compute_ms=round(compute_ms, 2),
-                timings_ms=timings,
-            ),
-            f"job {job_id}: success",
-        )
-        if not ok:
-            logger.warning("job %s finished but was no longer running (reaped?)", job_id)
-        rt.metrics.record("succeeded", timings, None)
-        logger.info("job %s succeeded in %.0f ms", job_id, compute_ms)
-        return {"status": "succeeded", "compute_ms": compute_ms}
-    except JobCanceledError:
-        finished = time.time()
-        _durable(
-            lambda: store.transition(
-                job_id, "canceled", ("running",), finished_at=finished, stage="canceled"
-            ),
-            f"job {job_id}: cancel",
-        )
-        rt.metrics.record("canceled", reporter.finish(), None)
-        logger.info("job %s canceled during %s", job_id, reporter.stage)
-        return {"status": "canceled"}
-    except JobTimeoutException:
-        logger.error("job %s timed out after %d s", job_id, settings.job_timeout_s)
-        _fail(
-            rt,
-            job_id,
-            "job-timeout",
-            f"the reconstruction took longer than {settings.job_timeout_s} s",
-            reporter,
-        )
-        raise
-    except Exception as exc:
-        logger.exception("job %s failed in stage %s", job_id, reporter.stage)
-        _fail(rt, job_id, "job-failed", _public_message(exc, reporter.stage), reporter)
-        raise
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
-        _durable(lambda: store.r.srem(store.running_key, job_id), f"job {job_id}: clean-up")
-        _durable(lambda: store.set_ttl(job_id, settings.result_ttl_s), f"job {job_id}: clean-up")
-        rt.current_job = ""
-        rt.jobs_done += 1
+    extra = getattr(recon, "timings_ms", None)
+    return compute_ms, extra if isinstance(extra, dict) else None
+
+
+def _mark_succeeded(
+    rt: runtime.Runtime,
+    job_id: str,
+    reporter: ProgressReporter,
+    compute_ms: float,
+    pipeline_timings: dict[str, Any] | None,
+) -> dict[str, Any]:
+    timings = reporter.finish()
+    timings.update({f"pipeline.{k}": round(float(v), 2) for k, v in (pipeline_timings or {}).items()})
+    finished = time.time()
+    ok = _durable(
+        lambda: rt.store.transition(
+            job_id,
+            "succeeded",
+            ("running",),
+            finished_at=finished,
+            stage="done",
+            fraction=1.0,
+            compute_ms=round(compute_ms, 2),
+            timings_ms=timings,
+        ),
+        f"job {job_id}: success",
+    )
+    if not ok:
+        logger.warning("job %s finished but was no longer running (reaped?)", job_id)
+    rt.metrics.record("succeeded", timings, None)
+    logger.info("job %s succeeded in %.0f ms", job_id, compute_ms)
+    return {"status": "succeeded", "compute_ms": compute_ms}
+
+
+def _mark_canceled(rt: runtime.Runtime, job_id: str, reporter: ProgressReporter) -> dict[str, Any]:
+    finished = time.time()
+    _durable(
+        lambda: rt.store.transition(job_id, "canceled", ("running",), finished_at=finished, stage="canceled"),
+        f"job {job_id}: cancel",
+    )
+    rt.metrics.record("canceled", reporter.finish(), None)
+    logger.info("job %s canceled during %s", job_id, reporter.stage)
+    return {"status": "canceled"}
+
+
+def _release(rt: runtime.Runtime, job_id: str) -> None:
+    """Whatever the outcome: out of the running set, the record's TTL set, the worker free again."""
+    _durable(lambda: rt.store.clear_running(job_id), f"job {job_id}: clean-up")
+    _durable(lambda: rt.store.set_ttl(job_id, rt.settings.result_ttl_s), f"job {job_id}: clean-up")
+    rt.current_job = ""
+    rt.jobs_done += 1
 
 
 def _fail(
@@ -211,6 +275,14 @@ def _fail(
     )
     rt.metrics.record("failed", reporter.finish() if reporter else None, slug)
     return {"status": "failed", "type": slug}
+
+
+def _memory_message(rt: runtime.Runtime, stage: str | None) -> str:
+    where = f" during {stage}" if stage else ""
+    return (
+        f"the reconstruction needed more than the {rt.settings.job_memory_mb} MiB a job may use on this "
+        f"worker{where}; send fewer or smaller images"
+    )
 
 
 def _public_message(exc: Exception, stage: str | None) -> str:

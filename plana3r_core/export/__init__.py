@@ -26,12 +26,11 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from plana3r_core.manifest import VIEW_FILES  # noqa: F401  (re-exported: the one owner is the manifest)
 from plana3r_core.options import ReconstructOptions
 from plana3r_core.reconstruction import Reconstruction
 
 log = logging.getLogger(__name__)
-
-VIEW_FILES = ("segmentation.png", "labels.png", "depth.png", "normal.png")
 
 
 def _umask() -> int:

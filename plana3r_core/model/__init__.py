@@ -7,15 +7,44 @@ load_model(name="tiny", checkpoint=None, device="cpu")  # what the service and C
 
 from __future__ import annotations
 
-from plana3r_core.model.checkpoint import (
-    build_model,
-    init_from_dust3r,
-    load_checkpoint,
-    load_model,
-    save_safetensors,
-)
-from plana3r_core.model.configs import Plana3RConfig, get_config, list_models, register_config
-from plana3r_core.model.plana3r import Plana3R
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# Lazy (PEP 562): `plana3r_core.model.configs` (the model registry, torch-free) is read by the API process,
+# which has no torch; importing the package must not pull in the network code.
+_EXPORTS = {
+    "build_model": "checkpoint",
+    "init_from_dust3r": "checkpoint",
+    "load_checkpoint": "checkpoint",
+    "load_model": "checkpoint",
+    "save_safetensors": "checkpoint",
+    "Plana3RConfig": "configs",
+    "get_config": "configs",
+    "list_models": "configs",
+    "register_config": "configs",
+    "Plana3R": "plana3r",
+}
+
+if TYPE_CHECKING:
+    from plana3r_core.model.checkpoint import (
+        build_model,
+        init_from_dust3r,
+        load_checkpoint,
+        load_model,
+        save_safetensors,
+    )
+    from plana3r_core.model.configs import Plana3RConfig, get_config, list_models, register_config
+    from plana3r_core.model.plana3r import Plana3R
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "Plana3R",

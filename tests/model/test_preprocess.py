@@ -96,7 +96,9 @@ def test_bad_images_and_intrinsics() -> None:
     for bad, msg in (
         (np.eye(4), "3x3"),
         (np.full((3, 3), np.nan), "finite"),
-        (np.diag([-1.0, 1.0, 1.0]), "positive"),
+        (np.diag([-1.0, 1.0, 1.0]), r"fx = -1 px is outside 0.05..50 x the image width"),
+        (np.diag([1e300, 500.0, 1.0]), "outside"),
+        (np.array([[500.0, 3.0, 320], [0, 500, 240], [0, 0, 1]]), "expected"),
         (np.array([[500.0, 0, 900], [0, 500, 240], [0, 0, 1]]), "outside"),
         ("abc", "numeric"),
     ):

@@ -13,7 +13,8 @@ import os
 import time
 from pathlib import Path
 
-from worker.backends import STAGES, SimulatedBackend
+from jobs.manifest import PIPELINE_STAGES as STAGES
+from worker.backends import SimulatedBackend
 
 
 def _journal(line: str) -> None:

@@ -104,10 +104,10 @@ def submit(client: Any, headers: dict[str, str] = AUTH_A, n: int = 2, **kw: Any)
 def run_inline(settings: Any, job_id: str, backend: Any = None, attempt: int = 1) -> dict[str, Any]:
     """Run the real worker job function (`worker.tasks.run_job`) in this process with the simulated
     backend (or `backend`): produces real artifacts in the result store without a worker process."""
-    from service import lifecycle
-    from service.jobstore import JobStore
-    from service.metrics import JobMetricsWriter
-    from service.resultstore import ResultStore
+    from jobs import lifecycle
+    from jobs.metrics import JobMetricsWriter
+    from jobs.results import ResultStore
+    from jobs.store import JobStore
     from worker import runtime, tasks
     from worker.backends import SimulatedBackend
 

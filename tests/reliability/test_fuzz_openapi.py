@@ -25,8 +25,8 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from jobs.settings import Settings
 from service.app import create_app
-from service.settings import Settings
 
 CHECKS = [
     not_a_server_error,
@@ -52,7 +52,7 @@ APP: dict[str, object] = {}
 def fuzz_env(redis_srv, data_dir):
     """The app (long queue, generous rate limit) and two real jobs of key A."""
     s = make_settings(redis_srv, data_dir, max_queue_length=1_000_000, rate_limit_per_minute=10**9)
-    app = create_app(s, housekeeping=False)
+    app = create_app(s)
     with TestClient(app) as c:
         c.app.state.plana3r.text.flushdb()
         done = submit(c, AUTH_A).json()["id"]
@@ -65,7 +65,7 @@ def _schema_source():
     """The document as the app serves it. Generating it touches no Redis (connections are lazy), so it can
     be loaded at collection time; the cases are then sent to the module's real app (`app=`)."""
     tmp = Path(tempfile.mkdtemp(prefix="plana3r-openapi-"))
-    placeholder = create_app(Settings(redis_url="redis://127.0.0.1:9/0", data_dir=tmp), housekeeping=False)
+    placeholder = create_app(Settings(redis_url="redis://127.0.0.1:9/0", data_dir=tmp))
     return schemathesis.openapi.from_asgi("/openapi.json", placeholder)
 
 

@@ -20,9 +20,9 @@ from hypothesis import strategies as st
 from PIL import Image
 from rel_helpers import AUTH_A, assert_no_leak, assert_problem, intr, jpeg_bytes, make_settings, png_bytes
 
+from jobs.settings import Settings
 from service.app import create_app
 from service.problems import ProblemError
-from service.settings import Settings
 from service.uploads import ImageIn, check_image, parse_intrinsics, parse_options
 
 SETTINGS = Settings(max_image_pixels=4_000_000)

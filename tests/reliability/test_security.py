@@ -167,7 +167,7 @@ def test_internal_errors_are_problem_json_without_traceback(redis_srv, data_dir)
     """With Redis unreachable, every Redis-backed route answers a problem body with no internals."""
     s = make_settings(redis_srv, data_dir)
     s = s.model_copy(update={"redis_url": "redis://127.0.0.1:9/0"})  # nothing listens on port 9
-    with TestClient(create_app(s, housekeeping=False), raise_server_exceptions=False) as c:
+    with TestClient(create_app(s), raise_server_exceptions=False) as c:
         for method, path in [("GET", "/v1/jobs"), ("GET", "/v1/jobs/" + "A" * 24), ("POST", "/v1/jobs")]:
             kw = {}
             if method == "POST":

@@ -10,8 +10,8 @@ import redis
 from fastapi.testclient import TestClient
 from svc_helpers import RedisServer
 
+from jobs.settings import Settings
 from service.app import create_app
-from service.settings import Settings
 
 KEY_A = "key-a-0123456789abcdef"
 KEY_B = "key-b-fedcba9876543210"

@@ -36,6 +36,8 @@ def test_dockerfiles():
     assert wk.count("FROM nvidia/cuda:") == 2 and "AS builder" in wk and "-runtime-" in wk
     assert "TORCH_CUDA_ARCH_LIST" in wk and "9.0" in wk and "8.0" in wk and "plana3r build-ext" in wk
     assert "torch==2.13.0" in wk
+    for image in (api, wk):  # both images install the shared job package
+        assert "COPY jobs ./jobs" in image and "COPY service ./service" in image
 
 
 def test_api_image_pins_match_pyproject():

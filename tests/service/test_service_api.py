@@ -15,8 +15,8 @@ from fastapi.testclient import TestClient
 from PIL import Image
 from svc_helpers import intr, jpeg_bytes, jpeg_scan_start, photo_jpeg, png_bytes
 
+from jobs.store import JobStore
 from service.app import create_app
-from service.jobstore import JobStore
 
 PROBLEM = "application/problem+json"
 
@@ -117,7 +117,6 @@ BAD_CASES = {
         intrinsics={"fx": 50.0, "fy": 50.0, "cx": 300.0, "cy": 20.0}, status=422, kind="invalid-intrinsics"
     ),
     "17 images": dict(blobs=[GOOD] * 17, status=422, kind="invalid-image-count"),
-    "1 image": dict(blobs=[GOOD], status=422, kind="invalid-image-count"),
     "intrinsics not json": dict(intrinsics_raw="fx=1", status=422, kind="invalid-intrinsics"),
     "intrinsics missing": dict(intrinsics_raw="", status=422, kind="invalid-intrinsics"),
     "unknown option": dict(options={"nope": 1}, status=422, kind="invalid-options"),
@@ -286,15 +285,17 @@ def test_readiness_per_model(redis_srv, data_dir, rconn):
     settings = make_settings(redis_srv, data_dir, models="tiny,plana3r-v2")
     store = JobStore(rconn, settings.queue_prefix)
     with TestClient(create_app(settings)) as c:
-        store.heartbeat("w1", {"name": "w1", "model": "tiny", "ext_loaded": True}, ttl_s=30)
-        store.heartbeat("w2", {"name": "w2", "model": "tiny", "ext_loaded": True}, ttl_s=30)
-        store.heartbeat("w3", {"name": "w3", "model": "plana3r-v2", "ext_loaded": False}, ttl_s=30)
+        store.heartbeat("w1", {"name": "w1", "model": "tiny", "ready": True, "ext_loaded": True}, ttl_s=30)
+        store.heartbeat("w2", {"name": "w2", "model": "tiny", "ready": True, "ext_loaded": True}, ttl_s=30)
+        store.heartbeat("w3", {"name": "w3", "model": "plana3r-v2", "ready": False}, ttl_s=30)
         r = c.get("/readyz")
         assert r.status_code == 200, r.text
         body = r.json()
         assert body["workers"] == 2 and body["models"] == {"tiny": 2, "plana3r-v2": 0}
         assert body["detail"] == "no live worker for model plana3r-v2"
-        store.heartbeat("w4", {"name": "w4", "model": "plana3r-v2", "ext_loaded": True}, ttl_s=30)
+        store.heartbeat(
+            "w4", {"name": "w4", "model": "plana3r-v2", "ready": True, "ext_loaded": True}, ttl_s=30
+        )
         body = c.get("/readyz").json()
         assert body["models"] == {"tiny": 2, "plana3r-v2": 1} and body["detail"] is None
     rconn.flushdb()
@@ -341,9 +342,9 @@ def test_auth_off_only_on_loopback(redis_srv, data_dir):
 
 
 def test_cleaner_removes_expired_artifacts_only(client, rconn, data_dir, settings):
-    from service.jobstore import JobStore
-    from service.lifecycle import clean_expired
-    from service.resultstore import ResultStore
+    from jobs.lifecycle import clean_expired
+    from jobs.results import ResultStore
+    from jobs.store import JobStore
 
     store, results = JobStore(rconn), ResultStore(data_dir)
     old, fresh = submit(client).json()["id"], submit(client).json()["id"]
@@ -366,20 +367,57 @@ def test_web_page_and_static_files_are_served_without_auth(client):
 
 
 def test_running_job_whose_live_worker_moved_on_is_reaped(redis_srv, data_dir, rconn):
-    from service.jobstore import JobStore
+    """The worker-side reaper re-queues a job whose live worker moved on; GET only reads."""
+    import redis as redis_mod
+
+    from worker.reaper import reap_abandoned
 
     rconn.flushdb()
     while rconn.info("server")["uptime_in_seconds"] < 2:  # the reaper waits 2 x worker_ttl after a restart
         time.sleep(0.2)
-    client = TestClient(create_app(make_settings(redis_srv, data_dir, worker_ttl_s=0.5)))
+    settings = make_settings(redis_srv, data_dir, worker_ttl_s=0.5, reaper_interval_s=0.01)
+    client = TestClient(create_app(settings))
     store = JobStore(rconn)
+    raw = redis_mod.Redis.from_url(redis_srv.url)
     job = submit(client).json()["id"]
-    store.heartbeat("w-alive", {"name": "w-alive", "current_job": "", "ext_loaded": True}, 30)
+    store.heartbeat("w-alive", {"name": "w-alive", "current_job": "", "ready": True}, 30)
     rconn.delete("rq:queue:plana3r-tiny")  # nobody will run it again: the retry stays queued
     store.transition(job, "running", ("queued",), worker="w-alive", attempts=1, started_at=1.0)
+    store.mark_running(job)
+    assert client.get(f"/v1/jobs/{job}", headers=AUTH_A).json()["status"] == "running"  # a read: no write
+    assert rconn.llen("rq:queue:plana3r-tiny") == 0
+    assert reap_abandoned(store, raw, settings) == 1
     body = client.get(f"/v1/jobs/{job}", headers=AUTH_A).json()
     assert body["status"] == "queued" and body["attempts"] == 1  # re-queued once (abandoned_retries=1)
     assert rconn.llen("rq:queue:plana3r-tiny") == 1
     store.heartbeat("w-alive", {"current_job": job}, 30)  # a worker that is running it is left alone
     store.transition(job, "running", ("queued",), worker="w-alive", attempts=2, started_at=1.0)
+    store.mark_running(job)
+    time.sleep(0.02)  # the reaper's lock (reaper_interval_s) has expired
+    assert reap_abandoned(store, raw, settings) == 0
     assert client.get(f"/v1/jobs/{job}", headers=AUTH_A).json()["status"] == "running"
+    raw.close()
+
+
+def test_reading_a_job_of_a_dead_worker_writes_nothing(redis_srv, data_dir, rconn):
+    """GET /v1/jobs/{id} of a running job whose worker is gone changes neither the record nor the queue."""
+    rconn.flushdb()
+    while rconn.info("server")["uptime_in_seconds"] < 2:
+        time.sleep(0.2)
+    client = TestClient(create_app(make_settings(redis_srv, data_dir, worker_ttl_s=0.5)))
+    store = JobStore(rconn)
+    job = submit(client).json()["id"]
+    rconn.delete("rq:queue:plana3r-tiny")
+    store.transition(job, "running", ("queued",), worker="w-dead", attempts=1, started_at=1.0)
+    before = rconn.hgetall(store.job_key(job))
+    for _ in range(3):
+        assert client.get(f"/v1/jobs/{job}", headers=AUTH_A).json()["status"] == "running"
+    assert rconn.hgetall(store.job_key(job)) == before
+    assert rconn.llen("rq:queue:plana3r-tiny") == 0
+
+
+def test_single_image_is_accepted(client):
+    """1-16 images: one image is run by the pipeline as the pair (image, image)."""
+    r = submit(client, blobs=[png_bytes()])
+    assert r.status_code == 202, r.text
+    assert r.json()["n_images"] == 1

@@ -98,7 +98,7 @@ def test_serve_submit_and_shutdown(tmp_path, real_pair_dir):
                 "-m",
                 "plana3r_core.cli",
                 "submit",
-                str(imgs[0]),
+                *[str(imgs[0])] * 17,
                 "--server",
                 f"http://127.0.0.1:{port}",
                 "--out",

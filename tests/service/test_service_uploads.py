@@ -17,9 +17,9 @@ import pytest
 from PIL import Image
 from svc_helpers import jpeg_scan_start, photo_jpeg
 
+from jobs.settings import Settings
 from service import png_check
 from service.problems import ProblemError
-from service.settings import Settings
 from service.uploads import check_image
 
 SETTINGS = Settings()

@@ -157,17 +157,28 @@ def test_worker_that_cannot_load_fails_loudly(env, tmp_path):
     assert "cannot start" in p.stderr
 
 
+def _kill_worker_running(c, rconn, procs, job_id):
+    """SIGKILL the worker process that runs `job_id` (worker names are host.pid.random)."""
+    worker = rconn.hget(f"plana3r:job:{job_id}", "worker")
+    pid = int(worker.split(".")[-2])
+    victim = next(p for p in procs if p.pid == pid)
+    victim.send_signal(signal.SIGKILL)
+    victim.wait(5)
+    return victim
+
+
 def test_sigkilled_worker_job_ends_failed_in_bounded_time(env, procs, rconn, tmp_path, redis_srv, data_dir):
+    """The other (live) worker's reaper fails the job of the killed one; the API only reads."""
     env["PLANA3R_SIM_STAGE_S"] = "1.0"
     env["PLANA3R_ABANDONED_RETRIES"] = "0"
     procs.append(start_worker(env, tmp_path / "w1.log"))
-    wait_workers(rconn, 1)
+    procs.append(start_worker(env, tmp_path / "w2.log"))
+    wait_workers(rconn, 2)
     settings = make_settings(redis_srv, data_dir, abandoned_retries=0)
     with TestClient(create_app(settings)) as c:
         job_id = _submit(c)
         wait_status(c, job_id, ("running",), AUTH_A)
-        procs[0].send_signal(signal.SIGKILL)
-        procs[0].wait(5)
+        _kill_worker_running(c, rconn, procs, job_id)
         t0 = time.time()
         body = wait_status(c, job_id, ("failed", "succeeded", "queued"), AUTH_A, timeout=30)
         elapsed = time.time() - t0
@@ -175,10 +186,7 @@ def test_sigkilled_worker_job_ends_failed_in_bounded_time(env, procs, rconn, tmp
         assert body["error"]["type"].endswith("/worker-lost")
         # worker_ttl (2 s) + reaper interval (0.5 s) + polling slack
         assert elapsed < settings.worker_ttl_s + settings.reaper_interval_s + 3, elapsed
-        # the next job runs on a fresh worker
-        env["PLANA3R_SIM_STAGE_S"] = "0"
-        procs.append(start_worker(env, tmp_path / "w2.log"))
-        nxt = _submit(c)
+        nxt = _submit(c)  # the next job runs on the surviving worker
         assert wait_status(c, nxt, ("succeeded", "failed"), AUTH_A, timeout=30)["status"] == "succeeded"
 
 
@@ -186,13 +194,12 @@ def test_sigkilled_worker_job_is_retried_once(env, procs, rconn, tmp_path, redis
     env["PLANA3R_SIM_STAGE_S"] = "0.5"
     env["PLANA3R_ABANDONED_RETRIES"] = "1"
     procs.append(start_worker(env, tmp_path / "w1.log"))
-    wait_workers(rconn, 1)
+    procs.append(start_worker(env, tmp_path / "w2.log"))
+    wait_workers(rconn, 2)
     with TestClient(create_app(make_settings(redis_srv, data_dir, abandoned_retries=1))) as c:
         job_id = _submit(c)
         wait_status(c, job_id, ("running",), AUTH_A)
-        procs[0].send_signal(signal.SIGKILL)
-        procs[0].wait(5)
-        procs.append(start_worker(env, tmp_path / "w2.log"))
+        _kill_worker_running(c, rconn, procs, job_id)
         body = wait_status(c, job_id, ("succeeded", "failed"), AUTH_A, timeout=40)
         assert body["status"] == "succeeded" and body["attempts"] == 2, body
 

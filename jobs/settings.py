@@ -16,8 +16,6 @@ from typing import Annotated
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-DEFAULT_PIPELINE = "worker.backends:RealBackend"
-
 
 def hash_key(key: str) -> str:
     """The stored form of an API key (hex SHA-256). Keys are long random strings, so no salt/KDF is needed."""
@@ -54,14 +52,12 @@ class Settings(BaseSettings):
     models: Annotated[list[str], NoDecode] = Field(
         default_factory=lambda: ["tiny"], description="model names the API accepts (each needs a worker)"
     )
-    fov_models: Annotated[list[str], NoDecode] = Field(
-        default_factory=lambda: ["plana3r-v2"], description="models that predict their field of view"
-    )
     model: str = Field("tiny", description="model a worker loads")
     checkpoint: Path | None = Field(None, description="checkpoint file for a non-embedded model (worker)")
     device: str = Field("auto", description="worker device: auto, cpu, cuda, cuda:N")
     pipeline: str = Field(
-        DEFAULT_PIPELINE, description="worker backend as 'module:Class' (tests use a simulated one)"
+        "real",
+        description="worker backend: 'real' (the model), 'simulated' (no model) or 'module:Class'",
     )
 
     fsync_uploads: bool = Field(
@@ -70,10 +66,16 @@ class Settings(BaseSettings):
     )
 
     # --- limits
-    max_images: int = Field(16, ge=2, le=64, description="images per job")
-    min_images: int = Field(2, ge=1, description="images per job (at least)")
+    max_images: int = Field(16, ge=1, le=64, description="images per job")
+    min_images: int = Field(1, ge=1, description="images per job (at least; one image runs as a pair)")
     max_image_bytes: int = Field(20 * 1024 * 1024, gt=0, description="bytes per uploaded image")
     max_image_pixels: int = Field(40_000_000, gt=0, description="pixels per image (decompression-bomb guard)")
+    max_job_pixels: int = Field(
+        200_000_000, gt=0, description="pixels of all images of one job together (checked before queueing)"
+    )
+    max_output_side: int = Field(
+        2048, ge=64, description="long side of the per-view output maps (larger images are scaled down)"
+    )
     min_image_side: int = Field(32, ge=1, description="smallest accepted width/height in pixels")
     max_queue_length: int = Field(100, ge=1, description="queued jobs before POST answers 503")
     retry_after_s: int = Field(30, ge=1, description="Retry-After sent with 503 queue-full")
@@ -82,6 +84,9 @@ class Settings(BaseSettings):
 
     # --- lifecycle
     job_timeout_s: int = Field(600, ge=1, description="RQ job_timeout (hard limit of one job)")
+    job_memory_mb: int = Field(
+        6144, ge=0, description="memory one job may add to a CPU worker (RLIMIT_AS; 0 = no limit)"
+    )
     result_ttl_s: int = Field(
         24 * 3600, ge=60, description="how long records and artifacts of finished jobs live"
     )
@@ -100,7 +105,7 @@ class Settings(BaseSettings):
             return [k.strip() for k in v.split(",") if k.strip()]
         return v
 
-    @field_validator("models", "fov_models", mode="before")
+    @field_validator("models", mode="before")
     @classmethod
     def _split_names(cls, v: object) -> object:
         if isinstance(v, str):

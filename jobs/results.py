@@ -18,15 +18,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from service.jobstore import valid_job_id
-
-ARTIFACT_FILES = {
-    "result.json": "application/json",
-    "scene.glb": "model/gltf-binary",
-    "scene_textured.glb": "model/gltf-binary",
-    "primitives.ply": "application/octet-stream",
-}
-VIEW_FILES = ("segmentation", "labels", "depth", "normal")
+from jobs.manifest import ARTIFACT_FILES, VIEW_NAMES
+from jobs.store import valid_job_id
 
 
 class ResultStore:
@@ -109,7 +102,7 @@ class ResultStore:
         return p if p.is_file() else None
 
     def view_artifact(self, job_id: str, k: int, name: str) -> Path | None:
-        if name not in VIEW_FILES or k < 0:
+        if name not in VIEW_NAMES or k < 0:
             return None
         p = self.artifacts_dir(job_id) / "views" / str(k) / f"{name}.png"
         return p if p.is_file() else None

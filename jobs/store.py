@@ -4,6 +4,8 @@ RQ only carries the job id to a worker; everything users see (owner, status, pro
 lives in one Redis hash per job, written through this module. Status changes are compare-and-set Lua
 scripts, so a cancel and a worker's start cannot both win.
 
+This class owns every key below; nothing else names them (job metrics: `jobs.metrics`; RQ's own keys: RQ).
+
 Keys (prefix `P` = settings.queue_prefix):
     P:job:{id}                hash   the record (TTL: result_ttl after it finishes)
     P:owner:{owner}:jobs      zset   job ids of one key, score = created_at in ms (newest first listing)
@@ -11,6 +13,8 @@ Keys (prefix `P` = settings.queue_prefix):
     P:running                 set    ids of running jobs (watched by the reaper)
     P:worker:{name}           hash   a live worker's heartbeat (TTL worker_ttl)
     P:expiry                  zset   job id -> unix time its artifacts may be removed
+    P:rate:{owner}:{minute}   string submissions of one key in one minute (TTL 120 s)
+    P:lock:{name}             string a housekeeping lock (reaper, cleaner)
 """
 
 from __future__ import annotations
@@ -120,7 +124,7 @@ class JobStore:
     """All reads and writes of job records, workers' heartbeats and idempotency keys."""
 
     def __init__(self, conn: redis.Redis, prefix: str = "plana3r"):
-        self.r = conn
+        self._r = conn
         self.p = prefix
         self._cas = conn.register_script(_CAS)
         self._update = conn.register_script(_UPDATE)
@@ -144,6 +148,20 @@ class JobStore:
     def worker_key(self, name: str) -> str:
         return f"{self.p}:worker:{name}"
 
+    def _idem_key(self, owner: str, key_sha: str) -> str:
+        return f"{self.p}:idem:{owner}:{key_sha}"
+
+    def _rate_key(self, owner: str, window: int) -> str:
+        return f"{self.p}:rate:{owner}:{window}"
+
+    def _lock_key(self, name: str) -> str:
+        return f"{self.p}:lock:{name}"
+
+    @property
+    def redis(self) -> redis.Redis:
+        """The connection (for pipelines that write a record together with RQ's enqueue)."""
+        return self._r
+
     # ---- records
     def create(self, rec: JobRecord, ttl_s: int, pipe: Any = None) -> None:
         """Write a new record (into `pipe` when given: the caller executes it, e.g. with the enqueue)."""
@@ -162,7 +180,7 @@ class JobStore:
             "fingerprint": rec.fingerprint,
         }
         own = pipe is None
-        p = self.r.pipeline() if own else pipe
+        p = self._r.pipeline() if own else pipe
         p.hset(self.job_key(rec.id), mapping=fields)
         p.expire(self.job_key(rec.id), ttl_s)
         p.zadd(self.owner_key(rec.owner), {rec.id: int(rec.created_at * 1000)})
@@ -175,7 +193,7 @@ class JobStore:
     def get(self, job_id: str) -> JobRecord | None:
         if not valid_job_id(job_id):
             return None
-        h = self.r.hgetall(self.job_key(job_id))
+        h = self._r.hgetall(self.job_key(job_id))
         if not h or "id" not in h:
             return None
         return JobRecord.from_hash(h)
@@ -204,7 +222,7 @@ class JobStore:
         self._update(keys=[self.job_key(job_id)], args=argv)
 
     def set_ttl(self, job_id: str, ttl_s: int) -> None:
-        with self.r.pipeline() as pipe:
+        with self._r.pipeline() as pipe:
             pipe.expire(self.job_key(job_id), ttl_s)
             pipe.zadd(self.expiry_key, {job_id: time.time() + ttl_s})
             pipe.execute()
@@ -215,13 +233,13 @@ class JobStore:
         return int(flag) != 0
 
     def request_cancel(self, job_id: str) -> None:
-        self.r.hset(self.job_key(job_id), mapping={"cancel": "1", "updated_at": repr(time.time())})
+        self._r.hset(self.job_key(job_id), mapping={"cancel": "1", "updated_at": repr(time.time())})
 
     def cancel_requested(self, job_id: str) -> bool:
-        return self.r.hget(self.job_key(job_id), "cancel") == "1"
+        return self._r.hget(self.job_key(job_id), "cancel") == "1"
 
     def delete(self, job_id: str, owner: str) -> None:
-        with self.r.pipeline() as pipe:
+        with self._r.pipeline() as pipe:
             pipe.delete(self.job_key(job_id))
             pipe.zrem(self.owner_key(owner), job_id)
             pipe.srem(self.running_key, job_id)
@@ -236,7 +254,7 @@ class JobStore:
         max_score: str = "+inf" if before is None else str(before[0])
         offset = 0
         while len(out) <= limit:
-            batch = self.r.zrevrangebyscore(
+            batch = self._r.zrevrangebyscore(
                 key, max_score, "-inf", start=offset, num=limit + 1, withscores=True
             )
             if not batch:
@@ -249,13 +267,13 @@ class JobStore:
                 ids.append(member)
             if not ids:
                 continue
-            with self.r.pipeline() as pipe:
+            with self._r.pipeline() as pipe:
                 for jid in ids:
                     pipe.hgetall(self.job_key(jid))
                 hashes = pipe.execute()
             for jid, h in zip(ids, hashes, strict=True):
                 if not h or "id" not in h:
-                    self.r.zrem(key, jid)  # record expired
+                    self._r.zrem(key, jid)  # record expired
                     continue
                 out.append(JobRecord.from_hash(h))
                 if len(out) > limit:
@@ -263,40 +281,81 @@ class JobStore:
         more = len(out) > limit
         return out[:limit], more
 
+    # ---- running set, expiry, locks, rate counters
     def queue_ids_running(self) -> list[str]:
-        return sorted(self.r.smembers(self.running_key))
+        return sorted(self._r.smembers(self.running_key))
+
+    def mark_running(self, job_id: str) -> None:
+        self._r.sadd(self.running_key, job_id)
+
+    def clear_running(self, job_id: str) -> None:
+        self._r.srem(self.running_key, job_id)
+
+    def expired_ids(self, now: float, limit: int = 500) -> list[str]:
+        return list(self._r.zrangebyscore(self.expiry_key, "-inf", now, start=0, num=limit))
+
+    def forget_expiry(self, job_id: str) -> None:
+        self._r.zrem(self.expiry_key, job_id)
+
+    def try_lock(self, name: str, ttl_ms: int) -> bool:
+        """Take the housekeeping lock `name` for `ttl_ms` unless another process holds it."""
+        return bool(self._r.set(self._lock_key(name), "1", nx=True, px=max(1, int(ttl_ms))))
+
+    def count_submission(self, owner: str, window: int) -> int:
+        """Count one submission of `owner` in minute `window`; returns the count so far."""
+        key = self._rate_key(owner, window)
+        with self._r.pipeline(transaction=False) as pipe:
+            pipe.incr(key)
+            pipe.expire(key, 120)
+            count, _ = pipe.execute()
+        return int(count)
+
+    def redis_uptime_s(self) -> float:
+        """Seconds since Redis started (0 when it cannot be read)."""
+        try:
+            return float(self._r.info("server").get("uptime_in_seconds", 1e9))
+        except (redis.RedisError, ValueError):
+            return 0.0
 
     # ---- idempotency
     def idem_claim(self, owner: str, key_sha: str, job_id: str, fingerprint: str, ttl_s: int) -> dict | None:
         """Claim the key for `job_id`; returns None when claimed, else the earlier claim."""
-        k = f"{self.p}:idem:{owner}:{key_sha}"
+        k = self._idem_key(owner, key_sha)
         value = json.dumps({"job_id": job_id, "fingerprint": fingerprint})
-        if self.r.set(k, value, nx=True, ex=ttl_s):
+        if self._r.set(k, value, nx=True, ex=ttl_s):
             return None
-        raw = self.r.get(k)
+        raw = self._r.get(k)
         return json.loads(raw) if raw else {"job_id": "", "fingerprint": ""}
 
     def idem_release(self, owner: str, key_sha: str) -> None:
-        self.r.delete(f"{self.p}:idem:{owner}:{key_sha}")
+        self._r.delete(self._idem_key(owner, key_sha))
 
     # ---- workers
     def heartbeat(self, name: str, info: dict[str, Any], ttl_s: float) -> None:
         key = self.worker_key(name)
-        with self.r.pipeline() as pipe:
+        with self._r.pipeline() as pipe:
             pipe.hset(key, mapping={k: _enc(v) for k, v in info.items()})
             pipe.pexpire(key, int(ttl_s * 1000))
             pipe.execute()
 
     def worker_gone(self, name: str) -> None:
-        self.r.delete(self.worker_key(name))
+        self._r.delete(self.worker_key(name))
 
     def worker_alive(self, name: str) -> bool:
-        return bool(self.r.exists(self.worker_key(name)))
+        return bool(self._r.exists(self.worker_key(name)))
+
+    def set_current_job(self, name: str, job_id: str) -> None:
+        """Say in worker `name`'s heartbeat which job it runs now ("" = none)."""
+        self._r.hset(self.worker_key(name), "current_job", job_id)
+
+    def worker_current_job(self, name: str) -> str | None:
+        """The job worker `name` last said it runs (None: no heartbeat or no such field)."""
+        return self._r.hget(self.worker_key(name), "current_job")
 
     def live_workers(self) -> list[dict[str, str]]:
         out = []
-        for key in self.r.scan_iter(match=f"{self.p}:worker:*", count=200):
-            h = self.r.hgetall(key)
+        for key in self._r.scan_iter(match=f"{self.p}:worker:*", count=200):
+            h = self._r.hgetall(key)
             if h:
                 out.append(h)
         return out

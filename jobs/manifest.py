@@ -1,0 +1,27 @@
+"""What a job goes through and produces, as the API and the worker see it.
+
+The names themselves have one owner each outside this package, and are only read here:
+- pipeline stages and artifact files: `plana3r_core.manifest` (the library writes them);
+- which models predict their field of view (intrinsics optional): the model registry,
+  `plana3r_core.model.configs` (torch-free to import).
+A job adds one stage of its own after the pipeline's: `export` (the worker writes the artifacts).
+"""
+
+from __future__ import annotations
+
+from plana3r_core.manifest import ARTIFACT_FILES, PIPELINE_STAGES, VIEW_FILES, VIEW_NAMES
+
+JOB_STAGES = (*PIPELINE_STAGES, "export")
+"""Progress stages of a job, in order: the pipeline's, then the worker's export."""
+
+__all__ = ["ARTIFACT_FILES", "JOB_STAGES", "VIEW_FILES", "VIEW_NAMES", "predicts_fov"]
+
+
+def predicts_fov(model: str) -> bool:
+    """Whether `model` predicts its field of view, so that intrinsics are optional for it."""
+    from plana3r_core.model.configs import get_config
+
+    try:
+        return bool(get_config(model).predicts_fov)
+    except (KeyError, ValueError):
+        return False
