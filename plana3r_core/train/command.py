@@ -59,6 +59,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--stop-at", default=None, help="ISO time (e.g. 2026-12-13T04:35:00+00:00): checkpoint and stop then")
     a("--max-steps-this-run", type=int, default=None, help="stop after this many steps of this process")
     a("--workers", type=int, default=0, help="data-generating worker processes (0 = in the training process)")
+    a("--real-data", default=None, help="packed real training split (.npz; plana3r_core.data.realpack)")
+    a("--real-pairs", type=int, default=1, help="pairs per process and step from --real-data (default 1)")
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
@@ -113,6 +115,8 @@ def config_from_args(args: argparse.Namespace):
         stop_at=args.stop_at,
         max_steps_this_run=args.max_steps_this_run,
         workers=args.workers,
+        real_data=args.real_data,
+        real_pairs=args.real_pairs,
         data=data,
     )
 

@@ -7,7 +7,11 @@ Terms (weights are `LossWeights`; defaults are the published ones):
   (s·i, s·j);
 * render losses (after warm-up), every view, averaged over the three renders (HPPA-selected, all-low,
   all-high): normal L1 + (1 − cos) × 1, depth L1 × 2, TV(0.5) of the rendered depth × 2;
-* pose: translation MSE × 10, raw-quaternion MSE × 10, 1 − cos(t_pred, t_gt) × 1, averaged over pairs.
+* pose: translation MSE × 10, raw-quaternion MSE × 10, 1 − cos(t_pred, t_gt) × 1, averaged over pairs;
+* log-depth terms of the patch depths (both grids, every view with valid GT; added for real sensor depth,
+  issue 17): the scale-invariant log error (Eigen et al. 2014, λ = 0.85) × `depth_si` and the mean absolute
+  log error × `depth_log`.  The first asks for the right shape whatever the scale, the second for the metric
+  scale itself; unlike the L1 in metres, both weigh near and far pixels alike.
 
 Every per-view term is averaged over the 2·B views exactly once.  This fixes the published accumulation,
 which added the *running sums* of the render-normal losses inside the per-view loop (so earlier views were
@@ -39,6 +43,9 @@ class LossWeights:
     pose_rot: float = 10.0
     pose_rte: float = 1.0
     fov: float = 5.0
+    depth_si: float = 10.0
+    depth_log: float = 10.0
+    depth_si_lambda: float = 0.85
     max_depth: float = 10.0
 
 
@@ -56,6 +63,20 @@ def metric_depth_loss(
     if not bool(valid.any()):
         return pred.sum() * 0
     return (pred - gt).abs()[valid].mean()
+
+
+def log_depth_losses(pred: Tensor, gt: Tensor, max_depth: float = 10.0, lam: float = 0.85
+                     ) -> tuple[Tensor, Tensor]:  # fmt: skip
+    """(scale-invariant log error, mean |log pred − log gt|) of one view's depth map, on pixels with
+    0 < gt ≤ max_depth; 0, 0 when nothing is valid.  si = sqrt(mean(g²) − λ·mean(g)²), g = log pred − log gt:
+    with λ = 1 a global scale error costs nothing, so the second term carries the scale."""
+    valid = _valid_depth(gt, max_depth)
+    if not bool(valid.any()):
+        zero = pred.sum() * 0
+        return zero, zero
+    g = torch.log(pred[valid].clamp_min(1e-3)) - torch.log(gt[valid])
+    si = torch.sqrt((g.pow(2).mean() - lam * g.mean().pow(2)).clamp_min(1e-8))
+    return si, g.abs().mean()
 
 
 def normal_loss(pred: Tensor, gt: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -106,11 +127,17 @@ def patch_losses(
     depth_tv = depth_l1.clone()
     n_l1 = depth_l1.clone()
     n_cos = depth_l1.clone()
+    si_sum = depth_l1.clone()
+    log_sum = depth_l1.clone()
     for v in range(V):
         for level in ("low", "high"):
             depth_l1 = depth_l1 + metric_depth_loss(
                 pred_depth[level][v], gt_depth[level][v], max_depth=w.max_depth
             )
+            pd, gd = pred_depth[level][v], gt_depth[level][v]
+            si, lg = log_depth_losses(pd, gd, w.max_depth, w.depth_si_lambda)
+            si_sum = si_sum + si
+            log_sum = log_sum + lg
             l1, cos = normal_loss(pred_normal[level][v], gt_normal[level][v])
             n_l1 = n_l1 + l1
             n_cos = n_cos + cos
@@ -120,6 +147,8 @@ def patch_losses(
         "patch_depth_tv": depth_tv / V,
         "patch_normal_l1": n_l1 / V,
         "patch_normal_cos": n_cos / V,
+        "depth_si": si_sum / V,
+        "depth_log": log_sum / V,
     }
 
 

@@ -17,6 +17,8 @@ import json
 import logging
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -72,6 +74,8 @@ class TrainConfig:
     stop_at: str | None = None  # ISO time (UTC): checkpoint and stop cleanly at that time
     max_steps_this_run: int | None = None  # stop (after a checkpoint) after this many steps of this process
     workers: int = 0  # data-generating worker processes (0 = generate in the training process)
+    real_data: str | None = None  # packed real training split (.npz, plana3r_core.data.realpack)
+    real_pairs: int = 1  # of the batch_size/2 pairs per rank and step, this many come from real_data
     data: SyntheticConfig = field(default_factory=SyntheticConfig)
     weights: LossWeights = field(default_factory=LossWeights)
 
@@ -105,10 +109,30 @@ def swap_views(batch: dict[str, Tensor]) -> dict[str, Tensor]:
     return out
 
 
+_REAL: dict[tuple[str, int, int], object] = {}
+
+
+def real_source(cfg: TrainConfig):
+    """The packed real split of cfg (loaded once per process), or None."""
+    if not cfg.real_data or cfg.real_pairs <= 0:
+        return None
+    from plana3r_core.data.realpack import PackedReal
+
+    key = (cfg.real_data, cfg.data.camera.width, cfg.data.camera.height)
+    if key not in _REAL:
+        _REAL[key] = PackedReal(cfg.real_data, cfg.data.camera.width, cfg.data.camera.height)
+    return _REAL[key]
+
+
 def synthetic_batch(step: int, cfg: TrainConfig, rank: int = 0, world: int = 1) -> dict[str, Tensor]:
+    """The batch of one step and rank: synthetic pairs (seeds from the step), then cfg.real_pairs real
+    samples (keys from the step) when cfg.real_data is set; symmetrised."""
     pairs = cfg.batch_size // 2 if cfg.symmetrize else cfg.batch_size
     base = cfg.seed_offset + (step * world + rank) * pairs
-    samples = [generate_pair((base + k) % TRAIN_SEED_LIMIT, cfg.data) for k in range(pairs)]
+    real = real_source(cfg)
+    n_real = min(cfg.real_pairs, pairs) if real is not None else 0
+    samples = [generate_pair((base + k) % TRAIN_SEED_LIMIT, cfg.data) for k in range(pairs - n_real)]
+    samples += [real.sample((cfg.seed_offset, step * world + rank, k)) for k in range(n_real)]
     batch = _collate(samples)
     if cfg.symmetrize:
         sw = swap_views(batch)
@@ -416,8 +440,24 @@ class Trainer:
         self.metrics_path.write_text("".join(k + "\n" for k in keep))
 
     # ------------------------------------------------------------------------------------------------- loop
+    def request_stop(self, *_args) -> None:
+        """Checkpoint and stop after the current step (the SIGTERM / SIGINT handler during fit)."""
+        self._stop_requested = True
+
     def fit(self) -> int:
-        """Train until cfg.steps (or stop_at / max_steps_this_run).  Returns the final step."""
+        """Train until cfg.steps (or stop_at / max_steps_this_run / SIGTERM).  Returns the final step."""
+        self._stop_requested = False
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                previous[sig] = signal.signal(sig, self.request_stop)
+        try:
+            return self._fit()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _fit(self) -> int:
         cfg = self.cfg
         stop_at = datetime.fromisoformat(cfg.stop_at).astimezone(UTC) if cfg.stop_at else None
         run_steps = 0
@@ -452,8 +492,10 @@ class Trainer:
                     rec["lr"],
                     rec["step_s"],
                 )
-            stop = (stop_at is not None and datetime.now(UTC) >= stop_at) or (
-                cfg.max_steps_this_run is not None and run_steps >= cfg.max_steps_this_run
+            stop = (
+                self._stop_requested
+                or (stop_at is not None and datetime.now(UTC) >= stop_at)
+                or (cfg.max_steps_this_run is not None and run_steps >= cfg.max_steps_this_run)
             )
             if self.distributed:
                 flag = torch.tensor([1.0 if stop else 0.0], device=self.device)

@@ -154,3 +154,30 @@ def test_ddp_two_gloo_processes(tmp_path) -> None:
     assert res[0]["checksum"] != res[0]["init_checksum"]
     assert res[0]["first_seed"] != res[1]["first_seed"]  # each rank trains on its own pairs
     assert (tmp_path / "run" / "checkpoint-last.pt").is_file()
+
+
+def test_real_mix_resume_is_bit_exact(tmp_path) -> None:
+    """Batches mixing synthetic and packed real pairs: deterministic by step, and a resumed run ends
+    bit-identical to an uninterrupted one."""
+    from plana3r_core.data.realpack import pack_training_split
+
+    from .real_fixture import make_real_root
+
+    pack = tmp_path / "real.npz"
+    pack_training_split(make_real_root(tmp_path / "real", images=True, holo_frames=8), pack, 64, 48)
+    kw = dict(batch_size=4, real_data=str(pack), real_pairs=1)
+    b = synthetic_batch(3, small_config(tmp_path / "x", **kw))
+    assert b["rgb"].shape == (4, 2, 3, 48, 64)
+    assert int(b["seed"][0]) >= 0 and int(b["seed"][1]) < 0  # one synthetic and one real pair (+ swapped)
+    assert torch.equal(b["rgb"], synthetic_batch(3, small_config(tmp_path / "y", **kw))["rgb"])
+    a = Trainer(small_config(tmp_path / "a", **kw))
+    a.fit()
+    r = Trainer(small_config(tmp_path / "b", max_steps_this_run=2, **kw))
+    r.fit()
+    c = Trainer(small_config(tmp_path / "b", **kw))
+    assert c.maybe_resume() and c.step == 2
+    c.fit()
+    sa, sc = a.model.state_dict(), c.model.state_dict()
+    assert all(torch.equal(sa[k], sc[k]) for k in sa)
+    rec = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert all(x["depth_si"] > 0 and x["depth_log"] > 0 for x in rec)
