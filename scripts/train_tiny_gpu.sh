@@ -6,12 +6,16 @@
 #                                   (here: cat tiny.safetensors.part-* > plana3r_core/weights/tiny.safetensors)
 #   metrics.jsonl, train.log, config.json, sha256.txt
 #
-#   device run, command: "scripts/train_tiny_gpu.sh 5", timeout_s 600      (carry: runs/tiny-gpu to resume)
+#   here:       scripts/pack_real_split.sh                        (writes runs/real-train.npz, < 16 MiB)
+#   device run, command: "scripts/train_tiny_gpu.sh 5", timeout_s 600,
+#               carry: ["runs/real-train.npz"]   (add "runs/tiny-gpu" to resume an earlier GPU run)
 #   (the extension build, up to 5 min, comes before the MINUTES of training: keep both inside 600 s)
 #
 # Then continue on CPU from those weights:  plana3r train --out /work/runs/tiny2 --init-weights <weights>
 # Environment: PYTHON (default python3, the image's CUDA PyTorch), RUN (default runs/tiny-gpu),
-# BATCH (64), WORKERS (14), LR (3e-4), STEPS (LR horizon, 20000), DEVICE (cuda), RENDER_BACKEND (compiled).
+# BATCH (64), WORKERS (14), LR (3e-4), STEPS (LR horizon, 20000), DEVICE (cuda), RENDER_BACKEND (compiled),
+# REAL (packed real training split, default runs/real-train.npz: mixed in when the file exists),
+# REAL_PAIRS (of the BATCH/2 pairs per step, this many are real; default 12).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 MINUTES="${1:-5}"
@@ -36,6 +40,14 @@ init=()
 if [ ! -f "$RUN/checkpoint-last.pt" ] && [ -f plana3r_core/weights/tiny.safetensors ]; then
   init=(--init-weights plana3r_core/weights/tiny.safetensors)
 fi
+real=()
+REAL="${REAL:-$REPO/runs/real-train.npz}"
+if [ -f "$REAL" ]; then
+  real=(--real-data "$REAL" --real-pairs "${REAL_PAIRS:-12}")
+  echo "train_tiny_gpu: real pairs from $REAL"
+else
+  echo "train_tiny_gpu: no packed real split at $REAL: synthetic pairs only" >&2
+fi
 STOP="$(date -u -d "+${MINUTES} min" +%Y-%m-%dT%H:%M:%S+00:00)"
 set +e
 "$PY" -m plana3r_core.cli train --out "$RUN" --model tiny --device "${DEVICE:-cuda}" \
@@ -43,7 +55,7 @@ set +e
   --lr "${LR:-3e-4}" --warmup-steps 200 --epoch-steps 300 --no-render-epochs 1 \
   --render-backend "$backend" --ckpt-every 200 --val-every 500 --val-pairs 16 \
   --log-every 20 --seed-offset 500000000 --stop-at "$STOP" --export-weights "$RUN/tiny.safetensors" \
-  "${init[@]}" 2>&1 | tee "$DEST/train.log"
+  "${init[@]}" "${real[@]}" 2>&1 | tee "$DEST/train.log"
 rc=${PIPESTATUS[0]}
 set -e
 cp "$RUN/metrics.jsonl" "$RUN/config.json" "$DEST/" 2>/dev/null || true

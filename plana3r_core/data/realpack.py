@@ -1,19 +1,23 @@
 """The real training split packed into one small `.npz`, and training samples drawn from it.
 
-    python -m plana3r_core.data.realpack ../shared/data/real runs/real-train.npz      # pack (≈ 10–20 MB)
+    python -m plana3r_core.data.realpack ../shared/data/real runs/real-train.npz --max-mb 16   # pack (≈ 9 MB)
 
 Packing (`pack_training_split`) reads every frame of the training items of `split.training_pairs`, scales it
 to cover PACK_SCALE × the network size (one scale for both axes) and centre-crops it there, with exact
 intrinsics (`prepare.resize_crop_to`); colour is stored as JPEG (quality 95), depth as uint16 millimetres
-(nearest-pixel resampling, 0 = invalid).  It refuses a split whose training frames meet an evaluation pair
+(nearest-pixel resampling, 0 = invalid), and plane pseudo-labels fitted to the depth (`planefit.fit_planes`)
+as uint8 ids with each plane's normal.  It refuses a split whose training frames meet an evaluation pair
 (`split.assert_disjoint`).
 
 Sampling (`PackedReal.sample(key)`) is a pure function of an integer key (the trainer passes step, rank and
 slot), so a resumed run draws exactly the same real samples.  Each sample: a source (SOURCE_WEIGHTS), an
 item of that source, then per view an independent random crop of 1/PACK_SCALE..1 of the packed frame
 resized to the network size (a zoom of up to PACK_SCALE: new focal lengths, K exact), and a small exposure /
-white-balance jitter.  Normals come from the depth (`prepare.window_normals`).  Keys and dtypes are those of
-`synthetic.generate_pair`; `seed` is −1 − item (real samples have negative seeds); `plane_id` is 0 (unknown).
+white-balance jitter.  Normals: the fitted plane's normal on pseudo-labelled pixels, elsewhere the local
+window fit of the depth (`prepare.window_normals`, 0 at edges and clutter; normals in the camera frame do not
+change under crops and zooms).  Keys and dtypes are those of `synthetic.generate_pair`; `seed` is −1 − item
+(real samples have negative seeds); `plane_id` holds the pseudo-labels (0 = none; view 2's ids are offset by
+PLANE_ID_VIEW2_OFFSET: planes are not matched across views).
 """
 
 from __future__ import annotations
@@ -38,10 +42,13 @@ SOURCE_WEIGHTS = {"hololens_dvmvs": 0.55, "tum_fr3_long_office": 0.3}  # the res
 NYU_WEIGHT = 0.15  # shared by the NYU sources (8 frames in all)
 JPEG_QUALITY = 95
 NORMAL_RADIUS = 3  # window_normals radius at the network size (7×7 window)
+PLANE_ID_VIEW2_OFFSET = 1000
 
 
 def pack_training_split(root: str | Path, out: str | Path, width: int = 256, height: int = 192) -> dict:
     """Pack the training split of the real data under `root` into `out` (.npz).  Returns a summary."""
+    from plana3r_core.data.planefit import fit_planes  # scipy: only needed to pack
+
     root = Path(root)
     train = training_pairs(root)
     assert_disjoint(train, evaluation_pairs(root))
@@ -49,7 +56,7 @@ def pack_training_split(root: str | Path, out: str | Path, width: int = 256, hei
         raise DataFormatError(f"{root}: no training frames of the split found")
     pw, ph = round(width * PACK_SCALE), round(height * PACK_SCALE)
     index: dict[tuple[str, str, str], int] = {}
-    jpegs, depths, Ks, poses, has_depth = [], [], [], [], []
+    jpegs, depths, Ks, poses, has_depth, labels, plane_normals = [], [], [], [], [], [], []
     scenes = {}
     for ref in train:
         for key, fid in zip(pair_keys(ref), (ref.frame0, ref.frame1), strict=True):
@@ -70,6 +77,11 @@ def pack_training_split(root: str | Path, out: str | Path, width: int = 256, hei
             T = sc.frames[fid].T_world_from_cam
             poses.append(np.full((4, 4), np.nan) if T is None else T)
             has_depth.append(d is not None)
+            fit = fit_planes(dm.astype(np.float64) / 1000.0, K2, seed=len(index))
+            labels.append(fit.labels.astype(np.uint8))
+            pn = np.zeros((256, 3), np.float32)
+            pn[1 : 1 + len(fit.normals)] = fit.normals
+            plane_normals.append(pn)
             index[key] = len(index)
     keys = sorted(index, key=index.get)
     items = np.array([[index[a], index[b]] for a, b in (pair_keys(r) for r in train)], np.int64)
@@ -81,6 +93,7 @@ def pack_training_split(root: str | Path, out: str | Path, width: int = 256, hei
         K=np.stack(Ks), T_world_from_cam=np.stack(poses), has_depth=np.array(has_depth),
         frame_keys=np.array(["/".join(k) for k in keys]), items=items, item_source=item_source,
         sources=np.array(sources), size=np.array([width, height]),
+        plane_labels=np.stack(labels), plane_normals=np.stack(plane_normals),
     )  # fmt: skip
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -102,6 +115,8 @@ class PackedReal:
         jp = z["jpeg"]
         self.rgb = [_decode(jp[offs[i] : offs[i + 1]]) for i in range(len(offs) - 1)]
         self.depth = torch.from_numpy(z["depth_mm"].astype(np.float32) / 1000.0)
+        self.labels = torch.from_numpy(z["plane_labels"].astype(np.int64))
+        self.plane_normals = torch.from_numpy(z["plane_normals"].astype(np.float32))
         self.K = z["K"].astype(np.float64)
         self.T = z["T_world_from_cam"].astype(np.float64)
         self.items = z["items"]
@@ -129,12 +144,17 @@ class PackedReal:
         x0 = int(rng.integers(0, pw - cw + 1))
         y0 = int(rng.integers(0, ph - ch + 1))
         box = (x0, y0, cw, ch)
-        img, d, K = crop_resize(self.rgb[f], self.depth[f], self.K[f], box, self.width, self.height)
+        stacked = torch.stack([self.depth[f], self.labels[f].float()])  # resampled together (nearest)
+        img, dl, K = crop_resize(self.rgb[f], stacked, self.K[f], box, self.width, self.height)
+        d, lab = dl[0], dl[1].long()
         gain = float(np.exp(rng.normal(0.0, 0.12)))
         wb = torch.as_tensor(np.exp(rng.normal(0.0, 0.04, 3)), dtype=img.dtype)[:, None, None]
         img = (img * gain * wb).clamp(0, 1)
         Kt = torch.as_tensor(K, dtype=torch.float32)
-        return img, d, window_normals(d, Kt, NORMAL_RADIUS), Kt
+        normal = window_normals(d, Kt, NORMAL_RADIUS)
+        planar = lab > 0
+        normal = torch.where(planar[None], self.plane_normals[f][lab].permute(2, 0, 1), normal)
+        return img, d, normal, Kt, lab
 
     def sample(self, key: list[int] | tuple[int, ...]) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([0x7EA1, *[int(k) for k in key]])
@@ -148,11 +168,12 @@ class PackedReal:
         else:
             T = self.T[[a, b]]
         T = torch.as_tensor(T, dtype=torch.float64)
+        off = 0 if a == b else PLANE_ID_VIEW2_OFFSET  # a single view: the same planes in both
         return {
             "rgb": torch.stack([v[0] for v in views]),
             "depth": torch.stack([v[1] for v in views]),
             "normal": torch.stack([v[2] for v in views]),
-            "plane_id": torch.zeros(2, self.height, self.width, dtype=torch.long),
+            "plane_id": torch.stack([views[0][4], torch.where(views[1][4] > 0, views[1][4] + off, 0)]),
             "K": torch.stack([v[3] for v in views]),
             "T_world_from_cam": T.float(),
             "T_1_from_2": (torch.linalg.inv(T[0]) @ T[1]).float(),
@@ -175,8 +196,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("out", help="output .npz")
     p.add_argument("--width", type=int, default=256)
     p.add_argument("--height", type=int, default=192)
+    p.add_argument("--max-mb", type=float, default=None, help="fail (and remove the file) above this size")
     a = p.parse_args(argv)
     info = pack_training_split(a.root, a.out, a.width, a.height)
+    if a.max_mb is not None and info["bytes"] > a.max_mb * 2**20:
+        Path(a.out).unlink()
+        sys.stderr.write(f"packed split is {info['bytes'] / 2**20:.1f} MiB, above --max-mb {a.max_mb}\n")
+        return 1
     licences = {s: SOURCES[s].licence for s in info["per_source"]}
     sys.stdout.write(f"{info}\nlicences: {licences}\n")
     return 0

@@ -45,6 +45,7 @@ class _Acc:
     metric_translation: bool = True
     translation_angle: bool = True
     constant_depth_m: float | None = None
+    scale_ratio: list[float] = field(default_factory=list)  # per pair: median of pred / GT depth
 
     def summary(self) -> dict:
         out: dict = {"failures": self.failures, "seconds_per_pair": self.seconds / max(len(self.pose), 1)}
@@ -54,6 +55,8 @@ class _Acc:
             keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "delta1", "delta2", "delta3", "coverage")
             out["depth"] = {k: _nanmean([d[k] for d in self.depth]) for k in keys}
             out["depth"]["views"] = len(self.depth)
+            if self.scale_ratio:
+                out["depth"]["scale_ratio_median"] = float(np.nanmedian(self.scale_ratio))
         if self.pose:
             s = asdict(summarize_pose(self.pose))
             if not self.metric_translation:
@@ -116,6 +119,8 @@ def evaluate_set(model, pairs: PairSet, *, render_backend: str | None = None, op
         e = relative_pose_error(T_pred, p.T_1_from_2)
         acc[MODEL].pose.append(e)
         row["model_pose"] = asdict(e)
+        if recon is not None and any(d is not None for d in p.depth):
+            acc[MODEL].scale_ratio.append(_scale_ratio([recon.views[v].depth for v in range(2)], p.depth))
         for v in range(2):
             if p.depth[v] is not None:
                 pred = recon.views[v].depth if recon is not None else np.zeros_like(p.depth[v])
@@ -142,6 +147,17 @@ def evaluate_set(model, pairs: PairSet, *, render_backend: str | None = None, op
     methods = {name: a.summary() for name, a in acc.items() if a.pose}
     return {"name": pairs.name, "description": pairs.description, "pairs": len(rows), "methods": methods,
             "per_pair": rows}  # fmt: skip
+
+
+def _scale_ratio(preds: list[np.ndarray], gts: list[np.ndarray | None]) -> float:
+    """Median over the GT-valid pixels (0 < GT ≤ 10 m, prediction > 0) of both views of pred / GT depth."""
+    r = []
+    for pred, gt in zip(preds, gts, strict=True):
+        if gt is not None:
+            ok = np.isfinite(gt) & (gt > 1e-3) & (gt <= 10.0) & np.isfinite(pred) & (pred > 0)
+            r.append(pred[ok] / gt[ok])
+    r = np.concatenate(r) if r else np.empty(0)
+    return float(np.median(r)) if r.size else float("nan")
 
 
 def _baselines(p: EvalPair, acc: dict[str, _Acc], row: dict) -> None:
@@ -171,10 +187,10 @@ def _constant_depth_baseline(a: _Acc, gt_sub: list[np.ndarray], gt_labels: list[
 def format_table(result: dict) -> str:
     """A markdown table of one pair set's summary."""
     head = (
-        "| method | AbsRel | δ<1.25 | RMSE (m) | coverage | rot. median (°) | rot. mean (°) | "
-        "transl. median (m) | transl. angle median (°) | RI | VOI | SC | failures | s/pair |"
+        "| method | AbsRel | δ<1.25 | RMSE (m) | coverage | scale ratio (median) | rot. median (°) | "
+        "rot. mean (°) | transl. median (m) | transl. angle median (°) | RI | VOI | SC | failures | s/pair |"
     )
-    lines = [f"**{result['name']}** — {result['description']}", "", head, "|" + "---|" * 14]
+    lines = [f"**{result['name']}** — {result['description']}", "", head, "|" + "---|" * 15]
 
     def f(x, nd=3):
         return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
@@ -183,7 +199,8 @@ def format_table(result: dict) -> str:
         d, p, s = m.get("depth", {}), m.get("pose", {}), m.get("segmentation", {})
         lines.append(
             f"| {name} | {f(d.get('abs_rel'))} | {f(d.get('delta1'))} | {f(d.get('rmse'))} | "
-            f"{f(d.get('coverage'), 2)} | {f(p.get('rotation_median_deg'), 2)} | "
+            f"{f(d.get('coverage'), 2)} | {f(d.get('scale_ratio_median'))} | "
+            f"{f(p.get('rotation_median_deg'), 2)} | "
             f"{f(p.get('rotation_mean_deg'), 2)} | "
             f"{f(p.get('translation_median_m'))} | {f(p.get('translation_angle_median_deg'), 1)} | "
             f"{f(s.get('RI'))} | {f(s.get('VOI'))} | {f(s.get('SC'))} | {m['failures']} | "

@@ -6,7 +6,9 @@
   (training never draws seeds ≥ TRAIN_SEED_LIMIT), rendered at the model's working size;
 * a source folder with `pairs_index.json` (e.g. ../shared/data/real/demon_tum_rgbd);
 * the real-data root (a folder whose sub-folders are such sources): the sources of REAL_SOURCES;
-* a single scene folder (`scene.json` layout or a ScanNet export): pairs computed from depth + poses.
+* a single scene folder (`scene.json` layout or a ScanNet export): pairs computed from depth + poses;
+* `split:ROOT` — the evaluation split of the real data under ROOT (`plana3r_core.data.split`:
+  demon_tum_rgbd all pairs, hololens_dvmvs frames ≥ 100, tum_fr1_pairs_lucassheng), one set per source.
 
 Real sources are subsampled by overlap (`sample_by_overlap`) to at most `max_pairs` pairs each.
 """
@@ -146,6 +148,13 @@ def resolve(spec: str, synthetic: SyntheticConfig | None = None, max_pairs: int 
                 "synthetic", f"{count} held-out synthetic pairs (seeds {seeds[0]}..)", None, seeds, synthetic
             )
         ]
+    if spec.startswith("split:"):
+        from plana3r_core.data.split import evaluation_pairs
+
+        sets = evaluation_pairs(spec.partition(":")[2])
+        if not sets:
+            raise DataFormatError(f"--data {spec}: no evaluation-split sources found")
+        return [PairSet(n, f"{len(r)} evaluation-split pairs of {n}", r, None) for n, r in sets.items()]
     path = Path(spec)
     if not path.is_dir():
         raise DataFormatError(f"--data {spec}: not a folder (nor 'synthetic[:N]')")

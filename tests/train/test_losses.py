@@ -118,3 +118,25 @@ def test_weighted_total_ignores_nan_terms() -> None:
     assert t.item() == pytest.approx(10.0)
     with pytest.raises(ValueError):
         weighted_total({}, w)
+
+
+def test_log_depth_losses_separate_shape_and_scale() -> None:
+    from plana3r_core.train.losses import log_depth_losses
+
+    gt = torch.rand(12, 16) * 3 + 0.5
+    gt[0, :4] = 0  # invalid pixels are ignored
+    si, lg = log_depth_losses(gt.clone(), gt)
+    assert float(si) < 1e-3 and float(lg) == pytest.approx(0.0, abs=1e-6)
+    # a pure scale error: lambda = 1 would ignore it entirely; the metric log term measures it exactly
+    si1, lg1 = log_depth_losses(gt * 1.3, gt, lam=1.0)
+    assert float(si1) < 1e-3 and float(lg1) == pytest.approx(math.log(1.3), rel=1e-5)
+    si2, _ = log_depth_losses(gt * 1.3, gt, lam=0.85)
+    assert float(si2) == pytest.approx(math.sqrt(0.15) * math.log(1.3), rel=1e-4)
+    # a shape error costs the scale-invariant term
+    noisy = gt * torch.exp(0.2 * torch.randn_like(gt))
+    assert float(log_depth_losses(noisy, gt, lam=1.0)[0]) > 0.1
+    pred = (gt * 1.3).requires_grad_()
+    sum(log_depth_losses(pred, gt)).backward()
+    assert torch.isfinite(pred.grad).all() and float(pred.grad.abs().sum()) > 0
+    zero = log_depth_losses(gt, torch.zeros_like(gt))
+    assert float(zero[0]) == 0 and float(zero[1]) == 0

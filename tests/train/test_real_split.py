@@ -131,6 +131,12 @@ def test_packed_split_samples_are_deterministic_and_consistent(tmp_path) -> None
             if x["has_depth"][v]:
                 truth = _plane_depth(x["K"][v].double().numpy(), 64, 48)
                 assert np.abs(x["depth"][v].numpy() / truth - 1).max() < 0.02
+                # the plane pseudo-labels cover the (one) plane and carry its normal
+                lab = x["plane_id"][v]
+                assert (lab > 0).float().mean() > 0.5
+                true = -torch.tensor([0.1, -0.2, 1.0]) / torch.tensor([0.1, -0.2, 1.0]).norm()
+                cos = (x["normal"][v][:, lab > 0] * true[:, None]).sum(0)
+                assert float(cos.min()) > np.cos(np.radians(2.0))
         if x["T_1_from_2"].abs().sum() > 0:
             assert torch.isfinite(x["T_1_from_2"]).all()
     assert len(seen) >= 3
@@ -147,3 +153,17 @@ def test_window_normals_of_a_plane_and_of_an_edge() -> None:
     d2[:, 64:] += 1.0  # a depth step: windows across it are not planar
     n2 = window_normals(d2, K, radius=3)
     assert (n2[:, 40:56, 62:66].norm(dim=0) == 0).all()
+
+
+def test_eval_spec_split_gives_one_set_per_evaluation_source(tmp_path) -> None:
+    from plana3r_core.evaluation.evaluate import _scale_ratio
+    from plana3r_core.evaluation.pairs import resolve
+
+    root = make_real_root(tmp_path)
+    sets = resolve(f"split:{root}")
+    assert [s.name for s in sets] == ["demon_tum_rgbd", "hololens_dvmvs", "tum_fr1_pairs_lucassheng"]
+    ev = {f.key for f in split_frames(root)[EVAL]}
+    assert all(k in ev for s in sets for r in s.refs for k in pair_keys(r))
+    gt = np.full((4, 5), 2.0)
+    gt[0, 0] = 0  # invalid GT is ignored
+    assert _scale_ratio([gt * 0.8, np.full((4, 5), 3.0)], [gt, None]) == pytest.approx(0.8)
