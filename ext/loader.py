@@ -22,6 +22,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from plana3r_ext.isa import isa_cflags
+
 logger = logging.getLogger(__name__)
 
 CSRC = Path(__file__).resolve().parent / "csrc"
@@ -79,7 +81,7 @@ def source_hash(with_cuda: bool) -> str:
     for name in files:
         h.update(name.encode())
         h.update((CSRC / name).read_bytes())
-    extras = [torch.__version__, sys.version, str(with_cuda), *CFLAGS, *LDFLAGS]
+    extras = [torch.__version__, sys.version, str(with_cuda), *CFLAGS, *isa_cflags(), *LDFLAGS]
     if with_cuda:
         extras += [*CUDA_CFLAGS, os.environ.get("TORCH_CUDA_ARCH_LIST", "")]
     h.update("\0".join(extras).encode())
@@ -127,7 +129,7 @@ def _build_and_load(verbose: bool) -> BuildInfo:
         cpp_extension.load(
             name=name,
             sources=sources,
-            extra_cflags=list(CFLAGS) + (["-DPLANA3R_WITH_CUDA"] if with_cuda else []),
+            extra_cflags=[*CFLAGS, *isa_cflags()] + (["-DPLANA3R_WITH_CUDA"] if with_cuda else []),
             extra_cuda_cflags=list(CUDA_CFLAGS) if with_cuda else None,
             extra_ldflags=list(LDFLAGS),
             extra_include_paths=[str(CSRC)],

@@ -40,6 +40,7 @@ import threading
 import time
 from pathlib import Path
 
+from plana3r_core.bench.machine import header_line, machine_info
 from service.processes import api_argv, free_port, redis_server_argv
 
 GOAL_OVERHEAD_P50_MS = 50.0
@@ -338,6 +339,7 @@ def run(args: argparse.Namespace) -> int:
         shutil.rmtree(root, ignore_errors=True)
 
     res = {
+        "machine": machine_info(),
         "cpu_cores": os.cpu_count(),
         "image_bytes": [len(b) for b in images],
         "healthz_ms": {"p50": _pct(health, 50), "p95": _pct(health, 95)},
@@ -363,6 +365,7 @@ def run(args: argparse.Namespace) -> int:
         "overhead": res["overhead_ms"]["p50"] <= GOAL_OVERHEAD_P50_MS,
         "throughput": rate >= GOAL_SUBMISSIONS_PER_S,
     }
+    print(header_line(res["machine"]))  # noqa: T201
     _print_table(res)
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))

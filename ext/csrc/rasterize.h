@@ -9,23 +9,8 @@
 
 namespace plana3r {
 
-// All arrays are contiguous.  P primitives, C feature channels, H x W pixels, HW = H * W.
-template <typename T>
-struct ForwardIO {
-  const T* means;     // [P, 3] camera-frame centres
-  const T* frames;    // [P, 3, 3] rows a_x, a_y, n (camera frame)
-  const T* radii;     // [P, 2]
-  const T* features;  // [P, C] or nullptr when C == 0
-  T* depth;           // [H, W]
-  T* alpha;           // [H, W]
-  T* normal;          // [3, H, W]
-  T* median;          // [H, W]
-  int64_t* prim_id;   // [H, W]
-  T* features_out;    // [C, H, W]
-  int32_t* n_contrib; // [H, W] number of contributors, or null (inference only: no backward)
-  int32_t* contrib;   // [kMaxContributors, H, W] contributor ids, plane-major (first n_contrib used), or null
-};
-
+// All arrays are contiguous.  P primitives, C feature channels, H x W pixels, HW = H * W.  ForwardIO<T> (the
+// forward's inputs and output maps) is in rasterize_math.h, where composite() writes through it.
 template <typename T>
 struct BackwardIO {
   const T* means;

@@ -156,8 +156,7 @@ __global__ void __launch_bounds__(kBlock)
     }
   }
   if (!inside) return;
-  composite(L, PrimArray<T>{prims}, io.features, a.num_channels, a.hard, y * a.width + x, a.height * a.width,
-            io.depth, io.alpha, io.normal, io.median, io.prim_id, io.features_out, io.n_contrib, io.contrib);
+  composite(L, PrimArray<T>{prims}, a, io, y * a.width + x);
 }
 
 template <typename T>

@@ -14,8 +14,11 @@
 
 #if defined(__CUDACC__)
 #define PLANA3R_HD __host__ __device__ __forceinline__
+#define PLANA3R_HD_FLAT PLANA3R_HD
 #else
 #define PLANA3R_HD inline
+// Inlined into its caller even when large: the CPU loop specialises it (constant C = 0 without features).
+#define PLANA3R_HD_FLAT inline __attribute__((always_inline))
 #endif
 
 namespace plana3r {
@@ -45,6 +48,23 @@ struct RasterArgs {
   double lambda_edge = 1500.0;
   bool hard = false;  // features: max-weight pick instead of blend
   int num_threads = 1;  // CPU only
+};
+
+// The forward's arrays (all contiguous; P primitives, C feature channels, H x W pixels).
+template <typename T>
+struct ForwardIO {
+  const T* means;     // [P, 3] camera-frame centres
+  const T* frames;    // [P, 3, 3] rows a_x, a_y, n (camera frame)
+  const T* radii;     // [P, 2]
+  const T* features;  // [P, C] or nullptr when C == 0
+  T* depth;           // [H, W]
+  T* alpha;           // [H, W]
+  T* normal;          // [3, H, W]
+  T* median;          // [H, W]
+  int64_t* prim_id;   // [H, W]
+  T* features_out;    // [C, H, W]
+  int32_t* n_contrib; // [H, W] number of contributors, or null (inference only: no backward)
+  int32_t* contrib;   // [kMaxContributors, H, W] contributor ids, plane-major (first n_contrib used), or null
 };
 
 // One primitive in the camera frame, with the dot products the per-pixel math needs.
@@ -363,69 +383,101 @@ PLANA3R_HD void composite_upto2(T a0, T z0, int32_t id0, T nx0, T ny0, T nz0, T 
   alpha = T(1) - tr1 * (T(1) - a1);
 }
 
-// The list is given as in list_insert (n entries, stride s).
+// A pixel's contributor list as list_insert keeps it: n entries, entry k at z[k * s], a[k * s], id[k * s].
+template <typename T>
+struct ListView {
+  int n;
+  const T* z;
+  const T* a;
+  const int32_t* id;
+  int s;
+};
+
+// The per-pixel outputs of composite(): the maps of pixel `pix` (of HW), and the contributor ids and count
+// when io.n_contrib / io.contrib are given (training calls).
+template <typename T>
+PLANA3R_HD void store_contributors(const ListView<T>& L, const ForwardIO<T>& io, int pix, int HW) {
+  if (io.n_contrib != nullptr) io.n_contrib[pix] = L.n;
+  if (io.contrib != nullptr)
+    for (int k = 0; k < L.n; ++k) io.contrib[int64_t(k) * HW + pix] = L.id[k * L.s];
+}
+
+// composite() without features for a list of at most two entries: composite_upto2 on the list's entries.
 template <typename T, typename PrimAt>
-PLANA3R_HD void composite(int n, const T* lz, const T* la, const int32_t* lid, int s, PrimAt prim_at,
-                          const T* features, int C, bool hard, int pix, int HW, T* depth, T* alpha, T* normal,
-                          T* median, int64_t* prim_id, T* feat_out, int32_t* n_contrib, int32_t* contrib) {
-  if (n_contrib != nullptr) n_contrib[pix] = n;
-  if (n <= 2 && C == 0) {  // the common cases without features: the loop below, unrolled
-    const Prim<T>* p0 = n >= 1 ? &prim_at(lid[0]) : nullptr;
-    const Prim<T>* p1 = n >= 2 ? &prim_at(lid[s]) : nullptr;
-    int32_t best;
-    composite_upto2(n >= 1 ? la[0] : T(0), n >= 1 ? lz[0] : T(0), n >= 1 ? lid[0] : -1, p0 ? p0->n[0] : T(0),
-                    p0 ? p0->n[1] : T(0), p0 ? p0->n[2] : T(0), n >= 2 ? la[s] : T(0), n >= 2 ? lz[s] : T(0),
-                    n >= 2 ? lid[s] : -1, p1 ? p1->n[0] : T(0), p1 ? p1->n[1] : T(0), p1 ? p1->n[2] : T(0),
-                    depth[pix], alpha[pix], normal[pix], normal[HW + pix], normal[2 * HW + pix], median[pix], best);
-    prim_id[pix] = best;
-    if (contrib != nullptr)
-      for (int k = 0; k < n; ++k) contrib[int64_t(k) * HW + pix] = lid[k * s];
-    return;
-  }
+PLANA3R_HD void composite_short(const ListView<T>& L, PrimAt prim_at, const ForwardIO<T>& io, int pix, int HW) {
+  const int n = L.n, s = L.s;
+  const Prim<T>* p0 = n >= 1 ? &prim_at(L.id[0]) : nullptr;
+  const Prim<T>* p1 = n >= 2 ? &prim_at(L.id[s]) : nullptr;
+  int32_t best;
+  composite_upto2(n >= 1 ? L.a[0] : T(0), n >= 1 ? L.z[0] : T(0), n >= 1 ? L.id[0] : -1, p0 ? p0->n[0] : T(0),
+                  p0 ? p0->n[1] : T(0), p0 ? p0->n[2] : T(0), n >= 2 ? L.a[s] : T(0), n >= 2 ? L.z[s] : T(0),
+                  n >= 2 ? L.id[s] : -1, p1 ? p1->n[0] : T(0), p1 ? p1->n[1] : T(0), p1 ? p1->n[2] : T(0),
+                  io.depth[pix], io.alpha[pix], io.normal[pix], io.normal[HW + pix], io.normal[2 * HW + pix],
+                  io.median[pix], best);
+  io.prim_id[pix] = best;
+}
+
+// The compositing loop: front to back, w_k = a_k T_k; the median takes z_k while T_k > 0.5; prim_id is the
+// first entry of the largest w; features blended (soft) or picked from prim_id (hard).
+template <typename T, typename PrimAt>
+PLANA3R_HD void composite_loop(const ListView<T>& L, PrimAt prim_at, const RasterArgs& a, const ForwardIO<T>& io,
+                               int pix, int HW) {
+  const int C = a.num_channels, s = L.s;
   T tr = T(1), D = T(0), N0 = T(0), N1 = T(0), N2 = T(0), med = T(0), best_w = T(-1);
   int32_t best = -1;
-  for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] = T(0);
-  for (int k = 0; k < n; ++k) {
-    const Prim<T>& p = prim_at(lid[k * s]);
-    const T w = la[k * s] * tr;
-    D += w * lz[k * s];
+  for (int ch = 0; ch < C; ++ch) io.features_out[ch * HW + pix] = T(0);
+  for (int k = 0; k < L.n; ++k) {
+    const int32_t id = L.id[k * s];
+    const Prim<T>& p = prim_at(id);
+    const T ak = L.a[k * s], zk = L.z[k * s];
+    const T w = ak * tr;
+    D += w * zk;
     N0 += w * p.n[0];
     N1 += w * p.n[1];
     N2 += w * p.n[2];
-    if (tr > T(0.5)) med = lz[k * s];
+    if (tr > T(0.5)) med = zk;
     if (w > best_w) {
       best_w = w;
-      best = lid[k * s];
+      best = id;
     }
-    if (!hard)
-      for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] += w * features[int64_t(lid[k * s]) * C + ch];
-    tr = tr * (T(1) - la[k * s]);
-    if (contrib != nullptr) contrib[int64_t(k) * HW + pix] = lid[k * s];
+    if (!a.hard)
+      for (int ch = 0; ch < C; ++ch) io.features_out[ch * HW + pix] += w * io.features[int64_t(id) * C + ch];
+    tr = tr * (T(1) - ak);
   }
-  if (hard && best >= 0)
-    for (int ch = 0; ch < C; ++ch) feat_out[ch * HW + pix] = features[int64_t(best) * C + ch];
-  depth[pix] = D;
-  alpha[pix] = T(1) - tr;
-  normal[pix] = N0;
-  normal[HW + pix] = N1;
-  normal[2 * HW + pix] = N2;
-  median[pix] = med;
-  prim_id[pix] = best;
+  if (a.hard && best >= 0)
+    for (int ch = 0; ch < C; ++ch) io.features_out[ch * HW + pix] = io.features[int64_t(best) * C + ch];
+  io.depth[pix] = D;
+  io.alpha[pix] = T(1) - tr;
+  io.normal[pix] = N0;
+  io.normal[HW + pix] = N1;
+  io.normal[2 * HW + pix] = N2;
+  io.median[pix] = med;
+  io.prim_id[pix] = best;
+}
+
+// Composite pixel `pix`'s list into the output maps (and record its contributors for the backward).
+template <typename T, typename PrimAt>
+PLANA3R_HD void composite(const ListView<T>& L, PrimAt prim_at, const RasterArgs& a, const ForwardIO<T>& io,
+                          int pix) {
+  const int HW = a.height * a.width;
+  store_contributors(L, io, pix, HW);
+  if (L.n <= 2 && a.num_channels == 0)  // the common cases without features: the loop, unrolled
+    composite_short(L, prim_at, io, pix, HW);
+  else
+    composite_loop(L, prim_at, a, io, pix, HW);
 }
 
 template <typename T, typename PrimAt>
-PLANA3R_HD void composite(const PixelList<T>& L, PrimAt prim_at, const T* features, int C, bool hard, int pix,
-                          int HW, T* depth, T* alpha, T* normal, T* median, int64_t* prim_id, T* feat_out,
-                          int32_t* n_contrib, int32_t* contrib) {
-  composite(L.n, L.z, L.a, L.id, 1, prim_at, features, C, hard, pix, HW, depth, alpha, normal, median, prim_id,
-            feat_out, n_contrib, contrib);
+PLANA3R_HD void composite(const PixelList<T>& L, PrimAt prim_at, const RasterArgs& a, const ForwardIO<T>& io,
+                          int pix) {
+  composite(ListView<T>{L.n, L.z, L.a, L.id, 1}, prim_at, a, io, pix);
 }
 
 // Reverse pass of one pixel over its stored contributors (ids in `contrib`, plane-major).  Calls
 // accum(id, PrimGrad, w) once per contributor; w is its compositing weight (for soft feature gradients).
 // g_feat: the upstream feature gradient at this pixel (C values, stride HW), used when soft.
 template <typename T, typename PrimAt, typename CenterAt, typename Accum>
-PLANA3R_HD void pixel_backward(int pix, int HW, int n, const int32_t* contrib, T dx, T dy, T lam, PrimAt prim_at,
+PLANA3R_HD_FLAT void pixel_backward(int pix, int HW, int n, const int32_t* contrib, T dx, T dy, T lam, PrimAt prim_at,
                                CenterAt center_at, const T* features, int C, bool hard, T g_depth, T g_alpha,
                                const T g_normal[3], T g_median, const T* g_feat, Accum accum) {
   Hit<T> hits[kMaxContributors];

@@ -10,10 +10,17 @@ in the same process so the ratios are comparable:
     channels-last  images and convolution weights in channels-last memory format
     compile        torch.compile of the encoder and decoder
     bf16           encoder + decoder under bfloat16 autocast (heads and geometry stay fp32)
+    int8           dynamic int8 quantization of the encoder + decoder linear layers (fbgemm; CPU only)
     threads-1      eager with torch.set_num_threads(1)
     pipeline       `pipeline.reconstruct` end to end (adds merge / segment when the planes module exists)
 
-JSON (`--json FILE`): {"models": [{"name", "variant", "total_ms", "stages_ms": {...}, "threads"}], ...}.
+Every variant's outputs are compared with the eager (fp32) run of the same model and weights in the same
+process: `deviation` = median / p95 relative depth difference (low-level depth maps of both views), median /
+p95 normal angle in degrees, relative-pose rotation angle (degrees) and translation difference (relative
+to the fp32 translation's length).
+
+JSON (`--json FILE`): {"machine": {...}, "models": [{"name", "variant", "total_ms", "stages_ms": {...},
+"threads", "deviation": {...}}], ...}.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-VARIANTS = ("eager", "sdpa-math", "channels-last", "compile", "bf16", "threads-1", "pipeline")
+VARIANTS = ("eager", "sdpa-math", "channels-last", "compile", "bf16", "int8", "threads-1", "pipeline")
 STAGES = ("preprocess", "encoder", "decoder", "heads", "hppa", "render")
 
 
@@ -128,7 +135,38 @@ def _one_pair(model, images, K, variant: str, render_backend, encode: Callable, 
                 r = render_primitives(p.centers, p.quats, p.radii, Kt, T_cam, images[0].shape[0],
                                       images[0].shape[1], backend=render_backend)  # fmt: skip
                 r.depth.sum().item()
-    return {"stages_ms": timer.ms, "primitives": sum(len(p) for p in prims)}
+    views = [v["low"] for v in out["views"]]
+    outputs = {
+        "depth": torch.cat([v["depth"].reshape(-1) for v in views]).float(),
+        "normal": torch.cat([_rows3(v["normal_cam"]) for v in views]).float(),
+        "T": out["pose"]["T_1_from_2"][0].float(),
+    }
+    return {"stages_ms": timer.ms, "primitives": sum(len(p) for p in prims), "outputs": outputs}
+
+
+def _rows3(t):
+    """[..., 3] rows of a normal map given channels-last or channels-first ([B, 3, h, w])."""
+    return (t if t.shape[-1] == 3 else t.movedim(-3, -1)).reshape(-1, 3)
+
+
+def _deviation(ref: dict, out: dict) -> dict:
+    """How far a variant's outputs are from the fp32 run's (same weights, same inputs)."""
+    import torch
+
+    rel = ((out["depth"] - ref["depth"]).abs() / ref["depth"].abs().clamp_min(1e-6)).double()
+    cos = torch.nn.functional.cosine_similarity(out["normal"], ref["normal"], dim=1).clamp(-1, 1)
+    ang = torch.rad2deg(torch.acos(cos)).double()
+    R = ref["T"][:3, :3].T @ out["T"][:3, :3]
+    rot = torch.rad2deg(torch.acos(((torch.trace(R) - 1) / 2).clamp(-1, 1)))
+    t_ref = ref["T"][:3, 3]
+    return {
+        "depth_rel_median": float(rel.median()),
+        "depth_rel_p95": float(rel.quantile(0.95)),
+        "normal_deg_median": float(ang.median()),
+        "normal_deg_p95": float(ang.quantile(0.95)),
+        "rotation_deg": float(rot),
+        "translation_rel": float((out["T"][:3, 3] - t_ref).norm() / t_ref.norm().clamp_min(1e-9)),
+    }
 
 
 def _pipeline_pair(model, images, K, render_backend) -> dict:
@@ -148,6 +186,13 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(1 if variant == "threads-1" else threads)
     encode, decode = model.encode, model.decode
+    if variant == "int8":  # a quantized copy: the fp32 model stays as it is for the other variants
+        import copy
+
+        from plana3r_core.model.precision import apply_precision
+
+        qmodel = apply_precision(copy.deepcopy(model), "int8")
+        encode, decode = qmodel.encode, qmodel.decode
     try:
         if variant == "channels-last":
             model.to(memory_format=torch.channels_last)
@@ -172,6 +217,7 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
             model.to(memory_format=torch.contiguous_format)
     stages = {k: statistics.median(r["stages_ms"][k] for r in runs) for k in runs[0]["stages_ms"]}
     return {
+        "outputs": runs[-1].get("outputs"),
         "total_ms": statistics.median(r["total_ms"] for r in runs),
         "stages_ms": stages,
         "warmup_ms": warmup_ms,
@@ -183,6 +229,7 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from plana3r_core.bench.machine import header_line, machine_info
     from plana3r_core.model import build_model
 
     if args.threads:
@@ -195,6 +242,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"unknown variants {bad}; choose from {VARIANTS}")
     images, K, source = _load_pair(args.images)
     h, w = images[0].shape[:2]
+    machine = machine_info()
+    print(header_line(machine))
     print(f"pair: {source} ({w}x{h}); device {device}; torch {torch.__version__}; threads {threads}")
     results = []
     for name in [m.strip() for m in args.models.split(",") if m.strip()]:
@@ -202,15 +251,22 @@ def run(args: argparse.Namespace) -> int:
         model = build_model(name).to(device).eval()
         n_params = sum(p.numel() for p in model.parameters())
         repeats = args.repeats if name == "tiny" else args.repeats_large
+        ref = None
         for variant in variants:
             res = _measure(model, images, K, variant, repeats, args.render_backend, threads)
             res.update(name=name, variant=variant, params_m=round(n_params / 1e6, 2))
+            outputs = res.pop("outputs")
+            if variant == "eager":
+                ref = outputs
+            if ref is not None and outputs is not None:
+                res["deviation"] = _deviation(ref, outputs)
             results.append(res)
             print(f"  measured {name} / {variant}: {res['total_ms']:.0f} ms", flush=True)
         del model
     _print_table(results)
     if args.json:
         payload = {
+            "machine": machine,
             "models": results,
             "pair": source,
             "uploaded_size": [w, h],
@@ -252,3 +308,16 @@ def _print_table(results: list[dict]) -> None:
         print(
             f"| {r['name']} | {r['variant']} | {r['threads']} | {txt} | {r['total_ms']:.0f}{note} | {ratio} |"
         )
+    devs = [r for r in results if r.get("deviation") and r["variant"] != "eager"]
+    if devs:
+        print()
+        print("| model | variant | depth rel. median | depth rel. p95 | normal deg median | normal deg p95 "
+              "| rotation deg | translation rel. |")  # fmt: skip
+        print("|" + "---|" * 8)
+        for r in devs:
+            d = r["deviation"]
+            print(
+                f"| {r['name']} | {r['variant']} | {d['depth_rel_median']:.2e} | {d['depth_rel_p95']:.2e} | "
+                f"{d['normal_deg_median']:.3f} | {d['normal_deg_p95']:.3f} | {d['rotation_deg']:.3f} | "
+                f"{d['translation_rel']:.2e} |"
+            )

@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from plana3r_core.bench.machine import header_line, machine_info
+
 GOAL_MS = 150.0
 
 
@@ -145,7 +147,9 @@ def run(args: argparse.Namespace) -> int:
     total = sum(w for _, (w, _) in rows)
     total_cpu = sum(c for _, (_, c) in rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    machine = machine_info()
 
+    print(header_line(machine))
     print(f"plana3r bench planes: {len(prims)} primitives -> {len(merged.planes)} planes, "
           f"2 views {args.width}x{args.height}, {args.threads} threads, {args.stat} of {args.repeat}, "
           f"load average {load:.1f} on {os.cpu_count()} cores")  # fmt: skip
@@ -158,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
     for name, (w, c) in parts:
         print(f"  {name:<34}{w:>9.1f}{c:>9.1f}")
     result = {
+        "machine": machine,
         "primitives": len(prims),
         "planes": len(merged.planes),
         "views": [args.width, args.height, 2],

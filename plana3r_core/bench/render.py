@@ -56,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from plana3r_ext.loader import load
 
+    from plana3r_core.bench.machine import header_line, machine_info
     from plana3r_core.bench.room_layout import room_scene
     from plana3r_core.render import render_primitives
 
@@ -63,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     info = load()
     threads = torch.get_num_threads()
+    machine = machine_info()
+    print(header_line(machine))
     print(
         f"renderer bench: {args.width}x{args.height}, device {device}, torch threads {threads}, "
         f"statistic {args.stat}, load average {os.getloadavg()[0]:.1f}"
@@ -121,6 +124,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"cases": cases}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"machine": machine, "cases": cases}, indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0

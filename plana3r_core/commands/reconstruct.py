@@ -43,6 +43,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     parser.add_argument(
+        "--precision",
+        choices=["fp32", "bf16", "int8"],
+        default="fp32",
+        help="network precision (default fp32; bf16 needs AMX to be fast, int8 is CPU only; "
+        "deviations in docs/benchmarks.md)",
+    )
+    parser.add_argument(
         "--g-th", type=float, default=None, help="HPPA normal-gradient threshold (default 0.5)"
     )
     parser.add_argument("--render-backend", choices=["compiled", "reference"], default=None)
@@ -109,7 +116,9 @@ def run(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise ValueError(f"cannot read image {p}: {exc}") from None
         Ks = read_intrinsics(args.intrinsics, len(images)) if args.intrinsics else None
-        model = load_model(args.model, checkpoint=args.checkpoint, device=args.device)
+        model = load_model(
+            args.model, checkpoint=args.checkpoint, device=args.device, precision=args.precision
+        )
 
         def progress(stage: str, fraction: float) -> None:
             log.debug("%s %.0f%%", stage, 100 * fraction)

@@ -31,6 +31,7 @@ from plana3r_core.model.configs import (
     list_models,
 )
 from plana3r_core.model.plana3r import Plana3R
+from plana3r_core.model.precision import apply_precision, check_precision
 
 logger = logging.getLogger(__name__)
 
@@ -205,12 +206,11 @@ def load_model(
     With a checkpoint: that file (strict). `tiny` without one: the shipped weights
     (`plana3r_core/weights/tiny.safetensors`) when present, else a deterministic random initialisation (seed
     0; logged as a warning: the results are meaningless). `plana3r-v1` / `plana3r-v2` need a checkpoint.
-    precision: "fp32", or "bf16" to run the encoder/decoders under bfloat16 autocast (heads stay fp32; about
-    4x faster on CPUs with AMX, see docs/benchmarks.md).
+    precision: "fp32", "bf16" or "int8" (`plana3r_core.model.precision`: bf16 autocast of the
+    encoder/decoders, fast with AMX; int8 dynamic quantization of their linear layers, CPU only).
     """
     cfg = get_config(name)
-    if precision not in ("fp32", "bf16"):
-        raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+    check_precision(precision)
     if checkpoint is not None:
         model = load_checkpoint(checkpoint, name=name)
     elif name == "tiny" and TINY_WEIGHTS.is_file():
@@ -228,8 +228,7 @@ def load_model(
         raise ValueError(
             f"model {name!r} needs a checkpoint file (e.g. plana3r_v1_official.pth); none was given"
         )
-    model.backbone_autocast = torch.bfloat16 if precision == "bf16" else None
-    return model.to(device).eval()
+    return apply_precision(model.to(device).eval(), precision)
 
 
 # --------------------------------------------------------------------------------------------- DUSt3R init

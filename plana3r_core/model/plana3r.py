@@ -34,6 +34,7 @@ class Plana3R(nn.Module):
         # Inference option: run the encoder/decoders under torch.autocast with this dtype (torch.bfloat16 is
         # fast on CPUs with AMX); the heads and all geometry stay float32.  None = plain float32.
         self.backbone_autocast: torch.dtype | None = None
+        self.precision = "fp32"  # set by plana3r_core.model.precision.apply_precision
         dec_dim = config.decoder.embed_dim
         self.encoder = CroCoBackbone(config)
         self.upsample_head = UpsampleHead(dec_dim)
