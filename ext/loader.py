@@ -33,6 +33,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from plana3r_ext.isa import isa_cflags
+
 logger = logging.getLogger(__name__)
 
 CSRC = Path(__file__).resolve().parent / "csrc"
@@ -102,6 +104,7 @@ def source_hash(with_cuda: bool) -> str:
         sys.version,
         str(with_cuda),
         *CFLAGS,
+        *isa_cflags(),
         *LDFLAGS,
         *where,
         os.environ.get("CXX", ""),
@@ -181,7 +184,7 @@ def _build_and_load(verbose: bool) -> BuildInfo:
             cpp_extension.load(
                 name=name,
                 sources=sources,
-                extra_cflags=list(CFLAGS) + (["-DPLANA3R_WITH_CUDA"] if with_cuda else []),
+                extra_cflags=[*CFLAGS, *isa_cflags()] + (["-DPLANA3R_WITH_CUDA"] if with_cuda else []),
                 extra_cuda_cflags=list(CUDA_CFLAGS) if with_cuda else None,
                 extra_ldflags=list(LDFLAGS),
                 extra_include_paths=[str(CSRC)],

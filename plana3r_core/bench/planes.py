@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from plana3r_core.bench.machine import header_line, machine_info
+
 GOAL_MS = 150.0
 
 
@@ -200,7 +202,9 @@ def _report(bench: _Bench, rows: list[tuple[str, Timing]], parts: list[tuple[str
     total = sum(w for _, (w, _) in rows)
     total_cpu = sum(c for _, (_, c) in rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    machine = machine_info()
 
+    print(header_line(machine))
     print(f"plana3r bench planes: {len(bench.prims)} primitives -> {len(bench.merged.planes)} planes, "
           f"2 views {args.width}x{args.height}, {args.threads} threads, {args.stat} of {args.repeat}, "
           f"load average {load:.1f} on {os.cpu_count()} cores")  # fmt: skip
@@ -213,6 +217,7 @@ def _report(bench: _Bench, rows: list[tuple[str, Timing]], parts: list[tuple[str
     for name, (w, c) in parts:
         print(f"  {name:<34}{w:>9.1f}{c:>9.1f}")
     return {
+        "machine": machine,
         "primitives": len(bench.prims),
         "planes": len(bench.merged.planes),
         "views": [args.width, args.height, 2],
