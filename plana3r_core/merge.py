@@ -295,79 +295,106 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     """Merge primitives (any frame; typically frame 0) into plane instances.  See the module docstring."""
     opt = options or MergeOptions()
     g = _geometry(prims)
-    P = len(g.C)
-    if P == 0:
+    if len(g.C) == 0:
         return MergeResult([], np.zeros(0, np.int64), prims, np.zeros((0, 4)))
     if not (np.isfinite(g.C).all() and np.isfinite(g.R).all() and np.isfinite(g.r).all()):
         raise ValueError("primitives contain non-finite centres, rotations or radii")
-
     cos1 = np.cos(np.deg2rad(opt.normal_angle_deg))
     cos2 = np.cos(np.deg2rad(opt.fine_normal_angle_deg))
+    i, j, ncos = _adjacent_pairs(g, min(cos1, cos2), opt.distance_m)
+    labels, G = _coarse_groups(g, i, j, ncos, cos1, opt.distance_m)
+    labels, G = _fine_groups(g, i, j, labels, G, cos2, opt.fine_distance_m)
+    return _finish(prims, g, labels, G, opt)
 
-    # --- candidate neighbours and the adjacency test (shared by both passes)
+
+def _adjacent_pairs(
+    g: _Geometry, min_cos: float, off_plane: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The adjacent pairs (i, j) with normal cosines above `min_cos` (shared by both passes), and the
+    cosines."""
     i, j, d2 = _candidate_pairs(g, ADJACENCY_GAP_M)
-    S = g.f32
-    ncos = _dot3(_take(S.n, i), _take(S.n, j))
-    keep = ncos > min(cos1, cos2)
+    ncos = _dot3(_take(g.f32.n, i), _take(g.f32.n, j))
+    keep = ncos > min_cos
     i, j, ncos, d2 = i[keep], j[keep], ncos[keep], d2[keep]
-    adj = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, opt.distance_m)
-    i, j, ncos = i[adj], j[adj], ncos[adj]
+    adj = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, off_plane)
+    return i[adj], j[adj], ncos[adj]
 
-    # --- coarse pass
+
+def _coarse_groups(
+    g: _Geometry, i: np.ndarray, j: np.ndarray, ncos: np.ndarray, cos1: float, distance_m: float
+) -> tuple[np.ndarray, int]:
+    """Coarse pass: components of the adjacent pairs with close normals and each centre near the other's
+    plane, then the anti-chaining split (members far from their group's refit plane leave it)."""
+    S, P = g.f32, len(g.C)
     ni, nj = _take(S.n, i), _take(S.n, j)
     ci, cj = _take(S.c, i), _take(S.c, j)
     pd = np.maximum(np.abs(_dot3(nj, ci) + S.d[j]), np.abs(_dot3(ni, cj) + S.d[i]))
-    linked = (ncos > cos1) & (pd < opt.distance_m)
+    linked = (ncos > cos1) & (pd < distance_m)
     ca, cb = i[linked], j[linked]
     labels, G = _relabel(_components(P, ca, cb))
 
-    # anti-chaining split: members far from their group's refit plane leave it
     n_g, d_g, _ = _refit(g, labels, G)
     dist = np.abs((n_g[labels] * g.C).sum(1) + d_g[labels])
-    outlier = ((g.N * n_g[labels]).sum(1) <= cos1) | (dist >= opt.distance_m)
+    outlier = ((g.N * n_g[labels]).sum(1) <= cos1) | (dist >= distance_m)
     if outlier.any():
         keep = (labels[ca] == labels[cb]) & (outlier[ca] == outlier[cb])
         ca, cb = ca[keep], cb[keep]
         labels, G = _relabel(_components(P, ca, cb))
+    return labels, G
 
-    # --- fine pass over groups
+
+def _fine_groups(
+    g: _Geometry,
+    i: np.ndarray,
+    j: np.ndarray,
+    labels: np.ndarray,
+    G: int,
+    cos2: float,
+    fine_distance_m: float,
+) -> tuple[np.ndarray, int]:
+    """Fine pass: groups linked by an adjacent member pair, close refit normals and a small area-weighted
+    mean distance of one group's centres to the other's plane (either direction) are joined."""
     n_g, d_g, _ = _refit(g, labels, G)
     la, lb = labels[i], labels[j]
     cross = la != lb
     ga, gb = np.minimum(la[cross], lb[cross]), np.maximum(la[cross], lb[cross])
     code = np.unique(ga * G + gb)
     gpairs = np.stack(np.divmod(code, G), 1)
-    if len(gpairs):
-        w = np.maximum(g.area, 1e-12)
-        wsum = np.bincount(labels, w, G)
+    if not len(gpairs):
+        return labels, G
+    s, t = gpairs[:, 0], gpairs[:, 1]
+    ok = (n_g[s] * n_g[t]).sum(1) > cos2
+    dist_st = np.full(len(gpairs), np.inf)
+    dist_ts = np.full(len(gpairs), np.inf)
+    if ok.any():
+        mean_dist = _MeanDistance(g, labels, G, n_g, d_g)
+        dist_st[ok] = mean_dist(s[ok], t[ok])
+        dist_ts[ok] = mean_dist(t[ok], s[ok])
+    fine = ok & (np.minimum(dist_st, dist_ts) < fine_distance_m)
+    glabels = _components(G, s[fine], t[fine])
+    return _relabel(glabels[labels])
 
-        order = np.argsort(labels, kind="stable")
-        starts = np.searchsorted(labels[order], np.arange(G + 1))
-        sizes = np.diff(starts)
 
-        def mean_dist(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-            # area-weighted mean |distance| of group src's member centres to group dst's plane
-            cnt = sizes[src]
-            pair = np.repeat(np.arange(len(src)), cnt)
-            offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-            m = order[starts[src][pair] + offs]
-            t_ = dst[pair]
-            vals = w[m] * np.abs((g.C[m] * n_g[t_]).sum(1) + d_g[t_])
-            return np.bincount(pair, vals, len(src)) / wsum[src]
+class _MeanDistance:
+    """Area-weighted mean |distance| of group src's member centres to group dst's plane, for pairs of
+    groups (src [K], dst [K]) -> [K]."""
 
-        s, t = gpairs[:, 0], gpairs[:, 1]
-        gcos = (n_g[s] * n_g[t]).sum(1)
-        ok = gcos > cos2
-        dist_st = np.full(len(gpairs), np.inf)
-        dist_ts = np.full(len(gpairs), np.inf)
-        if ok.any():
-            dist_st[ok] = mean_dist(s[ok], t[ok])
-            dist_ts[ok] = mean_dist(t[ok], s[ok])
-        fine = ok & (np.minimum(dist_st, dist_ts) < opt.fine_distance_m)
-        glabels = _components(G, s[fine], t[fine])
-        labels, G = _relabel(glabels[labels])
+    def __init__(self, g: _Geometry, labels: np.ndarray, G: int, n_g: np.ndarray, d_g: np.ndarray) -> None:
+        self.g, self.n_g, self.d_g = g, n_g, d_g
+        self.w = np.maximum(g.area, 1e-12)
+        self.wsum = np.bincount(labels, self.w, G)
+        self.order = np.argsort(labels, kind="stable")
+        self.starts = np.searchsorted(labels[self.order], np.arange(G + 1))
+        self.sizes = np.diff(self.starts)
 
-    return _finish(prims, g, labels, G, opt)
+    def __call__(self, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+        cnt = self.sizes[src]
+        pair = np.repeat(np.arange(len(src)), cnt)
+        offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        m = self.order[self.starts[src][pair] + offs]
+        t_ = dst[pair]
+        vals = self.w[m] * np.abs((self.g.C[m] * self.n_g[t_]).sum(1) + self.d_g[t_])
+        return np.bincount(pair, vals, len(src)) / self.wsum[src]
 
 
 def _plane_bases(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
