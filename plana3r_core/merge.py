@@ -460,9 +460,26 @@ def _rasterise_groups(
     res = np.maximum(_RASTER_MIN_RES_M, (hi - lo).max(1) / _RASTER_MAX_PX)
     # cell coordinates run from _GRID_MARGIN to extent + _GRID_MARGIN: at least one empty cell each side
     shape = (np.ceil((hi - lo) / res[:, None]).astype(np.int64) + 3)[:, ::-1]  # rows, cols
-    cells = shape[:, 0] * shape[:, 1]
+    cells_of = _member_cells(g.r, labels, c_uv, ax, ay, ext, lo, res)
+    covered, chunk, base, area = _coverage(labels, G, shape, res, cells_of)
+    return _Grids(covered, chunk, base, shape, res, lo, u, v, cen, area)
 
-    # member geometry in cell units of its group's grid (cell centres at integers)
+
+@dataclass
+class _MemberCells:
+    """Each member rectangle in cell units of its group's grid (cell centres at integers)."""
+
+    gc: np.ndarray  # [P, 2] centre (x = column, y = row)
+    row0: np.ndarray  # [P] first grid row it covers
+    nrows: np.ndarray  # [P] rows it covers: one span each
+    axes: list  # per in-plane axis: (flat, slope, half, a_v, rad), see `_member_cells`
+
+
+def _member_cells(
+    r: np.ndarray, labels: np.ndarray, c_uv: np.ndarray, ax: np.ndarray, ay: np.ndarray, ext: np.ndarray,
+    lo: np.ndarray, res: np.ndarray,
+) -> _MemberCells:  # fmt: skip
+    """Member centres, rows and row-chord parameters in cell units of the member's group grid."""
     rs = res[labels]
     gc = (c_uv - lo[labels]) / rs[:, None] + _GRID_MARGIN
     ey = ext[:, 1] / rs
@@ -477,8 +494,15 @@ def _rasterise_groups(
         safe = np.where(flat, 1.0, a[:, 0])
         axes.append((flat, np.where(flat, 0.0, -a[:, 1] / safe), np.where(flat, np.inf, rad / np.abs(safe)),
                      a[:, 1], rad))  # fmt: skip
+    return _MemberCells(gc, row0, nrows, axes)
 
-    # chunks of groups: bounded cells and spans per chunk
+
+def _coverage(
+    labels: np.ndarray, G: int, shape: np.ndarray, res: np.ndarray, mc: _MemberCells
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+    """(covered per chunk, chunk [G], base [G], area [G]): the grids' coverage, in chunks of groups with
+    bounded cells and, inside a chunk, members in batches of bounded span count."""
+    cells = shape[:, 0] * shape[:, 1]
     chunk = (np.cumsum(cells) - cells) // _RASTER_CHUNK
     chunk = np.unique(chunk, return_inverse=True)[1]
     n_chunks = int(chunk.max()) + 1 if G else 0
@@ -491,13 +515,13 @@ def _rasterise_groups(
         gcells = cells[gsel]
         base[gsel] = np.cumsum(gcells) - gcells
         total = int(gcells.sum())
-        start_m = base[labels] + row0 * cols_m  # flat index of each member's first row, column 0
+        start_m = base[labels] + mc.row0 * cols_m  # flat index of each member's first row, column 0
         diff = None
         members = np.flatnonzero(chunk[labels] == c)
         # members in batches of bounded span count (one group of many huge rectangles stays bounded too)
-        batch = np.cumsum(nrows[members]) // _RASTER_SPANS
+        batch = np.cumsum(mc.nrows[members]) // _RASTER_SPANS
         for b in np.unique(batch):
-            first, after = _spans(members[batch == b], nrows, row0, gc, axes, cols_m, start_m)
+            first, after = _spans(members[batch == b], mc.nrows, mc.row0, mc.gc, mc.axes, cols_m, start_m)
             if diff is None:
                 diff = np.bincount(first, minlength=total + 1)
             else:
@@ -510,7 +534,7 @@ def _rasterise_groups(
         if len(gsel):
             counts = np.add.reduceat(cov, base[gsel], dtype=np.int64) if total else np.zeros(len(gsel))
             area[gsel] = counts * res[gsel] ** 2
-    return _Grids(covered, chunk, base, shape, res, lo, u, v, cen, area)
+    return covered, chunk, base, area
 
 
 def _spans(
