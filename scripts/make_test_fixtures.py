@@ -2,13 +2,14 @@
 
     python scripts/make_test_fixtures.py --src ../shared/data/real --out tests/data/real
 
-The fixture keeps the layout of the full sets (`<source>/<scene>/scene.json`, `rgb/`, `depth/` uint16 mm,
-`intrinsics.txt`, `poses_c2w.txt`, `<source>/pairs_index.json`), so the same readers read both. It holds only
-frames under terms that allow redistribution (TUM RGB-D: CC BY 4.0; DeepVideoMVS HoloLens sample: MIT); rgb and
-depth files are copied byte-exact. ScanNet-derived frames (non-commercial) are NOT copied: the separate-depth-
-camera layout (ScanNet-style `K_depth`, `depth_width`, `depth_height`) is covered by `kdepth_tum/`, generated
-here from three TUM fr3 frames: their colour is resampled to a larger colour camera (`K_COLOR`, 1024x768, JPEG),
-their depth stays on the original 640x480 grid with the TUM K as `K_depth`. See tests/data/real/SOURCE.md.
+The fixture keeps the layout of the full sets (`<source>/<scene>/scene.json`, `rgb/`, `depth/` uint16
+mm, `intrinsics.txt`, `poses_c2w.txt`, `<source>/pairs_index.json`), so the same readers read both. It
+holds only frames under terms that allow redistribution (TUM RGB-D: CC BY 4.0; DeepVideoMVS HoloLens
+sample: MIT); rgb and depth files are copied byte-exact. ScanNet-derived frames (non-commercial) are NOT
+copied: the separate-depth-camera layout (ScanNet-style `K_depth`, `depth_width`, `depth_height`) is
+covered by `kdepth_tum/`, generated here from three TUM fr3 frames: their colour is resampled to a larger
+colour camera (`K_COLOR`, 1024x768, JPEG), their depth stays on the original 640x480 grid with the TUM K
+as `K_depth`. See tests/data/real/SOURCE.md.
 """
 
 from __future__ import annotations
@@ -94,12 +95,11 @@ def _make_kdepth(src_scene: Path, dst: Path) -> None:
         rgb = np.asarray(Image.open(src_scene / f["rgb"]).convert("RGB"))
         Image.fromarray(_color_from_tum(rgb, K_tum)).save(dst / "rgb" / f"{i}.jpg", quality=90)
         shutil.copyfile(src_scene / f["depth"], dst / "depth" / f"{i}.png")
-        out_frames.append(
-            {"id": str(i), "rgb": f"rgb/{i}.jpg", "depth": f"depth/{i}.png", "T_world_from_cam": f["T_world_from_cam"],
-             "tum_rgb_timestamp": fid}
-        )  # fmt: skip
+        frame = {"id": str(i), "rgb": f"rgb/{i}.jpg", "depth": f"depth/{i}.png"}
+        out_frames.append(frame | {"T_world_from_cam": f["T_world_from_cam"], "tum_rgb_timestamp": fid})
     doc = {
-        "source": "generated from TUM RGB-D fr3/long_office_household (CC BY 4.0) by scripts/make_test_fixtures.py",
+        "source": "generated from TUM RGB-D fr3/long_office_household (CC BY 4.0) by "
+        "scripts/make_test_fixtures.py",
         "scene": "kdepth_0000",
         "width": COLOR_SIZE[0],
         "height": COLOR_SIZE[1],
@@ -111,9 +111,9 @@ def _make_kdepth(src_scene: Path, dst: Path) -> None:
         "depth_scale": 1000.0,
         "pose_convention": m["pose_convention"],
         "notes": (
-            "ScanNet-style separate depth camera: colour 1024x768 with K (resampled from the TUM 640x480 colour "
-            "image, same optical centre, JPEG q90), depth 640x480 uint16 mm with K_depth = the TUM Freiburg3 K "
-            "(depth files copied byte-exact). Three consecutive 30 Hz frames (1-3 mm baselines)."
+            "ScanNet-style separate depth camera: colour 1024x768 with K (resampled from the TUM 640x480 "
+            "colour image, same optical centre, JPEG q90), depth 640x480 uint16 mm with K_depth = the TUM "
+            "Freiburg3 K (depth files copied byte-exact). Three consecutive 30 Hz frames (1-3 mm baselines)."
         ),
         "frames": out_frames,
     }

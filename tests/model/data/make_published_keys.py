@@ -1,6 +1,7 @@
 """Writes published_keys_v1.json / published_keys_v2.json: the key -> shape table of the published Plana3R
 state dicts, derived by hand from the project's reference notes on the published model (plana3r_model.md
-§1.3 and §2; NOT from our model code, so the test comparing the two can fail). Run: .venv/bin/python tests/model/data/make_published_keys.py
+§1.3 and §2; NOT from our model code, so the test comparing the two can fail).
+Run: .venv/bin/python tests/model/data/make_published_keys.py
 
 Sources of every number (reference section):
   encoder ViT-L: 1024 wide, 24 blocks, MLP 4x, qkv bias, patch 16 conv 3->1024 (§1.2, §2.1)
