@@ -30,6 +30,7 @@ KINDS: dict[str, ProblemKind] = {
         ProblemKind("artifact-not-found", 404, "Artifact not found"),
         ProblemKind("not-found", 404, "Not found"),
         ProblemKind("method-not-allowed", 405, "Method not allowed"),
+        ProblemKind("request-timeout", 408, "The upload was too slow"),
         ProblemKind("job-not-finished", 409, "Job has no result yet"),
         ProblemKind(
             "idempotency-in-progress", 409, "A request with this Idempotency-Key is still being handled"

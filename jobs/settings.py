@@ -82,6 +82,19 @@ class Settings(BaseSettings):
     rate_limit_per_minute: int = Field(60, ge=1, description="job submissions per key per minute")
     page_size_max: int = Field(100, ge=1, description="largest page of GET /v1/jobs")
 
+    # --- slow clients (per API process)
+    header_timeout_s: float = Field(
+        10.0, gt=0, description="close a connection whose request line + headers take longer"
+    )
+    upload_idle_timeout_s: float = Field(
+        30.0, gt=0, description="408 and close when an upload sends no data for this long"
+    )
+    upload_max_s: float = Field(300.0, gt=0, description="408 and close when an upload takes longer")
+    keep_alive_s: int = Field(5, ge=1, description="close idle keep-alive connections after this long")
+    max_connections: int = Field(
+        512, ge=1, description="concurrent connections per API process (more are answered 503)"
+    )
+
     # --- lifecycle
     job_timeout_s: int = Field(600, ge=1, description="RQ job_timeout (hard limit of one job)")
     job_memory_mb: int = Field(

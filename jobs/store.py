@@ -15,6 +15,8 @@ Keys (prefix `P` = settings.queue_prefix):
     P:expiry                  zset   job id -> unix time its artifacts may be removed
     P:rate:{owner}:{minute}   string submissions of one key in one minute (TTL 120 s)
     P:lock:{name}             string a housekeeping lock (reaper, cleaner)
+    P:supervisor:restarts     hash   processes `plana3r serve` restarted, by kind (api, worker, redis)
+    P:supervisor:degraded     string why submissions are refused now (workers crash-looping; short TTL)
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import json
 import re
 import secrets
+import string
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -60,9 +63,13 @@ return 0
 """
 
 
+_ALNUM = string.ascii_letters + string.digits
+
+
 def new_job_id() -> str:
-    """128+ random bits, URL-safe: unguessable and safe as a folder name."""
-    return secrets.token_urlsafe(18)
+    """An alphanumeric character, then 144 random bits URL-safe: unguessable, safe as a folder name, and
+    never starting with '-' (which command lines would take for an option)."""
+    return secrets.choice(_ALNUM) + secrets.token_urlsafe(18)
 
 
 def valid_job_id(job_id: str) -> bool:
@@ -309,6 +316,23 @@ class JobStore:
             pipe.expire(key, 120)
             count, _ = pipe.execute()
         return int(count)
+
+    # ---- the supervisor (`plana3r serve`)
+    def count_restart(self, kind: str) -> None:
+        self._r.hincrby(f"{self.p}:supervisor:restarts", kind, 1)
+
+    def restarts(self) -> dict[str, int]:
+        return {k: int(v) for k, v in self._r.hgetall(f"{self.p}:supervisor:restarts").items()}
+
+    def set_degraded(self, reason: str, ttl_s: float) -> None:
+        self._r.set(f"{self.p}:supervisor:degraded", reason, px=max(1, int(ttl_s * 1000)))
+
+    def clear_degraded(self) -> None:
+        self._r.delete(f"{self.p}:supervisor:degraded")
+
+    def degraded(self) -> str | None:
+        """Why the supervisor says no job can run now (None: it does not say so)."""
+        return self._r.get(f"{self.p}:supervisor:degraded")
 
     def redis_uptime_s(self) -> float:
         """Seconds since Redis started (0 when it cannot be read)."""

@@ -26,7 +26,7 @@ from jobs.settings import Settings, get_settings
 from jobs.store import JobStore
 from service.deps import AppState
 from service.limits import BodyLimitMiddleware, BodyTooLargeError, MetricsMiddleware
-from service.metrics import RedisJobCollector, RequestMetrics
+from service.metrics import RedisJobCollector, RequestMetrics, scrape_registry
 from service.problems import install_handlers, problem_response
 from service.routes_health import router as health_router
 from service.routes_jobs import router as jobs_router
@@ -62,11 +62,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics=metrics,
         key_hashes=settings.key_hashes,
     )
-    registry.register(
+    scrape = scrape_registry(registry)
+    scrape.register(
         RedisJobCollector(
             JobMetricsReader(text, settings.queue_prefix),
             lambda: lifecycle.queue_depths(text, settings),
             lambda: len(store.live_workers()),
+            lambda: (store.restarts(), store.degraded() is not None),
         )
     )
 
@@ -95,7 +97,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         redoc_url=None,
     )
     app.state.plana3r = state
-    app.state.registry = registry
+    app.state.registry = scrape
     install_handlers(app)
 
     @app.exception_handler(BodyTooLargeError)

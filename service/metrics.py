@@ -9,6 +9,7 @@ time; the queue depth and live workers are read from Redis the same way.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable
 
@@ -30,10 +31,12 @@ class RedisJobCollector(Collector):
         reader: JobMetricsReader,
         queue_depths: Callable[[], dict[str, int]],
         live_workers: Callable[[], int],
+        supervisor: Callable[[], tuple[dict[str, int], bool]],
     ):
         self.reader = reader
         self.queue_depths = queue_depths
         self.live_workers = live_workers
+        self.supervisor = supervisor
 
     def collect(self):
         try:
@@ -58,6 +61,20 @@ class RedisJobCollector(Collector):
             for h in self.reader.stage_histograms():
                 hist.add_metric([h.stage], h.buckets, h.sum_s)
             yield hist
+            restarts, degraded = self.supervisor()
+            sup = CounterMetricFamily(
+                "plana3r_supervisor_restarts",
+                "processes `plana3r serve` restarted after they exited",
+                labels=["process"],
+            )
+            for kind in ("api", "worker", "redis"):
+                sup.add_metric([kind], float(restarts.get(kind, 0)))
+            yield sup
+            yield GaugeMetricFamily(
+                "plana3r_supervisor_degraded",
+                "1 while workers crash-loop and submissions are refused with 503",
+                value=float(degraded),
+            )
         except redis.RedisError:
             logger.warning("metrics: Redis unreachable")
             yield GaugeMetricFamily("plana3r_redis_up", "Redis reachable from the API", value=0)
@@ -90,3 +107,16 @@ class RequestMetrics:
     def observe(self, method: str, route: str, status: int, started: float) -> None:
         self.requests.labels(method, route, str(status)).inc()
         self.latency.labels(method, route).observe(time.perf_counter() - started)
+
+
+def scrape_registry(own: CollectorRegistry) -> CollectorRegistry:
+    """What /metrics exposes. With PROMETHEUS_MULTIPROC_DIR set (`plana3r serve --api-workers N`), the
+    request metrics of every API process are summed from their files (prometheus-client multiprocess
+    mode); otherwise this process's own registry is exposed."""
+    if not os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
+        return own
+    from prometheus_client import multiprocess
+
+    merged = CollectorRegistry()
+    multiprocess.MultiProcessCollector(merged)
+    return merged

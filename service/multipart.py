@@ -3,10 +3,14 @@
 Starlette's parser spools file parts to disk and leaves size checks to the caller, so an oversized image
 inside the whole-request cap would be received whole before being refused. This subclass counts each file
 part's bytes as the parser sees them and aborts the parse (and the upload) as soon as one passes the cap.
+
+The body stream is read with an idle timeout and an overall time limit (`UploadStalledError`), so a
+client that stops sending mid-upload does not hold a connection and a spooled file forever.
 """
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncGenerator
 from contextlib import aclosing
 
@@ -40,11 +44,53 @@ class LimitedMultiPartParser(MultiPartParser):
         super().on_part_data(data, start, end)
 
 
+class UploadStalledError(Exception):
+    """The client sent no body data for `idle_s`, or the whole upload took longer than `total_s`."""
+
+    def __init__(self, message: str, received: int):
+        super().__init__(message)
+        self.received = received
+
+
+async def _timed(stream: AsyncGenerator[bytes, None], idle_s: float, total_s: float):
+    """`stream`, but raising UploadStalledError after `idle_s` without data or `total_s` in all."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + total_s
+    received = 0
+    while True:
+        wait = min(idle_s, deadline - loop.time())
+        if wait <= 0:
+            raise UploadStalledError(f"the upload took longer than {total_s:g} s", received)
+        try:
+            chunk = await asyncio.wait_for(anext(stream), wait)
+        except StopAsyncIteration:
+            return
+        except TimeoutError:
+            if loop.time() >= deadline:
+                raise UploadStalledError(f"the upload took longer than {total_s:g} s", received) from None
+            raise UploadStalledError(
+                f"the upload stalled: no data for {idle_s:g} s after {received} bytes", received
+            ) from None
+        received += len(chunk)
+        yield chunk
+
+
 async def parse_form(
-    request: Request, *, max_file_bytes: int, max_files: int, max_fields: int, max_part_size: int
+    request: Request,
+    *,
+    max_file_bytes: int,
+    max_files: int,
+    max_fields: int,
+    max_part_size: int,
+    idle_timeout_s: float = 30.0,
+    max_upload_s: float = 300.0,
 ) -> FormData:
-    """Parse a multipart/form-data request body (raises MultiPartException subclasses on bad input)."""
-    async with aclosing(request.stream()) as stream:
+    """Parse a multipart/form-data request body (raises MultiPartException subclasses on bad input,
+    UploadStalledError on a stalled or endless upload)."""
+    async with (
+        aclosing(request.stream()) as raw,
+        aclosing(_timed(raw, idle_timeout_s, max_upload_s)) as stream,
+    ):
         parser = LimitedMultiPartParser(
             request.headers,
             stream,

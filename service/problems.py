@@ -10,14 +10,18 @@ from typing import Any
 import redis
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 from jobs.problems import KINDS, PROBLEM_MEDIA_TYPE, problem_body
 
 logger = logging.getLogger(__name__)
 
+CLIENT_CLOSED_REQUEST = 499
+
 _BY_STATUS = {
+    408: "request-timeout",
     400: "bad-request",
     401: "unauthorized",
     404: "not-found",
@@ -82,6 +86,13 @@ def install_handlers(app: FastAPI) -> None:
                 headers=getattr(exc, "headers", None),
             )
         return problem_response(slug, str(exc.detail), request.url.path, getattr(exc, "headers", None))
+
+    @app.exception_handler(ClientDisconnect)
+    def _client_gone(request: Request, exc: ClientDisconnect) -> Response:
+        # the client closed the connection mid-request (e.g. an aborted upload): nobody reads an answer;
+        # 499 ("client closed request", as nginx counts it) goes to the metrics, one line to the log
+        logger.info("client closed the connection during %s %s", request.method, request.url.path)
+        return Response(status_code=CLIENT_CLOSED_REQUEST)
 
     @app.exception_handler(redis.ConnectionError)
     @app.exception_handler(redis.TimeoutError)

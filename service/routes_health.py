@@ -56,8 +56,9 @@ def readyz(request: Request) -> JSONResponse:
     backends = Counter(w.get("backend", "") or "unknown" for w in workers)
     ok = bool(workers)
     idle = [m for m in served if per_model[m] == 0]
+    degraded = state.store.degraded()
     if not ok:
-        detail = "no live worker ready (model and extension loaded)"
+        detail = degraded or "no live worker ready (model and extension loaded)"
     elif idle:
         detail = "no live worker for model " + ", ".join(idle)
     else:

@@ -26,7 +26,7 @@ from jobs.store import FINISHED, JobRecord, new_job_id
 from plana3r_core.options import ReconstructOptions
 from service.deps import AppState, OwnerDep, StateDep, check_rate, get_state
 from service.limits import BodyTooLargeError
-from service.multipart import FilePartTooLargeError, parse_form
+from service.multipart import FilePartTooLargeError, UploadStalledError, parse_form
 from service.problems import ProblemError
 from service.schemas import JobList, JobPublic, ModelInfo, ModelList, problem_responses
 from service.uploads import ImageIn, check_image, parse_intrinsics, parse_options, read_limited
@@ -126,11 +126,16 @@ async def submit_job(
             max_files=settings.max_images + 1,
             max_fields=16,
             max_part_size=1024 * 1024,
+            idle_timeout_s=settings.upload_idle_timeout_s,
+            max_upload_s=settings.upload_max_s,
         )
     except BodyTooLargeError as exc:
         raise ProblemError("payload-too-large", str(exc)) from None
     except FilePartTooLargeError as exc:  # cut off while streaming, not after receiving it whole
-        raise ProblemError("payload-too-large", str(exc), limit=exc.limit, index=exc.index) from None
+        raise ProblemError("payload-too-large", exc.message, limit=exc.limit, index=exc.index) from None
+    except UploadStalledError as exc:
+        logger.info("upload closed: %s", exc)
+        raise ProblemError("request-timeout", str(exc), headers={"Connection": "close"}) from None
     except MultiPartException as exc:
         raise ProblemError("invalid-request", f"malformed multipart body: {exc.message}") from None
     except StarletteHTTPException as exc:  # inside an app, Starlette re-raises multipart errors as a 400
@@ -175,6 +180,7 @@ def _submit(
     # the rate limit comes before any image is decoded (the multipart body is parsed by then: a malformed
     # request is refused as such whatever the rate)
     check_rate(state, owner)
+    _check_workers_running(state)
     upload = _validate(state.settings, files, fields)
     key_sha = hashlib.sha256(idem_key.encode()).hexdigest() if idem_key else None
     job_id = new_job_id()
@@ -191,6 +197,18 @@ def _submit(
     state.metrics.submissions.inc()
     logger.info("job %s queued: %d images, model %s", job_id, rec.n_images, rec.model)
     return _job_response(state, rec, 202, Location=f"/v1/jobs/{job_id}")
+
+
+def _check_workers_running(state: AppState) -> None:
+    """503 while the supervisor says the workers are crash-looping (a queued job would only wait)."""
+    reason = state.store.degraded()
+    if reason:
+        state.metrics.rejections.labels("service-unavailable").inc()
+        raise ProblemError(
+            "service-unavailable",
+            f"{reason}; retry later",
+            headers={"Retry-After": str(state.settings.retry_after_s)},
+        )
 
 
 def _validate(settings: Settings, files: list[UploadFile], fields: dict[str, str | None]) -> Upload:

@@ -1,9 +1,15 @@
 """`plana3r serve`: everything on one machine, in one command.
 
 It uses the Redis at PLANA3R_REDIS_URL when that is reachable, otherwise starts a private `redis-server`
-(AOF on, data under `<data dir>/redis`, a free port on 127.0.0.1); starts `--workers` worker processes and
-the API (uvicorn); prints the URL; restarts a worker that dies; and on Ctrl-C / SIGTERM stops the API, the
-workers (warm shutdown, then kill) and the private Redis, in that order.
+(AOF on, data under `<data dir>/redis`, a free port on 127.0.0.1, a generated password kept in a 0600
+config file); starts `--workers` worker processes and the API (uvicorn); prints the URL; and on Ctrl-C /
+SIGTERM stops the API, the workers (warm shutdown, then kill) and the private Redis, in that order.
+
+Supervision: any child that exits (the API, a worker, the private Redis) is restarted with exponential
+backoff (0.5 s doubling to 30 s; reset once it has run for 30 s), logged with one line and counted in Redis
+(`plana3r_supervisor_restarts_total{process}` in /metrics). While workers crash-loop (none alive and one
+exited in the last minute), the API stays up: /readyz says not ready and why, and submissions get 503 +
+Retry-After instead of waiting in a queue no worker will take.
 
 Auth: PLANA3R_API_KEYS switches it on. Without keys the server runs with auth off, which is allowed only on
 a loopback host (the default 127.0.0.1).
@@ -12,16 +18,20 @@ a loopback host (the default 127.0.0.1).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import secrets
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-from service.processes import api_argv, free_port, redis_server_argv
+from service.processes import api_argv, free_port, metrics_env, redis_server_argv
 
 logger = logging.getLogger(__name__)
 
@@ -67,15 +77,49 @@ def _redis_ok(url: str, timeout: float = 1.0) -> bool:
         return False
 
 
+BACKOFF_FIRST_S = 0.5
+BACKOFF_MAX_S = 30.0
+STABLE_S = 30.0  # a child that ran this long before exiting starts again from the first backoff
+DEGRADED_WINDOW_S = 60.0
+
+
+@dataclass
+class Child:
+    """One supervised process and its restart state."""
+
+    kind: str  # "api", "worker" or "redis"
+    label: str  # e.g. "worker 1"
+    launch: Callable[[], subprocess.Popen]
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    quick_exits: int = 0
+    restart_at: float | None = None
+
+    def start(self) -> None:
+        self.proc = self.launch()
+        self.started_at = time.monotonic()
+        self.restart_at = None
+
+    def exited(self) -> bool:
+        return self.proc is not None and self.proc.poll() is not None and self.restart_at is None
+
+    def schedule_restart(self, now: float) -> float:
+        """After an exit: when to start again (exponential backoff over quick successive exits)."""
+        self.quick_exits = 0 if now - self.started_at >= STABLE_S else self.quick_exits + 1
+        delay = min(BACKOFF_MAX_S, BACKOFF_FIRST_S * 2 ** max(0, self.quick_exits - 1))
+        self.restart_at = now + delay
+        return delay
+
+
 class Supervisor:
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        self.redis_proc: subprocess.Popen | None = None
-        self.api_proc: subprocess.Popen | None = None
-        self.workers: list[subprocess.Popen | None] = []
-        self.restarts: list[float] = []
+        self.children: list[Child] = []
+        self.redis_child: Child | None = None
+        self.worker_exits: list[float] = []
         self.stopping = False
         self.env: dict[str, str] = {}
+        self.store = None
         self.data_dir = Path(args.data_dir or os.environ.get("PLANA3R_DATA_DIR") or "data").resolve()
 
     # ---- start
@@ -88,38 +132,45 @@ class Supervisor:
             logger.warning("PLANA3R_REDIS_URL is set but unreachable; starting a private redis-server")
         rdir = self.data_dir / "redis"
         rdir.mkdir(parents=True, exist_ok=True)
-        port = free_port()
+        os.chmod(rdir, 0o700)
+        port, password = free_port(), secrets.token_urlsafe(24)
+        conf = rdir / "redis.conf"  # the password is not on the command line (ps shows argv to everyone)
+        fd = os.open(conf, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(f"requirepass {password}\n")
+        argv = redis_server_argv(port, rdir, logfile=rdir / "redis.log", config_file=conf)
+
+        def launch() -> subprocess.Popen:
+            return subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True)
+
+        self.redis_child = Child("redis", "private redis-server", launch)
         try:
-            self.redis_proc = subprocess.Popen(
-                redis_server_argv(port, rdir, logfile=rdir / "redis.log"),
-                stdin=subprocess.DEVNULL,
-                start_new_session=True,
-            )
+            self.redis_child.start()
         except FileNotFoundError:
             raise SystemExit(
                 "plana3r serve: no Redis reachable and `redis-server` is not installed "
                 "(apt-get install redis-server, or set PLANA3R_REDIS_URL)"
             ) from None
-        url = f"redis://127.0.0.1:{port}/0"
+        url = f"redis://:{password}@127.0.0.1:{port}/0"
         deadline = time.time() + 15
         while not _redis_ok(url, 0.5):
-            if self.redis_proc.poll() is not None or time.time() > deadline:
+            if self.redis_child.proc.poll() is not None or time.time() > deadline:
                 raise SystemExit(
                     f"plana3r serve: private redis-server did not start (see {rdir / 'redis.log'})"
                 )
             time.sleep(0.1)
-        logger.info("private redis-server on port %d (AOF in %s)", port, rdir)
+        logger.info("private redis-server on port %d (AOF in %s, password in %s)", port, rdir, conf)
         return url
 
-    def start_worker(self, k: int) -> subprocess.Popen:
+    def launch_worker(self) -> subprocess.Popen:
         cmd = [sys.executable, "-m", "plana3r_core.cli", "worker", "--model", self.args.model]
         if self.args.checkpoint:
             cmd += ["--checkpoint", str(self.args.checkpoint)]
         p = subprocess.Popen(cmd, env=self.env, stdin=subprocess.DEVNULL, start_new_session=True)
-        logger.info("worker %d started (pid %d)", k, p.pid)
+        logger.info("worker started (pid %d)", p.pid)
         return p
 
-    def start_api(self) -> subprocess.Popen:
+    def launch_api(self) -> subprocess.Popen:
         cmd = api_argv(self.args.host, self.args.port, processes=self.args.api_processes)
         cmd += ["--timeout-graceful-shutdown", "5"]
         return subprocess.Popen(cmd, env=self.env, stdin=subprocess.DEVNULL, start_new_session=True)
@@ -144,14 +195,20 @@ class Supervisor:
             return 2
         self.data_dir.mkdir(parents=True, exist_ok=True)
         env["PLANA3R_REDIS_URL"] = self.start_redis()
+        env.update(metrics_env(self.data_dir, a.api_processes))
         self.env = env
+        self.store = _store(env["PLANA3R_REDIS_URL"], settings.queue_prefix)
 
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         try:
-            self.workers = [self.start_worker(k) for k in range(a.workers)]
-            self.api_proc = self.start_api()
-            if not self._wait_api():
+            for k in range(a.workers):
+                self.children.append(Child("worker", f"worker {k}", self.launch_worker))
+            api = Child("api", "API", self.launch_api)
+            self.children.append(api)
+            for child in self.children:
+                child.start()
+            if not self._wait_api(api):
                 return 1
             shown = "localhost" if a.host in ("127.0.0.1", "::1") else a.host
             auth = "on" if settings.auth_enabled else "off (loopback)"
@@ -163,14 +220,14 @@ class Supervisor:
         finally:
             self.shutdown()
 
-    def _wait_api(self) -> bool:
+    def _wait_api(self, api: Child) -> bool:
         import httpx
 
         host = "127.0.0.1" if self.args.host in ("0.0.0.0", "::") else self.args.host
         url = f"http://{host}:{self.args.port}/healthz"
         deadline = time.time() + 60
         while time.time() < deadline and not self.stopping:
-            if self.api_proc is None or self.api_proc.poll() is not None:
+            if api.proc is None or api.proc.poll() is not None:
                 _say("plana3r serve: the API process exited during start-up", err=True)
                 return False
             try:
@@ -181,49 +238,81 @@ class Supervisor:
             time.sleep(0.2)
         return False
 
+    # ---- supervise
     def _monitor(self) -> int:
+        supervised = [*([self.redis_child] if self.redis_child else []), *self.children]
         while not self.stopping:
-            time.sleep(0.5)
-            if self.api_proc is not None and self.api_proc.poll() is not None:
-                logger.error("the API process exited (%s); stopping", self.api_proc.returncode)
-                return 1
-            if self.redis_proc is not None and self.redis_proc.poll() is not None:
-                logger.error("the private redis-server exited; stopping")
-                return 1
-            for k, p in enumerate(self.workers):
-                if p is not None and p.poll() is not None and not self.stopping:
-                    code = p.returncode
-                    if code == 3:
-                        logger.error("worker %d could not start (model or extension); stopping", k)
-                        return 1
-                    now = time.time()
-                    self.restarts = [t for t in self.restarts if now - t < 60] + [now]
-                    if len(self.restarts) > 5:
-                        logger.error(
-                            "workers keep dying (%d restarts in a minute); stopping", len(self.restarts)
-                        )
-                        return 1
-                    logger.warning("worker %d exited with %s; restarting it", k, code)
-                    self.workers[k] = self.start_worker(k)
+            time.sleep(0.25)
+            now = time.monotonic()
+            for child in supervised:
+                if self.stopping:
+                    break
+                if child.exited():
+                    self._on_exit(child, now)
+                elif child.restart_at is not None and now >= child.restart_at:
+                    child.start()
+                    logger.info("%s restarted (pid %d)", child.label, child.proc.pid)
+            self._publish_degraded(now)
         return 0
+
+    def _on_exit(self, child: Child, now: float) -> None:
+        code = child.proc.returncode
+        delay = child.schedule_restart(now)
+        why = " (it could not start: model or extension)" if child.kind == "worker" and code == 3 else ""
+        logger.warning("%s exited with %s%s; restarting it in %.1f s", child.label, code, why, delay)
+        if child.kind == "worker":
+            self.worker_exits = [t for t in self.worker_exits if now - t < DEGRADED_WINDOW_S] + [now]
+        with contextlib.suppress(Exception):  # Redis itself may be what died
+            self.store.count_restart(child.kind)
+
+    def _publish_degraded(self, now: float) -> None:
+        """Tell the API (through Redis) whether workers are crash-looping: none alive, one exited lately."""
+        self.worker_exits = [t for t in self.worker_exits if now - t < DEGRADED_WINDOW_S]
+        try:
+            alive = any(w.get("ready") == "1" for w in self.store.live_workers())
+            if self.worker_exits and not alive:
+                reason = (
+                    f"no worker is running: workers exited {len(self.worker_exits)} times in the last minute "
+                    "and are being restarted"
+                )
+                self.store.set_degraded(reason, ttl_s=5.0)
+            elif self.store.degraded():
+                self.store.clear_degraded()
+        except Exception as exc:  # Redis restarting: try again on the next pass
+            logger.debug("supervisor: cannot publish state (%s)", exc)
 
     def _on_signal(self, signum: int, frame: object) -> None:
         if self.stopping:  # second Ctrl-C: do not wait for running jobs
-            for p in self.workers:
-                if p is not None and p.poll() is None:
-                    p.kill()
+            for child in self.children:
+                if child.kind == "worker" and child.proc is not None and child.proc.poll() is None:
+                    child.proc.kill()
         self.stopping = True
 
     # ---- stop
     def shutdown(self) -> None:
         self.stopping = True
-        _stop(self.api_proc, 10)
-        for p in self.workers:
+        with contextlib.suppress(Exception):
+            self.store.clear_degraded()
+        for child in self.children:
+            if child.kind == "api":
+                _stop(child.proc, 10)
+        workers = [c.proc for c in self.children if c.kind == "worker"]
+        for p in workers:
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)  # RQ warm shutdown: finishes the current job
-        for p in self.workers:
+        for p in workers:
             _stop(p, 20)
-        _stop(self.redis_proc, 10)  # SIGTERM: Redis flushes the AOF and exits
+        if self.redis_child is not None:
+            _stop(self.redis_child.proc, 10)  # SIGTERM: Redis flushes the AOF and exits
+
+
+def _store(url: str, prefix: str):
+    import redis
+
+    from jobs.store import JobStore
+
+    conn = redis.Redis.from_url(url, decode_responses=True, socket_timeout=2, socket_connect_timeout=2)
+    return JobStore(conn, prefix)
 
 
 def _say(msg: str, err: bool = False) -> None:

@@ -86,6 +86,7 @@ class RealBackend:
         check = check_render(self.device)  # the op runs on this worker's device and agrees with the reference
         t1 = time.perf_counter()
         self.model = load_model(model, checkpoint, self.device)
+        self.warm_up()
         t2 = time.perf_counter()
         logger.info(
             "extension ready in %.1f s, model %s on %s in %.1f s", t1 - t0, model, self.device, t2 - t1
@@ -98,6 +99,19 @@ class RealBackend:
             "load_s": round(t2 - t0, 2),
             "render_check": check,
         }
+
+    def warm_up(self) -> None:
+        """One small job before the first real one: every lazily imported module (scipy, the planes and
+        export code) and thread pool is set up now, outside any job's memory limit, and fails loudly here."""
+        import tempfile
+
+        rng = np.random.default_rng(0)
+        images = [(rng.random((96, 128, 3)) * 255).astype(np.uint8) for _ in range(2)]
+        K = np.array([[100.0, 0.0, 63.5], [0.0, 100.0, 47.5], [0.0, 0.0, 1.0]])
+        options = ReconstructOptions(model=self.model.config.name)
+        recon = self.reconstruct(images, [K, K], options, lambda *a, **k: None)
+        with tempfile.TemporaryDirectory(prefix="plana3r-warm-up-") as d:
+            self.write_artifacts(recon, Path(d), options)
 
     def reconstruct(self, images, intrinsics, options, progress):
         from plana3r_core.pipeline import reconstruct

@@ -21,7 +21,13 @@ from collections.abc import Iterator
 
 logger = logging.getLogger(__name__)
 
-_OOM_MARKERS = ("not enough memory", "can't allocate memory", "cannot allocate memory", "bad_alloc")
+_OOM_MARKERS = (
+    "out of memory",
+    "not enough memory",
+    "can't allocate memory",
+    "cannot allocate memory",
+    "bad_alloc",
+)
 
 
 def address_space_bytes() -> int:

@@ -119,7 +119,9 @@ def test_serve_submit_and_shutdown(tmp_path, real_pair_dir):
                 if "private redis-server on port" in line
             )
         )
-        conn = redis.Redis(port=redis_port, decode_responses=True)
+        conf = tmp_path / "data" / "redis" / "redis.conf"  # the private Redis has a generated password
+        password = conf.read_text().split("requirepass ", 1)[1].strip()
+        conn = redis.Redis(port=redis_port, password=password, decode_responses=True)
         worker_pids = [int(conn.hget(k, "pid")) for k in conn.scan_iter(match="plana3r:worker:*")]
         assert len(worker_pids) == 1
     finally:
