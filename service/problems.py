@@ -91,7 +91,7 @@ def install_handlers(app: FastAPI) -> None:
     def _client_gone(request: Request, exc: ClientDisconnect) -> Response:
         # the client closed the connection mid-request (e.g. an aborted upload): nobody reads an answer;
         # 499 ("client closed request", as nginx counts it) goes to the metrics, one line to the log
-        logger.info("client closed the connection during %s %s", request.method, request.url.path)
+        logger.warning("client closed the connection during %s %s", request.method, request.url.path)
         return Response(status_code=CLIENT_CLOSED_REQUEST)
 
     @app.exception_handler(redis.ConnectionError)

@@ -164,6 +164,8 @@ def test_oversize_upload_is_413_without_reading_it(redis_srv, data_dir, rconn):
             "/v1/jobs", files=files_of(big, GOOD), data={"intrinsics": json.dumps(intr())}, headers=AUTH_A
         )
         assert r.status_code == 413 and r.json()["type"].endswith("/payload-too-large")
+        assert r.json()["detail"] == "image 0 is larger than 50000 bytes"  # not "(0, 50000)"
+        assert r.json()["limit"] == 50000 and r.json()["index"] == 0
         huge = b"\0" * (s.max_request_bytes + 10)  # over the whole-request cap: refused from Content-Length
         r = c.post(
             "/v1/jobs", files=files_of(huge, GOOD), data={"intrinsics": json.dumps(intr())}, headers=AUTH_A
@@ -421,3 +423,38 @@ def test_single_image_is_accepted(client):
     r = submit(client, blobs=[png_bytes()])
     assert r.status_code == 202, r.text
     assert r.json()["n_images"] == 1
+
+
+@pytest.mark.parametrize(
+    ("k", "why"),
+    [
+        (
+            {"fx": 1e300, "fy": 50.0, "cx": 31.5, "cy": 23.5},
+            "fx = 1e+300 px is outside 0.05..50 x the image width",
+        ),
+        ({"fx": 1e-300, "fy": 50.0, "cx": 31.5, "cy": 23.5}, "fx = 1e-300 px is outside"),
+        ({"fx": 50.0, "fy": 3201.0, "cx": 31.5, "cy": 23.5}, "fy = 3201 px is outside"),
+        ({"fx": 3.1, "fy": 50.0, "cx": 31.5, "cy": 23.5}, "(3.2..3200 px for a 64 px wide image)"),
+    ],
+)
+def test_intrinsics_that_cannot_run_are_422_in_the_api(client, rconn, k, why):
+    r = submit(client, intrinsics=k)
+    assert r.status_code == 422 and r.json()["type"].endswith("/invalid-intrinsics"), r.text
+    detail = r.json()["detail"]
+    assert why in detail and "_" not in detail and "(" not in detail.split("width")[0]  # no internal names
+    assert queued(rconn) == 0
+
+
+def test_queue_limit_holds_under_concurrent_submissions(redis_srv, data_dir, rconn):
+    """The queue-length check and the enqueue are one transaction: 40 racing submissions, limit 5."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rconn.flushdb()
+    s = make_settings(redis_srv, data_dir, max_queue_length=5)
+    before = set((data_dir / "jobs").iterdir()) if (data_dir / "jobs").exists() else set()
+    with TestClient(create_app(s)) as c, ThreadPoolExecutor(16) as pool:
+        codes = list(pool.map(lambda _: submit(c).status_code, range(40)))
+    assert codes.count(202) == 5 and codes.count(503) == 35, codes
+    assert queued(rconn) == 5
+    assert len(set((data_dir / "jobs").iterdir()) - before) == 5  # refused uploads left no folder behind
+    assert len(rconn.keys("plana3r:job:*")) == 5
