@@ -1,16 +1,26 @@
-# Plana3R on one host:   PLANA3R_API_KEYS=... docker compose up -d --build --scale worker=2
+# Plana3R on one host:   PLANA3R_API_KEYS=... PLANA3R_REDIS_PASSWORD=... docker compose up -d --build --scale worker=2
+# Redis is the trust boundary: whoever can write to it can make a worker run any importable function (RQ
+# job records name a function), so it has a password and no published port (docs/deployment.md).
 # (every replica reserves the first GPU; to pin one worker per GPU on a multi-GPU host, see docs/deployment.md)
 name: plana3r
 
 services:
   redis:
     image: redis:7.2
-    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", "",
-              "--maxmemory-policy", "noeviction"]
+    environment:
+      REDIS_PASSWORD: ${PLANA3R_REDIS_PASSWORD:?set PLANA3R_REDIS_PASSWORD (a long random string)}
+    # the password goes in through stdin (`redis-server -`), not argv, which `ps` shows on the host
+    command:
+      - sh
+      - -c
+      - |
+        exec redis-server - --appendonly yes --appendfsync everysec --save "" --maxmemory-policy noeviction <<EOF
+        requirepass $$REDIS_PASSWORD
+        EOF
     volumes:
       - redis-data:/data
     healthcheck:
-      test: ["CMD", "redis-cli", "ping"]
+      test: ["CMD-SHELL", "REDISCLI_AUTH=\"$$REDIS_PASSWORD\" redis-cli ping | grep -q PONG"]
       interval: 5s
       timeout: 3s
       retries: 10
@@ -23,7 +33,7 @@ services:
     image: plana3r-api:latest
     environment:
       PLANA3R_API_KEYS: ${PLANA3R_API_KEYS:?set PLANA3R_API_KEYS (comma-separated, 16+ characters each)}
-      PLANA3R_REDIS_URL: redis://redis:6379/0
+      PLANA3R_REDIS_URL: redis://:${PLANA3R_REDIS_PASSWORD:?}@redis:6379/0
       PLANA3R_DATA_DIR: /data
       PLANA3R_BIND_HOST: 0.0.0.0
       PLANA3R_MODELS: ${PLANA3R_MODEL:-tiny}
@@ -45,12 +55,13 @@ services:
       dockerfile: docker/Dockerfile.worker
     image: plana3r-worker:latest
     environment:
-      PLANA3R_REDIS_URL: redis://redis:6379/0
+      PLANA3R_REDIS_URL: redis://:${PLANA3R_REDIS_PASSWORD:?}@redis:6379/0
       PLANA3R_DATA_DIR: /data
       PLANA3R_MODEL: ${PLANA3R_MODEL:-tiny}
       PLANA3R_CHECKPOINT: ${PLANA3R_CHECKPOINT:-}
       PLANA3R_DEVICE: cuda
       PLANA3R_JOB_TIMEOUT_S: ${PLANA3R_JOB_TIMEOUT_S:-600}
+      PLANA3R_MAX_OUTPUT_SIDE: ${PLANA3R_MAX_OUTPUT_SIDE:-2048}
     volumes:
       - results:/data
       - ${PLANA3R_CHECKPOINT_DIR:-./checkpoints}:/checkpoints:ro
@@ -64,6 +75,10 @@ services:
             - driver: nvidia
               count: 1
               capabilities: [gpu]
+    # a GPU worker's memory is bounded by the output resolution and this limit (PLANA3R_JOB_MEMORY_MB applies
+    # to CPU workers only); over it the kernel kills the worker, compose restarts it and another worker's
+    # reaper re-queues or fails the job (worker-lost)
+    mem_limit: ${PLANA3R_WORKER_MEM_LIMIT:-16g}
     restart: unless-stopped
     stop_grace_period: 10m  # SIGTERM = warm shutdown: the running job finishes first
 

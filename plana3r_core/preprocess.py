@@ -17,13 +17,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 from PIL import Image, ImageOps
-from torch import Tensor
 
 from plana3r_core.intrinsics import Intrinsics
+
+if TYPE_CHECKING:  # torch is imported where it is used: `plan_geometry` is read by the API (no torch)
+    from torch import Tensor
 
 MIN_TOKENS_PER_SIDE = 2  # HPPA's gradient needs at least a 2x2 low-resolution grid
 
@@ -104,6 +106,8 @@ def check_image(image: object, index: int = 0) -> np.ndarray:
 
 def prepare_image(image: np.ndarray, long_side: int = 512, patch: int = 16) -> tuple[Tensor, Geometry]:
     """uint8 RGB [H, W, 3] -> (network tensor [3, h, w] in [-1, 1], geometry)."""
+    import torch
+
     image = check_image(image)
     H, W = image.shape[:2]
     geo = plan_geometry(H, W, long_side, patch)

@@ -224,6 +224,7 @@ def _validate(settings: Settings, files: list[UploadFile], fields: dict[str, str
         for k, f in enumerate(files)
     ]
     _check_job_pixels(images, settings.max_job_pixels)
+    _check_network_fit(images, options.model)
     intrinsics = parse_intrinsics(fields["intrinsics"], images, predicts_fov(options.model))
     fp = hashlib.sha256()
     for img in images:
@@ -243,6 +244,22 @@ def _check_job_pixels(images: list[ImageIn], limit: int) -> None:
             pixels=total,
             limit=limit,
         )
+
+
+def _check_network_fit(images: list[ImageIn], model: str) -> None:
+    """Every image must crop to a usable network input of `model` (not too small or too elongated)."""
+    from plana3r_core.model.configs import get_config
+    from plana3r_core.preprocess import plan_geometry
+
+    try:
+        cfg = get_config(model)
+    except ValueError:
+        return  # a model outside the registry: its worker checks
+    for k, img in enumerate(images):
+        try:
+            plan_geometry(img.height, img.width, cfg.long_side, cfg.patch_size)
+        except ValueError as exc:
+            raise ProblemError("invalid-image", f"image {k}: {exc}", index=k) from None
 
 
 def _idempotent_replay(

@@ -24,6 +24,7 @@ class RedisServer:
     dir: Path
     port: int = field(default_factory=free_port)
     proc: subprocess.Popen | None = None
+    appendfsync: str = "always"  # the tests' choice; `plana3r serve` and compose ship "everysec"
 
     @property
     def url(self) -> str:
@@ -32,7 +33,7 @@ class RedisServer:
     def start(self) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.proc = subprocess.Popen(
-            redis_server_argv(self.port, self.dir, appendfsync="always"),
+            redis_server_argv(self.port, self.dir, appendfsync=self.appendfsync),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )

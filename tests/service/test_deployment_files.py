@@ -15,11 +15,15 @@ def test_compose_redis_api_worker():
     redis, api, worker = (c["services"][k] for k in ("redis", "api", "worker"))
     cmd = " ".join(redis["command"])
     assert "--appendonly yes" in cmd and "noeviction" in cmd
-    assert redis["healthcheck"]["test"][-1] == "ping" and any(v.endswith(":/data") for v in redis["volumes"])
+    # a password, given on stdin (not argv); the health check authenticates
+    assert "redis-server -" in cmd and "requirepass $$REDIS_PASSWORD" in cmd
+    assert redis["environment"]["REDIS_PASSWORD"].startswith("${PLANA3R_REDIS_PASSWORD:?")
+    assert "REDISCLI_AUTH" in redis["healthcheck"]["test"][-1] and "ping" in redis["healthcheck"]["test"][-1]
+    assert any(v.endswith(":/data") for v in redis["volumes"]) and "ports" not in redis
     for svc in (api, worker):
         assert svc["depends_on"]["redis"]["condition"] == "service_healthy"
         assert "results:/data" in svc["volumes"]  # one shared result store
-        assert svc["environment"]["PLANA3R_REDIS_URL"] == "redis://redis:6379/0"
+        assert svc["environment"]["PLANA3R_REDIS_URL"] == "redis://:${PLANA3R_REDIS_PASSWORD:?}@redis:6379/0"
     assert api["environment"]["PLANA3R_API_KEYS"].startswith("${PLANA3R_API_KEYS:?")
     dev = worker["deploy"]["resources"]["reservations"]["devices"][0]
     assert dev["driver"] == "nvidia" and dev["capabilities"] == ["gpu"] and dev["count"] == 1

@@ -458,3 +458,11 @@ def test_queue_limit_holds_under_concurrent_submissions(redis_srv, data_dir, rco
     assert queued(rconn) == 5
     assert len(set((data_dir / "jobs").iterdir()) - before) == 5  # refused uploads left no folder behind
     assert len(rconn.keys("plana3r:job:*")) == 5
+
+
+def test_too_elongated_image_is_422_before_queueing(client, rconn):
+    """32x1000 passes the size checks but crops to nothing at the network's resolution."""
+    r = submit(client, blobs=[png_bytes(1000, 32), png_bytes(1000, 32)], intrinsics=intr(1000, 32))
+    assert r.status_code == 422 and r.json()["type"].endswith("/invalid-image"), r.text
+    assert "too small or too elongated" in r.json()["detail"]
+    assert queued(rconn) == 0
