@@ -4,6 +4,7 @@ and counted in /metrics, and the private Redis has a password."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -99,22 +100,25 @@ def test_killed_api_is_restarted_and_counted(serve, tmp_path):
     assert re.search(r"API exited with -9; restarting it in \d", log.read_text())
     # a worker killed too: replaced, job runs
     worker = next(p for p, cmd in _children(proc.pid) if " worker " in cmd)
+    conf = tmp_path / "data" / "redis" / "redis.conf"
+    rcmd = next(cmd for _, cmd in _children(proc.pid) if "redis-server" in cmd)
+    r = redis.Redis(
+        port=int(re.search(r"127\.0\.0\.1:(\d+)", rcmd).group(1)),
+        password=conf.read_text().split("requirepass ", 1)[1].strip(),
+        decode_responses=True,
+    )
     os.kill(worker, signal.SIGKILL)
     t1 = time.time()
-    _wait(
-        lambda: (
-            httpx.get(url + "/readyz", timeout=1).status_code == 200
-            and worker not in [p for p, _ in _children(proc.pid)]
-        ),
-        60,
-        "a new worker",
-    )
+
+    def new_worker_ready() -> bool:
+        beats = [r.hgetall(k) for k in r.scan_iter(match="plana3r:worker:*")]
+        return any(b.get("ready") == "1" and int(b.get("pid", 0)) != worker for b in beats)
+
+    _wait(new_worker_ready, 60, "a new worker's heartbeat")
     worker_s = time.time() - t1
     files = [("images", (f"{k}.png", png_bytes(), "image/png")) for k in range(2)]
-    import json
-
-    r = httpx.post(url + "/v1/jobs", files=files, data={"intrinsics": json.dumps(intr())}, timeout=10)
-    assert r.status_code == 202, r.text
+    resp = httpx.post(url + "/v1/jobs", files=files, data={"intrinsics": json.dumps(intr())}, timeout=10)
+    assert resp.status_code == 202, resp.text
     print(f"\nserve: API back {recovered_s:.1f} s after SIGKILL, worker replaced in {worker_s:.1f} s")
 
 

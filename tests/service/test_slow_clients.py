@@ -68,6 +68,7 @@ def test_half_sent_headers_are_closed_after_the_header_timeout(api):
     data, waited = _read_until_closed(s)
     assert data.startswith(b"HTTP/1.1 408"), data
     assert HEADER_S - 0.5 <= waited <= HEADER_S + 3, waited
+    print(f"\nhalf-sent headers closed after {waited:.2f} s (PLANA3R_HEADER_TIMEOUT_S={HEADER_S:g})")
     # a keep-alive connection that starts a second request and stalls in its headers is closed the same way
     s = _connect(port)
     s.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\nGET /healthz HTTP/1.1\r\nHo")
@@ -85,6 +86,7 @@ def test_stalled_upload_is_closed_after_the_idle_timeout(api):
     assert data.startswith(b"HTTP/1.1 408"), data
     assert b"request-timeout" in data and b"no data for 2 s" in data, data
     assert IDLE_S - 0.5 <= waited <= IDLE_S + 3, waited
+    print(f"\nstalled upload closed after {waited:.2f} s (PLANA3R_UPLOAD_IDLE_TIMEOUT_S={IDLE_S:g})")
     metrics = httpx.get(f"http://127.0.0.1:{port}/metrics").text
     assert 'route="/v1/jobs",status="408"} 1.0' in metrics
 
