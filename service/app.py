@@ -45,53 +45,15 @@ unless the server runs with auth off on loopback.
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
+    """settings -> state (Redis, stores, metrics) -> app with handlers, routes, the page and middleware."""
     settings = settings or get_settings()
     settings.check_auth_binding()
-    text, raw = lifecycle.connect(settings.redis_url)
-    results = ResultStore(settings.data_dir, fsync=settings.fsync_uploads)
-    results.ensure()
-    registry = CollectorRegistry()
-    metrics = RequestMetrics(registry)
-    store = JobStore(text, settings.queue_prefix)
-    state = AppState(
-        settings=settings,
-        text=text,
-        raw=raw,
-        store=store,
-        results=results,
-        metrics=metrics,
-        key_hashes=settings.key_hashes,
-    )
-    scrape = scrape_registry(registry)
-    scrape.register(
-        RedisJobCollector(
-            JobMetricsReader(text, settings.queue_prefix),
-            lambda: lifecycle.queue_depths(text, settings),
-            lambda: len(store.live_workers()),
-            lambda: (store.restarts(), store.degraded() is not None),
-        )
-    )
-
-    @asynccontextmanager
-    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        # no background writers here: recovery of abandoned jobs and the cleaner run in the workers
-        logger.info(
-            "API ready: redis %s, data dir %s, auth %s",
-            _redact(settings.redis_url),
-            settings.data_dir,
-            "on" if settings.auth_enabled else "OFF (loopback)",
-        )
-        try:
-            yield
-        finally:
-            text.close()
-            raw.close()
-
+    state, scrape = _state(settings)
     app = FastAPI(
         title="Plana3R",
         version="1.0.0",
         description=DESCRIPTION,
-        lifespan=lifespan,
+        lifespan=_lifespan(state),
         openapi_url="/openapi.json",
         docs_url="/docs",
         redoc_url=None,
@@ -116,8 +78,57 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app.mount("/static", StaticFiles(directory=STATIC_DIR, check_dir=False), name="static")
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_request_bytes)
-    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    app.add_middleware(MetricsMiddleware, metrics=state.metrics)
     return app
+
+
+def _state(settings: Settings) -> tuple[AppState, CollectorRegistry]:
+    """The app's shared state and the registry /metrics exposes."""
+    text, raw = lifecycle.connect(settings.redis_url)
+    results = ResultStore(settings.data_dir, fsync=settings.fsync_uploads)
+    results.ensure()
+    registry = CollectorRegistry()
+    store = JobStore(text, settings.queue_prefix)
+    state = AppState(
+        settings=settings,
+        text=text,
+        raw=raw,
+        store=store,
+        results=results,
+        metrics=RequestMetrics(registry),
+        key_hashes=settings.key_hashes,
+    )
+    scrape = scrape_registry(registry)
+    scrape.register(
+        RedisJobCollector(
+            JobMetricsReader(text, settings.queue_prefix),
+            lambda: lifecycle.queue_depths(text, settings),
+            lambda: len(store.live_workers()),
+            lambda: (store.restarts(), store.degraded() is not None),
+        )
+    )
+    return state, scrape
+
+
+def _lifespan(state: AppState):
+    settings = state.settings
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # no background writers here: recovery of abandoned jobs and the cleaner run in the workers
+        logger.info(
+            "API ready: redis %s, data dir %s, auth %s",
+            _redact(settings.redis_url),
+            settings.data_dir,
+            "on" if settings.auth_enabled else "OFF (loopback)",
+        )
+        try:
+            yield
+        finally:
+            state.text.close()
+            state.raw.close()
+
+    return lifespan
 
 
 def _redact(url: str) -> str:

@@ -83,17 +83,46 @@ def _worker_class():
 
 
 def run(args: argparse.Namespace) -> int:
-    from rq.serializers import JSONSerializer
-
+    """settings -> backend start (exit 3) -> Redis (exit 4) -> runtime + heartbeat + housekeeper -> work."""
     from jobs import lifecycle
-    from jobs.metrics import JobMetricsWriter
-    from jobs.results import ResultStore
     from jobs.settings import get_settings
-    from jobs.store import JobStore
     from worker import runtime
     from worker.backends import load_backend
     from worker.reaper import Housekeeper
 
+    settings = _settings_from(args, get_settings)
+    try:
+        backend = load_backend(settings.pipeline)
+        info = backend.start(settings.model, settings.checkpoint, settings.device)
+    except Exception as exc:
+        logger.exception("worker start-up failed")
+        print(f"plana3r worker: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr)  # noqa: T201
+        return 3
+    text, raw = lifecycle.connect(settings.redis_url)
+    try:
+        text.ping()
+    except Exception as exc:
+        print(f"plana3r worker: Redis at {settings.redis_url} unreachable: {exc}", file=sys.stderr)  # noqa: T201
+        return 4
+    rt = _runtime(args, settings, backend, info, text, raw)
+    runtime.install(rt)
+    heartbeat = runtime.Heartbeat(rt)
+    heartbeat.start()
+    keeper = Housekeeper(settings, rt.results)
+    keeper.start()
+    try:
+        worker, worked = _work(args, rt)
+    finally:
+        keeper.stop()
+        heartbeat.stop()
+    if args.burst or worker.stop_was_requested or (args.max_jobs and worked):
+        return 0
+    logger.error("worker %s stopped without being asked to (see the log above)", rt.name)
+    return 1  # a crash: let the supervisor (serve, compose, systemd) restart it
+
+
+def _settings_from(args: argparse.Namespace, get_settings):
+    """Command-line flags override their PLANA3R_* variables."""
     for flag, env in (
         ("model", "PLANA3R_MODEL"),
         ("device", "PLANA3R_DEVICE"),
@@ -105,28 +134,21 @@ def run(args: argparse.Namespace) -> int:
         if value is not None:
             os.environ[env] = str(value)
     get_settings.cache_clear()
-    settings = get_settings()
+    return get_settings()
 
-    try:
-        backend = load_backend(settings.pipeline)
-        info = backend.start(settings.model, settings.checkpoint, settings.device)
-    except Exception as exc:
-        logger.exception("worker start-up failed")
-        msg = f"plana3r worker: cannot start: {type(exc).__name__}: {exc}"
-        print(msg, file=sys.stderr)  # noqa: T201
-        return 3
 
-    text, raw = lifecycle.connect(settings.redis_url)
-    try:
-        text.ping()
-    except Exception as exc:
-        msg = f"plana3r worker: Redis at {settings.redis_url} unreachable: {exc}"
-        print(msg, file=sys.stderr)  # noqa: T201
-        return 4
+def _runtime(args, settings, backend, info, text, raw):
+    """The process-wide state jobs run with, and the facts the heartbeat publishes."""
+    from jobs import lifecycle
+    from jobs.metrics import JobMetricsWriter
+    from jobs.results import ResultStore
+    from jobs.store import JobStore
+    from worker import runtime
+
     results = ResultStore(settings.data_dir)
     results.ensure()
     name = args.name or runtime.worker_name()
-    rt = runtime.Runtime(
+    return runtime.Runtime(
         settings=settings,
         backend=backend,
         text=text,
@@ -149,34 +171,30 @@ def run(args: argparse.Namespace) -> int:
             "queue": lifecycle.queue_name(settings, settings.model),
         },
     )
-    runtime.install(rt)
-    heartbeat = runtime.Heartbeat(rt)
-    heartbeat.start()
-    keeper = Housekeeper(settings, results)
-    keeper.start()
-    queue = lifecycle.get_queue(raw, settings, settings.model)
+
+
+def _work(args: argparse.Namespace, rt):
+    """Run the RQ worker on the model's queue until it stops; returns (worker, whether it worked)."""
+    from rq.serializers import JSONSerializer
+
+    from jobs import lifecycle
+
+    queue = lifecycle.get_queue(rt.raw, rt.settings, rt.settings.model)
     ModelWorker = _worker_class()
     worker = ModelWorker(
         [queue],
-        connection=raw,
+        connection=rt.raw,
         serializer=JSONSerializer,
-        name=name,
-        worker_ttl=max(60, int(settings.worker_ttl_s) * 6),
+        name=rt.name,
+        worker_ttl=max(60, int(rt.settings.worker_ttl_s) * 6),
     )
     logger.info(
         "worker %s: model %s (%s) on %s, queue %s",
-        name,
-        settings.model,
-        backend.name,
-        info.get("device"),
+        rt.name,
+        rt.settings.model,
+        rt.backend.name,
+        rt.info.get("device"),
         queue.name,
     )
-    try:
-        worked = worker.work(burst=args.burst, max_jobs=args.max_jobs, logging_level=args.log_level.upper())
-    finally:
-        keeper.stop()
-        heartbeat.stop()
-    if args.burst or worker.stop_was_requested or (args.max_jobs and worked):
-        return 0
-    logger.error("worker %s stopped without being asked to (see the log above)", name)
-    return 1  # a crash: let the supervisor (serve, compose, systemd) restart it
+    worked = worker.work(burst=args.burst, max_jobs=args.max_jobs, logging_level=args.log_level.upper())
+    return worker, worked
