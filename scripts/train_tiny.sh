@@ -25,6 +25,8 @@
 #   TRAIN_REAL_PAIRS     of the 2 pairs per step, this many are real (default 1)
 #   TRAIN_STOP_AT        ISO time: checkpoint and stop there (and end the script); SIGTERM to the python
 #                        process does the same at any time
+#   TRAIN_SYNTHETIC      synthetic training rooms: default | real-stats (synthetic.real_statistics_config)
+#   TRAIN_WARMUP         LR warm-up steps (default 300)
 #   TRAIN_LR             peak learning rate (default 3e-4)
 #   TRAIN_KEEP_EVERY     keep checkpoint-{step}.pt every n steps (default 1000)
 # Checkpoints (checkpoint-last.pt, checkpoint-best.pt), metrics.jsonl and config.json go to RUN_DIR, which
@@ -53,13 +55,16 @@ fi
 
 args=(
   --out "$RUN" --model tiny --steps "${TRAIN_STEPS:-30000}" --batch-size 4
-  --lr "${TRAIN_LR:-3e-4}" --min-lr 1e-6 --warmup-steps 300 --weight-decay 0.05 --grad-clip 1.0
+  --lr "${TRAIN_LR:-3e-4}" --min-lr 1e-6 --warmup-steps "${TRAIN_WARMUP:-300}" --weight-decay 0.05 --grad-clip 1.0
   --epoch-steps 500 --no-render-epochs "$NO_RENDER" --render-every "${TRAIN_RENDER_EVERY:-1}"
   --ckpt-every 50 --keep-every "${TRAIN_KEEP_EVERY:-1000}" --val-every 250 --val-pairs 8 --log-every 10
   --seed-offset "${TRAIN_SEED_OFFSET:-0}" --workers "${TRAIN_WORKERS:-0}"
   --export-weights "${TRAIN_EXPORT:-$SHIPPED}"
   "${init_args[@]}"
 )
+if [ -n "${TRAIN_SYNTHETIC:-}" ]; then
+  args+=(--synthetic "$TRAIN_SYNTHETIC")
+fi
 if [ -n "${TRAIN_STOP_AT:-}" ]; then
   args+=(--stop-at "$TRAIN_STOP_AT")
 fi

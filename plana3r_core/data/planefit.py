@@ -13,8 +13,8 @@ n·X = c (unit n facing the camera).  Method, sequential RANSAC with region grow
 3. the inliers split into 4-connected regions; every region of at least MIN_REGION_FRACTION of the image
    becomes one plane (refitted to the region); smaller regions go back to the pool but their seeds are not
    tried again;
-4. stop after MAX_PLANES planes, when no hypothesis reaches the minimum region, or when fewer than
-   MIN_REGION_FRACTION of the image is left.
+4. stop after MAX_PLANES planes or MAX_ROUNDS rounds, when no hypothesis reaches the minimum region, or when
+   fewer than MIN_REGION_FRACTION of the image is left.
 
 Thresholds (tested on synthetic rooms, where the true planes are known: tests/train/test_planefit.py):
 DIST_ABS 0.01 m, DIST_REL 0.005 m⁻¹ (1 cm + 2 cm at 2 m, 8 cm at 4 m), ANGLE_TOL_DEG 15°,
@@ -39,6 +39,7 @@ ANGLE_TOL_DEG = 15.0
 MIN_REGION_FRACTION = 0.01
 HYPOTHESES = 64
 MAX_PLANES = 24
+MAX_ROUNDS = 48  # RANSAC rounds per image (a round that grows no plane still costs one)
 
 
 @dataclass
@@ -91,7 +92,9 @@ def fit_planes(depth: np.ndarray | torch.Tensor, K: np.ndarray | torch.Tensor, s
         ok = free & (dist <= tol)
         return ok & (~has_n | (np.abs(nrm @ n) >= cos_tol))
 
-    while len(normals) < MAX_PLANES and free.sum() >= min_px:
+    for _round in range(MAX_ROUNDS):
+        if len(normals) >= MAX_PLANES or free.sum() < min_px:
+            break
         cand = np.flatnonzero(seedable & free)
         if cand.size < min_px:
             break

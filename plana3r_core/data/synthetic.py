@@ -9,6 +9,7 @@ HELDOUT_SEED_BASE upwards, which training never touches.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -34,6 +35,21 @@ class SyntheticConfig:
     min_depth: float = 0.3  # views with more than max_near_fraction of pixels closer than this are redrawn
     max_near_fraction: float = 0.1
     max_depth: float = 10.0
+
+
+def real_statistics_config(width: int = 256, height: int = 192) -> SyntheticConfig:
+    """Training rooms and cameras moved towards the statistics of the real training split (issue 17; the
+    held-out synthetic evaluation keeps `SyntheticConfig()`, so its numbers stay comparable):
+
+    * horizontal field of view 45–75° (default 55–75°): the real training frames at the network size have
+      52° (hololens_dvmvs, fx 264 px), 62° (tum_fr3_long_office, 214 px) and 63° (NYU, 207 px), and the zoom
+      crops of the packed real split narrow them to 42°;
+    * ceiling height 2.4–3.0 m (default 2.4–3.2 m) and hand-held camera height 1.0–1.7 m (default 1.0–1.8 m),
+      the ranges the issue gives for offices and homes (the real split has no gravity direction to fit them).
+    """
+    cam = dataclasses.replace(CameraConfig(), width=width, height=height, hfov_deg=(45.0, 75.0),
+                              eye_height=(1.0, 1.7))  # fmt: skip
+    return SyntheticConfig(scene=dataclasses.replace(SceneConfig(), room_height=(2.4, 3.0)), camera=cam)
 
 
 def overlap_fraction(

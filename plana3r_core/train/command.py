@@ -61,6 +61,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--workers", type=int, default=0, help="data-generating worker processes (0 = in the training process)")
     a("--real-data", default=None, help="packed real training split (.npz; plana3r_core.data.realpack)")
     a("--real-pairs", type=int, default=1, help="pairs per process and step from --real-data (default 1)")
+    a("--synthetic", default="default", choices=["default", "real-stats"],
+      help="synthetic training rooms: default, or real-stats (synthetic.real_statistics_config)")  # fmt: skip
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
@@ -83,6 +85,10 @@ def config_from_args(args: argparse.Namespace):
     if args.batch_size < 1 or (not args.no_symmetrize and args.batch_size % 2):
         raise ValueError("--batch-size must be >= 1 (and even unless --no-symmetrize)")
     data = SyntheticConfig(camera=dataclasses.replace(CameraConfig(), width=width, height=height))
+    if getattr(args, "synthetic", "default") == "real-stats":
+        from plana3r_core.data.synthetic import real_statistics_config
+
+        data = real_statistics_config(width, height)
     return TrainConfig(
         out_dir=args.out,
         model=args.model,

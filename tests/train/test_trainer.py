@@ -181,3 +181,29 @@ def test_real_mix_resume_is_bit_exact(tmp_path) -> None:
     assert all(torch.equal(sa[k], sc[k]) for k in sa)
     rec = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
     assert all(x["depth_si"] > 0 and x["depth_log"] > 0 for x in rec)
+
+
+def test_sigterm_checkpoints_and_stops_cleanly(tmp_path) -> None:
+    """SIGTERM to a running `plana3r train`: the step in progress finishes, checkpoint-last.pt is written, the
+    process exits 0 (how a background run is stopped at the end of a stretch of work)."""
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "plana3r_core.cli", "train", "--out", str(out), "--steps", "100000",
+           "--batch-size", "2", "--width", "64", "--height", "48", "--warmup-steps", "1", "--val-every", "0",
+           "--ckpt-every", "100000", "--log-every", "1", "--threads", "1", "--device", "cpu",
+           "--no-render-epochs", "1"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 600
+        while not (out / "metrics.jsonl").is_file() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+        assert proc.poll() is None, "training ended before it was stopped"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=300) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    st = torch.load(out / "checkpoint-last.pt", weights_only=True)
+    logged = [json.loads(x)["step"] for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert 1 <= st["step"] < 100000 and st["step"] == logged[-1]
