@@ -49,7 +49,16 @@ def resize_crop(
     """
     H, W = rgb.shape[:2]
     rw, rh, cw, ch = size.target(W, H)
-    x0, y0 = (rw - cw) // 2, (rh - ch) // 2
+    return _resize_then_crop(rgb, depth, K, (rw, rh), ((rw - cw) // 2, (rh - ch) // 2, cw, ch))
+
+
+def _resize_then_crop(
+    rgb: np.ndarray, depth: np.ndarray | None, K: np.ndarray, resized: tuple[int, int], box: tuple[int, ...]
+) -> tuple[Tensor, Tensor | None, np.ndarray]:
+    """Scale rgb [H, W, 3] uint8 to `resized` (W', H'), crop box (x0, y0, w, h); depth (any resolution with
+    the same field of view) sampled at the centres of the output pixels (nearest source pixel)."""
+    H, W = rgb.shape[:2]
+    (rw, rh), (x0, y0, cw, ch) = resized, box
     img = torch.from_numpy(np.array(rgb, copy=True)).permute(2, 0, 1)[None].float() / 255.0
     img = F.interpolate(img, size=(rh, rw), mode="bilinear", align_corners=False, antialias=True)[0]
     img = img[:, y0 : y0 + ch, x0 : x0 + cw].clamp(0, 1)
@@ -58,7 +67,6 @@ def resize_crop(
     if depth is not None:
         d = torch.from_numpy(np.asarray(depth, np.float32))
         Hd, Wd = d.shape
-        # sample the depth map at the centres of the network pixels (nearest source pixel)
         ys = ((torch.arange(ch) + y0 + 0.5) * (Hd / rh) - 0.5).round().long().clamp(0, Hd - 1)
         xs = ((torch.arange(cw) + x0 + 0.5) * (Wd / rw) - 0.5).round().long().clamp(0, Wd - 1)
         d_out = d[ys[:, None], xs[None, :]]
@@ -132,19 +140,8 @@ def resize_crop_to(
     """rgb [H, W, 3] uint8 (depth [H', W'] metres on the same field of view, any resolution) scaled to cover
     out_w × out_h and centre-cropped to it: rgb [3, out_h, out_w] in [0, 1], depth (nearest), exact K."""
     H, W = rgb.shape[:2]
-    s, rw, rh, x0, y0 = cover_crop_geometry(W, H, out_w, out_h)
-    img = torch.from_numpy(np.array(rgb, copy=True)).permute(2, 0, 1)[None].float() / 255.0
-    img = F.interpolate(img, size=(rh, rw), mode="bilinear", align_corners=False, antialias=True)[0]
-    img = img[:, y0 : y0 + out_h, x0 : x0 + out_w].clamp(0, 1)
-    K2 = scale_crop_intrinsics(K, rw / W, rh / H, x0, y0)
-    d_out = None
-    if depth is not None:
-        d = torch.from_numpy(np.asarray(depth, np.float32))
-        Hd, Wd = d.shape
-        ys = (torch.arange(out_h, dtype=torch.float64) + y0 + 0.5) * (Hd / rh) - 0.5
-        xs = (torch.arange(out_w, dtype=torch.float64) + x0 + 0.5) * (Wd / rw) - 0.5
-        d_out = sample_depth_nearest(d, ys, xs)
-    return img, d_out, K2
+    _, rw, rh, x0, y0 = cover_crop_geometry(W, H, out_w, out_h)
+    return _resize_then_crop(rgb, depth, K, (rw, rh), (x0, y0, out_w, out_h))
 
 
 def window_normals(depth: Tensor, K: Tensor, radius: int = 3, max_residual: float = 0.02,
