@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 Output = Literal["glb", "glb_textured", "ply", "views", "json"]
+PoseMode = Literal["auto", "network", "matches"]
 
 
 class MergeOptions(BaseModel):
@@ -35,3 +36,10 @@ class ReconstructOptions(BaseModel):
         description="segments smaller than this (pixels at 512x384, scaled to the view) are unlabeled",
     )
     outputs: list[Output] = Field(default_factory=lambda: ["glb", "ply", "views", "json"])
+    pose: PoseMode = Field(
+        "auto",
+        description="relative poses: 'auto' (image matches + the network's metric scale, with the "
+        "documented fall-backs to the network), 'matches' (the matched pose whenever one is found), "
+        "'network' (the network alone); see docs/twoview.md",
+    )
+    refine: bool = Field(True, description="test-time plane refinement against both photos (docs/twoview.md)")

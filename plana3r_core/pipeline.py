@@ -1,13 +1,17 @@
-"""Images in, `Reconstruction` out: preprocessing, the network on adjacent pairs, pose chaining, primitives in
-camera 1's frame, per-view rendered depth / normal / alpha at the uploaded resolution, then (when the planes
-module is present) merge + segmentation.
+"""Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
+
+    validate -> preprocess -> encode -> decode -> heads -> twoview -> refine -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
-batch (per network size).  Primitives: pair (0, 1) contributes both views' primitives, every later pair only
-its second view's (the published demo keeps both views of every pair, so interior views were predicted twice
-and only reconciled by the merge).  A single image is run as the pair (image, image) and keeps view 1's
-primitives.
+batch (per network size).  `heads` runs the network's heads per pair (its pose, both views' primitives).
+`twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches with
+the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and moves the
+pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
+primitives against both photos of every pair (`options.refine`).  Primitives: pair (0, 1) contributes both
+views' primitives, every later pair only its second view's.  A single image is run as the pair (image,
+image) and keeps view 1's primitives (no two-view stage).  `render` draws every view's own primitives into
+its own camera at the uploaded resolution; then (when the planes module is present) merge + segmentation.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -46,6 +51,9 @@ class _Stages:
         if self.progress is not None:
             self.progress(stage, float(min(max(fraction, 0.0), 1.0)))
 
+    def add(self, name: str, ms: float) -> None:
+        self.timings_ms[name] = self.timings_ms.get(name, 0.0) + ms
+
     @contextmanager
     def timed(self, name: str):
         if self.device.type == "cuda":
@@ -54,7 +62,52 @@ class _Stages:
         yield
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
-        self.timings_ms[name] = self.timings_ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+        self.add(name, (time.perf_counter() - t0) * 1e3)
+
+
+@dataclass
+class _PairHeads:
+    """The network's answer for one adjacent pair (a, b), in view a's camera frame."""
+
+    T_net: Tensor  # [4, 4] float64 T_a_from_b predicted by the network
+    prims: tuple[Primitives, Primitives]  # view a's and view b's primitives (b placed with T_net)
+
+
+@dataclass
+class _Run:
+    """State handed from one step to the next."""
+
+    images: Sequence[np.ndarray]
+    Ks: list[np.ndarray | None]  # uploaded K per view (None: predicted FoV)
+    model: nn.Module
+    options: ReconstructOptions
+    stages: _Stages
+    render_backend: str | None
+    device: torch.device
+    dtype: torch.dtype
+    tensors: list[Tensor] = field(default_factory=list)
+    geos: list[Geometry] = field(default_factory=list)
+    K_net: list[Tensor | None] = field(default_factory=list)  # network-pixel K per view
+    feats: list = field(default_factory=list)
+    decoded: dict = field(default_factory=dict)
+    heads: list[_PairHeads] = field(default_factory=list)
+    twoview: list = field(default_factory=list)  # twoview.PairGeometry per pair (N > 1)
+    T_1_from: list[Tensor] = field(default_factory=list)
+    view_prims: list[Primitives | None] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return len(self.images)
+
+    @property
+    def pairs(self) -> list[tuple[int, int]]:
+        return [(i, i + 1) for i in range(self.n - 1)] if self.n > 1 else [(0, 0)]
+
+    def k_uploaded(self, k: int) -> np.ndarray:
+        K = self.Ks[k]
+        return (
+            K if K is not None else self.geos[k].intrinsics_to_uploaded(self.K_net[k].double().cpu().numpy())
+        )
 
 
 def _validate(images: Sequence[np.ndarray], intrinsics, model: nn.Module) -> list[np.ndarray | None]:
@@ -101,6 +154,201 @@ def _group_by_shape(items: Sequence[tuple[int, ...]]) -> dict[tuple[int, ...], l
     return groups
 
 
+def _preprocess(run: _Run) -> None:
+    run.stages.report("preprocess", 0.0)
+    with run.stages.timed("preprocess"):
+        for i, im in enumerate(run.images):
+            t, g = prepare_image(im, run.model.config.long_side, run.model.config.patch_size)
+            run.tensors.append(t)
+            run.geos.append(g)
+            run.stages.report("preprocess", (i + 1) / run.n)
+        run.K_net = [
+            None if K is None else torch.from_numpy(g.intrinsics_to_network(K)).to(run.device, run.dtype)
+            for K, g in zip(run.Ks, run.geos, strict=True)
+        ]
+
+
+def _encode(run: _Run) -> None:
+    """Encode every image once (batched per network size)."""
+    run.stages.report("encode", 0.0)
+    run.feats = [None] * run.n
+    with run.stages.timed("encode"):
+        groups = _group_by_shape([tuple(t.shape) for t in run.tensors])
+        done = 0
+        for idx in groups.values():
+            f, pos, grid = run.model.encode(
+                torch.stack([run.tensors[i] for i in idx]).to(run.device, run.dtype)
+            )
+            for j, i in enumerate(idx):
+                run.feats[i] = (f[j : j + 1], pos[j : j + 1], grid)
+            done += len(idx)
+            run.stages.report("encode", done / run.n)
+
+
+def _decode(run: _Run) -> None:
+    """Decode the adjacent pairs (batched per pair of network sizes)."""
+    pairs, feats = run.pairs, run.feats
+    run.stages.report("decode", 0.0)
+    with run.stages.timed("decode"):
+        groups = _group_by_shape([(feats[a][2], feats[b][2]) for a, b in pairs])
+        done = 0
+        for idx in groups.values():
+            sel = [pairs[k] for k in idx]
+            d1, d2 = run.model.decode(
+                torch.cat([feats[a][0] for a, _ in sel]),
+                torch.cat([feats[a][1] for a, _ in sel]),
+                torch.cat([feats[b][0] for _, b in sel]),
+                torch.cat([feats[b][1] for _, b in sel]),
+            )
+            for j, p in enumerate(sel):
+                run.decoded[p] = (d1[j : j + 1], d2[j : j + 1])
+            done += len(idx)
+            run.stages.report("decode", done / len(pairs))
+
+
+def _heads(run: _Run) -> None:
+    """The network's pose and both views' primitives for every pair (HPPA selection inside)."""
+    run.stages.report("primitives", 0.0)
+    K_net, feats = run.K_net, run.feats
+    with run.stages.timed("heads"):
+        for a, b in run.pairs:
+            d1, d2 = run.decoded[(a, b)]
+            out = run.model.predict(
+                d1, d2, feats[a][2], feats[b][2],
+                None if K_net[a] is None else K_net[a][None],
+                None if K_net[b] is None else K_net[b][None],
+                g_th=run.options.g_th,
+            )  # fmt: skip
+            prims = []
+            for v, k in ((0, a), (1, b)):
+                p = out["views"][v]["primitives"][0]
+                p.view = torch.full_like(p.view, k)
+                prims.append(p)
+                if K_net[k] is None:
+                    K_net[k] = out["views"][v]["K"][0]
+            run.heads.append(_PairHeads(out["pose"]["T_1_from_2"][0].to(torch.float64), tuple(prims)))
+    run.stages.report("primitives", 0.5)
+
+
+def _network_depth(run: _Run, prims: Primitives, k: int, T_cam_from_pair: Tensor):
+    """The network's depth of view k (its own primitives, network resolution) for the metric scale."""
+    from plana3r_core.render import render_primitives
+    from plana3r_core.twoview.scale import DepthMap
+
+    h, w = run.geos[k].network_size
+    r = render_primitives(prims.centers, prims.quats, prims.radii, run.K_net[k].to(prims.centers),
+                          T_cam_from_pair.to(prims.centers), h, w, backend=run.render_backend)  # fmt: skip
+    depth = torch.where(r.alpha > 0.5, r.depth / r.alpha.clamp_min(1e-6), torch.zeros_like(r.depth))
+    return DepthMap(depth.double().cpu().numpy(), run.geos[k].affine)
+
+
+def _twoview(run: _Run) -> None:
+    """Per pair: pose from matches + metric scale (or the network's), re-registration of view b, chaining."""
+    from plana3r_core.twoview import estimate_pair
+
+    if run.n == 1:
+        run.T_1_from = [torch.eye(4, dtype=torch.float64, device=run.device)]
+        run.view_prims = [run.heads[0].prims[0]]
+        return
+    run.stages.report("twoview", 0.0)
+    pair_poses: list[Tensor] = []
+    run.view_prims = [None] * run.n
+    for n, ((a, b), h) in enumerate(zip(run.pairs, run.heads, strict=True)):
+        depths = (None, None)
+        if run.options.pose != "network":
+            with run.stages.timed("scale"):
+                eye = torch.eye(4, dtype=torch.float64)
+                depths = (_network_depth(run, h.prims[0], a, eye), _network_depth(run, h.prims[1], b,
+                          invert_pose(h.T_net)))  # fmt: skip
+        geo = estimate_pair(run.images[a], run.images[b], run.k_uploaded(a), run.k_uploaded(b),
+                            h.T_net.cpu().numpy(), *depths, mode=run.options.pose)  # fmt: skip
+        for name, ms in geo.timings_ms.items():
+            run.stages.add(name, ms)
+        run.twoview.append(geo)
+        T_pair = torch.from_numpy(geo.T_1_from_2).to(h.T_net)
+        prims_b = h.prims[1].transformed(T_pair @ invert_pose(h.T_net), new_frame=0)  # re-registration
+        pair_poses.append(T_pair)
+        run.T_1_from = chain_poses(pair_poses)
+        if n == 0:
+            run.view_prims[a] = h.prims[0]
+        T_1_from_a = run.T_1_from[a].to(prims_b.centers)
+        run.view_prims[b] = prims_b.transformed(T_1_from_a, new_frame=0) if a else prims_b
+        run.stages.report("twoview", (n + 1) / len(run.pairs) * (0.5 if run.options.refine else 1.0))
+
+
+def _refine_view(run: _Run, k: int, geo, first: bool):
+    """View k of a pair as the refinement sees it: network-resolution photo, K, pose, and the pair's metric
+    triangulated points (depth in camera k, network pixels) when the pose came from the matches."""
+    from plana3r_core.twoview.refine import RefineView
+
+    prims = run.view_prims[k]
+    view = RefineView(
+        image=((run.tensors[k] + 1) / 2).to(prims.centers), K=run.K_net[k].to(prims.centers),
+        T_cam_from_1=invert_pose(run.T_1_from[k]).to(prims.centers), prims=prims,
+    )  # fmt: skip
+    if geo.points_1 is None or not geo.scale_confidence:
+        return view
+    X = (
+        geo.points_1
+        if first
+        else geo.points_1 @ geo.T_1_from_2[:3, :3] - geo.T_1_from_2[:3, 3] @ geo.T_1_from_2[:3, :3]
+    )
+    px = np.c_[geo.pixels_1 if first else geo.pixels_2, np.ones(len(X))] @ run.geos[k].affine.T
+    view.target_px = torch.from_numpy(px[:, :2]).to(prims.centers)
+    view.target_z = torch.from_numpy(X[:, 2]).to(prims.centers)
+    view.target_weight = float(geo.scale_confidence)
+    return view
+
+
+def _refine(run: _Run) -> None:
+    """Test-time plane refinement of both views' primitives of every pair (options.refine)."""
+    if not run.options.refine or run.n == 1:
+        return
+    from plana3r_core.twoview.refine import refine_pair
+
+    with run.stages.timed("refine"):
+        for n, (a, b) in enumerate(run.pairs):
+            va, vb = (_refine_view(run, k, run.twoview[n], first) for k, first in ((a, True), (b, False)))
+            run.view_prims[a], run.view_prims[b], _ = refine_pair(va, vb, backend=run.render_backend)
+            run.stages.report("twoview", 0.5 + 0.5 * (n + 1) / len(run.pairs))
+
+
+def _render(run: _Run) -> list[ViewResult]:
+    """Each view's own primitives into its own camera, at the uploaded resolution."""
+    from plana3r_core.render import render_primitives
+
+    views: list[ViewResult] = []
+    offsets = np.cumsum([0] + [len(p) for p in run.view_prims])
+    with run.stages.timed("render"):
+        for k, (im, g) in enumerate(zip(run.images, run.geos, strict=True)):
+            H, W = im.shape[:2]
+            K_up = run.k_uploaded(k)
+            prims = run.view_prims[k]
+            T_cam_from_1 = invert_pose(run.T_1_from[k]).to(prims.centers)
+            r = render_primitives(
+                prims.centers, prims.quats, prims.radii, torch.from_numpy(K_up).to(prims.centers),
+                T_cam_from_1, H, W, backend=run.render_backend,
+            )  # fmt: skip
+            prim_id = r.prim_id.cpu().numpy()
+            extras = {
+                "K_network": run.K_net[k].double().cpu().numpy(),
+                "network_size": g.network_size,
+                "prim_id": np.where(prim_id >= 0, prim_id + offsets[k], -1),
+            }
+            if k > 0 and run.twoview:
+                extras["twoview"] = run.twoview[k - 1].summary()
+            views.append(
+                ViewResult(
+                    index=k, width=W, height=H, K=K_up, T_1_from_k=run.T_1_from[k].cpu().numpy(), image=im,
+                    depth=r.depth.float().cpu().numpy(),
+                    normal=r.normal.permute(1, 2, 0).float().cpu().numpy(),
+                    alpha=r.alpha.float().cpu().numpy(), num_primitives=len(prims), extras=extras,
+                )
+            )  # fmt: skip
+            run.stages.report("primitives", 0.5 + 0.5 * (k + 1) / run.n)
+    return views
+
+
 @torch.no_grad()  # not inference_mode: callers may edit or differentiate the returned tensors
 def reconstruct(
     images: Sequence[np.ndarray],
@@ -115,141 +363,28 @@ def reconstruct(
 
     intrinsics: one 3x3 K per image in uploaded pixels (or one K for all), or None for a FoV model (v2).
     model: a Plana3R module (its device is used).  progress(stage, fraction) is called for the stages
-    preprocess, encode, decode, primitives (and merge, segment when the planes module runs).
+    preprocess, encode, decode, primitives, twoview (matching, poses, refinement; N > 1) and merge, segment
+    (when the planes module runs).
     render_backend: passed to `plana3r_core.render.render_primitives` (None = compiled).
     Returns poses T_1_from_k, primitives in camera 1's frame and per-view maps at the uploaded resolution.
     """
-    from plana3r_core.render import render_primitives
-
     options = options or ReconstructOptions(model=getattr(getattr(model, "config", None), "name", "tiny"))
     Ks = _validate(images, intrinsics, model)
-    cfg = model.config
-    if options.model != cfg.name:
+    if options.model != model.config.name:
         logger.warning(
-            "options.model is %r but the loaded model is %r; using the loaded model", options.model, cfg.name
-        )
-    device = next(model.parameters()).device
-    dtype = next(model.parameters()).dtype
-    stages = _Stages(progress, device)
-    N = len(images)
-
-    # ---- preprocess
-    stages.report("preprocess", 0.0)
-    with stages.timed("preprocess"):
-        tensors: list[Tensor] = []
-        geos: list[Geometry] = []
-        for i, im in enumerate(images):
-            t, g = prepare_image(im, cfg.long_side, cfg.patch_size)
-            tensors.append(t)
-            geos.append(g)
-            stages.report("preprocess", (i + 1) / N)
-        K_net = [
-            None if K is None else torch.from_numpy(g.intrinsics_to_network(K)).to(device, dtype)
-            for K, g in zip(Ks, geos, strict=True)
-        ]
-
-    # ---- encode every image once (batched per network size)
-    stages.report("encode", 0.0)
-    feats: list[tuple[Tensor, Tensor, tuple[int, int]]] = [None] * N  # type: ignore[list-item]
-    with stages.timed("encode"):
-        groups = _group_by_shape([tuple(t.shape) for t in tensors])
-        done = 0
-        for idx in groups.values():
-            f, pos, grid = model.encode(torch.stack([tensors[i] for i in idx]).to(device, dtype))
-            for j, i in enumerate(idx):
-                feats[i] = (f[j : j + 1], pos[j : j + 1], grid)
-            done += len(idx)
-            stages.report("encode", done / N)
-
-    # ---- decode adjacent pairs (batched per pair of network sizes)
-    pairs = [(i, i + 1) for i in range(N - 1)] if N > 1 else [(0, 0)]
-    stages.report("decode", 0.0)
-    decoded: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
-    with stages.timed("decode"):
-        groups = _group_by_shape([(feats[a][2], feats[b][2]) for a, b in pairs])
-        done = 0
-        for idx in groups.values():
-            sel = [pairs[k] for k in idx]
-            d1, d2 = model.decode(
-                torch.cat([feats[a][0] for a, _ in sel]),
-                torch.cat([feats[a][1] for a, _ in sel]),
-                torch.cat([feats[b][0] for _, b in sel]),
-                torch.cat([feats[b][1] for _, b in sel]),
-            )
-            for j, p in enumerate(sel):
-                decoded[p] = (d1[j : j + 1], d2[j : j + 1])
-            done += len(idx)
-            stages.report("decode", done / len(pairs))
-
-    # ---- heads, HPPA, pose chaining
-    stages.report("primitives", 0.0)
-    T_1_from = [torch.eye(4, dtype=torch.float64, device=device)]
-    pair_poses: list[Tensor] = []
-    view_prims: list[Primitives | None] = [None] * N
-    view_K_net: list[Tensor | None] = list(K_net)
-    with stages.timed("heads"):
-        for n, (a, b) in enumerate(pairs):
-            d1, d2 = decoded[(a, b)]
-            out = model.predict(
-                d1, d2, feats[a][2], feats[b][2],
-                None if K_net[a] is None else K_net[a][None],
-                None if K_net[b] is None else K_net[b][None],
-                g_th=options.g_th,
-            )  # fmt: skip
-            if N > 1:
-                pair_poses.append(out["pose"]["T_1_from_2"][0].to(torch.float64))
-                T_1_from = chain_poses(pair_poses)
-            keep = [(0, a), (1, b)] if n == 0 and N > 1 else [(0, a)] if N == 1 else [(1, b)]
-            for v, k in keep:
-                prims = out["views"][v]["primitives"][0]
-                prims.view = torch.full_like(prims.view, k)
-                view_prims[k] = prims.transformed(T_1_from[a].to(prims.centers), new_frame=0) if a else prims
-                if view_K_net[k] is None:
-                    view_K_net[k] = out["views"][v]["K"][0]
-    stages.report("primitives", 0.5)
-
-    # ---- render each view's own primitives into its own camera, at the uploaded resolution
-    views: list[ViewResult] = []
-    offsets = np.cumsum([0] + [len(p) for p in view_prims])
-    with stages.timed("render"):
-        for k, (im, g) in enumerate(zip(images, geos, strict=True)):
-            H, W = im.shape[:2]
-            K_up = (
-                Ks[k] if Ks[k] is not None else g.intrinsics_to_uploaded(view_K_net[k].double().cpu().numpy())
-            )
-            prims = view_prims[k]
-            T_cam_from_1 = invert_pose(T_1_from[k]).to(prims.centers)
-            r = render_primitives(
-                prims.centers, prims.quats, prims.radii, torch.from_numpy(K_up).to(prims.centers),
-                T_cam_from_1, H, W, backend=render_backend,
-            )  # fmt: skip
-            prim_id = r.prim_id.cpu().numpy()
-            views.append(
-                ViewResult(
-                    index=k,
-                    width=W,
-                    height=H,
-                    K=K_up,
-                    T_1_from_k=T_1_from[k].cpu().numpy(),
-                    image=im,
-                    depth=r.depth.float().cpu().numpy(),
-                    normal=r.normal.permute(1, 2, 0).float().cpu().numpy(),
-                    alpha=r.alpha.float().cpu().numpy(),
-                    num_primitives=len(prims),
-                    extras={
-                        "K_network": view_K_net[k].double().cpu().numpy(),
-                        "network_size": g.network_size,
-                        "prim_id": np.where(prim_id >= 0, prim_id + offsets[k], -1),
-                    },
-                )
-            )
-            stages.report("primitives", 0.5 + 0.5 * (k + 1) / N)
-
+            "options.model is %r but the loaded model is %r; using the loaded model", options.model,
+            model.config.name,
+        )  # fmt: skip
+    param = next(model.parameters())
+    run = _Run(images, Ks, model, options, _Stages(progress, param.device), render_backend, param.device,
+               param.dtype)  # fmt: skip
+    for step in (_preprocess, _encode, _decode, _heads, _twoview, _refine):
+        step(run)
     recon = Reconstruction(
-        model=cfg.name,
-        views=views,
-        primitives=Primitives.cat([p for p in view_prims if p is not None]).to("cpu"),
-        timings_ms=stages.timings_ms,
+        model=model.config.name,
+        views=_render(run),
+        primitives=Primitives.cat([p for p in run.view_prims if p is not None]).to("cpu"),
+        timings_ms=run.stages.timings_ms,
     )
     if importlib.util.find_spec("plana3r_core.planes") is not None:
         from plana3r_core.planes import build_planes

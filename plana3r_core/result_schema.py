@@ -10,7 +10,7 @@ resolution, counting the pixels labelled with the plane in that view's segmentat
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -32,6 +32,35 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class TwoViewSummary(_Model):
+    """Where the pose of view k (k > 0) relative to view k-1 came from (docs/twoview.md)."""
+
+    pose_source: Literal["matches", "matches_rotation", "network"] = Field(
+        description="matches: rotation and translation direction from image matches, length from the "
+        "network's depth (metric scale); matches_rotation: rotation from the matches, translation from the "
+        "network (near pure rotation); network: the network's pose (matching failed or was ambiguous, or "
+        "pose=network)"
+    )
+    pose_reason: str = Field(description="why (the rule of docs/twoview.md that decided)")
+    keypoints: Annotated[list[int], Field(min_length=2, max_length=2)] = Field(
+        description="SIFT keypoints in view k-1 and view k"
+    )
+    matches: int = Field(ge=0, description="ratio-tested, mutual matches")
+    inliers: int = Field(ge=0, description="essential-matrix inliers in front of both cameras")
+    parallax_deg: float | None = Field(
+        None, description="median rotation-compensated ray angle of the inliers"
+    )
+    homography_ratio: float | None = Field(None, description="homography inliers / essential inliers")
+    scale_m: float | None = Field(
+        None, description="metric scale from the network's depth (metres per unit baseline; the translation "
+        "length when pose_source is matches); null when none was computed"
+    )  # fmt: skip
+    scale_confidence: float | None = Field(
+        None, ge=0, le=1, description="1 = every point agrees on the scale"
+    )
+    scale_points: int = Field(0, ge=0, description="depth ratios the scale was computed from (both views)")
+
+
 class ViewSummary(_Model):
     index: int = Field(ge=0, description="0-based view index (view 1 of the API is index 0)")
     width: int = Field(gt=0)
@@ -46,6 +75,9 @@ class ViewSummary(_Model):
     translation_m: Vec3
     num_primitives: int = Field(ge=0, description="primitives predicted from this view")
     num_planes: int = Field(0, ge=0, description="plane instances labelled in this view's segmentation")
+    twoview: TwoViewSummary | None = Field(
+        None, description="views k > 0: how the pose relative to view k-1 was obtained (null for view 0)"
+    )
 
     @field_validator("K", "T_1_from_k", "translation_m", "quaternion_wxyz")
     @classmethod

@@ -95,13 +95,18 @@ def real_eval_pair(scene, ref: PairRef) -> EvalPair:
         depths.append(depth)
     T0 = scene.frames[ref.frame0].T_world_from_cam
     T1 = scene.frames[ref.frame1].T_world_from_cam
+    T = np.linalg.inv(T0) @ T1
+    # some sources store rotations in float32 (DeMoN: singular values 1 ± 2e-4); off SO(3) by that much, the
+    # trace-based rotation error clips to 0 below ~1°: the nearest rotation (SVD) is the ground truth
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    T[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     return EvalPair(
         name=f"{scene.source.split(' ')[0] if scene.source else ''}:{scene.name}:{ref.frame0}-{ref.frame1}",
         images=imgs,
         K=Ks,
         depth=depths,
         labels=[None, None],
-        T_1_from_2=np.linalg.inv(T0) @ T1,
+        T_1_from_2=T,
         overlap=ref.overlap,
     )
 

@@ -7,7 +7,7 @@ import torch
 
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.reconstruction import Reconstruction
-from plana3r_core.result_schema import Counts, PlaneSummary, ResultSummary, ViewSummary
+from plana3r_core.result_schema import Counts, PlaneSummary, ResultSummary, TwoViewSummary, ViewSummary
 
 
 def _matrix(a: np.ndarray) -> list[list[float]]:
@@ -33,6 +33,7 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
                 translation_m=[float(x) for x in T[:3, 3]],
                 num_primitives=int(v.num_primitives),
                 num_planes=n_planes,
+                twoview=TwoViewSummary(**v.extras["twoview"]) if "twoview" in v.extras else None,
             )
         )
     planes = [

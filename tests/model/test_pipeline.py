@@ -19,6 +19,7 @@ from plana3r_core.pipeline import chain_poses, reconstruct
 from plana3r_core.preprocess import load_image, plan_geometry, prepare_image
 
 RENDER = None  # the compiled renderer (the production path; built on first use and cached)
+NETWORK_ONLY = ReconstructOptions(pose="network", refine=False)  # no two-view stage (tests/twoview/ has it)
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +116,7 @@ def test_fronto_parallel_plane_maps_back_exactly(small_images) -> None:
             layer.weight.zero_()
             layer.bias.copy_(torch.tensor(bias, dtype=torch.float32))
     images, K = small_images
-    recon = reconstruct(images, [K, K], model, render_backend=RENDER)
+    recon = reconstruct(images, [K, K], model, NETWORK_ONLY, render_backend=RENDER)
     view = recon.views[0]
     covered = view.alpha > 0.99
     assert covered.mean() > 0.95
@@ -137,7 +138,7 @@ def test_reconstruct_matches_direct_forward(model: Plana3R, small_images) -> Non
     """Three views: T_1_from_3 is the chain of the two pair poses the network predicts."""
     images, K = small_images
     third = np.ascontiguousarray(images[1][:, ::-1])
-    recon = reconstruct([images[0], images[1], third], [K, K, K], model, render_backend=RENDER)
+    recon = reconstruct([images[0], images[1], third], [K, K, K], model, NETWORK_ONLY, render_backend=RENDER)
     g = plan_geometry(120, 160, TINY.long_side)
     K_net = torch.from_numpy(g.intrinsics_to_network(K)).float()[None]
     t = [prepare_image(im, TINY.long_side)[0][None] for im in (images[0], images[1], third)]

@@ -1,0 +1,155 @@
+"""The two-view stage: poses from matches on synthetic pairs with a known pose, the documented fall-backs,
+determinism, and robustness to images without features."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from plana3r_core.metrics import relative_pose_error
+from plana3r_core.twoview import SOURCE_MATCHES, SOURCE_NETWORK, SOURCE_ROTATION, estimate_pair
+from plana3r_core.twoview.match import match_images
+from plana3r_core.twoview.pose import MIN_MATCHES
+from plana3r_core.twoview.scale import DepthMap, triangulate
+
+EYE3 = np.eye(3)
+
+
+def _net_pose(t=(0.05, -0.01, 0.02), yaw_deg: float = 3.0) -> np.ndarray:
+    """A stand-in network pose (what the fall-backs must return)."""
+    a = math.radians(yaw_deg)
+    T = np.eye(4)
+    T[:3, :3] = [[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]]
+    T[:3, 3] = t
+    return T
+
+
+def _gt_depth(p: dict, v: int) -> DepthMap:
+    return DepthMap(p["depth"][v], EYE3)
+
+
+def test_pose_from_synthetic_pairs(synthetic_pairs) -> None:
+    """Rotation within 0.5°, direction within 3°, and a metric translation from (here: exact) depth."""
+    for p in synthetic_pairs:
+        geo = estimate_pair(*p["images"], *p["K"], _net_pose(), _gt_depth(p, 0), _gt_depth(p, 1))
+        assert geo.pose_source == SOURCE_MATCHES, geo.reason
+        e = relative_pose_error(geo.T_1_from_2, p["T_1_from_2"])
+        assert e.rotation_deg < 0.5
+        assert e.translation_angle_deg < 3.0
+        baseline = np.linalg.norm(p["T_1_from_2"][:3, 3])
+        assert e.translation_m < 0.05 * baseline  # the scale from the true depth is the true baseline
+        assert geo.scale_confidence > 0.5 and geo.scale_points >= 2 * 20
+        assert geo.inliers >= 20 and geo.matches >= geo.inliers
+        assert set(geo.timings_ms) == {"match", "pose", "scale"}
+        # the triangulated metric points agree with the true depth of view 1 at their pixels
+        z = _gt_depth(p, 0).sample(geo.pixels_1)
+        assert np.median(np.abs(geo.points_1[:, 2] / z - 1)) < 0.03
+
+
+def test_scale_follows_the_network_depth(synthetic_pairs) -> None:
+    """A network whose depth is 0.6x the truth gives a 0.6x translation (scene and pose stay consistent)."""
+    p = synthetic_pairs[0]
+    d = [DepthMap(0.6 * p["depth"][v], EYE3) for v in range(2)]
+    geo = estimate_pair(*p["images"], *p["K"], _net_pose(), *d)
+    assert geo.pose_source == SOURCE_MATCHES
+    ratio = np.linalg.norm(geo.T_1_from_2[:3, 3]) / np.linalg.norm(p["T_1_from_2"][:3, 3])
+    assert ratio == pytest.approx(0.6, rel=0.05)
+
+
+def test_same_image_twice_keeps_the_network_translation(synthetic_pairs) -> None:
+    im, K = synthetic_pairs[0]["images"][0], synthetic_pairs[0]["K"][0]
+    T_net = _net_pose()
+    geo = estimate_pair(im, im.copy(), K, K, T_net, None, None)
+    assert geo.pose_source in (SOURCE_ROTATION, SOURCE_NETWORK), geo.reason
+    np.testing.assert_array_equal(geo.T_1_from_2[:3, 3], T_net[:3, 3])  # translation: the network's
+    if geo.pose_source == SOURCE_ROTATION:  # the matches say: no rotation
+        assert relative_pose_error(geo.T_1_from_2, np.eye(4)).rotation_deg < 0.1
+        assert "parallax" in geo.reason
+
+
+def test_pure_rotation_takes_the_rotation_from_the_matches(synthetic_pairs) -> None:
+    """Image 2 = image 1 seen by a camera rotated by 4° (exact homography K R K^-1): rotation-only."""
+    im, K = synthetic_pairs[1]["images"][0], synthetic_pairs[1]["K"][0]
+    a = math.radians(4.0)
+    R_2_from_1 = np.array([[math.cos(a), 0, -math.sin(a)], [0, 1, 0], [math.sin(a), 0, math.cos(a)]])
+    H = K @ R_2_from_1 @ np.linalg.inv(K)
+    im2 = cv2.warpPerspective(im, H, (im.shape[1], im.shape[0]), flags=cv2.INTER_LINEAR)
+    T_net = _net_pose()
+    geo = estimate_pair(im, im2, K, K, T_net, None, None)
+    assert geo.pose_source == SOURCE_ROTATION, geo.reason
+    T_gt = np.eye(4)
+    T_gt[:3, :3] = R_2_from_1.T
+    assert relative_pose_error(geo.T_1_from_2, T_gt).rotation_deg < 0.5
+    np.testing.assert_array_equal(geo.T_1_from_2[:3, 3], T_net[:3, 3])
+    assert geo.scale is None and geo.points_1 is None
+
+
+@pytest.mark.parametrize(
+    "images",
+    [
+        [np.full((240, 320, 3), 128, np.uint8)] * 2,  # textureless
+        [np.zeros((240, 320, 3), np.uint8), np.full((240, 320, 3), 255, np.uint8)],
+        [np.zeros((7, 5, 3), np.uint8)] * 2,  # smaller than any SIFT octave
+        [np.tile(np.linspace(0, 255, 320, dtype=np.uint8)[None, :, None], (240, 1, 3))] * 2,  # a gradient
+    ],
+    ids=["grey", "black-white", "tiny", "gradient"],
+)
+def test_featureless_pairs_fall_back_to_the_network(images) -> None:
+    h, w = images[0].shape[:2]
+    K = np.array([[w, 0, (w - 1) / 2], [0, w, (h - 1) / 2], [0, 0, 1.0]])
+    T_net = _net_pose()
+    geo = estimate_pair(images[0], images[1], K, K, T_net, None, None)
+    assert geo.pose_source == SOURCE_NETWORK
+    assert geo.matches < MIN_MATCHES and geo.inliers == 0
+    np.testing.assert_array_equal(geo.T_1_from_2, T_net)
+    assert geo.summary()["pose_source"] == "network" and "too few" in geo.reason
+
+
+def test_network_mode_skips_matching(synthetic_pairs) -> None:
+    p = synthetic_pairs[0]
+    T_net = _net_pose()
+    geo = estimate_pair(*p["images"], *p["K"], T_net, None, None, mode="network")
+    assert geo.pose_source == SOURCE_NETWORK and geo.matches == 0 and not geo.timings_ms
+    np.testing.assert_array_equal(geo.T_1_from_2, T_net)
+    with pytest.raises(ValueError, match="pose mode"):
+        estimate_pair(*p["images"], *p["K"], T_net, None, None, mode="sift")
+
+
+def test_deterministic(synthetic_pairs) -> None:
+    p = synthetic_pairs[1]
+    runs = [
+        estimate_pair(*p["images"], *p["K"], _net_pose(), _gt_depth(p, 0), _gt_depth(p, 1)) for _ in range(3)
+    ]
+    for g in runs[1:]:
+        np.testing.assert_array_equal(g.T_1_from_2, runs[0].T_1_from_2)
+        assert g.summary() == runs[0].summary()
+        np.testing.assert_array_equal(g.points_1, runs[0].points_1)
+
+
+def test_matches_are_mutual_and_in_uploaded_pixels(synthetic_pairs) -> None:
+    """Downscaling for SIFT maps keypoints back to the uploaded grid: an image and its 4x enlargement
+    (1280x960, detected at 640x480) match at four times the coordinates (pixel centres mapped exactly)."""
+    im = synthetic_pairs[0]["images"][0]
+    big = cv2.resize(im, (im.shape[1] * 4, im.shape[0] * 4), interpolation=cv2.INTER_CUBIC)  # 1280x960
+    m = match_images(big, im)
+    assert len(m) > 50
+    pred = (m.p2 + 0.5) * 4 - 0.5
+    assert np.median(np.linalg.norm(pred - m.p1, axis=1)) < 2.0
+    assert m.keypoints[0] > len(m) and m.keypoints[1] > len(m)
+
+
+def test_triangulation_is_exact_on_noise_free_rays() -> None:
+    rng = np.random.default_rng(0)
+    X = rng.uniform([-1, -1, 2], [1, 1, 5], (50, 3))
+    a = 0.1
+    R = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+    t = np.array([-0.8, 0.1, 0.2])
+    t /= np.linalg.norm(t)
+    X2 = X @ R.T + t
+    X1, z1, z2, ang = triangulate(R, t, X / X[:, 2:], X2 / X2[:, 2:])
+    np.testing.assert_allclose(X1, X, atol=1e-9)
+    np.testing.assert_allclose(z2, X2[:, 2], atol=1e-9)
+    assert (ang > 0).all()
