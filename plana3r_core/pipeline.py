@@ -8,10 +8,11 @@ batch (per network size).  `heads` runs the network's heads per pair (its pose, 
 `twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches with
 the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and moves the
 pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
-primitives against both photos of every pair (`options.refine`).  Primitives: pair (0, 1) contributes both
-views' primitives, every later pair only its second view's.  A single image is run as the pair (image,
-image) and keeps view 1's primitives (no two-view stage).  `render` draws every view's own primitives into
-its own camera at the uploaded resolution; then (when the planes module is present) merge + segmentation.
+primitives against both photos of every pair whose pose came from the matches (`options.refine`).
+Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
+single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
+draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
+module is present) merge + segmentation.
 """
 
 from __future__ import annotations
@@ -304,10 +305,13 @@ def _refine(run: _Run) -> None:
     """Test-time plane refinement of both views' primitives of every pair (options.refine)."""
     if not run.options.refine or run.n == 1:
         return
+    from plana3r_core.twoview import SOURCE_MATCHES
     from plana3r_core.twoview.refine import refine_pair
 
     with run.stages.timed("refine"):
         for n, (a, b) in enumerate(run.pairs):
+            if run.twoview[n].pose_source != SOURCE_MATCHES:  # the photos would be compared through a pose
+                continue  # that is not theirs (the network's): the refinement would move the planes wrongly
             va, vb = (_refine_view(run, k, run.twoview[n], first) for k, first in ((a, True), (b, False)))
             run.view_prims[a], run.view_prims[b], _ = refine_pair(va, vb, backend=run.render_backend)
             run.stages.report("twoview", 0.5 + 0.5 * (n + 1) / len(run.pairs))

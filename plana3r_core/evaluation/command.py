@@ -28,6 +28,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--threads", type=int, default=None, help="torch CPU threads")
     a("--render-backend", default=None, choices=["compiled", "reference"], help="renderer (default compiled)")
     a("--no-baselines", action="store_true", help="skip the baselines")
+    a(
+        "--pose",
+        default="auto",
+        help="pose mode(s) of the pipeline, comma-separated: auto, network, matches (docs/twoview.md); "
+        "each mode is one row of the same run",
+    )
+    a(
+        "--refine",
+        default=True,
+        action=argparse.BooleanOptionalAction,
+        help="test-time plane refinement (--no-refine: off; --refine-both: rows with and without)",
+    )
+    a("--refine-both", action="store_true", help="evaluate every pose mode with and without refinement")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,13 +53,18 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.data.cameras import CameraConfig
     from plana3r_core.data.real import DataFormatError
     from plana3r_core.data.synthetic import SyntheticConfig
-    from plana3r_core.evaluation.evaluate import evaluate_set, format_table
+    from plana3r_core.evaluation.evaluate import evaluate_set, format_pose_table, format_table
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.model import get_config, load_model
 
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
+        poses = [m.strip() for m in args.pose.split(",") if m.strip()]
+        bad = sorted(set(poses) - {"auto", "network", "matches"})
+        if bad or not poses:
+            raise ValueError(f"--pose: unknown mode(s) {bad}; choose from auto, network, matches")
+        modes = [(p, r) for p in poses for r in ((True, False) if args.refine_both else (args.refine,))]
         cfg = get_config(args.model)
         width = cfg.long_side
         height = (width * 3 // 4) // cfg.patch_size * cfg.patch_size
@@ -57,15 +75,32 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", e)
         return 2
     backend = None if args.render_backend == "compiled" else args.render_backend
+    _warm_up(model, sets, backend)
     results = []
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
-        r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines)
+        r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes)
         results.append(r)
-        sys.stdout.write(format_table(r) + "\n\n")
+        sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         sys.stdout.flush()
     if args.json:
-        doc = {"model": args.model, "checkpoint": args.checkpoint, "sets": results}
+        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "sets": results}
         Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
         log.info("wrote %s", args.json)
     return 0
+
+
+def _warm_up(model, sets, backend) -> None:
+    """One untimed reconstruction (builds / loads the renderer, first-call allocations), so that the first
+    mode's time per pair is not charged for it."""
+    import torch
+
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import reconstruct
+
+    for s in sets:
+        for p in s:
+            with torch.inference_mode():
+                reconstruct(p.images, p.K, model, ReconstructOptions(model=model.config.name),
+                            render_backend=backend)  # fmt: skip
+            return

@@ -38,6 +38,7 @@ CLASSICAL = "SIFT + essential (RANSAC)"
 @dataclass
 class _Acc:
     depth: list[dict] = field(default_factory=list)
+    depth_view1: list[dict] = field(default_factory=list)
     pose: list[PoseErrors] = field(default_factory=list)
     seg: list[dict] = field(default_factory=list)
     failures: int = 0
@@ -54,6 +55,10 @@ class _Acc:
             keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "delta1", "delta2", "delta3", "coverage")
             out["depth"] = {k: _nanmean([d[k] for d in self.depth]) for k in keys}
             out["depth"]["views"] = len(self.depth)
+        if self.depth_view1:
+            out["depth_view1"] = {
+                k: _nanmean([d[k] for d in self.depth_view1]) for k in ("abs_rel", "delta1")
+            }
         if self.pose:
             s = asdict(summarize_pose(self.pose))
             if not self.metric_translation:
@@ -83,65 +88,99 @@ def _rot_angle_deg(T: np.ndarray) -> float:
     return math.degrees(math.acos(float(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1))))
 
 
-def evaluate_set(model, pairs: PairSet, *, render_backend: str | None = None, options=None,
-                 with_baselines: bool = True) -> dict:  # fmt: skip
-    """Evaluate `model` and the baselines on every pair of `pairs`."""
-    import torch
+def mode_name(pose: str, refine: bool) -> str:
+    """The method name of one pipeline mode in the tables (MODEL for the product default)."""
+    return f"{MODEL} (pose={pose}, {'refine' if refine else 'no refine'})"
 
+
+def evaluate_set(
+    model,
+    pairs: PairSet,
+    *,
+    render_backend: str | None = None,
+    options=None,
+    with_baselines: bool = True,
+    modes: list[tuple[str, bool]] | None = None,
+) -> dict:
+    """Evaluate `model` (in each (pose, refine) mode of `modes`; default: `options` as given) and the
+    baselines on every pair of `pairs`."""
     from plana3r_core.options import ReconstructOptions
-    from plana3r_core.pipeline import reconstruct
 
     options = options or ReconstructOptions(model=model.config.name)
-    acc = {MODEL: _Acc(), TRIVIAL: _Acc(translation_angle=False), CLASSICAL: _Acc(metric_translation=False)}
+    variants = {MODEL: options} if not modes else {
+        mode_name(pose, refine): options.model_copy(update={"pose": pose, "refine": refine})
+        for pose, refine in modes
+    }  # fmt: skip
+    acc = {name: _Acc() for name in variants}
+    acc |= {TRIVIAL: _Acc(translation_angle=False), CLASSICAL: _Acc(metric_translation=False)}
     gt_sub: list[np.ndarray] = []  # every 2nd GT pixel, for the constant-depth baseline
+    gt_first: list[bool] = []  # gt_sub[i] is of view 1
     gt_labels: list[np.ndarray] = []
     rows = []
     t_start = time.perf_counter()
     for i, p in enumerate(pairs):
         row: dict = {"pair": p.name, "overlap": p.overlap, "gt_rot_deg": _rot_angle_deg(p.T_1_from_2),
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
-        # ---- model (the product pipeline)
-        t0 = time.perf_counter()
-        recon = None
-        try:
-            with torch.inference_mode():
-                recon = reconstruct(p.images, p.K, model, options, render_backend=render_backend)
-        except (RuntimeError, ValueError) as err:  # one broken pair must not end the evaluation
-            log.exception("%s: reconstruction failed", p.name)
-            row["error"] = f"{type(err).__name__}: {err}"
-            acc[MODEL].failures += 1
-        acc[MODEL].seconds += time.perf_counter() - t0
-        # a failed reconstruction counts as the identity pose and an empty depth map (coverage 0)
-        T_pred = recon.views[1].T_1_from_k if recon is not None else identity_pose()
-        e = relative_pose_error(T_pred, p.T_1_from_2)
-        acc[MODEL].pose.append(e)
-        row["model_pose"] = asdict(e)
+        for name, opts in variants.items():
+            _model_pair(model, p, opts, render_backend, acc[name], row.setdefault(name, {}))
         for v in range(2):
             if p.depth[v] is not None:
-                pred = recon.views[v].depth if recon is not None else np.zeros_like(p.depth[v])
-                dm = depth_metrics(pred, p.depth[v]).as_dict()
-                acc[MODEL].depth.append(dm)  # NaN metrics of an empty prediction are skipped by nanmean
-                row.setdefault("model_abs_rel", []).append(dm["abs_rel"])
                 g = p.depth[v][::2, ::2]
                 gt_sub.append(g[(g > 1e-3) & (g <= 10.0) & np.isfinite(g)])
+                gt_first.append(v == 0)
             if p.labels[v] is not None:
                 gt_labels.append(p.labels[v])
-                if recon is None:
-                    continue
-                labels = recon.views[v].labels
-                if labels is None:
-                    raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
-                acc[MODEL].seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
         if with_baselines:
             _baselines(p, acc, row)
         rows.append(row)
         if (i + 1) % 10 == 0 or i + 1 == len(pairs):
             log.info("%s: %d/%d pairs (%.0f s)", pairs.name, i + 1, len(pairs), time.perf_counter() - t_start)
     if with_baselines:
-        _constant_depth_baseline(acc[TRIVIAL], gt_sub, gt_labels)
+        _constant_depth_baseline(acc[TRIVIAL], gt_sub, gt_first, gt_labels)
     methods = {name: a.summary() for name, a in acc.items() if a.pose}
     return {"name": pairs.name, "description": pairs.description, "pairs": len(rows), "methods": methods,
             "per_pair": rows}  # fmt: skip
+
+
+def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dict) -> None:
+    """One pair through the product pipeline in one mode: pose, depth (both views) and segmentation."""
+    import torch
+
+    from plana3r_core.pipeline import reconstruct
+
+    t0 = time.perf_counter()
+    recon = None
+    try:
+        with torch.inference_mode():
+            recon = reconstruct(p.images, p.K, model, options, render_backend=render_backend)
+    except (RuntimeError, ValueError) as err:  # one broken pair must not end the evaluation
+        log.exception("%s: reconstruction failed", p.name)
+        row["error"] = f"{type(err).__name__}: {err}"
+        acc.failures += 1
+    acc.seconds += time.perf_counter() - t0
+    # a failed reconstruction counts as the identity pose and an empty depth map (coverage 0)
+    T_pred = recon.views[1].T_1_from_k if recon is not None else identity_pose()
+    e = relative_pose_error(T_pred, p.T_1_from_2)
+    acc.pose.append(e)
+    row["pose"] = asdict(e)
+    if recon is not None and "twoview" in recon.views[1].extras:
+        tv = recon.views[1].extras["twoview"]
+        row["twoview"] = {
+            k: tv[k] for k in ("pose_source", "matches", "inliers", "scale_m", "scale_confidence")
+        }
+    for v in range(2):
+        if p.depth[v] is not None:
+            pred = recon.views[v].depth if recon is not None else np.zeros_like(p.depth[v])
+            dm = depth_metrics(pred, p.depth[v]).as_dict()
+            acc.depth.append(dm)  # NaN metrics of an empty prediction are skipped by nanmean
+            if v == 0:
+                acc.depth_view1.append(dm)
+            row.setdefault("abs_rel", []).append(dm["abs_rel"])
+        if p.labels[v] is not None and recon is not None:
+            labels = recon.views[v].labels
+            if labels is None:
+                raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
+            acc.seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
 
 
 def _baselines(p: EvalPair, acc: dict[str, _Acc], row: dict) -> None:
@@ -159,10 +198,15 @@ def _baselines(p: EvalPair, acc: dict[str, _Acc], row: dict) -> None:
     row["sift_pose"] = asdict(e) | {"matches": c.matches, "inliers": c.inliers}
 
 
-def _constant_depth_baseline(a: _Acc, gt_sub: list[np.ndarray], gt_labels: list[np.ndarray]) -> None:
+def _constant_depth_baseline(
+    a: _Acc, gt_sub: list[np.ndarray], gt_first: list[bool], gt_labels: list[np.ndarray]
+) -> None:
     if gt_sub:
         value = float(np.median(np.concatenate(gt_sub)))
-        a.depth = [depth_metrics(constant_depth(g.shape, value), g).as_dict() for g in gt_sub if g.size]
+        scored = [(depth_metrics(constant_depth(g.shape, value), g).as_dict(), f)
+                  for g, f in zip(gt_sub, gt_first, strict=True) if g.size]  # fmt: skip
+        a.depth = [d for d, _ in scored]
+        a.depth_view1 = [d for d, first in scored if first]
         a.constant_depth_m = value
     for g in gt_labels:
         a.seg.append(segmentation_metrics(np.ones_like(g, dtype=np.int64), g))
@@ -188,5 +232,27 @@ def format_table(result: dict) -> str:
             f"{f(p.get('translation_median_m'))} | {f(p.get('translation_angle_median_deg'), 1)} | "
             f"{f(s.get('RI'))} | {f(s.get('VOI'))} | {f(s.get('SC'))} | {m['failures']} | "
             f"{f(m['seconds_per_pair'], 2)} |"
+        )
+    return "\n".join(lines)
+
+
+def format_pose_table(result: dict) -> str:
+    """The two-view table of docs/quality.md: pose, metric translation, view-1 depth, time per pair."""
+    head = (
+        "| method | rot. median (°) | transl. direction median (°) | metric transl. error median (m) | "
+        "view-1 AbsRel | view-1 δ<1.25 | failures | s/pair |"
+    )
+    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 8]
+
+    def f(x, nd=3):
+        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+    for name, m in result["methods"].items():
+        p, d = m.get("pose", {}), m.get("depth_view1", {})
+        lines.append(
+            f"| {name} | {f(p.get('rotation_median_deg'), 2)} | "
+            f"{f(p.get('translation_angle_median_deg'), 1)} | "
+            f"{f(p.get('translation_median_m'))} | {f(d.get('abs_rel'))} | {f(d.get('delta1'))} | "
+            f"{m['failures']} | {f(m['seconds_per_pair'], 2)} |"
         )
     return "\n".join(lines)
