@@ -3,6 +3,9 @@ of the baselines (identity + median depth; SIFT + essential matrix) computed in 
 
     plana3r eval --data synthetic --data ../shared/data/real --model tiny --json eval.json
 
+Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mode), or `--modes` for
+several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
+
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
 scene folder (scene.json layout or ScanNet export).
@@ -28,19 +31,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--threads", type=int, default=None, help="torch CPU threads")
     a("--render-backend", default=None, choices=["compiled", "reference"], help="renderer (default compiled)")
     a("--no-baselines", action="store_true", help="skip the baselines")
+    a("--pose", default="auto", choices=["auto", "network", "matches"], help="pose mode (docs/twoview.md)")
+    a("--refine", default=True, action=argparse.BooleanOptionalAction, help="test-time plane refinement")
     a(
-        "--pose",
-        default="auto",
-        help="pose mode(s) of the pipeline, comma-separated: auto, network, matches (docs/twoview.md); "
-        "each mode is one row of the same run",
+        "--modes",
+        default=None,
+        help="several pipeline modes as rows of one run, comma-separated POSE or POSE+refine "
+        "(e.g. network,matches,auto,auto+refine); overrides --pose/--refine",
     )
-    a(
-        "--refine",
-        default=True,
-        action=argparse.BooleanOptionalAction,
-        help="test-time plane refinement (--no-refine: off; --refine-both: rows with and without)",
-    )
-    a("--refine-both", action="store_true", help="evaluate every pose mode with and without refinement")
+
+
+def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]]:
+    if not args.modes:
+        return [(args.pose, bool(args.refine))]
+    modes = []
+    for token in (t.strip() for t in args.modes.split(",") if t.strip()):
+        pose, _, extra = token.partition("+")
+        if pose not in ("auto", "network", "matches") or extra not in ("", "refine"):
+            raise ValueError(f"--modes: {token!r} is not POSE or POSE+refine (POSE: auto, network, matches)")
+        modes.append((pose, extra == "refine"))
+    return modes
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,11 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
-        poses = [m.strip() for m in args.pose.split(",") if m.strip()]
-        bad = sorted(set(poses) - {"auto", "network", "matches"})
-        if bad or not poses:
-            raise ValueError(f"--pose: unknown mode(s) {bad}; choose from auto, network, matches")
-        modes = [(p, r) for p in poses for r in ((True, False) if args.refine_both else (args.refine,))]
+        modes = parse_modes(args)
         cfg = get_config(args.model)
         width = cfg.long_side
         height = (width * 3 // 4) // cfg.patch_size * cfg.patch_size
