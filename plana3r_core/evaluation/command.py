@@ -3,6 +3,9 @@ of the baselines (identity + median depth; SIFT + essential matrix) computed in 
 
     plana3r eval --data synthetic --data ../shared/data/real --model tiny --json eval.json
 
+Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mode), or `--modes` for
+several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
+
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
 scene folder (scene.json layout or ScanNet export).
@@ -28,6 +31,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--threads", type=int, default=None, help="torch CPU threads")
     a("--render-backend", default=None, choices=["compiled", "reference"], help="renderer (default compiled)")
     a("--no-baselines", action="store_true", help="skip the baselines")
+    a("--pose", default="auto", choices=["auto", "network", "matches"], help="pose mode (docs/twoview.md)")
+    a("--refine", default=True, action=argparse.BooleanOptionalAction, help="test-time plane refinement")
+    a(
+        "--modes",
+        default=None,
+        help="several pipeline modes as rows of one run, comma-separated POSE or POSE+refine "
+        "(e.g. network,matches,auto,auto+refine); overrides --pose/--refine",
+    )
+
+
+def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]]:
+    if not args.modes:
+        return [(args.pose, bool(args.refine))]
+    modes = []
+    for token in (t.strip() for t in args.modes.split(",") if t.strip()):
+        pose, _, extra = token.partition("+")
+        if pose not in ("auto", "network", "matches") or extra not in ("", "refine"):
+            raise ValueError(f"--modes: {token!r} is not POSE or POSE+refine (POSE: auto, network, matches)")
+        modes.append((pose, extra == "refine"))
+    return modes
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,13 +63,14 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.data.cameras import CameraConfig
     from plana3r_core.data.real import DataFormatError
     from plana3r_core.data.synthetic import SyntheticConfig
-    from plana3r_core.evaluation.evaluate import evaluate_set, format_table
+    from plana3r_core.evaluation.evaluate import evaluate_set, format_pose_table, format_table
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.model import get_config, load_model
 
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
+        modes = parse_modes(args)
         cfg = get_config(args.model)
         width = cfg.long_side
         height = (width * 3 // 4) // cfg.patch_size * cfg.patch_size
@@ -57,15 +81,32 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", e)
         return 2
     backend = None if args.render_backend == "compiled" else args.render_backend
+    _warm_up(model, sets, backend)
     results = []
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
-        r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines)
+        r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes)
         results.append(r)
-        sys.stdout.write(format_table(r) + "\n\n")
+        sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         sys.stdout.flush()
     if args.json:
-        doc = {"model": args.model, "checkpoint": args.checkpoint, "sets": results}
+        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "sets": results}
         Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
         log.info("wrote %s", args.json)
     return 0
+
+
+def _warm_up(model, sets, backend) -> None:
+    """One untimed reconstruction (builds / loads the renderer, first-call allocations), so that the first
+    mode's time per pair is not charged for it."""
+    import torch
+
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import reconstruct
+
+    for s in sets:
+        for p in s:
+            with torch.inference_mode():
+                reconstruct(p.images, p.K, model, ReconstructOptions(model=model.config.name),
+                            render_backend=backend)  # fmt: skip
+            return
