@@ -85,3 +85,21 @@ def test_job_store_owns_its_connection():
             if "store.r." in text or "store._r" in text:
                 offenders.append(str(path.relative_to(REPO)))
     assert not offenders
+
+
+def test_heartbeat_says_what_was_loaded(tmp_path):
+    """A simulated worker is ready but loaded no extension, and says so (it used to claim ext_loaded)."""
+    import argparse
+
+    import redis
+
+    from jobs.settings import Settings
+    from worker.backends import load_backend
+    from worker.command import _runtime
+
+    backend = load_backend("simulated")
+    info = backend.start("tiny", None, "cpu")
+    args = argparse.Namespace(name="w-test")
+    conn = redis.Redis(port=1)  # never connected: registering scripts does no I/O
+    rt = _runtime(args, Settings(data_dir=tmp_path), backend, info, conn, conn)
+    assert rt.info["ready"] is True and rt.info["ext_loaded"] is False and rt.info["backend"] == "simulated"
