@@ -63,6 +63,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="API (uvicorn) processes (default 2: one per core of a 2-core machine)",
     )
     parser.add_argument(
+        "--profile",
+        type=Path,
+        default=None,
+        help="folder: sample the API processes with py-spy during the submit phase and print where their "
+        "CPU goes (py-spy must be installed; raw stacks are written there)",
+    )
+    parser.add_argument(
         "--shared-socket",
         action="store_true",
         help="run the API processes as `uvicorn --workers N` on one port (as `plana3r serve` does) instead "
@@ -296,6 +303,7 @@ def run(args: argparse.Namespace) -> int:
         for th in threads:
             th.start()
         server_pids = [p.pid for p in stack.procs]  # redis-server + uvicorn (and its children)
+        profilers = _start_profilers(args.profile, [p.pid for p in stack.procs[1:]]) if args.profile else []
         start.wait()  # every client connected
         cpu0 = _cpu_s(server_pids)
         client0 = time.process_time()
@@ -303,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
         for th in threads:
             th.join()
         wall = time.perf_counter() - t0
+        profile = _stop_profilers(profilers) if profilers else None
         server_cpu_ms = (_cpu_s(server_pids) - cpu0) * 1000 / max(1, len(lat))
         client_cpu_ms = (time.process_time() - client0) * 1000 / max(1, len(lat))
         rate = len(lat) / wall
@@ -365,8 +374,12 @@ def run(args: argparse.Namespace) -> int:
         "overhead": res["overhead_ms"]["p50"] <= GOAL_OVERHEAD_P50_MS,
         "throughput": rate >= GOAL_SUBMISSIONS_PER_S,
     }
+    if profile is not None:
+        res["profile"] = profile
     print(header_line(res["machine"]))  # noqa: T201
     _print_table(res)
+    if profile is not None:
+        _print_profile(profile)
     if args.json:
         args.json.write_text(json.dumps(res, indent=2))
     return 0 if errors == 0 else 1
@@ -408,3 +421,71 @@ def _print_table(r: dict) -> None:
         f"({r['cpu_cores']} cores, {r['submissions']} submissions, {r['jobs']} jobs, {r['errors']} errors)"
     )
     print("\n".join(out))  # noqa: T201
+
+
+# ------------------------------------------------------------------------------------------- --profile
+# Where the API's CPU goes per submission, by frame: py-spy samples every API process (and, with
+# --shared-socket, uvicorn's worker children) while the submit phase runs; samples of idle threads are not
+# recorded, so the shares are shares of the processes' busy time.
+_PROFILE_RATE = 200  # samples per second per process
+
+
+def _start_profilers(folder: Path, pids: list[int]) -> list[tuple[subprocess.Popen, Path]]:
+    py_spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    if not Path(py_spy).exists():
+        raise SystemExit("plana3r bench service --profile needs py-spy (pip install py-spy)")
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for pid in pids:
+        path = folder / f"api_{pid}.txt"
+        argv = [py_spy, "record", "--pid", str(pid), "--format", "raw", "--rate", str(_PROFILE_RATE),
+                "--subprocesses", "--nonblocking", "--output", str(path)]  # fmt: skip
+        out.append((subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL), path))
+    time.sleep(1.0)  # py-spy attaches
+    return out
+
+
+def _stop_profilers(profilers: list[tuple[subprocess.Popen, Path]]) -> dict:
+    import signal
+
+    for proc, _ in profilers:
+        proc.send_signal(signal.SIGINT)  # py-spy writes its output on SIGINT
+    for proc, _ in profilers:
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return summarise_stacks([path for _, path in profilers if path.exists()])
+
+
+def summarise_stacks(paths: list[Path], top: int = 25) -> dict:
+    """Collapsed stacks ("frame;frame;...;leaf count" lines) -> the frames' inclusive and self shares."""
+    inclusive: dict[str, int] = {}
+    leaf: dict[str, int] = {}
+    total = 0
+    for path in paths:
+        for line in path.read_text().splitlines():
+            stack, _, count = line.rpartition(" ")
+            if not stack or not count.isdigit():
+                continue
+            n = int(count)
+            total += n
+            frames = [f.strip() for f in stack.split(";") if f.strip()]
+            for f in set(frames):
+                inclusive[f] = inclusive.get(f, 0) + n
+            if frames:
+                leaf[frames[-1]] = leaf.get(frames[-1], 0) + n
+
+    def ranked(d: dict[str, int]) -> list[dict]:
+        rows = sorted(d.items(), key=lambda kv: -kv[1])[:top]
+        return [{"frame": f, "share": n / total} for f, n in rows]
+
+    return {"samples": total, "inclusive": ranked(inclusive), "self": ranked(leaf)}
+
+
+def _print_profile(p: dict) -> None:
+    print(f"\nAPI processes, py-spy, {p['samples']} busy samples during the submit phase")  # noqa: T201
+    for kind in ("inclusive", "self"):
+        print(f"{kind}:")  # noqa: T201
+        for row in p[kind]:
+            print(f"  {row['share']:6.1%}  {row['frame']}")  # noqa: T201
