@@ -24,6 +24,9 @@ def test_bench_model_json(tmp_path: Path) -> None:
     assert rc == 0
     data = json.loads(out.read_text())
     assert [(m["name"], m["variant"]) for m in data["models"]] == [("tiny", "eager"), ("tiny", "sdpa-math")]
+    assert data["machine"]["cpu_model"] and isinstance(data["machine"]["isa_flags"], list)
+    dev = data["models"][1]["deviation"]  # the same fp32 math through another attention kernel
+    assert dev["depth_rel_median"] < 1e-4 and dev["rotation_deg"] < 0.01
     for m in data["models"]:
         assert set(m["stages_ms"]) == {"preprocess", "encoder", "decoder", "heads", "hppa", "render"}
         assert m["total_ms"] > 0 and all(v >= 0 for v in m["stages_ms"].values())
