@@ -54,6 +54,7 @@ def _time_ms(
 
 def run(args: argparse.Namespace) -> int:
     import torch
+    from plana3r_ext.isa import chosen_isa
     from plana3r_ext.loader import load
 
     from plana3r_core.bench.machine import header_line, machine_info
@@ -64,13 +65,13 @@ def run(args: argparse.Namespace) -> int:
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     info = load()
     threads = torch.get_num_threads()
-    machine = machine_info()
+    machine = {**machine_info(), "ext_isa": chosen_isa()}
     print(header_line(machine))
     print(
         f"renderer bench: {args.width}x{args.height}, device {device}, torch threads {threads}, "
         f"statistic {args.stat}, load average {os.getloadavg()[0]:.1f}"
     )
-    print(f"native extension: {info.directory}")
+    print(f"native extension: {info.directory} (CPU code built for {machine['ext_isa']})")
     cases, cpu_ms = [], []
     for P in args.primitives:
         s = room_scene(P, height=args.height, width=args.width, seed=0)
