@@ -11,7 +11,10 @@ in the same process so the ratios are comparable:
     compile        torch.compile of the encoder and decoder
     bf16           encoder + decoder under bfloat16 autocast (heads and geometry stay fp32)
     threads-1      eager with torch.set_num_threads(1)
-    pipeline       `pipeline.reconstruct` end to end (adds merge / segment when the planes module exists)
+    pipeline       `pipeline.reconstruct` end to end with the default options (two-view stage: match, pose,
+                   scale, refine; merge / segment when the planes module exists)
+    pipeline-network  the same with pose=network, refine off (network-only: the baseline of the two-view
+                   stage's cost, printed in a second table with the stage's rows and the 1.5 s goal)
 
 JSON (`--json FILE`): {"models": [{"name", "variant", "total_ms", "stages_ms": {...}, "threads"}], ...}.
 """
@@ -26,7 +29,18 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-VARIANTS = ("eager", "sdpa-math", "channels-last", "compile", "bf16", "threads-1", "pipeline")
+VARIANTS = (
+    "eager",
+    "sdpa-math",
+    "channels-last",
+    "compile",
+    "bf16",
+    "threads-1",
+    "pipeline",
+    "pipeline-network",
+)
+TWOVIEW_STAGES = ("match", "pose", "scale", "refine")
+TWOVIEW_GOAL_S = 1.5  # the two-view stage may add at most this per 640x480 pair (tiny, 2 cores)
 STAGES = ("preprocess", "encoder", "decoder", "heads", "hppa", "render")
 
 
@@ -131,15 +145,22 @@ def _one_pair(model, images, K, variant: str, render_backend, encode: Callable, 
     return {"stages_ms": timer.ms, "primitives": sum(len(p) for p in prims)}
 
 
-def _pipeline_pair(model, images, K, render_backend) -> dict:
+def _pipeline_pair(model, images, K, render_backend, network_only: bool = False) -> dict:
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.pipeline import reconstruct
 
+    opts = ReconstructOptions(model=model.config.name)
+    if network_only:
+        opts = opts.model_copy(update={"pose": "network", "refine": False})
     t0 = time.perf_counter()
-    recon = reconstruct(images, [K, K], model, ReconstructOptions(model=model.config.name),
-                        render_backend=render_backend)  # fmt: skip
+    recon = reconstruct(images, [K, K], model, opts, render_backend=render_backend)
     total = (time.perf_counter() - t0) * 1e3
-    return {"stages_ms": dict(recon.timings_ms), "total_ms": total, "primitives": len(recon.primitives)}
+    stages = dict(recon.timings_ms)
+    for k in TWOVIEW_STAGES:
+        stages.setdefault(k, 0.0)
+    tv = recon.views[1].extras.get("twoview", {})
+    return {"stages_ms": stages, "total_ms": total, "primitives": len(recon.primitives),
+            "pose_source": tv.get("pose_source")}  # fmt: skip
 
 
 def _measure(model, images, K, variant: str, repeats: int, render_backend, threads: int) -> dict:
@@ -156,8 +177,8 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
         runs = []
         for i in range(repeats + 1):  # the first run warms up (and compiles)
             t0 = time.perf_counter()
-            if variant == "pipeline":
-                res = _pipeline_pair(model, images, K, render_backend)
+            if variant in ("pipeline", "pipeline-network"):
+                res = _pipeline_pair(model, images, K, render_backend, variant == "pipeline-network")
             else:
                 res = _one_pair(model, images, K, variant, render_backend, encode, decode)
                 res["total_ms"] = sum(res["stages_ms"].values())
@@ -176,6 +197,7 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
         "stages_ms": stages,
         "warmup_ms": warmup_ms,
         "primitives": runs[-1]["primitives"],
+        "pose_source": runs[-1].get("pose_source"),
         "threads": 1 if variant == "threads-1" else threads,
     }
 
@@ -209,6 +231,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"  measured {name} / {variant}: {res['total_ms']:.0f} ms", flush=True)
         del model
     _print_table(results)
+    _print_twoview(results)
     if args.json:
         payload = {
             "models": results,
@@ -232,7 +255,7 @@ def _print_table(results: list[dict]) -> None:
     base = {r["name"]: r["total_ms"] for r in results if r["variant"] == "eager"}
     for r in results:
         s = r["stages_ms"]
-        if r["variant"] == "pipeline":  # the pipeline's own stage names
+        if r["variant"].startswith("pipeline"):  # the pipeline's own stage names
             cells = [
                 s.get("preprocess"),
                 s.get("encode"),
@@ -252,3 +275,28 @@ def _print_table(results: list[dict]) -> None:
         print(
             f"| {r['name']} | {r['variant']} | {r['threads']} | {txt} | {r['total_ms']:.0f}{note} | {ratio} |"
         )
+
+
+def _print_twoview(results: list[dict]) -> None:
+    """The two-view stage's rows (median ms of match, pose, scale, refine) and what it adds per pair against
+    network-only (pipeline-network) in the same run."""
+    for name in dict.fromkeys(r["name"] for r in results):
+        by = {r["variant"]: r for r in results if r["name"] == name}
+        if "pipeline" not in by:
+            continue
+        s = by["pipeline"]["stages_ms"]
+        print()
+        print(f"two-view stage, {name} (pose source: {by['pipeline'].get('pose_source')}):")
+        print("| step | ms |")
+        print("|---|---|")
+        for k in TWOVIEW_STAGES:
+            print(f"| {k} | {s.get(k, 0.0):.0f} |")
+        stage = sum(s.get(k, 0.0) for k in TWOVIEW_STAGES)
+        print(f"| stage (sum) | {stage:.0f} |")
+        if "pipeline-network" in by:
+            base, full = by["pipeline-network"]["total_ms"], by["pipeline"]["total_ms"]
+            added = (full - base) / 1e3
+            verdict = "met" if added <= TWOVIEW_GOAL_S else "NOT met"
+            print(f"| pipeline, network only | {base:.0f} |")
+            print(f"| pipeline, default (two-view) | {full:.0f} |")
+            print(f"| added per pair | {added * 1e3:.0f} ({verdict}: goal <= {TWOVIEW_GOAL_S} s) |")

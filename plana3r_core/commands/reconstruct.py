@@ -46,6 +46,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--g-th", type=float, default=None, help="HPPA normal-gradient threshold (default 0.5)"
     )
     parser.add_argument("--render-backend", choices=["compiled", "reference"], default=None)
+    parser.add_argument(
+        "--pose",
+        choices=["auto", "network", "matches"],
+        default="auto",
+        help="relative poses: image matches + the network's metric scale with fall-backs (auto, default), "
+        "the matched pose whenever found (matches), or the network alone (network); see docs/twoview.md",
+    )
+    parser.add_argument(
+        "--no-refine",
+        dest="refine",
+        action="store_false",
+        help="skip the test-time plane refinement against both photos",
+    )
 
 
 def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
@@ -98,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         bad = sorted(set(outputs) - set(OUTPUTS))
         if bad:
             raise ValueError(f"unknown outputs {bad}; choose from {list(OUTPUTS)}")
-        opts = {"model": args.model, "outputs": outputs}
+        opts = {"model": args.model, "outputs": outputs, "pose": args.pose, "refine": args.refine}
         if args.g_th is not None:
             opts["g_th"] = args.g_th
         options = ReconstructOptions(**opts)
@@ -126,7 +139,9 @@ def run(args: argparse.Namespace) -> int:
           f"{len(recon.planes)} planes")  # fmt: skip
     for v in recon.views:
         t = v.T_1_from_k[:3, 3]
-        _say(f"  view {v.index}: {v.width}x{v.height}, t = ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m")
+        tv = v.extras.get("twoview")
+        how = "" if tv is None else f", pose from {tv['pose_source']} ({tv['inliers']} inliers)"
+        _say(f"  view {v.index}: {v.width}x{v.height}, t = ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m{how}")
     _say(f"wrote {len(paths)} files to {args.out}")
     stages = ", ".join(f"{k} {v:.0f}" for k, v in recon.timings_ms.items())
     _say(f"timings (ms): {stages}")

@@ -65,6 +65,11 @@ def _detect(image: np.ndarray, long_side: int, max_keypoints: int) -> tuple[np.n
     if desc is None or not kps:
         return np.zeros((0, 2)), None
     pts = np.array([k.pt for k in kps], np.float64)
+    # a canonical order (OpenCV's threads may emit the keypoints in any order; RANSAC sampling depends on it)
+    order = np.lexsort(
+        (np.array([k.angle for k in kps]), np.array([k.size for k in kps]), pts[:, 0], pts[:, 1])
+    )
+    pts, desc = pts[order], desc[order]
     return (pts + 0.5) / s - 0.5, desc  # downscaled pixel -> uploaded pixel (INTER_AREA maps pixel areas)
 
 

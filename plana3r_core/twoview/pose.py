@@ -15,8 +15,11 @@ Method (thresholds are the module constants; docs/twoview.md explains each):
      with the rotation-only model (bearing vectors, Kabsch) and the translation comes from the network
      (`matches_rotation`);
    * homography: when a homography (USAC_MAGSAC, same threshold) has at least `MAX_H_RATIO` times the
-     essential matrix's inliers, the matches may come from one plane, for which the calibrated pose is
-     two-fold ambiguous.  The E pose is kept only if one of the homography's decompositions (with the plane
+     essential matrix's inliers, either the camera (nearly) only rotated or the matches come from one plane.
+     If the homography in normalised coordinates is a rotation up to scale (its singular values agree
+     within `ROTATION_LIKE_H`), the translation is ill-posed: rotation-only fit, network translation
+     (`matches_rotation`).  Otherwise, one plane: its calibrated pose is two-fold ambiguous, and the E pose is
+     kept only if one of the homography's decompositions (with the plane
      in front of camera 1) agrees with it within `PLANAR_AGREE_ROT_DEG` / `PLANAR_AGREE_DIR_DEG`; otherwise
      the network's pose is used (`network`).
 
@@ -42,6 +45,9 @@ CONFIDENCE = 0.999
 CHEIRALITY_DISTANCE = 1e4  # recoverPose: points farther than this (unit baseline) count as at infinity
 MIN_PARALLAX_PX = 1.5  # median rotation-compensated ray angle x focal below this: translation ill-posed
 MAX_H_RATIO = 0.8  # H inliers / E inliers at or above this: possibly one plane (COLMAP's max_H_inlier_ratio)
+ROTATION_LIKE_H = (
+    0.02  # (s1 - s3) / s2 of the normalised homography below this: H is a rotation (|t|/d < 2 %)
+)
 PLANAR_AGREE_ROT_DEG = 2.0  # E pose vs a homography decomposition: rotation difference
 PLANAR_AGREE_DIR_DEG = 15.0  # ... and translation-direction difference
 
@@ -226,6 +232,13 @@ def estimate_pose(matches: Matches, K1: np.ndarray, K2: np.ndarray, mode: str = 
         )
         return out
     if H is not None and h_ratio >= MAX_H_RATIO:
+        sv = np.linalg.svd(H, compute_uv=False)
+        if (sv[0] - sv[2]) / sv[1] < ROTATION_LIKE_H:  # panoramic: the homography of a pure rotation
+            out.R, out.t, out.source = rotation_only(x1[inl], x2[inl]), None, SOURCE_ROTATION
+            out.reason = (
+                f"homography explains {h_ratio:.2f} of the inliers and is a rotation: translation ill-posed"
+            )
+            return out
         if _planar_agrees(H, R, t, x1[inl]):
             out.reason = f"homography explains {h_ratio:.2f} of the inliers; its decomposition agrees with E"
             return out

@@ -239,7 +239,13 @@ async function onSubmit(event) {
     const intrinsics = collectIntrinsics();
     const outputs = ['glb', 'ply', 'views', 'json'];
     if ($('want-textured').checked) outputs.push('glb_textured');
-    const options = { model: $('model').value, g_th: Number($('g-th').value) || 0.5, outputs };
+    const options = {
+      model: $('model').value,
+      g_th: Number($('g-th').value) || 0.5,
+      outputs,
+      pose: $('pose-mode').value,
+      refine: $('want-refine').checked,
+    };
     $('submit').disabled = true;
     setStage('Uploading…', 0);
     $('status-panel').hidden = false;

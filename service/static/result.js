@@ -54,6 +54,14 @@ function translationOf(view) {
   return [T[0][3], T[1][3], T[2][3]];
 }
 
+/** Where a view's pose came from (result.json views[k].twoview), in words. */
+function poseSource(tv) {
+  if (!tv) return 'network';
+  if (tv.pose_source === 'matches') return `photo matches (${tv.inliers} inliers)`;
+  if (tv.pose_source === 'matches_rotation') return 'rotation from photo matches, translation from network';
+  return `network (${tv.pose_reason})`;
+}
+
 function renderPose(result) {
   const body = $('pose-table').querySelector('tbody');
   body.replaceChildren();
@@ -66,6 +74,7 @@ function renderPose(result) {
       t.map((v) => v.toFixed(3)).join(', '),
       rotationDeg(view).toFixed(1),
       baseline.toFixed(3),
+      poseSource(view.twoview),
     ];
     const tr = document.createElement('tr');
     for (const text of cells) {

@@ -97,6 +97,14 @@ def result_json(job: FakeJob) -> dict[str, Any]:
                 "quaternion_wxyz": q,
                 "translation_m": T[:3, 3].tolist(),
                 "num_planes": 4,
+                "twoview": None
+                if k == 0
+                else {
+                    "pose_source": "matches",
+                    "pose_reason": "essential matrix",
+                    "inliers": 123,
+                    "matches": 150,
+                },  # fmt: skip
             }
         )
     return {

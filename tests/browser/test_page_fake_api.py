@@ -53,6 +53,7 @@ def test_full_flow_with_key(page, real_pair_dir: Path, artifacts_dir: Path) -> N
         job = next(iter(api.jobs.values()))
         assert job.intrinsics == {"fx": 570.0, "fy": 570.0, "cx": 320.0, "cy": 240.0}
         assert job.options["model"] == "tiny" and "glb_textured" in job.options["outputs"]
+        assert job.options["pose"] == "auto" and job.options["refine"] is True  # "More options" defaults
 
         stats = canvas_stats(page)
         assert stats["fraction"] > 0.05, stats  # the four planes cover a good part of the view
@@ -63,6 +64,7 @@ def test_full_flow_with_key(page, real_pair_dir: Path, artifacts_dir: Path) -> N
         assert inputs == [640, 640]
         pose = page.inner_text("#pose-table tbody")
         assert "0.250, 0.000, 0.050" in pose and "10.0" in pose and "0.255" in pose  # t, angle, baseline
+        assert "photo matches (123 inliers)" in pose  # where the pose came from
         assert "4 planes" in page.inner_text("#plane-count")
         hrefs = page.eval_on_selector_all("#downloads a", "els => els.map(e => e.getAttribute('href'))")
         assert any(h.endswith("/scene.glb") for h in hrefs) and any(
