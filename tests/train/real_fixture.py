@@ -1,4 +1,4 @@
-"""Small generated folders with the layout of ../shared/data/real (scene.json, uint16 mm depth PNGs,
+"""Small generated folders with the layout of the full real-data sets (scene.json, uint16 mm depth PNGs,
 pairs_index.json) for the split, reader and packing tests: every frame shows the plane
 0.1·x − 0.2·y + z = 2.5 m with a colour that encodes the pixel's ray."""
 
@@ -74,7 +74,7 @@ def _pairs(source_dir: Path, scene: str, ids: list[str], max_gap: int, rng) -> l
 
 
 def make_real_root(root: Path, images: bool = False, holo_frames: int = 125) -> Path:
-    """A folder laid out like ../shared/data/real (every source, also the excluded ScanNet ones)."""
+    """A folder laid out like the full real-data sets (every source, also the excluded ScanNet ones)."""
     rng = np.random.default_rng(0)
 
     def source(name: str, scenes: dict[str, tuple[list[str], list[bool], list[bool]]], gap: int) -> None:

@@ -1,6 +1,6 @@
 """The real-data split (disjoint training / evaluation frames), per-source intrinsics through the readers, the
 packed training split and its samples.  Everything runs on small generated folders with the layout of
-../shared/data/real (scene.json, uint16 mm depth PNGs, pairs_index.json), not on the shared data."""
+the full real-data sets (scene.json, uint16 mm depth PNGs, pairs_index.json), not on the shared data."""
 
 from __future__ import annotations
 

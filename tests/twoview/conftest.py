@@ -1,4 +1,4 @@
-"""Synthetic pairs from the project's data generator (known pose, depth and normals; no ../shared)."""
+"""Synthetic pairs from the project's data generator (known pose, depth and normals; no external data)."""
 
 from __future__ import annotations
 
