@@ -1,0 +1,34 @@
+"""`plana3r bench model --variants pipeline,pipeline-network` prints the two-view stage's rows and what it
+adds against network-only in the same run (a smoke test; timings are not asserted)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from plana3r_core.cli import main
+
+
+def test_bench_twoview_rows(tmp_path: Path, synthetic_pairs, capsys) -> None:
+    p = synthetic_pairs[0]
+    folder = tmp_path / "pair"
+    (folder / "rgb").mkdir(parents=True)
+    for i, im in enumerate(p["images"]):
+        Image.fromarray(im).save(folder / "rgb" / f"{i}.png")
+    np.savetxt(folder / "intrinsics.txt", p["K"][0])  # the bench uses one K for both views
+    out = tmp_path / "bench.json"
+    variants = "pipeline,pipeline-network"
+    rc = main(["bench", "model", "--models", "tiny", "--variants", variants, "--repeats", "1",
+               "--images", str(folder), "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "two-view stage, tiny" in text and "| added per pair |" in text
+    for step in ("match", "pose", "scale", "refine"):
+        assert f"| {step} |" in text
+    data = {m["variant"]: m for m in json.loads(out.read_text())["models"]}
+    assert data["pipeline"]["stages_ms"]["match"] > 0
+    assert data["pipeline-network"]["stages_ms"]["match"] == 0
+    assert data["pipeline-network"]["pose_source"] == "network"
