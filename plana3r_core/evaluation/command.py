@@ -41,9 +41,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]]:
+def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]] | None:
+    """The (pose, refine) rows of --modes; None without --modes (one row, "model", from --pose/--refine)."""
     if not args.modes:
-        return [(args.pose, bool(args.refine))]
+        return None
     modes = []
     for token in (t.strip() for t in args.modes.split(",") if t.strip()):
         pose, _, extra = token.partition("+")
@@ -66,11 +67,13 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.evaluation.evaluate import evaluate_set, format_pose_table, format_table
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.model import get_config, load_model
+    from plana3r_core.options import ReconstructOptions
 
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
         modes = parse_modes(args)
+        options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine)
         cfg = get_config(args.model)
         width = cfg.long_side
         height = (width * 3 // 4) // cfg.patch_size * cfg.patch_size
@@ -85,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     results = []
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
-        r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes)
+        r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
+                         options=options)  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         sys.stdout.flush()

@@ -212,6 +212,10 @@ def _constant_depth_baseline(
         a.seg.append(segmentation_metrics(np.ones_like(g, dtype=np.int64), g))
 
 
+def _fmt(x, nd: int = 3) -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
 def format_table(result: dict) -> str:
     """A markdown table of one pair set's summary."""
     head = (
@@ -219,9 +223,7 @@ def format_table(result: dict) -> str:
         "transl. median (m) | transl. angle median (°) | RI | VOI | SC | failures | s/pair |"
     )
     lines = [f"**{result['name']}** — {result['description']}", "", head, "|" + "---|" * 14]
-
-    def f(x, nd=3):
-        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+    f = _fmt
 
     for name, m in result["methods"].items():
         d, p, s = m.get("depth", {}), m.get("pose", {}), m.get("segmentation", {})
@@ -243,9 +245,7 @@ def format_pose_table(result: dict) -> str:
         "view-1 AbsRel | view-1 δ<1.25 | failures | s/pair |"
     )
     lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 8]
-
-    def f(x, nd=3):
-        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+    f = _fmt
 
     for name, m in result["methods"].items():
         p, d = m.get("pose", {}), m.get("depth_view1", {})
