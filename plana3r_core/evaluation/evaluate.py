@@ -122,7 +122,10 @@ def evaluate_set(
         row: dict = {"pair": p.name, "overlap": p.overlap, "gt_rot_deg": _rot_angle_deg(p.T_1_from_2),
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
         for name, opts in variants.items():
-            _model_pair(model, p, opts, render_backend, acc[name], row.setdefault(name, {}))
+            sub = row.setdefault(name, {})
+            _model_pair(model, p, opts, render_backend, acc[name], sub)
+            if "error" in sub:  # also at the pair's level: one place to look for broken pairs
+                row.setdefault("error", sub["error"])
         for v in range(2):
             if p.depth[v] is not None:
                 g = p.depth[v][::2, ::2]
