@@ -125,7 +125,10 @@ def evaluate_set(
         row: dict = {"pair": p.name, "overlap": p.overlap, "gt_rot_deg": _rot_angle_deg(p.T_1_from_2),
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
         for name, opts in variants.items():
-            _model_pair(model, p, opts, render_backend, acc[name], row.setdefault(name, {}))
+            sub = row.setdefault(name, {})
+            _model_pair(model, p, opts, render_backend, acc[name], sub)
+            if "error" in sub:  # also at the pair's level: one place to look for broken pairs
+                row.setdefault("error", sub["error"])
         for v in range(2):
             if p.depth[v] is not None:
                 g = p.depth[v][::2, ::2]
@@ -228,6 +231,10 @@ def _constant_depth_baseline(
         a.seg.append(segmentation_metrics(np.ones_like(g, dtype=np.int64), g))
 
 
+def _fmt(x, nd: int = 3) -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
 def format_table(result: dict) -> str:
     """A markdown table of one pair set's summary."""
     head = (
@@ -235,9 +242,7 @@ def format_table(result: dict) -> str:
         "rot. mean (°) | transl. median (m) | transl. angle median (°) | RI | VOI | SC | failures | s/pair |"
     )
     lines = [f"**{result['name']}** — {result['description']}", "", head, "|" + "---|" * 15]
-
-    def f(x, nd=3):
-        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+    f = _fmt
 
     for name, m in result["methods"].items():
         d, p, s = m.get("depth", {}), m.get("pose", {}), m.get("segmentation", {})
@@ -260,9 +265,7 @@ def format_pose_table(result: dict) -> str:
         "view-1 AbsRel | view-1 δ<1.25 | failures | s/pair |"
     )
     lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 8]
-
-    def f(x, nd=3):
-        return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+    f = _fmt
 
     for name, m in result["methods"].items():
         p, d = m.get("pose", {}), m.get("depth_view1", {})
