@@ -60,11 +60,16 @@ def test_patch_losses_zero_when_perfect_and_weighted() -> None:
     gd = {"low": torch.full((2, 3, 4), 2.0), "high": torch.full((2, 6, 8), 2.0)}
     gn = {k: torch.tensor([0.0, 0.0, -1.0]).expand(*v.shape, 3).clone() for k, v in gd.items()}
     terms = patch_losses(gd, gn, gd, gn, w)
-    assert all(v.item() == pytest.approx(0.0, abs=1e-7) for v in terms.values())
+    tol = {"depth_si": 1e-3}  # sqrt of a variance floored at 1e-8 (finite gradient at 0)
+    assert all(v.item() == pytest.approx(0.0, abs=tol.get(k, 1e-7)) for k, v in terms.items())
     pd = {k: v + 0.5 for k, v in gd.items()}  # both levels off by 0.5 -> per view 0.5 + 0.5
     terms = patch_losses(pd, gn, gd, gn, w)
     assert terms["patch_depth"].item() == pytest.approx(1.0)
-    assert weighted_total(terms, w).item() == pytest.approx(20.0)
+    g = math.log(2.5 / 2.0)  # the log error of every cell, both levels
+    assert terms["depth_log"].item() == pytest.approx(2 * g, rel=1e-5)
+    assert terms["depth_si"].item() == pytest.approx(2 * math.sqrt(1 - w.depth_si_lambda) * g, rel=1e-4)
+    expected = 20.0 + w.depth_log * 2 * g + w.depth_si * 2 * math.sqrt(1 - w.depth_si_lambda) * g
+    assert weighted_total(terms, w).item() == pytest.approx(expected, rel=1e-5)
 
 
 def test_render_losses_each_view_counted_once() -> None:
