@@ -374,7 +374,8 @@ def reconstruct(
     render_backend: the renderer backend of every render, the views' and the planes' id renders
     (`plana3r_core.render.render_primitives`'s `backend`; None = compiled).
     max_output_side: long side of the per-view maps (`plana3r_core.resolution`; None = as uploaded).
-    Returns poses T_1_from_k, primitives in camera 1's frame and per-view maps at the uploaded resolution.
+    Returns poses T_1_from_k, primitives in camera 1's frame and per-view maps at the uploaded resolution
+    (scaled down, with K, where the long side exceeds max_output_side).
     """
     options = options or ReconstructOptions(model=getattr(getattr(model, "config", None), "name", "tiny"))
     Ks = _validate(images, intrinsics, model)
