@@ -56,6 +56,7 @@ class SceneRects:
     footprints: list[tuple[float, float, float, float]] = field(
         default_factory=list
     )  # obstacles (x0,y0,x1,y1)
+    photo: np.ndarray | None = None  # [R, 4] real-photo texture (phototex.py), patch −1 = none
 
     def __len__(self) -> int:
         return self.centers.shape[0]

@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from plana3r_core.data.phototex import PhotoBank
 from plana3r_core.data.raycast import RayHits
 from plana3r_core.data.scene import (
     PATTERN_BLOTCH,
@@ -55,8 +56,9 @@ def _value_noise(noise: Tensor, which: Tensor, x: Tensor, y: Tensor) -> Tensor:
     return top * (1 - fy) + bot * fy
 
 
-def albedo(scene: SceneRects, hits: RayHits) -> Tensor:
-    """[H, W, 3] surface colour in [0, 1] (0 where nothing is hit)."""
+def albedo(scene: SceneRects, hits: RayHits, photos: PhotoBank | None = None) -> Tensor:
+    """[H, W, 3] surface colour in [0, 1] (0 where nothing is hit).  Rectangles with a real-photo texture
+    (`scene.photo`, phototex.py) take their colour from `photos` instead of their procedural pattern."""
     H, W = hits.depth.shape
     rect = hits.rect.reshape(-1)
     valid = rect >= 0
@@ -102,8 +104,28 @@ def albedo(scene: SceneRects, hits: RayHits) -> Tensor:
     # fine, non-periodic grain (a few cm) so that every surface has some local texture to match
     n3 = _value_noise(noise, (nid + 2) % noise.shape[0], lu / 0.03 + 13.0 * rid, lv / 0.03 + 5.0 * rid)
     col = col * (1 + (namp * (0.7 * n1 + 0.3 * n2) + 0.12 * n3)[:, None])
+    if photos is not None and scene.photo is not None:
+        col = _photo_albedo(col, scene, photos, idx, lu, lv, n1)
     col = col.clamp(0, 1) * valid[:, None]
     return col.reshape(H, W, 3)
+
+
+def _photo_albedo(
+    col: Tensor, scene: SceneRects, photos: PhotoBank, idx: Tensor, lu: Tensor, lv: Tensor, n1: Tensor
+) -> Tensor:
+    """`col` with the photo-textured rectangles' pixels replaced by their patch (linear light, γ 2.2),
+    modulated by the same low-frequency noise as the procedural textures (uneven lighting / dirt)."""
+    ph = torch.as_tensor(scene.photo, dtype=torch.float32)[idx]  # [N, 4]
+    use = ph[:, 0] >= 0
+    if not bool(use.any()):
+        return col
+    patch, tile = ph[use, 0], ph[use, 1].clamp_min(1e-3)
+    x = (lu[use] - ph[use, 2]) / tile
+    y = (ph[use, 3] - lv[use]) / tile  # image rows go down, the plane's v goes up
+    rgb = photos.lookup(patch, x, y).pow(2.2) * (1 + 0.1 * n1[use])[:, None]
+    out = col.clone()
+    out[use] = rgb
+    return out
 
 
 def shading(scene: SceneRects, hits: RayHits, T_world_from_cam: np.ndarray) -> Tensor:

@@ -18,6 +18,7 @@ import torch
 from torch.utils.data import Dataset
 
 from plana3r_core.data.cameras import CameraConfig, intrinsics, sample_first, sample_second
+from plana3r_core.data.phototex import PhotoBank, assign_photo_textures, photo_bank
 from plana3r_core.data.raycast import raycast
 from plana3r_core.data.scene import SceneConfig, generate_scene
 from plana3r_core.data.shading import albedo, photograph, shading
@@ -35,6 +36,10 @@ class SyntheticConfig:
     min_depth: float = 0.3  # views with more than max_near_fraction of pixels closer than this are redrawn
     max_near_fraction: float = 0.1
     max_depth: float = 10.0
+    # real-photo textures (phototex.py): a packed real training split to cut them from, and the fraction of
+    # a room's materials that get one (0 or no path: procedural textures only, the rooms of before)
+    photo_textures: str | None = None
+    photo_fraction: float = 0.5
 
 
 def real_statistics_config(width: int = 256, height: int = 192) -> SyntheticConfig:
@@ -79,10 +84,16 @@ def overlap_fraction(
 
 
 def render_view(
-    scene, K: np.ndarray, T_world_from_cam: np.ndarray, H: int, W: int, rng: np.random.Generator
+    scene,
+    K: np.ndarray,
+    T_world_from_cam: np.ndarray,
+    H: int,
+    W: int,
+    rng: np.random.Generator,
+    photos: PhotoBank | None = None,
 ) -> dict[str, torch.Tensor]:
     hits = raycast(scene, K, T_world_from_cam, H, W)
-    lin = albedo(scene, hits) * shading(scene, hits, T_world_from_cam)[..., None]
+    lin = albedo(scene, hits, photos) * shading(scene, hits, T_world_from_cam)[..., None]
     rgb = photograph(lin, rng)
     plane = torch.where(hits.rect >= 0, torch.as_tensor(scene.plane_id)[hits.rect.clamp_min(0)], 0)
     return {
@@ -99,9 +110,13 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
     seed []."""
     cfg = cfg or SyntheticConfig()
     rng = np.random.Generator(np.random.PCG64(int(seed)))
+    photos = photo_bank(cfg.photo_textures) if cfg.photo_textures and cfg.photo_fraction > 0 else None
+    photo_rng = np.random.default_rng([int(seed), 0x9407])  # its own stream: rooms without photos unchanged
     H, W = cfg.camera.height, cfg.camera.width
     for _attempt in range(20):
         scene = generate_scene(rng, cfg.scene)
+        if photos is not None:
+            scene = assign_photo_textures(scene, len(photos), photo_rng, cfg.photo_fraction)
         views = []
         poses = []
         Ks = []
@@ -109,7 +124,7 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
         if T1 is None:
             continue
         K1 = intrinsics(rng, cfg.camera)
-        v1 = render_view(scene, K1, T1, H, W, rng)
+        v1 = render_view(scene, K1, T1, H, W, rng, photos)
         if not _usable(v1["depth"], cfg) or not _varied(v1["plane_id"]):
             continue
         centre = v1["depth"][H // 2, W // 2].item()
@@ -119,7 +134,7 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
         if T2 is None:
             continue
         K2 = intrinsics(rng, cfg.camera) if rng.random() < 0.3 else K1.copy()
-        v2 = render_view(scene, K2, T2, H, W, rng)
+        v2 = render_view(scene, K2, T2, H, W, rng, photos)
         if not _usable(v2["depth"], cfg) or not _varied(v2["plane_id"]):
             continue
         views, poses, Ks = [v1, v2], [T1, T2], [K1, K2]

@@ -63,6 +63,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--real-pairs", type=int, default=1, help="pairs per process and step from --real-data (default 1)")
     a("--synthetic", default="default", choices=["default", "real-stats"],
       help="synthetic training rooms: default, or real-stats (synthetic.real_statistics_config)")  # fmt: skip
+    a("--photo-textures", default=None,
+      help="texture a fraction of the synthetic rooms' surfaces with crops of the photos of this packed real "
+      "training split (.npz; plana3r_core.data.phototex)")  # fmt: skip
+    a("--photo-fraction", type=float, default=0.5, help="fraction of a room's materials given a photo")
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
@@ -89,6 +93,12 @@ def config_from_args(args: argparse.Namespace):
         from plana3r_core.data.synthetic import real_statistics_config
 
         data = real_statistics_config(width, height)
+    if getattr(args, "photo_textures", None):
+        if not 0 < args.photo_fraction <= 1:
+            raise ValueError(f"--photo-fraction {args.photo_fraction} must be in (0, 1]")
+        data = dataclasses.replace(
+            data, photo_textures=args.photo_textures, photo_fraction=args.photo_fraction
+        )
     return TrainConfig(
         out_dir=args.out,
         model=args.model,

@@ -388,8 +388,10 @@ class Trainer:
     def validate(self) -> dict[str, float]:
         """Patch + pose loss and quick metrics on fixed held-out pairs (VAL_SEED_BASE...)."""
         if self._val is None:
+            # procedural textures only, so that runs with and without photo textures validate alike
+            data = dataclasses.replace(self.cfg.data, photo_textures=None)
             self._val = [
-                _collate([generate_pair(VAL_SEED_BASE + i, self.cfg.data)]) for i in range(self.cfg.val_pairs)
+                _collate([generate_pair(VAL_SEED_BASE + i, data)]) for i in range(self.cfg.val_pairs)
             ]
         self.net.eval()
         losses, absrel, rot = [], [], []
