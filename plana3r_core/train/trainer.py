@@ -152,6 +152,10 @@ class StepBatches(torch.utils.data.IterableDataset):
         w, n = (info.id, info.num_workers) if info is not None else (0, 1)
         if info is not None:
             torch.set_num_threads(1)
+            # a stop signal sent to the whole process group (`pkill -f`, `kill -- -PGID`, a container stop)
+            # is the main process's to act on: it checkpoints and then shuts its workers down itself
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, signal.SIG_IGN)
         step = self.start + w
         while step < self.cfg.steps:
             yield synthetic_batch(step, self.cfg, self.rank, self.world)
