@@ -55,6 +55,10 @@ class Settings(BaseSettings):
     model: str = Field("tiny", description="model a worker loads")
     checkpoint: Path | None = Field(None, description="checkpoint file for a non-embedded model (worker)")
     device: str = Field("auto", description="worker device: auto, cpu, cuda, cuda:N")
+    precision: str = Field(
+        "fp32",
+        description="worker network precision: fp32, bf16 or int8 (docs/benchmarks.md, Model precision)",
+    )
     pipeline: str = Field(
         "real",
         description="worker backend: 'real' (the model), 'simulated' (no model) or 'module:Class'",
@@ -123,6 +127,15 @@ class Settings(BaseSettings):
     def _split_names(cls, v: object) -> object:
         if isinstance(v, str):
             return [k.strip() for k in v.split(",") if k.strip()]
+        return v
+
+    @field_validator("precision")
+    @classmethod
+    def _known_precision(cls, v: str) -> str:
+        from plana3r_core.model.configs import PRECISIONS  # torch-free
+
+        if v not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}; got {v!r}")
         return v
 
     @model_validator(mode="after")

@@ -54,6 +54,7 @@ def readyz(request: Request) -> JSONResponse:
     workers = [w for w in live if w.get("ready") == "1"]
     per_model = Counter(w.get("model", "") for w in workers)
     backends = Counter(w.get("backend", "") or "unknown" for w in workers)
+    precisions = Counter(w.get("precision", "") or "unknown" for w in workers)
     ok = bool(workers)
     idle = [m for m in served if per_model[m] == 0]
     degraded = state.store.degraded()
@@ -70,6 +71,7 @@ def readyz(request: Request) -> JSONResponse:
         models={m: per_model[m] for m in served},
         backends=dict(sorted(backends.items())),
         ext_loaded=sum(w.get("ext_loaded") == "1" for w in workers),
+        precisions=dict(sorted(precisions.items())),
         detail=detail,
     )
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)

@@ -128,6 +128,10 @@ class Ready(BaseModel):
         description="ready workers per backend: `real` runs the model; `simulated` is a stand-in without one",
     )
     ext_loaded: int = Field(0, description="ready workers that loaded the native extension")
+    precisions: dict[str, int] = Field(
+        default_factory=dict,
+        description="ready workers per network precision (PLANA3R_PRECISION: fp32, bf16, int8)",
+    )
     detail: str | None = None
 
 

@@ -35,7 +35,9 @@ Progress = Callable[..., None]
 class Backend(Protocol):
     name: str
 
-    def start(self, model: str, checkpoint: Path | None, device: str) -> dict[str, Any]:
+    def start(
+        self, model: str, checkpoint: Path | None, device: str, precision: str = "fp32"
+    ) -> dict[str, Any]:
         """Load everything a job needs; raise if anything is missing. Returns facts for the heartbeat."""
 
     def reconstruct(
@@ -75,7 +77,9 @@ class RealBackend:
         self.model: Any = None
         self.device = "cpu"
 
-    def start(self, model: str, checkpoint: Path | None, device: str) -> dict[str, Any]:
+    def start(
+        self, model: str, checkpoint: Path | None, device: str, precision: str = "fp32"
+    ) -> dict[str, Any]:
         from plana3r_ext.loader import load as load_ext
 
         from plana3r_core.model import load_model
@@ -85,7 +89,7 @@ class RealBackend:
         ext = load_ext()  # builds (or loads the cached build of) the native op; raises if it cannot
         check = check_render(self.device)  # the op runs on this worker's device and agrees with the reference
         t1 = time.perf_counter()
-        self.model = load_model(model, checkpoint, self.device)
+        self.model = load_model(model, checkpoint, self.device, precision=precision)
         self.warm_up()
         t2 = time.perf_counter()
         logger.info(
@@ -96,6 +100,7 @@ class RealBackend:
             "ext_loaded": True,  # load_ext() and the self-check above raise otherwise
             "ext": _describe(ext),
             "device": self.device,
+            "precision": precision,
             "load_s": round(t2 - t0, 2),
             "render_check": check,
         }
@@ -157,12 +162,20 @@ class SimulatedBackend:
 
     name = "simulated"
 
-    def start(self, model: str, checkpoint: Path | None, device: str) -> dict[str, Any]:
+    def start(
+        self, model: str, checkpoint: Path | None, device: str, precision: str = "fp32"
+    ) -> dict[str, Any]:
         self.stage_s = float(os.environ.get("PLANA3R_SIM_STAGE_S", "0") or 0)
         self.fail_stage = os.environ.get("PLANA3R_SIM_FAIL_STAGE", "")
         # no extension is loaded; /readyz counts a simulated worker only when the deployment says
         # PLANA3R_PIPELINE=simulated (load tests), and shows its backend either way
-        return {"ext_loaded": False, "ext": "simulated", "device": "cpu", "load_s": 0.0}
+        return {
+            "ext_loaded": False,
+            "ext": "simulated",
+            "device": "cpu",
+            "precision": precision,
+            "load_s": 0.0,
+        }
 
     def reconstruct(self, images, intrinsics, options, progress):
         for stage in PIPELINE_STAGES:

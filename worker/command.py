@@ -20,9 +20,17 @@ logger = logging.getLogger(__name__)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    from plana3r_core.model.configs import PRECISIONS  # torch-free
+
     parser.add_argument("--model", default=None, help="model to load (default PLANA3R_MODEL or tiny)")
     parser.add_argument("--checkpoint", type=Path, default=None, help="checkpoint file (non-embedded models)")
     parser.add_argument("--device", default=None, help="auto, cpu, cuda, cuda:N (default PLANA3R_DEVICE)")
+    parser.add_argument(
+        "--precision",
+        default=None,
+        choices=PRECISIONS,
+        help="network precision (default PLANA3R_PRECISION or fp32)",
+    )
     parser.add_argument("--redis-url", default=None, help="default PLANA3R_REDIS_URL")
     parser.add_argument("--data-dir", type=Path, default=None, help="result store (default PLANA3R_DATA_DIR)")
     parser.add_argument("--name", default=None, help="worker name (default host.pid.random)")
@@ -93,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     settings = _settings_from(args, get_settings)
     try:
         backend = load_backend(settings.pipeline)
-        info = backend.start(settings.model, settings.checkpoint, settings.device)
+        info = backend.start(settings.model, settings.checkpoint, settings.device, settings.precision)
     except Exception as exc:
         logger.exception("worker start-up failed")
         print(f"plana3r worker: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr)  # noqa: T201
@@ -126,6 +134,7 @@ def _settings_from(args: argparse.Namespace, get_settings):
     for flag, env in (
         ("model", "PLANA3R_MODEL"),
         ("device", "PLANA3R_DEVICE"),
+        ("precision", "PLANA3R_PRECISION"),
         ("redis_url", "PLANA3R_REDIS_URL"),
         ("data_dir", "PLANA3R_DATA_DIR"),
         ("checkpoint", "PLANA3R_CHECKPOINT"),
@@ -166,6 +175,7 @@ def _runtime(args, settings, backend, info, text, raw):
             "ext_loaded": bool(info.get("ext_loaded", False)),
             "ext": info.get("ext", ""),
             "device": info.get("device", ""),
+            "precision": info.get("precision", ""),
             "render_check": info.get("render_check", ""),
             "started_at": time.time(),
             "queue": lifecycle.queue_name(settings, settings.model),

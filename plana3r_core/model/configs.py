@@ -9,6 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+PRECISIONS = ("fp32", "bf16", "int8")
+"""Inference precisions of the network (plana3r_core.model.precision applies them; torch-free here so that
+the service's settings can validate the choice without importing torch)."""
+
 
 @dataclass(frozen=True)
 class EncoderConfig:

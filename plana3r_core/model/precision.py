@@ -19,7 +19,7 @@ import warnings
 import torch
 from torch import nn
 
-PRECISIONS = ("fp32", "bf16", "int8")
+from plana3r_core.model.configs import PRECISIONS
 
 
 def check_precision(precision: str) -> str:

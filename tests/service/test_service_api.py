@@ -301,10 +301,13 @@ def test_readiness_per_model(redis_srv, data_dir, rconn):
         body = c.get("/readyz").json()
         assert body["models"] == {"tiny": 2, "plana3r-v2": 1} and body["detail"] is None
         store.heartbeat(
-            "w5", {"name": "w5", "model": "tiny", "ready": True, "backend": "simulated"}, ttl_s=30
+            "w5",
+            {"name": "w5", "model": "tiny", "ready": True, "backend": "simulated", "precision": "int8"},
+            ttl_s=30,
         )
         body = c.get("/readyz").json()
         assert body["backends"] == {"simulated": 1, "unknown": 3} and body["ext_loaded"] == 3
+        assert body["precisions"] == {"int8": 1, "unknown": 3}
     rconn.flushdb()
 
 
