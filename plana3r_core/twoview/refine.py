@@ -31,7 +31,7 @@ from torch import Tensor
 from plana3r_core.geometry import invert_pose, quat_mul, quat_normalize, quat_to_rotmat
 from plana3r_core.primitives import Primitives
 
-STEPS = 20  # Adam steps
+STEPS = 12  # Adam steps (docs/twoview.md: 12 keep ~85 % of the AbsRel gain of 20 at 60 % of the cost)
 LONG_SIDE = 128  # working long side (pixels): the network-resolution photos are average-pooled down to it
 LR = 0.05  # Adam learning rate on the raw (unbounded) parameters
 MAX_LOG_DEPTH = 0.4  # centre distance along its ray changes by at most a factor exp(±0.4) (0.67 .. 1.49)
