@@ -28,6 +28,7 @@
 #   TRAIN_SYNTHETIC      synthetic training rooms: default | real-stats (synthetic.real_statistics_config)
 #   TRAIN_PHOTOS         packed real training split whose photos texture the synthetic rooms (phototex.py)
 #   TRAIN_PHOTO_FRACTION fraction of a room's materials given a photo (default 0.5)
+#   TRAIN_CLUTTER        "MIN MAX" non-planar clutter objects per synthetic room (clutter.py), e.g. "2 8"
 #   TRAIN_WARMUP         LR warm-up steps (default 300)
 #   TRAIN_LR             peak learning rate (default 3e-4)
 #   TRAIN_KEEP_EVERY     keep checkpoint-{step}.pt every n steps (default 1000)
@@ -72,6 +73,10 @@ if [ -n "${TRAIN_STOP_AT:-}" ]; then
 fi
 if [ -n "${TRAIN_REAL:-}" ]; then
   args+=(--real-data "$TRAIN_REAL" --real-pairs "${TRAIN_REAL_PAIRS:-1}")
+fi
+if [ -n "${TRAIN_CLUTTER:-}" ]; then
+  read -r clutter_min clutter_max <<< "$TRAIN_CLUTTER"
+  args+=(--clutter "$clutter_min" "$clutter_max")
 fi
 if [ -n "${TRAIN_PHOTOS:-}" ]; then
   args+=(--photo-textures "$TRAIN_PHOTOS" --photo-fraction "${TRAIN_PHOTO_FRACTION:-0.5}")

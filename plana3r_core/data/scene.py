@@ -14,8 +14,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from plana3r_core.data.clutter import Clutter
 
 # material pattern kinds (see textures.py)
 PATTERN_PLAIN, PATTERN_STRIPES, PATTERN_CHECKER, PATTERN_TILES, PATTERN_WOOD, PATTERN_BLOTCH, PATTERN_DOTS = (
@@ -57,6 +61,28 @@ class SceneRects:
         default_factory=list
     )  # obstacles (x0,y0,x1,y1)
     photo: np.ndarray | None = None  # [R, 4] real-photo texture (phototex.py), patch −1 = none
+    clutter: Clutter | None = None  # curved objects (clutter.py); ray hits index them after the R rects
+
+    # Surfaces = the R rectangles, then the clutter's Q surfaces (the indices `raycast` returns).
+    def surface_material(self) -> np.ndarray:
+        """[R + Q, MATERIAL_DIM]"""
+        return (
+            self.material if self.clutter is None else np.concatenate([self.material, self.clutter.material])
+        )
+
+    def surface_plane_id(self) -> np.ndarray:
+        """[R + Q] int64 (0 on non-planar clutter)"""
+        return (
+            self.plane_id if self.clutter is None else np.concatenate([self.plane_id, self.clutter.plane_id])
+        )
+
+    def surface_photo(self) -> np.ndarray | None:
+        """[R + Q, 4] or None (clutter is never photo-textured)"""
+        if self.photo is None or self.clutter is None:
+            return self.photo
+        none = np.zeros((len(self.clutter), self.photo.shape[1]))
+        none[:, 0] = -1
+        return np.concatenate([self.photo, none])
 
     def __len__(self) -> int:
         return self.centers.shape[0]

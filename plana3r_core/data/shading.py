@@ -63,7 +63,7 @@ def albedo(scene: SceneRects, hits: RayHits, photos: PhotoBank | None = None) ->
     rect = hits.rect.reshape(-1)
     valid = rect >= 0
     idx = rect.clamp_min(0)
-    mat = torch.as_tensor(scene.material, dtype=torch.float32)[idx]  # [N, 12]
+    mat = torch.as_tensor(scene.surface_material(), dtype=torch.float32)[idx]  # [N, 12]
     pattern = mat[:, 0].long()
     scale = mat[:, 1].clamp_min(1e-3)
     ang = mat[:, 2]
@@ -104,7 +104,7 @@ def albedo(scene: SceneRects, hits: RayHits, photos: PhotoBank | None = None) ->
     # fine, non-periodic grain (a few cm) so that every surface has some local texture to match
     n3 = _value_noise(noise, (nid + 2) % noise.shape[0], lu / 0.03 + 13.0 * rid, lv / 0.03 + 5.0 * rid)
     col = col * (1 + (namp * (0.7 * n1 + 0.3 * n2) + 0.12 * n3)[:, None])
-    if photos is not None and scene.photo is not None:
+    if photos is not None and scene.photo is not None:  # (clutter is never photo-textured)
         col = _photo_albedo(col, scene, photos, idx, lu, lv, n1)
     col = col.clamp(0, 1) * valid[:, None]
     return col.reshape(H, W, 3)
@@ -115,7 +115,7 @@ def _photo_albedo(
 ) -> Tensor:
     """`col` with the photo-textured rectangles' pixels replaced by their patch (linear light, γ 2.2),
     modulated by the same low-frequency noise as the procedural textures (uneven lighting / dirt)."""
-    ph = torch.as_tensor(scene.photo, dtype=torch.float32)[idx]  # [N, 4]
+    ph = torch.as_tensor(scene.surface_photo(), dtype=torch.float32)[idx]  # [N, 4]
     use = ph[:, 0] >= 0
     if not bool(use.any()):
         return col

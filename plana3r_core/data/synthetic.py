@@ -18,6 +18,7 @@ import torch
 from torch.utils.data import Dataset
 
 from plana3r_core.data.cameras import CameraConfig, intrinsics, sample_first, sample_second
+from plana3r_core.data.clutter import add_clutter
 from plana3r_core.data.phototex import PhotoBank, assign_photo_textures, photo_bank
 from plana3r_core.data.raycast import raycast
 from plana3r_core.data.scene import SceneConfig, generate_scene
@@ -40,6 +41,8 @@ class SyntheticConfig:
     # a room's materials that get one (0 or no path: procedural textures only, the rooms of before)
     photo_textures: str | None = None
     photo_fraction: float = 0.5
+    # non-planar clutter (clutter.py): objects per room, drawn uniformly in this range ((0, 0): none)
+    clutter_count: tuple[int, int] = (0, 0)
 
 
 def real_statistics_config(width: int = 256, height: int = 192) -> SyntheticConfig:
@@ -95,7 +98,8 @@ def render_view(
     hits = raycast(scene, K, T_world_from_cam, H, W)
     lin = albedo(scene, hits, photos) * shading(scene, hits, T_world_from_cam)[..., None]
     rgb = photograph(lin, rng)
-    plane = torch.where(hits.rect >= 0, torch.as_tensor(scene.plane_id)[hits.rect.clamp_min(0)], 0)
+    plane_ids = torch.as_tensor(scene.surface_plane_id())
+    plane = torch.where(hits.rect >= 0, plane_ids[hits.rect.clamp_min(0)], 0)
     return {
         "rgb": rgb,  # [3, H, W] float32 in [0, 1]
         "depth": hits.depth,  # [H, W] metres
@@ -112,11 +116,14 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
     rng = np.random.Generator(np.random.PCG64(int(seed)))
     photos = photo_bank(cfg.photo_textures) if cfg.photo_textures and cfg.photo_fraction > 0 else None
     photo_rng = np.random.default_rng([int(seed), 0x9407])  # its own stream: rooms without photos unchanged
+    clutter_rng = np.random.default_rng([int(seed), 0xC1077E])  # the same for clutter
     H, W = cfg.camera.height, cfg.camera.width
     for _attempt in range(20):
         scene = generate_scene(rng, cfg.scene)
         if photos is not None:
             scene = assign_photo_textures(scene, len(photos), photo_rng, cfg.photo_fraction)
+        if cfg.clutter_count[1] > 0:
+            scene = add_clutter(scene, clutter_rng, cfg.clutter_count)
         views = []
         poses = []
         Ks = []

@@ -67,6 +67,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
       help="texture a fraction of the synthetic rooms' surfaces with crops of the photos of this packed real "
       "training split (.npz; plana3r_core.data.phototex)")  # fmt: skip
     a("--photo-fraction", type=float, default=0.5, help="fraction of a room's materials given a photo")
+    a("--clutter", type=int, nargs=2, default=None, metavar=("MIN", "MAX"),
+      help="non-planar clutter objects per synthetic room (plana3r_core.data.clutter), e.g. 2 8")  # fmt: skip
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
@@ -93,6 +95,11 @@ def config_from_args(args: argparse.Namespace):
         from plana3r_core.data.synthetic import real_statistics_config
 
         data = real_statistics_config(width, height)
+    if getattr(args, "clutter", None):
+        lo, hi = args.clutter
+        if not 0 <= lo <= hi:
+            raise ValueError(f"--clutter {lo} {hi}: need 0 <= MIN <= MAX")
+        data = dataclasses.replace(data, clutter_count=(lo, hi))
     if getattr(args, "photo_textures", None):
         if not 0 < args.photo_fraction <= 1:
             raise ValueError(f"--photo-fraction {args.photo_fraction} must be in (0, 1]")

@@ -1,0 +1,98 @@
+"""Non-planar clutter for the synthetic rooms (issue 17: "add non-planar clutter").
+
+Real rooms hold things that are not planes: bins, pots, lamps, balls, bottles.  The rooms of `scene.py` are
+made of rectangles only, so the network never sees a curved surface in training.  This module adds, on the
+floor away from the furniture, spheres and upright capped cylinders; `raycast.py` intersects them exactly:
+
+* sphere: centre c, radius r (resting on the floor: c_z = r); non-planar (plane id 0);
+* cylinder side: base centre b on the floor, radius r, height h, axis +z; non-planar (plane id 0);
+* cylinder cap: the disc at height h, a plane of its own (a new plane id): a real plane the network may
+  represent with a primitive.
+
+Ground truth stays exact (depth, normals, plane ids).  Each object gets a procedural material (the
+`scene._Builder` generator), textured in its own surface coordinates (around × up, metres).  Clutter is drawn
+from its own generator (`generate_pair` seeds it from the pair seed), so rooms without clutter are exactly the
+rooms of before; its footprints are added to the room's so that cameras are not placed inside it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from plana3r_core.data.scene import SceneConfig, SceneRects, _Builder
+
+KIND_SPHERE, KIND_CYLINDER, KIND_CAP = 0, 1, 2
+SPHERE_RADIUS = (0.08, 0.35)
+CYLINDER_RADIUS = (0.05, 0.3)
+CYLINDER_HEIGHT = (0.15, 1.1)
+SPHERE_PROB = 0.4
+WALL_GAP = 0.05  # metres between an object and a wall / furniture footprint
+
+
+@dataclass(frozen=True)
+class Clutter:
+    """Q curved (or cap) surfaces.  World frame, metres."""
+
+    kind: np.ndarray  # [Q] int64: KIND_SPHERE, KIND_CYLINDER (side), KIND_CAP (top disc)
+    center: np.ndarray  # [Q, 3] sphere centre / cylinder base centre (the cap's cylinder's base)
+    radius: np.ndarray  # [Q]
+    height: np.ndarray  # [Q] cylinder height (0 for spheres)
+    plane_id: np.ndarray  # [Q] int64: 0 (non-planar) or the cap's plane id
+    material: np.ndarray  # [Q, MATERIAL_DIM]
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+
+def add_clutter(scene: SceneRects, rng: np.random.Generator, count: tuple[int, int]) -> SceneRects:
+    """`scene` with 0..count[1] objects (at least count[0] tried) on its floor; see the module doc."""
+    n = int(rng.integers(count[0], count[1] + 1))
+    if n <= 0:
+        return scene
+    Lx, Ly, _ = scene.room
+    b = _Builder(rng, SceneConfig())
+    footprints = list(scene.footprints)
+    next_plane = int(scene.plane_id.max()) + 1
+    rows: list[tuple[int, np.ndarray, float, float, int, np.ndarray]] = []
+    for _ in range(n):
+        sphere = rng.random() < SPHERE_PROB
+        r = rng.uniform(*(SPHERE_RADIUS if sphere else CYLINDER_RADIUS))
+        h = 0.0 if sphere else rng.uniform(*CYLINDER_HEIGHT)
+        spot = _free_spot(rng, footprints, r + WALL_GAP, Lx, Ly)
+        if spot is None:
+            continue
+        x, y = spot
+        footprints.append((x - r, y - r, x + r, y + r))
+        mat = b.material("furniture")
+        if sphere:
+            rows.append((KIND_SPHERE, np.array([x, y, r]), r, 0.0, 0, mat))
+        else:
+            base = np.array([x, y, 0.0])
+            rows.append((KIND_CYLINDER, base, r, h, 0, mat))
+            rows.append((KIND_CAP, base, r, h, next_plane, b.material("furniture")))
+            next_plane += 1
+    if not rows:
+        return scene
+    clutter = Clutter(
+        kind=np.array([r[0] for r in rows], np.int64),
+        center=np.stack([r[1] for r in rows]).astype(float),
+        radius=np.array([r[2] for r in rows], float),
+        height=np.array([r[3] for r in rows], float),
+        plane_id=np.array([r[4] for r in rows], np.int64),
+        material=np.stack([r[5] for r in rows]),
+    )
+    return dataclasses.replace(scene, clutter=clutter, footprints=footprints)
+
+
+def _free_spot(rng: np.random.Generator, footprints, half: float, Lx: float, Ly: float, tries: int = 30):
+    if Lx / 2 - half <= -Lx / 2 + half or Ly / 2 - half <= -Ly / 2 + half:
+        return None
+    for _ in range(tries):
+        x = rng.uniform(-Lx / 2 + half, Lx / 2 - half)
+        y = rng.uniform(-Ly / 2 + half, Ly / 2 - half)
+        if all(x + half < f[0] or x - half > f[2] or y + half < f[1] or y - half > f[3] for f in footprints):
+            return x, y
+    return None
