@@ -23,6 +23,7 @@
 #   TRAIN_REAL           packed real training split (.npz: python -m plana3r_core.data.realpack
 #                        ../shared/data/real RUN_DIR/real-train.npz); default: none (synthetic only)
 #   TRAIN_REAL_PAIRS     of the 2 pairs per step, this many are real (default 1)
+#   TRAIN_REAL_SCALE_FREE=1  supervise the real pairs up to scale only (--real-scale-free)
 #   TRAIN_STOP_AT        ISO time: checkpoint and stop there (and end the script); SIGTERM to the python
 #                        process does the same at any time
 #   TRAIN_SYNTHETIC      synthetic training rooms: default | real-stats (synthetic.real_statistics_config)
@@ -73,6 +74,7 @@ if [ -n "${TRAIN_STOP_AT:-}" ]; then
 fi
 if [ -n "${TRAIN_REAL:-}" ]; then
   args+=(--real-data "$TRAIN_REAL" --real-pairs "${TRAIN_REAL_PAIRS:-1}")
+  if [ -n "${TRAIN_REAL_SCALE_FREE:-}" ]; then args+=(--real-scale-free); fi
 fi
 if [ -n "${TRAIN_CLUTTER:-}" ]; then
   read -r clutter_min clutter_max <<< "$TRAIN_CLUTTER"

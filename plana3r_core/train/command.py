@@ -63,6 +63,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--real-pairs", type=int, default=1, help="pairs per process and step from --real-data (default 1)")
     a("--synthetic", default="default", choices=["default", "real-stats"],
       help="synthetic training rooms: default, or real-stats (synthetic.real_statistics_config)")  # fmt: skip
+    a("--real-scale-free", action="store_true",
+      help="supervise the real samples up to scale only (their GT depth and translation are scaled to the "
+      "prediction's median scale): the metric scale is learnt from the synthetic rooms alone")  # fmt: skip
     a("--photo-textures", default=None,
       help="texture a fraction of the synthetic rooms' surfaces with crops of the photos of this packed real "
       "training split (.npz; plana3r_core.data.phototex)")  # fmt: skip
@@ -140,6 +143,7 @@ def config_from_args(args: argparse.Namespace):
         workers=args.workers,
         real_data=args.real_data,
         real_pairs=args.real_pairs,
+        real_metric=not getattr(args, "real_scale_free", False),
         data=data,
     )
 

@@ -95,18 +95,46 @@ def rendered_maps(
     return renders, torch.stack(gt_d), torch.stack(gt_n)
 
 
+def scale_aligned(
+    batch: dict[str, Tensor], pred_low: Tensor, gt_low: Tensor, which: Tensor
+) -> dict[str, Tensor]:
+    """`batch` with the GT of the samples `which` [B] (bool) brought to the prediction's scale: per pair one
+    factor s = median(pred / GT) over the valid low-grid cells of both views (no gradient), applied to the GT
+    depth of both views and to the GT translation, so that every depth and pose term of those samples asks
+    for the shape and the motion direction but not the metric scale.  pred_low, gt_low: [2B, h, w], view 1 of
+    all samples first (`patch_targets`)."""
+    B = batch["depth"].shape[0]
+    scale = torch.ones(B, dtype=batch["depth"].dtype, device=batch["depth"].device)
+    with torch.no_grad():
+        for b in torch.nonzero(which)[:, 0].tolist():
+            p = torch.cat([pred_low[b].reshape(-1), pred_low[B + b].reshape(-1)]).float()
+            g = torch.cat([gt_low[b].reshape(-1), gt_low[B + b].reshape(-1)]).float()
+            ok = (g > 0) & torch.isfinite(g) & (p > 0)
+            if int(ok.sum()) >= 8:
+                scale[b] = (p[ok] / g[ok]).median().to(scale)
+    T = batch["T_1_from_2"].clone()
+    T[:, :3, 3] = T[:, :3, 3] * scale[:, None].to(T)
+    return dict(batch, depth=batch["depth"] * scale[:, None, None, None], T_1_from_2=T)
+
+
 def compute_objective(
     out: dict,
     batch: dict[str, Tensor],
     weights: LossWeights,
     patch_size: int,
     render: RenderLossConfig | None = None,
+    scale_free: Tensor | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """(total loss, per-term values).  `render=None` or disabled = warm-up (no rasterization)."""
+    """(total loss, per-term values).  `render=None` or disabled = warm-up (no rasterization).
+    scale_free [B] (bool): samples supervised up to scale only (`scale_aligned`)."""
     low = [out["views"][v]["low"] for v in range(2)]
     high = [out["views"][v]["high"] for v in range(2)]
     h, w = low[0]["depth"].shape[1:]
     gt_depth, gt_normal = patch_targets(batch, h, w, patch_size, patch_size // 2)
+    if scale_free is not None and bool(scale_free.any()):
+        pred_low = torch.cat([x["depth"] for x in low])
+        batch = scale_aligned(batch, pred_low.detach(), gt_depth["low"], scale_free)
+        gt_depth, gt_normal = patch_targets(batch, h, w, patch_size, patch_size // 2)
     pred_depth = {"low": torch.cat([x["depth"] for x in low]), "high": torch.cat([x["depth"] for x in high])}
     pred_normal = {
         "low": torch.cat([x["normal_cam"] for x in low]),

@@ -76,6 +76,7 @@ class TrainConfig:
     workers: int = 0  # data-generating worker processes (0 = generate in the training process)
     real_data: str | None = None  # packed real training split (.npz, plana3r_core.data.realpack)
     real_pairs: int = 1  # of the batch_size/2 pairs per rank and step, this many come from real_data
+    real_metric: bool = True  # False: real samples supervise depth and motion up to scale only
     data: SyntheticConfig = field(default_factory=SyntheticConfig)
     weights: LossWeights = field(default_factory=LossWeights)
 
@@ -355,7 +356,8 @@ class Trainer:
         rcfg = RenderLossConfig(
             enabled=render, max_samples=cfg.render_max_samples, backend=cfg.render_backend
         )
-        return compute_objective(out, batch, cfg.weights, self.patch_size, rcfg)
+        scale_free = None if cfg.real_metric else batch["seed"] < 0  # real samples have negative seeds
+        return compute_objective(out, batch, cfg.weights, self.patch_size, rcfg, scale_free=scale_free)
 
     def train_step(self, batch: dict[str, Tensor]) -> dict[str, float]:
         cfg = self.cfg

@@ -145,3 +145,31 @@ def test_log_depth_losses_separate_shape_and_scale() -> None:
     assert torch.isfinite(pred.grad).all() and float(pred.grad.abs().sum()) > 0
     zero = log_depth_losses(gt, torch.zeros_like(gt))
     assert float(zero[0]) == 0 and float(zero[1]) == 0
+
+
+def test_scale_aligned_supervision_asks_for_shape_not_scale() -> None:
+    """--real-scale-free: the flagged samples' GT (depth of both views and translation) is brought to the
+    prediction's median scale, so a prediction that is right up to scale costs nothing in depth, while the
+    other samples keep their metric GT."""
+    from plana3r_core.train.objective import scale_aligned
+
+    B, h, w = 2, 3, 4
+    gt = torch.rand(B, 2, 1, h, w) + 1.0  # [B, views, ...] as the batch holds it (H=h·1 here)
+    depth = gt[:, :, 0]
+    T = torch.eye(4).repeat(B, 1, 1)
+    T[:, :3, 3] = torch.tensor([0.3, 0.0, 0.1])
+    batch = {"depth": depth, "T_1_from_2": T}
+    gt_low = torch.cat([depth[:, 0], depth[:, 1]])  # view 1 of all samples, then view 2
+    pred_low = gt_low * 1.7  # right shape, scale 1.7 too large
+    out = scale_aligned(batch, pred_low, gt_low, torch.tensor([True, False]))
+    assert torch.allclose(out["depth"][0], depth[0] * 1.7, atol=1e-5)  # flagged: GT at the prediction's scale
+    assert torch.equal(out["depth"][1], depth[1])  # metric sample unchanged
+    assert torch.allclose(out["T_1_from_2"][0, :3, 3], T[0, :3, 3] * 1.7, atol=1e-6)
+    assert torch.equal(out["T_1_from_2"][1], T[1])
+    # invalid GT (0) is ignored by the median; the inputs are not modified in place
+    depth2 = depth.clone()
+    depth2[0, 0, :1] = 0
+    gt2 = torch.cat([depth2[:, 0], depth2[:, 1]])
+    out2 = scale_aligned({"depth": depth2, "T_1_from_2": T}, pred_low, gt2, torch.tensor([True, True]))
+    assert torch.allclose(out2["depth"][0][depth2[0] > 0], depth2[0][depth2[0] > 0] * 1.7, atol=1e-5)
+    assert torch.equal(batch["depth"], depth)
