@@ -12,7 +12,7 @@ ignored" warning per folder.
 
 from setuptools import find_namespace_packages, setup
 
-TOP = ["plana3r_core", "jobs", "service", "worker"]
+TOP = ["plana3r_cli", "plana3r_core", "jobs", "service", "worker", "bench"]
 DATA = ("plana3r_ext.csrc", "plana3r_core.weights", "service.static")  # and the folders below service/static
 
 

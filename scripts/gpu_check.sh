@@ -39,7 +39,7 @@ fi
 status=0
 
 log "build-ext (CUDA arch $TORCH_CUDA_ARCH_LIST)"
-if ! "$PY" -m plana3r_core.cli build-ext 2>&1 | tee "$OUT/build_ext.log"; then status=1; fi
+if ! "$PY" -m plana3r_cli build-ext 2>&1 | tee "$OUT/build_ext.log"; then status=1; fi
 grep -q "CPU + CUDA" "$OUT/build_ext.log" || { log "FAIL: extension built without CUDA"; status=1; }
 
 log "CUDA tests"
@@ -52,7 +52,7 @@ else
 fi
 
 log "bench render --device cuda"
-"$PY" -m plana3r_core.cli bench render --device cuda --repeats 50 --reference-repeats 3 \
+"$PY" -m plana3r_cli bench render --device cuda --repeats 50 --reference-repeats 3 \
   --json "$OUT/bench_render_cuda.json" 2>&1 | tee "$OUT/bench_render_cuda.txt"
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 

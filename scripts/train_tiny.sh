@@ -76,7 +76,7 @@ train() {  # train THREADS [extra args...]
   local threads="$1"
   shift
   local tries=0
-  until OMP_NUM_THREADS="$threads" "$PY" -m plana3r_core.cli train "${args[@]}" --threads "$threads" "$@"; do
+  until OMP_NUM_THREADS="$threads" "$PY" -m plana3r_cli train "${args[@]}" --threads "$threads" "$@"; do
     tries=$((tries + 1))
     if [ "$tries" -ge 5 ]; then
       echo "train_tiny: giving up after $tries failed attempts" >&2

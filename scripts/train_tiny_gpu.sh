@@ -32,7 +32,7 @@ print("torch", torch.__version__, "cuda", torch.cuda.is_available(),
 EOF
 # compile the renderer (CPU + CUDA) before the clock starts; without it the render losses use the reference
 backend="${RENDER_BACKEND:-compiled}"
-if [ "$backend" = compiled ] && ! timeout 300 "$PY" -m plana3r_core.cli build-ext 2>&1 | tee "$DEST/build.log"; then
+if [ "$backend" = compiled ] && ! timeout 300 "$PY" -m plana3r_cli build-ext 2>&1 | tee "$DEST/build.log"; then
   echo "train_tiny_gpu: extension build failed; render losses fall back to the reference renderer" >&2
   backend=reference
 fi
@@ -50,7 +50,7 @@ else
 fi
 STOP="$(date -u -d "+${MINUTES} min" +%Y-%m-%dT%H:%M:%S+00:00)"
 set +e
-"$PY" -m plana3r_core.cli train --out "$RUN" --model tiny --device "${DEVICE:-cuda}" \
+"$PY" -m plana3r_cli train --out "$RUN" --model tiny --device "${DEVICE:-cuda}" \
   --batch-size "${BATCH:-64}" --workers "${WORKERS:-14}" --threads 2 --steps "${STEPS:-20000}" \
   --lr "${LR:-3e-4}" --warmup-steps 200 --epoch-steps 300 --no-render-epochs 1 \
   --render-backend "$backend" --ckpt-every 200 --val-every 500 --val-pairs 16 \

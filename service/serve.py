@@ -163,7 +163,7 @@ class Supervisor:
         return url
 
     def launch_worker(self) -> subprocess.Popen:
-        cmd = [sys.executable, "-m", "plana3r_core.cli", "worker", "--model", self.args.model]
+        cmd = [sys.executable, "-m", "plana3r_cli", "worker", "--model", self.args.model]
         if self.args.checkpoint:
             cmd += ["--checkpoint", str(self.args.checkpoint)]
         p = subprocess.Popen(cmd, env=self.env, stdin=subprocess.DEVNULL, start_new_session=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from plana3r_core.cli import COMMANDS, main
+from plana3r_cli.main import COMMANDS, main
 
 REPO = Path(__file__).resolve().parents[1]
 

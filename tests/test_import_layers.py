@@ -1,8 +1,9 @@
-"""Import layers (docs/architecture.md): ext/ below plana3r_core below the applications.
+"""Import layers (docs/architecture.md): ext/ below plana3r_core below the applications below the CLI.
 
 The kernel package (`plana3r_ext`, folder ext/) imports nothing from the library or the applications: the
 library imports the kernels, never the other way round (so the kernels can be built, tested and
-self-checked alone).  The library (`plana3r_core`) imports no application package.  Checked on the source:
+self-checked alone).  The library (`plana3r_core`) imports no application package, the benchmarks or the
+CLI.  Nothing imports the CLI (`plana3r_cli`): it stands above every package.  Checked on the source:
 every import statement of every module (function-level imports included), and string literals naming a
 module for importlib.
 """
@@ -18,21 +19,19 @@ import plana3r_core
 
 EXT = Path(plana3r_ext.__file__).resolve().parent
 CORE = Path(plana3r_core.__file__).resolve().parent
-APPS = ("service", "worker", "jobs")
+REPO = CORE.parent
+APPS = ("service", "worker", "jobs", "bench", "plana3r_cli")
 FORBIDDEN = ("plana3r_core", *APPS)
-# The command table names the service's and worker's modules for importlib; the CLI entry point is to move
-# above all three packages (issue 15), which removes this exception.
-CORE_EXCEPTIONS = {"cli.py"}
 
 
-def _imports(tree: ast.AST) -> list[tuple[int, str]]:
+def _imports(tree: ast.AST, statements_only: bool = False) -> list[tuple[int, str]]:
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found += [(node.lineno, alias.name) for alias in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             found.append((node.lineno, node.module))
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+        elif not statements_only and isinstance(node, ast.Constant) and isinstance(node.value, str):
             # "plana3r_core.render" passed to importlib.import_module / __import__
             head = node.value.split(".")[0]
             if head in FORBIDDEN and node.value.replace(".", "").replace("_", "").isalnum():
@@ -51,13 +50,13 @@ def test_scanner_sees_every_kind_of_import() -> None:
     assert names == ["plana3r_core", "plana3r_core.render", "service.app", "worker.tasks"]
 
 
-def _violations(root: Path, forbidden: tuple[str, ...], exceptions: set[str] = frozenset()) -> list[str]:
-    files = sorted(p for p in root.rglob("*.py") if str(p.relative_to(root)) not in exceptions)
+def _violations(root: Path, forbidden: tuple[str, ...], statements_only: bool = False) -> list[str]:
+    files = sorted(root.rglob("*.py"))
     assert len(files) >= 6, files  # the scan really covers the package
     return [
         f"{path.relative_to(root)}:{line}: {module}"
         for path in files
-        for line, module in _imports(ast.parse(path.read_text(), str(path)))
+        for line, module in _imports(ast.parse(path.read_text(), str(path)), statements_only)
         if _top(module) in forbidden
     ]
 
@@ -68,5 +67,15 @@ def test_kernel_package_imports_nothing_from_the_library() -> None:
 
 
 def test_library_imports_no_application_package() -> None:
-    bad = _violations(CORE, APPS, CORE_EXCEPTIONS)
-    assert not bad, "plana3r_core must not import service, worker or jobs:\n" + "\n".join(bad)
+    bad = _violations(CORE, APPS)
+    assert not bad, "plana3r_core must not import service, worker, jobs, bench or the CLI:\n" + "\n".join(bad)
+
+
+def test_nothing_imports_the_cli() -> None:
+    """The CLI sits above every package.  Only import statements count here: the `plana3r serve`
+    supervisor starts its workers as `python -m plana3r_cli worker` processes, which imports nothing."""
+    packages = ("plana3r_core", "ext", "jobs", "service", "worker", "bench")
+    bad = [
+        f"{p}/{v}" for p in packages for v in _violations(REPO / p, ("plana3r_cli",), statements_only=True)
+    ]
+    assert not bad, "nothing may import plana3r_cli:\n" + "\n".join(bad)

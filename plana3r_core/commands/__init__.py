@@ -1,1 +1,1 @@
-"""Command modules of the `plana3r` CLI (see plana3r_core.cli.COMMANDS)."""
+"""Command modules of the `plana3r` CLI (see plana3r_cli.main.COMMANDS)."""

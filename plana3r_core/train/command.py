@@ -1,7 +1,7 @@
 """`plana3r train`: train a Plana3R model on synthetic indoor pairs (single process or under torchrun).
 
     plana3r train --out /work/runs/tiny --steps 20000 --batch-size 4 --threads 1
-    torchrun --nproc_per_node 2 -m plana3r_core.cli train --out runs/ddp --device cpu     # DDP (gloo on CPU)
+    torchrun --nproc_per_node 2 -m plana3r_cli train --out runs/ddp --device cpu     # DDP (gloo on CPU)
 
 An existing `checkpoint-last.pt` in --out is resumed automatically (use --no-resume to refuse that).
 """

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from plana3r_ext.common import camera_frames, intrinsics_tuple
 
-from plana3r_core.bench.room_layout import room_scene
+from bench.room_layout import room_scene
 
 out, P = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 1417
 s = room_scene(P, height=384, width=512, seed=0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from plana3r_core.bench.machine import header_line, machine_info
+from bench.machine import header_line, machine_info
 
 XEON = """processor\t: 0
 model name\t: Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz
@@ -40,7 +40,7 @@ def test_no_cpuinfo_still_names_something() -> None:
 
 
 def test_bench_planes_json_has_machine(tmp_path: Path) -> None:
-    from plana3r_core.cli import main
+    from plana3r_cli.main import main
 
     out = tmp_path / "planes.json"
     rc = main(["bench", "planes", "--repeat", "1", "--no-baseline", "--json", str(out)])

@@ -77,7 +77,7 @@ def live_server(
     e.update(env or {})
     cmd = [str(BIN / "plana3r"), "serve", "--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
     if shutil.which(cmd[0]) is None:
-        cmd = [sys.executable, "-m", "plana3r_core.cli", *cmd[1:]]
+        cmd = [sys.executable, "-m", "plana3r_cli", *cmd[1:]]
     with log.open("wb") as out:
         proc = subprocess.Popen(
             cmd, cwd=REPO, env=e, stdout=out, stderr=subprocess.STDOUT, start_new_session=True

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from plana3r_core.cli import main
+from plana3r_cli.main import main
 
 
 def test_bench_model_json(tmp_path: Path) -> None:

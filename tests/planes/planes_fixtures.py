@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plana3r_core.bench import scenes
+from bench import scenes
 from plana3r_core.reconstruction import Reconstruction, ViewResult
 
 H, W = 96, 128

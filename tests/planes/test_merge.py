@@ -8,8 +8,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bench import scenes
 from plana3r_core import palette
-from plana3r_core.bench import scenes
 from plana3r_core.merge import merge_primitives
 from plana3r_core.options import MergeOptions
 from plana3r_core.primitives import Primitives

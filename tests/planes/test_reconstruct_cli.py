@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from glb_validation import errors, validate
 
-from plana3r_core.cli import main
+from plana3r_cli.main import main
 from plana3r_core.commands.reconstruct import read_intrinsics
 from plana3r_core.export import images
 from plana3r_core.model import get_config

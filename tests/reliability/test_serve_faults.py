@@ -36,7 +36,7 @@ def served(redis_srv, rconn, tmp_path):
         redis_srv.url, data, PLANA3R_PIPELINE="rel_backends:FaultBackend", PLANA3R_FAULT_STAGE_S="0.2"
     )
     log = tmp_path / "serve.log"
-    cmd = [sys.executable, "-m", "plana3r_core.cli", "serve", "--port", str(port), "--workers", "2"]
+    cmd = [sys.executable, "-m", "plana3r_cli", "serve", "--port", str(port), "--workers", "2"]
     cmd += ["--data-dir", str(data)]
     with open(log, "wb") as out:
         proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from plana3r_core.cli import main
+from plana3r_cli.main import main
 
 
 def test_bench_render_small(tmp_path, capsys) -> None:

@@ -122,7 +122,7 @@ def test_opcheck_registration(compiled: None) -> None:
 def test_cpu_output_blocks_are_recycled(compiled: None) -> None:
     """The CPU op keeps freed output blocks for the next call of the same size (no fresh pages, no page
     faults per call); a recycled block is fully overwritten, so a render after a different one is exact."""
-    from plana3r_core.bench.room_layout import room_scene
+    from bench.room_layout import room_scene
     from plana3r_core.render import render_primitives
 
     a, b = room_scene(90, height=64, width=96, seed=1), room_scene(60, height=64, width=96, seed=2)

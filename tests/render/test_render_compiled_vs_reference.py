@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from plana3r_core.bench.room_layout import room_scene
+from bench.room_layout import room_scene
 from plana3r_core.geometry import quat_normalize
 from plana3r_core.render import render_primitives
 

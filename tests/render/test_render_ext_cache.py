@@ -39,8 +39,8 @@ def test_two_entry_points_share_one_build(tmp_path: Path, real_pair_dir: Path) -
     before = _stamp(cache / info.directory.name)
     assert f"{info.name}.so" in before
 
-    # 1: like the worker of `make serve`: `python -m plana3r_core.cli ...`, PATH without the venv
-    a = _run([sys.executable, "-m", "plana3r_core.cli", "build-ext", "--no-check"], cache, SYSTEM_PATH)
+    # 1: like the worker of `make serve`: `python -m plana3r_cli ...`, PATH without the venv
+    a = _run([sys.executable, "-m", "plana3r_cli", "build-ext", "--no-check"], cache, SYSTEM_PATH)
     assert "native extension loaded (cached build)" in a, a
     # 2: `plana3r reconstruct` (one photo) in an activated venv: the console script, the venv first on PATH
     image, K = real_pair_dir / "rgb" / "0000.jpg", real_pair_dir / "intrinsics.txt"

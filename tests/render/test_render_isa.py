@@ -15,7 +15,7 @@ from plana3r_ext import isa, loader
 
 SCRIPT = r"""
 import sys, torch
-from plana3r_core.bench.room_layout import room_scene
+from bench.room_layout import room_scene
 from plana3r_core.render import render_primitives
 from plana3r_ext.loader import load
 info = load()

@@ -82,7 +82,7 @@ def service_env(redis_url: str, data_dir: Path, **extra: str) -> dict[str, str]:
 
 def start_worker(env: dict[str, str], log: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "plana3r_core.cli", "worker", *args],
+        [sys.executable, "-m", "plana3r_cli", "worker", *args],
         env=env,
         cwd=REPO,
         stdout=open(log, "ab"),

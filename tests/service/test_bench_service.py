@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 
-from plana3r_core.cli import main
+from plana3r_cli.main import main
 
 
 def test_bench_service_small(tmp_path, capsys) -> None:

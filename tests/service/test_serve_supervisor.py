@@ -54,7 +54,7 @@ def serve(tmp_path):
         )
         env.update(env_extra)
         log = tmp_path / "serve.log"
-        cmd = [sys.executable, "-m", "plana3r_core.cli", "serve", "--port", str(port), "--workers", "1"]
+        cmd = [sys.executable, "-m", "plana3r_cli", "serve", "--port", str(port), "--workers", "1"]
         cmd += ["--data-dir", str(tmp_path / "data")]
         with open(log, "wb") as out:
             proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)

@@ -33,7 +33,7 @@ def test_serve_submit_and_shutdown(tmp_path, real_pair_dir):
             [
                 sys.executable,
                 "-m",
-                "plana3r_core.cli",
+                "plana3r_cli",
                 "serve",
                 "--port",
                 str(port),
@@ -63,7 +63,7 @@ def test_serve_submit_and_shutdown(tmp_path, real_pair_dir):
             [
                 sys.executable,
                 "-m",
-                "plana3r_core.cli",
+                "plana3r_cli",
                 "submit",
                 *map(str, imgs),
                 "--intrinsics",
@@ -96,7 +96,7 @@ def test_serve_submit_and_shutdown(tmp_path, real_pair_dir):
             [
                 sys.executable,
                 "-m",
-                "plana3r_core.cli",
+                "plana3r_cli",
                 "submit",
                 *[str(imgs[0])] * 17,
                 "--server",
@@ -140,7 +140,7 @@ def test_serve_refuses_public_bind_without_keys(tmp_path):
         [
             sys.executable,
             "-m",
-            "plana3r_core.cli",
+            "plana3r_cli",
             "serve",
             "--host",
             "0.0.0.0",

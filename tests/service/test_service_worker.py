@@ -146,7 +146,7 @@ def test_pipeline_error_fails_with_problem_and_no_traceback(env, procs, rconn, t
 def test_worker_that_cannot_load_fails_loudly(env, tmp_path):
     env["PLANA3R_PIPELINE"] = "worker.backends:NoSuchBackend"
     p = subprocess.run(
-        [sys.executable, "-m", "plana3r_core.cli", "worker"],
+        [sys.executable, "-m", "plana3r_cli", "worker"],
         env=env,
         cwd=REPO,
         capture_output=True,

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from plana3r_core.cli import main
+from plana3r_cli.main import main
 from plana3r_core.data import HELDOUT_SEED_BASE, TRAIN_SEED_LIMIT
 from plana3r_core.data.real import DataFormatError
 from plana3r_core.evaluation.baselines import sift_essential_pose

@@ -190,7 +190,7 @@ def test_sigterm_checkpoints_and_stops_cleanly(tmp_path) -> None:
     import time
 
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "plana3r_core.cli", "train", "--out", str(out), "--steps", "100000",
+    cmd = [sys.executable, "-m", "plana3r_cli", "train", "--out", str(out), "--steps", "100000",
            "--batch-size", "2", "--width", "64", "--height", "48", "--warmup-steps", "1", "--val-every", "0",
            "--ckpt-every", "100000", "--log-every", "1", "--threads", "1", "--device", "cpu",
            "--no-render-epochs", "1"]  # fmt: skip

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from plana3r_core.cli import main
+from plana3r_cli.main import main
 
 
 def test_bench_twoview_rows(tmp_path: Path, synthetic_pairs, capsys) -> None:

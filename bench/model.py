@@ -252,7 +252,7 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from plana3r_core.bench.machine import header_line, machine_info
+    from bench.machine import header_line, machine_info
     from plana3r_core.model import build_model
 
     if args.threads:

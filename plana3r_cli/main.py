@@ -1,4 +1,4 @@
-"""The `plana3r` command line.
+"""The `plana3r` command line: the command table and `main` (the console script's entry point).
 
 Each subcommand lives in its own module, imported only when that subcommand runs, so `plana3r --help` stays
 fast and no subcommand pays for another's imports (torch, the native extension, FastAPI...). A command
@@ -28,10 +28,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("serve",): ("service.serve", "start Redis (if needed), workers and the API on this machine"),
     ("worker",): ("worker.command", "run one RQ worker process (scale-out)"),
     ("submit",): ("service.client", "submit images to a running server and download the results"),
-    ("bench", "render"): ("plana3r_core.bench.render", "renderer speed: reference vs compiled"),
-    ("bench", "model"): ("plana3r_core.bench.model", "per-stage model/pipeline timings"),
-    ("bench", "planes"): ("plana3r_core.bench.planes", "merge + segmentation + export timings"),
-    ("bench", "service"): ("service.bench", "API submit latency and overhead"),
+    ("bench", "render"): ("bench.render", "renderer speed: reference vs compiled"),
+    ("bench", "model"): ("bench.model", "per-stage model/pipeline timings"),
+    ("bench", "planes"): ("bench.planes", "merge + segmentation + export timings"),
+    ("bench", "service"): ("bench.service", "API submit latency and overhead"),
 }
 
 
@@ -99,7 +99,3 @@ def main(argv: list[str] | None = None) -> int:
         level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
     return int(module.run(args) or 0)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """`plana3r bench render`: renderer speed, torch reference vs compiled op, on room-from-inside layouts.
 
-For P = 768, 1417, 3072 primitives at 512x384 (plana3r_core.bench.room_layout) it times the forward
+For P = 768, 1417, 3072 primitives at 512x384 (bench.room_layout) it times the forward
 (depth, alpha, normal, median, prim_id) and forward+backward (random upstream gradients on every map,
 gradients for centres, quaternions and radii) of both backends, and prints a table with the speed-ups.
 Times are medians over repeats, after one warm-up call.  `--json FILE` writes
@@ -57,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_ext.isa import chosen_isa
     from plana3r_ext.loader import load
 
-    from plana3r_core.bench.machine import header_line, machine_info
-    from plana3r_core.bench.room_layout import room_scene
+    from bench.machine import header_line, machine_info
+    from bench.room_layout import room_scene
     from plana3r_core.render import render_primitives
 
     device = torch.device(args.device)

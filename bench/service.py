@@ -40,7 +40,7 @@ import threading
 import time
 from pathlib import Path
 
-from plana3r_core.bench.machine import header_line, machine_info
+from bench.machine import header_line, machine_info
 from service.processes import api_argv, free_port, redis_server_argv
 
 GOAL_OVERHEAD_P50_MS = 50.0
@@ -226,7 +226,7 @@ class Stack:
         for _ in range(n):
             self.workers.append(
                 subprocess.Popen(
-                    [sys.executable, "-m", "plana3r_core.cli", "worker", "--log-level", "WARNING"],
+                    [sys.executable, "-m", "plana3r_cli", "worker", "--log-level", "WARNING"],
                     env=self.env,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
@@ -254,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
     import redis
 
     if shutil.which("redis-server") is None:
-        print("plana3r bench service: redis-server is not installed", file=sys.stderr)  # noqa: T201
+        print("plana3r bench service: redis-server is not installed", file=sys.stderr)
         return 2
     logging.getLogger("httpx").setLevel(logging.WARNING)  # the start-up polls, not a line per request
     root = Path(tempfile.mkdtemp(prefix="plana3r-bench-"))
@@ -376,7 +376,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if profile is not None:
         res["profile"] = profile
-    print(header_line(res["machine"]))  # noqa: T201
+    print(header_line(res["machine"]))
     _print_table(res)
     if profile is not None:
         _print_profile(profile)
@@ -420,7 +420,7 @@ def _print_table(r: dict) -> None:
         f">= {GOAL_SUBMISSIONS_PER_S:.0f} submissions/s: {'met' if g['throughput'] else 'NOT met'} "
         f"({r['cpu_cores']} cores, {r['submissions']} submissions, {r['jobs']} jobs, {r['errors']} errors)"
     )
-    print("\n".join(out))  # noqa: T201
+    print("\n".join(out))
 
 
 # ------------------------------------------------------------------------------------------- --profile
@@ -484,8 +484,8 @@ def summarise_stacks(paths: list[Path], top: int = 25) -> dict:
 
 
 def _print_profile(p: dict) -> None:
-    print(f"\nAPI processes, py-spy, {p['samples']} busy samples during the submit phase")  # noqa: T201
+    print(f"\nAPI processes, py-spy, {p['samples']} busy samples during the submit phase")
     for kind in ("inclusive", "self"):
-        print(f"{kind}:")  # noqa: T201
+        print(f"{kind}:")
         for row in p[kind]:
-            print(f"  {row['share']:6.1%}  {row['frame']}")  # noqa: T201
+            print(f"  {row['share']:6.1%}  {row['frame']}")

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from plana3r_core.bench.machine import header_line, machine_info
+from bench.machine import header_line, machine_info
 
 GOAL_MS = 150.0
 
@@ -143,7 +143,7 @@ def _prepare(args: argparse.Namespace) -> _Bench:
     """The scene (`scenes.large_scene`), two views, and the merge a job would have done."""
     import numpy as np
 
-    from plana3r_core.bench import scenes
+    from bench import scenes
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.reconstruction import Reconstruction
 
