@@ -67,7 +67,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def _load_pair(folder: Path | None):
     import numpy as np
 
-    from plana3r_core.preprocess import load_image
+    from plana3r_core.inputs.preprocess import load_image
 
     if folder is None:
         import os
@@ -106,8 +106,8 @@ class _Timer:
 def _one_pair(model, images, K, variant: str, render_backend, encode: Callable, decode: Callable) -> dict:
     import torch
 
+    from plana3r_core.inputs.preprocess import prepare_image
     from plana3r_core.model.hppa import boundary_mask, select_primitives
-    from plana3r_core.preprocess import prepare_image
     from plana3r_core.render import render_primitives
 
     cfg = model.config

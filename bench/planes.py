@@ -100,7 +100,7 @@ class _Bench:
 
     def render(self, backend: str | None) -> list:
         """The id render of every view."""
-        from plana3r_core.segment import render_prim_ids
+        from plana3r_core.planes.segment import render_prim_ids
 
         return [
             render_prim_ids(self.merged, v.K, T, v.height, v.width, backend)
@@ -109,7 +109,7 @@ class _Bench:
 
     def label(self, ids: list) -> None:
         """Labels, depth and normal maps of every view from its id render."""
-        from plana3r_core.segment import segment_view
+        from plana3r_core.planes.segment import segment_view
 
         for v, pid in zip(self.views, ids, strict=True):
             seg = segment_view(v, self.merged, self.options.min_mask_px, prim_id=pid)
@@ -160,7 +160,7 @@ def _prepare(args: argparse.Namespace) -> _Bench:
 
 
 def _merge(bench: _Bench):
-    from plana3r_core.merge import merge_primitives
+    from plana3r_core.planes.merge import merge_primitives
 
     return merge_primitives(bench.prims, bench.options.merge)
 
@@ -238,7 +238,7 @@ def _baseline(bench: _Bench) -> dict:
     minutes), against the compiled renderer on the same input, in the same run."""
     import numpy as np
 
-    from plana3r_core.segment import render_prim_ids
+    from plana3r_core.planes.segment import render_prim_ids
 
     args, v = bench.args, bench.views[0]
     h, w_ = max(8, args.height // 4), max(8, args.width // 4)

@@ -17,7 +17,6 @@ module is present) merge + segmentation.
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -29,11 +28,12 @@ import torch
 from torch import Tensor, nn
 
 from plana3r_core.geometry import invert_pose
+from plana3r_core.inputs.preprocess import Geometry, check_image, check_intrinsics, prepare_image
+from plana3r_core.inputs.resolution import MAX_OUTPUT_SIDE, bound_view
 from plana3r_core.options import ReconstructOptions
-from plana3r_core.preprocess import Geometry, check_image, check_intrinsics, prepare_image
+from plana3r_core.planes.stage import build_planes
 from plana3r_core.primitives import Primitives
 from plana3r_core.reconstruction import Reconstruction, ViewResult
-from plana3r_core.resolution import MAX_OUTPUT_SIDE, bound_view
 
 logger = logging.getLogger(__name__)
 
@@ -373,7 +373,7 @@ def reconstruct(
     (when the planes module runs).
     render_backend: the renderer backend of every render, the views' and the planes' id renders
     (`plana3r_core.render.render_primitives`'s `backend`; None = compiled).
-    max_output_side: long side of the per-view maps (`plana3r_core.resolution`; None = as uploaded).
+    max_output_side: long side of the per-view maps (`plana3r_core.inputs.resolution`; None = as uploaded).
     Returns poses T_1_from_k, primitives in camera 1's frame and per-view maps at the uploaded resolution
     (scaled down, with K, where the long side exceeds max_output_side).
     """
@@ -397,8 +397,4 @@ def reconstruct(
         primitives=Primitives.cat([p for p in run.view_prims if p is not None]).to("cpu"),
         timings_ms=run.stages.timings_ms,
     )
-    if importlib.util.find_spec("plana3r_core.planes") is not None:
-        from plana3r_core.planes import build_planes
-
-        recon = build_planes(recon, options, progress, backend=render_backend)
-    return recon
+    return build_planes(recon, options, progress, backend=render_backend)

@@ -37,7 +37,7 @@ class Reconstruction:
     model: str
     views: list[ViewResult]
     primitives: Primitives  # all selected primitives, frame 0
-    planes: list[Any] = field(default_factory=list)  # plane instances (plana3r_core.merge.PlaneInstance)
+    planes: list[Any] = field(default_factory=list)  # plane instances (planes.merge.PlaneInstance)
     primitive_plane: np.ndarray | None = None  # [P] int64 instance id per primitive (0 = none)
     plane_primitives: Primitives | None = None  # `primitives` snapped onto their instance planes (merge)
     timings_ms: dict[str, float] = field(default_factory=dict)

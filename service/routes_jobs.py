@@ -248,8 +248,8 @@ def _check_job_pixels(images: list[ImageIn], limit: int) -> None:
 
 def _check_network_fit(images: list[ImageIn], model: str) -> None:
     """Every image must crop to a usable network input of `model` (not too small or too elongated)."""
+    from plana3r_core.inputs.preprocess import plan_geometry
     from plana3r_core.model.configs import get_config
-    from plana3r_core.preprocess import plan_geometry
 
     try:
         cfg = get_config(model)

@@ -1,6 +1,6 @@
 """Validation of an upload before anything is queued: images (format, size, pixel count, decode),
-intrinsics (`plana3r_core.intrinsics`: finite, focal lengths in range, principal point inside the image)
-and options.
+intrinsics (`plana3r_core.inputs.intrinsics`: finite, focal lengths in range, principal point inside the
+image) and options.
 
 Every failure raises `ProblemError` with a stable type; nothing here touches Redis or the filesystem.
 """
@@ -17,7 +17,7 @@ from PIL import Image
 from pydantic import ValidationError
 
 from jobs.settings import Settings
-from plana3r_core.intrinsics import Intrinsics, IntrinsicsError
+from plana3r_core.inputs.intrinsics import Intrinsics, IntrinsicsError
 from plana3r_core.options import ReconstructOptions
 from service.png_check import png_data_complete
 from service.problems import ProblemError

@@ -25,8 +25,8 @@ from rq.timeouts import JobTimeoutException
 
 from jobs.manifest import JOB_STAGES
 from jobs.problems import problem_body
+from plana3r_core.inputs.resolution import bound_view
 from plana3r_core.options import ReconstructOptions
-from plana3r_core.resolution import bound_view
 from worker import limits, runtime
 
 logger = logging.getLogger(__name__)

@@ -116,10 +116,10 @@ def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
 
 def run(args: argparse.Namespace) -> int:
     from plana3r_core.export import write_artifacts
+    from plana3r_core.inputs.preprocess import load_image
     from plana3r_core.model import load_model
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.pipeline import reconstruct
-    from plana3r_core.preprocess import load_image
 
     try:
         for p in args.images:

@@ -4,7 +4,7 @@
 
 Files (k = 0-based view index), each written atomically (temporary name, then rename):
 
-    result.json                 always (schema: plana3r_core.result_schema)
+    result.json                 always (schema: plana3r_core.export.result_schema)
     scene.glb                   "glb" in options.outputs
     scene_textured.glb          "glb_textured"
     primitives.ply              "ply"
@@ -13,7 +13,7 @@ Files (k = 0-based view index), each written atomically (temporary name, then re
     views/{k}/depth.png         uint16 millimetres from the refitted planes (0 = invalid)
     views/{k}/normal.png        RGB (n + 1)/2·255 of camera-k normals (0 = invalid)
 
-`recon` must have gone through `plana3r_core.planes.build_planes`.
+`recon` must have gone through `plana3r_core.planes.stage.build_planes`.
 """
 
 from __future__ import annotations
@@ -69,7 +69,9 @@ def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOp
     out_dir = Path(out_dir)
     missing = [v.index for v in recon.views if v.labels is None or v.plane_depth is None]
     if missing:
-        raise ValueError(f"views {missing} have no segmentation: run plana3r_core.planes.build_planes first")
+        raise ValueError(
+            f"views {missing} have no segmentation: run plana3r_core.planes.stage.build_planes first"
+        )
     t0 = time.perf_counter()
     written: dict[str, Path] = {}
 

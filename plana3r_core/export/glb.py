@@ -30,7 +30,7 @@ import numpy as np
 from PIL import Image
 
 from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
-from plana3r_core.merge import PlaneInstance
+from plana3r_core.planes.merge import PlaneInstance
 from plana3r_core.primitives import Primitives
 from plana3r_core.reconstruction import Reconstruction, ViewResult
 

@@ -30,7 +30,7 @@ def rgb_png(rgb: np.ndarray) -> bytes:
 
 def overlay_png(image: np.ndarray, labels: np.ndarray) -> bytes:
     """views/{k}/segmentation.png: the colour overlay of `labels` on the RGB image."""
-    from plana3r_core.segment import overlay
+    from plana3r_core.planes.segment import overlay
 
     return rgb_png(overlay(image, labels))
 

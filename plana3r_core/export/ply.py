@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from plana3r_core import palette
 from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
+from plana3r_core.planes import palette
 from plana3r_core.primitives import Primitives
 
 VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])

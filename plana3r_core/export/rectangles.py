@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plana3r_core.merge import as_float64
+from plana3r_core.planes.merge import as_float64
 from plana3r_core.primitives import Primitives
 
 

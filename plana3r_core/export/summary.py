@@ -1,13 +1,13 @@
-"""result.json: the JSON summary of a reconstruction (schema: plana3r_core.result_schema)."""
+"""result.json: the JSON summary of a reconstruction (schema: plana3r_core.export.result_schema)."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from plana3r_core.export.result_schema import Counts, PlaneSummary, ResultSummary, TwoViewSummary, ViewSummary
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.reconstruction import Reconstruction
-from plana3r_core.result_schema import Counts, PlaneSummary, ResultSummary, TwoViewSummary, ViewSummary
 
 
 def _matrix(a: np.ndarray) -> list[list[float]]:

@@ -67,7 +67,7 @@ def test_worker_process_imports_no_fastapi():
 def test_api_process_imports_no_torch_and_no_worker():
     mods = _loaded_after(
         "from service.app import create_app\nimport service.routes_jobs, service.serve\n"
-        "from jobs.manifest import predicts_fov\nfrom plana3r_core.preprocess import plan_geometry\n"
+        "from jobs.manifest import predicts_fov\nfrom plana3r_core.inputs.preprocess import plan_geometry\n"
         "assert predicts_fov('plana3r-v2') and not predicts_fov('tiny')"
     )
     assert "torch" not in mods and "worker" not in mods

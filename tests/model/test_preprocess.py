@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plana3r_core.preprocess import check_intrinsics, plan_geometry, prepare_image
+from plana3r_core.inputs.preprocess import check_intrinsics, plan_geometry, prepare_image
 
 # (W, H) uploaded -> expected network (W, H) at long side 512, and the crop's (left, top)
 CASES = [

@@ -6,7 +6,7 @@ import pytest
 from planes_fixtures import room_reconstruction
 
 from plana3r_core.options import ReconstructOptions
-from plana3r_core.planes import build_planes
+from plana3r_core.planes.stage import build_planes
 from plana3r_core.reconstruction import Reconstruction
 
 

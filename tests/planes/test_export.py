@@ -12,10 +12,10 @@ import trimesh
 from glb_validation import errors, validate, validator_problem
 
 from plana3r_core.export import VIEW_FILES, glb, images, ply, write_artifacts
+from plana3r_core.export.result_schema import ResultSummary
 from plana3r_core.export.summary import build_summary
 from plana3r_core.options import ReconstructOptions
 from plana3r_core.reconstruction import Reconstruction
-from plana3r_core.result_schema import ResultSummary
 
 ALL = ReconstructOptions(outputs=["glb", "glb_textured", "ply", "views", "json"])
 
@@ -203,7 +203,7 @@ def test_result_schema_rejects_bad_values(planes_recon):
 def test_empty_scene_exports(tmp_path):
     from planes_fixtures import make_view
 
-    from plana3r_core.planes import build_planes
+    from plana3r_core.planes.stage import build_planes
     from plana3r_core.primitives import Primitives
 
     recon = Reconstruction(model="empty", views=[make_view(0, np.eye(4))], primitives=Primitives.empty())

@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench import scenes
-from plana3r_core import palette
-from plana3r_core.merge import merge_primitives
 from plana3r_core.options import MergeOptions
+from plana3r_core.planes import palette
+from plana3r_core.planes.merge import merge_primitives
 from plana3r_core.primitives import Primitives
 
 
@@ -173,7 +173,7 @@ def test_random_primitives_merge_is_well_formed_and_order_free(seed, n):
 
 
 def test_hopelessly_overlapping_primitives_fail_cleanly(monkeypatch):
-    import plana3r_core.merge as merge_mod
+    import plana3r_core.planes.merge as merge_mod
 
     monkeypatch.setattr(merge_mod, "MAX_CANDIDATE_PAIRS", 1000)
     n = 200  # 200 coincident 2 m rectangles: 19 900 candidate pairs
@@ -208,7 +208,7 @@ def test_union_area_of_rotated_overlapping_rectangles():
 
 
 def test_union_rasterisation_in_chunks_gives_the_same_areas(monkeypatch):
-    import plana3r_core.merge as merge_mod
+    import plana3r_core.planes.merge as merge_mod
 
     prims = scenes.room_scene((8, 6), views=2, offset_m=0.01, tilt_deg=3.0, seed=1)
     ref = merge_primitives(prims)
@@ -226,7 +226,7 @@ def test_components_match_scipy(seed, n, density):
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from plana3r_core.merge import _components, _relabel
+    from plana3r_core.planes.merge import _components, _relabel
 
     rng = np.random.default_rng(seed)
     edges = rng.integers(0, n, (int(density * n), 2))
@@ -246,7 +246,7 @@ def test_components_match_scipy(seed, n, density):
 def test_adjacency_shortcut_equals_the_full_test(seed, scale, max_tilt_deg):
     # near-coplanar and tilted rectangles at several scales: the distance shortcut must never change a
     # decision of the separating-axis test
-    from plana3r_core.merge import ADJACENCY_GAP_M, _adjacent, _candidate_pairs, _geometry, _touches
+    from plana3r_core.planes.merge import ADJACENCY_GAP_M, _adjacent, _candidate_pairs, _geometry, _touches
 
     rng = np.random.default_rng(seed)
     n = 300

@@ -11,8 +11,8 @@ from glb_validation import errors, validate
 from plana3r_cli.main import main
 from plana3r_core.commands.reconstruct import read_intrinsics
 from plana3r_core.export import images
+from plana3r_core.export.result_schema import ResultSummary
 from plana3r_core.model import get_config
-from plana3r_core.result_schema import ResultSummary
 
 
 def test_reconstruct_real_pair_end_to_end(real_pair_dir, tmp_path, capsys):

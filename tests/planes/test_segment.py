@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from planes_fixtures import K, room_reconstruction
 
-from plana3r_core import palette
 from plana3r_core.options import ReconstructOptions
-from plana3r_core.planes import build_planes
-from plana3r_core.segment import blend_percent, min_mask_pixels, overlay, plane_maps
+from plana3r_core.planes import palette
+from plana3r_core.planes.segment import blend_percent, min_mask_pixels, overlay, plane_maps
+from plana3r_core.planes.stage import build_planes
 
 
 def test_build_planes_fills_planes_labels_and_maps(planes_run):

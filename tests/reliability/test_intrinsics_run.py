@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from plana3r_core.intrinsics import FOCAL_RANGE
+from plana3r_core.inputs.intrinsics import FOCAL_RANGE
 from service.problems import ProblemError
 from service.uploads import ImageIn, parse_intrinsics
 

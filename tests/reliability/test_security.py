@@ -110,7 +110,7 @@ class LeakyBackend(SimulatedBackend):
 class LeakyBackend2(SimulatedBackend):
     def reconstruct(self, images, intrinsics, options, progress):
         progress("merge", 0.0)
-        raise PathError('bad value\n  File "/work/main/plana3r_core/merge.py", line 10\nC:\\temp\\x')
+        raise PathError('bad value\n  File "/work/main/plana3r_core/planes/merge.py", line 10\nC:\\temp\\x')
 
 
 @pytest.mark.parametrize("backend_cls", [LeakyBackend, LeakyBackend2])

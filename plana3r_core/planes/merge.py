@@ -22,7 +22,7 @@ facing the cameras, offset > 0 is the distance of camera 1 from the plane.  Inst
 member rectangles rasterised in the plane at <= 1 cm) is below `min_area_m2` are dropped (id 0).
 
 Instance ids are 1..M, by decreasing area; ties by the smallest member key (view, level, cell row, cell
-col).  Colours come from `plana3r_core.palette`, keyed by id.
+col).  Colours come from `plana3r_core.planes.palette`, keyed by id.
 """
 
 from __future__ import annotations
@@ -35,9 +35,9 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from plana3r_core import palette
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.options import MergeOptions
+from plana3r_core.planes import palette
 from plana3r_core.primitives import Primitives
 
 log = logging.getLogger(__name__)

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import torch
 
-from plana3r_core.merge import MergeResult
+from plana3r_core.planes.merge import MergeResult
 from plana3r_core.reconstruction import ViewResult
 
 log = logging.getLogger(__name__)
@@ -156,7 +156,7 @@ def segment_view(
 
 def overlay(image: np.ndarray, labels: np.ndarray, alpha: float = 0.7) -> np.ndarray:
     """[H, W, 3] uint8 RGB: alpha·colour + (1 - alpha)·image on labelled pixels, the image elsewhere."""
-    from plana3r_core import palette
+    from plana3r_core.planes import palette
 
     if image.shape[:2] != labels.shape:
         raise ValueError(f"image {image.shape[:2]} and labels {labels.shape} differ in size")

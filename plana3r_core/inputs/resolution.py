@@ -5,7 +5,7 @@ The network works at 256-512 px; only the per-view outputs (rendered depth / nor
 PNGs) are made at the image's own resolution. An image whose long side is over `MAX_OUTPUT_SIDE` is
 therefore resized (area-averaging) to that long side before anything else, and its intrinsics with it,
 exactly (pixel centres at integer coordinates: u' + 0.5 = s (u + 0.5), the convention of
-`plana3r_core.preprocess`). A view's K, width and height in the result describe its maps.
+`plana3r_core.inputs.preprocess`). A view's K, width and height in the result describe its maps.
 """
 
 from __future__ import annotations

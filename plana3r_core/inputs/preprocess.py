@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from PIL import Image, ImageOps
 
-from plana3r_core.intrinsics import Intrinsics
+from plana3r_core.inputs.intrinsics import Intrinsics
 
 if TYPE_CHECKING:  # torch is imported where it is used: `plan_geometry` is read by the API (no torch)
     from torch import Tensor
@@ -129,5 +129,5 @@ def load_image(path: str | Path) -> np.ndarray:
 
 
 def check_intrinsics(K: object, height: int, width: int, index: int = 0) -> np.ndarray:
-    """A usable pinhole K [3, 3] for a `height` x `width` image (rules: `plana3r_core.intrinsics`)."""
+    """A usable pinhole K [3, 3] for a `height` x `width` image (rules: `plana3r_core.inputs.intrinsics`)."""
     return Intrinsics.from_matrix(K, index).checked(width, height, index).matrix()

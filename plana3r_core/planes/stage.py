@@ -13,10 +13,10 @@ import logging
 import time
 from collections.abc import Callable
 
-from plana3r_core.merge import merge_primitives
 from plana3r_core.options import ReconstructOptions
+from plana3r_core.planes.merge import merge_primitives
+from plana3r_core.planes.segment import segment_view
 from plana3r_core.reconstruction import Reconstruction
-from plana3r_core.segment import segment_view
 
 log = logging.getLogger(__name__)
 
