@@ -108,6 +108,14 @@ def _problem_text(r: Any) -> str:
         return f"HTTP {r.status_code}"
 
 
+class _SubmitError(Exception):
+    """Stop `plana3r submit` with this exit status, after saying why."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
 def run(args: argparse.Namespace) -> int:
     import logging
 
@@ -115,24 +123,50 @@ def run(args: argparse.Namespace) -> int:
 
     if args.log_level.upper() != "DEBUG":
         logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request is noise here
+    bar = ProgressBar(not args.no_progress)
+    try:
+        data, files = _form(args), _image_parts(args.images)
+        with httpx.Client(base_url=args.server.rstrip("/"), headers=_headers(args), timeout=60.0) as client:
+            job, url = _submit(client, args.server, files, data)
+            _say(f"job {job['id']} {job['status']}")
+            job = _wait(client, url, job, bar, args.timeout)
+            written = download_all(client, job, args.out)
+    except _SubmitError as stop:
+        _say(str(stop))
+        return stop.code
+    result = json.loads((args.out / "result.json").read_text()) if (args.out / "result.json").exists() else {}
+    planes = len(result.get("planes", []))
+    _say(f"job {job['id']} succeeded: {planes} planes, {len(written)} files in {args.out}")
+    return 0
 
+
+def _headers(args: argparse.Namespace) -> dict[str, str]:
     headers = {"Authorization": f"Bearer {args.api_key}"} if args.api_key else {}
     if args.idempotency_key:
         headers["Idempotency-Key"] = args.idempotency_key
+    return headers
+
+
+def _form(args: argparse.Namespace) -> dict[str, str]:
+    """The form fields besides the images: `intrinsics` and `options` (JSON), where given."""
     data: dict[str, str] = {}
     try:
         if args.intrinsics:
             data["intrinsics"] = json.dumps(load_intrinsics(args.intrinsics))
         options = json.loads(args.options) if args.options else {}
     except (OSError, ValueError) as exc:
-        _say(f"plana3r submit: {exc}")
-        return 2
+        raise _SubmitError(2, f"plana3r submit: {exc}") from exc
     if args.model:
         options["model"] = args.model
     if options:
         data["options"] = json.dumps(options)
+    return data
+
+
+def _image_parts(images: list[Path]) -> list[tuple[str, tuple[str, bytes, str]]]:
+    """The `images` file parts, named view{k}.<ext> in view order."""
     try:
-        files = [
+        return [
             (
                 "images",
                 (
@@ -141,55 +175,54 @@ def run(args: argparse.Namespace) -> int:
                     MIME.get(p.suffix.lower(), "application/octet-stream"),
                 ),
             )
-            for k, p in enumerate(args.images)
+            for k, p in enumerate(images)
         ]
     except OSError as exc:
-        _say(f"plana3r submit: cannot read {exc.filename}: {exc.strerror}")
-        return 2
+        raise _SubmitError(2, f"plana3r submit: cannot read {exc.filename}: {exc.strerror}") from exc
 
-    bar = ProgressBar(not args.no_progress)
-    with httpx.Client(base_url=args.server.rstrip("/"), headers=headers, timeout=60.0) as client:
-        try:
-            r = client.post("/v1/jobs", files=files, data=data)
-        except httpx.HTTPError as exc:
-            _say(f"plana3r submit: cannot reach {args.server}: {exc}")
-            return 3
-        if r.status_code not in (200, 202):
-            _say(f"plana3r submit: refused: {_problem_text(r)}")
-            return 2
-        job = r.json()
-        url = r.headers.get("location", f"/v1/jobs/{job['id']}")
-        _say(f"job {job['id']} {job['status']}")
-        deadline = time.time() + args.timeout
-        delay = 0.2
-        while job["status"] in ("queued", "running"):
-            if time.time() > deadline:
-                bar.done()
-                _say(f"plana3r submit: still {job['status']} after {args.timeout:.0f} s; job {job['id']}")
-                return 1
-            bar.show(job["status"], job["progress"].get("stage"), job["progress"].get("fraction", 0.0))
-            time.sleep(delay)
-            delay = min(delay * 1.3, 2.0)
-            try:
-                r = client.get(url)
-            except httpx.HTTPError:
-                continue  # transient: keep polling
-            if r.status_code != 200:
-                bar.done()
-                _say(f"plana3r submit: {_problem_text(r)}")
-                return 1
-            job = r.json()
+
+def _submit(client: Any, server: str, files: list, data: dict[str, str]) -> tuple[dict[str, Any], str]:
+    """POST the job: its public record and its URL."""
+    import httpx
+
+    try:
+        r = client.post("/v1/jobs", files=files, data=data)
+    except httpx.HTTPError as exc:
+        raise _SubmitError(3, f"plana3r submit: cannot reach {server}: {exc}") from exc
+    if r.status_code not in (200, 202):
+        raise _SubmitError(2, f"plana3r submit: refused: {_problem_text(r)}")
+    job = r.json()
+    return job, r.headers.get("location", f"/v1/jobs/{job['id']}")
+
+
+def _wait(client: Any, url: str, job: dict[str, Any], bar: ProgressBar, timeout: float) -> dict[str, Any]:
+    """Poll the job (backing off 0.2 s -> 2 s) until it has finished: the succeeded job's record."""
+    import httpx
+
+    deadline = time.time() + timeout
+    delay = 0.2
+    while job["status"] in ("queued", "running"):
+        if time.time() > deadline:
+            bar.done()
+            msg = f"plana3r submit: still {job['status']} after {timeout:.0f} s; job {job['id']}"
+            raise _SubmitError(1, msg)
         bar.show(job["status"], job["progress"].get("stage"), job["progress"].get("fraction", 0.0))
-        bar.done()
-        if job["status"] != "succeeded":
-            err = job.get("error") or {}
-            _say(f"job {job['id']} {job['status']}: {err.get('detail', '')}")
-            return 1
-        written = download_all(client, job, args.out)
-    result = json.loads((args.out / "result.json").read_text()) if (args.out / "result.json").exists() else {}
-    planes = len(result.get("planes", []))
-    _say(f"job {job['id']} succeeded: {planes} planes, {len(written)} files in {args.out}")
-    return 0
+        time.sleep(delay)
+        delay = min(delay * 1.3, 2.0)
+        try:
+            r = client.get(url)
+        except httpx.HTTPError:
+            continue  # transient: keep polling
+        if r.status_code != 200:
+            bar.done()
+            raise _SubmitError(1, f"plana3r submit: {_problem_text(r)}")
+        job = r.json()
+    bar.show(job["status"], job["progress"].get("stage"), job["progress"].get("fraction", 0.0))
+    bar.done()
+    if job["status"] != "succeeded":
+        err = job.get("error") or {}
+        raise _SubmitError(1, f"job {job['id']} {job['status']}: {err.get('detail', '')}")
+    return job
 
 
 def download_all(client: Any, job: dict[str, Any], out: Path) -> list[Path]:
