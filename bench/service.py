@@ -38,6 +38,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench.machine import header_line, machine_info
@@ -249,10 +250,30 @@ class Stack:
                 p.kill()
 
 
-def run(args: argparse.Namespace) -> int:
-    import httpx
-    import redis
+@dataclass
+class _Submissions:
+    """The submit phase: POST latencies and the CPU both sides spent on them."""
 
+    latency_ms: list[float]
+    errors: int
+    per_s: float
+    server_cpu_ms: float  # per submission, redis-server + the API processes
+    client_cpu_ms: float  # per submission, this process
+    profile: dict | None
+
+
+@dataclass
+class _Jobs:
+    """The overhead phase: jobs one at a time, through the workers."""
+
+    end_to_end_ms: list[float] = field(default_factory=list)
+    overhead_ms: list[float] = field(default_factory=list)
+    compute_ms: list[float] = field(default_factory=list)
+    observed_ms: list[float] = field(default_factory=list)
+    errors: int = 0
+
+
+def run(args: argparse.Namespace) -> int:
     if shutil.which("redis-server") is None:
         print("plana3r bench service: redis-server is not installed", file=sys.stderr)
         return 2
@@ -264,125 +285,174 @@ def run(args: argparse.Namespace) -> int:
     body, post_headers = encode_submission(images, intr, API_KEY)
     try:
         stack.start()
-        with RawClient(stack.api_port) as c:
-            for _ in range(20):  # warm-up
-                status, _ = c.post("/v1/jobs", body, post_headers)
-                if status != 202:
-                    raise RuntimeError(f"warm-up submission answered {status}")
-        with httpx.Client(base_url=stack.url, timeout=30) as hc:
-            health = []
-            for _ in range(300):
-                t = time.perf_counter()
-                hc.get("/healthz")
-                health.append((time.perf_counter() - t) * 1000)
-
-        # ---- throughput: API alone (nothing consumes the queue)
-        lat: list[float] = []
-        errors = 0
-        lock = threading.Lock()
-        per = [args.submissions // args.concurrency] * args.concurrency
-        start = threading.Barrier(args.concurrency + 1, timeout=60)  # a client that cannot connect: fail
-
-        def client_loop(n: int, port: int) -> None:
-            nonlocal errors
-            with RawClient(port) as cl:
-                cl.conn.connect()
-                start.wait()
-                for _ in range(n):
-                    t = time.perf_counter()
-                    status, _ = cl.post("/v1/jobs", body, post_headers)
-                    dt = (time.perf_counter() - t) * 1000
-                    with lock:
-                        lat.append(dt)
-                        errors += status != 202
-
-        ports = stack.api_ports
-        threads = [
-            threading.Thread(target=client_loop, args=(n, ports[k % len(ports)])) for k, n in enumerate(per)
-        ]
-        for th in threads:
-            th.start()
-        server_pids = [p.pid for p in stack.procs]  # redis-server + uvicorn (and its children)
-        profilers = _start_profilers(args.profile, [p.pid for p in stack.procs[1:]]) if args.profile else []
-        start.wait()  # every client connected
-        cpu0 = _cpu_s(server_pids)
-        client0 = time.process_time()
-        t0 = time.perf_counter()
-        for th in threads:
-            th.join()
-        wall = time.perf_counter() - t0
-        profile = _stop_profilers(profilers) if profilers else None
-        server_cpu_ms = (_cpu_s(server_pids) - cpu0) * 1000 / max(1, len(lat))
-        client_cpu_ms = (time.process_time() - client0) * 1000 / max(1, len(lat))
-        rate = len(lat) / wall
-
-        # ---- overhead: workers on, one job at a time
-        conn = redis.Redis(port=stack.redis_port, decode_responses=True)
-        for key in conn.scan_iter(match="rq:queue:*"):
-            conn.delete(key)  # drop the throughput phase's backlog
-        stack.start_workers(args.workers)
-        e2e, overhead, compute, observed = [], [], [], []
-        with RawClient(stack.api_port) as c:
-            for _ in range(args.jobs):
-                t_send = time.time()
-                status, resp = c.post("/v1/jobs", body, post_headers)
-                if status != 202:
-                    errors += 1
-                    continue
-                job_id = json.loads(resp)["id"]
-                key = f"plana3r:job:{job_id}"
-                while conn.hget(key, "status") not in ("succeeded", "failed"):
-                    time.sleep(0.002)
-                t_seen = time.time()
-                h = conn.hgetall(key)
-                if h["status"] != "succeeded":
-                    errors += 1
-                    continue
-                total = (float(h["finished_at"]) - t_send) * 1000
-                e2e.append(total)
-                compute.append(float(h["compute_ms"]))
-                overhead.append(total - float(h["compute_ms"]))
-                observed.append((t_seen - t_send) * 1000)
+        _warm_up(stack, body, post_headers)
+        health = _healthz_ms(stack)
+        subs = _submit_phase(stack, body, post_headers, args)
+        jobs = _overhead_phase(stack, body, post_headers, args)
     finally:
         stack.stop()
         shutil.rmtree(root, ignore_errors=True)
+    res = _results(args, images, health, subs, jobs)
+    _report(res, args.json)
+    return 0 if res["errors"] == 0 else 1
 
+
+def _warm_up(stack: Stack, body: bytes, headers: dict[str, str]) -> None:
+    with RawClient(stack.api_port) as c:
+        for _ in range(20):
+            status, _ = c.post("/v1/jobs", body, headers)
+            if status != 202:
+                raise RuntimeError(f"warm-up submission answered {status}")
+
+
+def _healthz_ms(stack: Stack, n: int = 300) -> list[float]:
+    """The baseline: GET /healthz latencies, the cheapest request this server answers."""
+    import httpx
+
+    health = []
+    with httpx.Client(base_url=stack.url, timeout=30) as hc:
+        for _ in range(n):
+            t = time.perf_counter()
+            hc.get("/healthz")
+            health.append((time.perf_counter() - t) * 1000)
+    return health
+
+
+def _submit_phase(
+    stack: Stack, body: bytes, headers: dict[str, str], args: argparse.Namespace
+) -> _Submissions:
+    """Throughput of the API alone (nothing consumes the queue): `args.concurrency` keep-alive clients,
+    spread evenly over the API ports, each sending its share of `args.submissions`."""
+    lat: list[float] = []
+    errors = 0
+    lock = threading.Lock()
+    per = [args.submissions // args.concurrency] * args.concurrency
+    start = threading.Barrier(args.concurrency + 1, timeout=60)  # a client that cannot connect: fail
+
+    def client_loop(n: int, port: int) -> None:
+        nonlocal errors
+        with RawClient(port) as cl:
+            cl.conn.connect()
+            start.wait()
+            for _ in range(n):
+                t = time.perf_counter()
+                status, _ = cl.post("/v1/jobs", body, headers)
+                dt = (time.perf_counter() - t) * 1000
+                with lock:
+                    lat.append(dt)
+                    errors += status != 202
+
+    ports = stack.api_ports
+    threads = [
+        threading.Thread(target=client_loop, args=(n, ports[k % len(ports)])) for k, n in enumerate(per)
+    ]
+    for th in threads:
+        th.start()
+    server_pids = [p.pid for p in stack.procs]  # redis-server + uvicorn (and its children)
+    profilers = _start_profilers(args.profile, [p.pid for p in stack.procs[1:]]) if args.profile else []
+    start.wait()  # every client connected
+    cpu0 = _cpu_s(server_pids)
+    client0 = time.process_time()
+    t0 = time.perf_counter()
+    for th in threads:
+        th.join()
+    wall = time.perf_counter() - t0
+    profile = _stop_profilers(profilers) if profilers else None
+    n = max(1, len(lat))
+    return _Submissions(
+        latency_ms=lat,
+        errors=errors,
+        per_s=len(lat) / wall,
+        server_cpu_ms=(_cpu_s(server_pids) - cpu0) * 1000 / n,
+        client_cpu_ms=(time.process_time() - client0) * 1000 / n,
+        profile=profile,
+    )
+
+
+def _overhead_phase(stack: Stack, body: bytes, headers: dict[str, str], args: argparse.Namespace) -> _Jobs:
+    """The workers on, `args.jobs` jobs one at a time: end-to-end = POST sent -> the record's finished_at,
+    overhead = end-to-end - compute_ms; and what a client polling the record every 2 ms would see."""
+    import redis
+
+    from jobs.store import JobStore
+
+    conn = redis.Redis(port=stack.redis_port, decode_responses=True)
+    store = JobStore(conn)
+    for key in conn.scan_iter(match="rq:queue:*"):
+        conn.delete(key)  # drop the submit phase's backlog
+    stack.start_workers(args.workers)
+    jobs = _Jobs()
+    with RawClient(stack.api_port) as c:
+        for _ in range(args.jobs):
+            t_send = time.time()
+            status, resp = c.post("/v1/jobs", body, headers)
+            if status != 202:
+                jobs.errors += 1
+                continue
+            key = store.job_key(json.loads(resp)["id"])
+            while conn.hget(key, "status") not in ("succeeded", "failed"):  # cheap: one field, no parsing
+                time.sleep(0.002)
+            t_seen = time.time()
+            h = conn.hgetall(key)
+            if h["status"] != "succeeded":
+                jobs.errors += 1
+                continue
+            total = (float(h["finished_at"]) - t_send) * 1000
+            jobs.end_to_end_ms.append(total)
+            jobs.compute_ms.append(float(h["compute_ms"]))
+            jobs.overhead_ms.append(total - float(h["compute_ms"]))
+            jobs.observed_ms.append((t_seen - t_send) * 1000)
+    return jobs
+
+
+def _p50_p95(values: list[float]) -> dict[str, float]:
+    return {"p50": _pct(values, 50), "p95": _pct(values, 95)}
+
+
+def _results(
+    args: argparse.Namespace, images: list[bytes], health: list[float], subs: _Submissions, jobs: _Jobs
+) -> dict:
+    """The benchmark's JSON (the `--json` file; the table is printed from it)."""
+    server_cpu_ms = subs.server_cpu_ms
     res = {
         "machine": machine_info(),
         "cpu_cores": os.cpu_count(),
         "image_bytes": [len(b) for b in images],
-        "healthz_ms": {"p50": _pct(health, 50), "p95": _pct(health, 95)},
-        "submit_ms": {"p50": _pct(lat, 50), "p95": _pct(lat, 95), "mean": statistics.fmean(lat)},
-        "submissions_per_s": rate,
+        "healthz_ms": _p50_p95(health),
+        "submit_ms": {**_p50_p95(subs.latency_ms), "mean": statistics.fmean(subs.latency_ms)},
+        "submissions_per_s": subs.per_s,
         "server_cpu_ms_per_submission": server_cpu_ms,
-        "client_cpu_ms_per_submission": client_cpu_ms,
+        "client_cpu_ms_per_submission": subs.client_cpu_ms,
         "projected_submissions_per_s_2_dedicated_cores": 2000.0 / server_cpu_ms if server_cpu_ms else None,
         "load_average_1min": os.getloadavg()[0],
         "concurrency": args.concurrency,
         "api_processes": args.api_processes,
         "api_ports": "one shared" if args.shared_socket else "one per process",
-        "submissions": len(lat),
-        "end_to_end_ms": {"p50": _pct(e2e, 50), "p95": _pct(e2e, 95)},
-        "worker_compute_ms": {"p50": _pct(compute, 50), "p95": _pct(compute, 95)},
-        "overhead_ms": {"p50": _pct(overhead, 50), "p95": _pct(overhead, 95)},
-        "client_observed_ms": {"p50": _pct(observed, 50), "p95": _pct(observed, 95)},
-        "jobs": len(e2e),
-        "errors": errors,
+        "submissions": len(subs.latency_ms),
+        "end_to_end_ms": _p50_p95(jobs.end_to_end_ms),
+        "worker_compute_ms": _p50_p95(jobs.compute_ms),
+        "overhead_ms": _p50_p95(jobs.overhead_ms),
+        "client_observed_ms": _p50_p95(jobs.observed_ms),
+        "jobs": len(jobs.end_to_end_ms),
+        "errors": subs.errors + jobs.errors,
         "goals": {"overhead_p50_ms": GOAL_OVERHEAD_P50_MS, "submissions_per_s": GOAL_SUBMISSIONS_PER_S},
     }
     res["goals_met"] = {
         "overhead": res["overhead_ms"]["p50"] <= GOAL_OVERHEAD_P50_MS,
-        "throughput": rate >= GOAL_SUBMISSIONS_PER_S,
+        "throughput": subs.per_s >= GOAL_SUBMISSIONS_PER_S,
     }
-    if profile is not None:
-        res["profile"] = profile
+    if subs.profile is not None:
+        res["profile"] = subs.profile
+    return res
+
+
+def _report(res: dict, json_path: Path | None) -> None:
     print(header_line(res["machine"]))
     _print_table(res)
-    if profile is not None:
-        _print_profile(profile)
-    if args.json:
-        args.json.write_text(json.dumps(res, indent=2))
-    return 0 if errors == 0 else 1
+    if "profile" in res:
+        _print_profile(res["profile"])
+    if json_path:
+        json_path.write_text(json.dumps(res, indent=2))
 
 
 def _print_table(r: dict) -> None:
