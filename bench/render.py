@@ -54,59 +54,83 @@ def _time_ms(
 
 def run(args: argparse.Namespace) -> int:
     import torch
+
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    machine = _print_header(args, device)
+    timed = [_time_case(P, args, device, sync) for P in args.primitives]
+    cases, cpu_ms = [row for row, _ in timed], [cpu for _, cpu in timed]
+    _print_table(cases, cpu_ms)
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"machine": machine, "cases": cases}, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _print_header(args: argparse.Namespace, device) -> dict:
+    """Load the extension and print the machine, the settings and the build: the machine dict (for --json)."""
+    import torch
     from plana3r_ext.isa import chosen_isa
     from plana3r_ext.loader import load
 
     from bench.machine import header_line, machine_info
-    from bench.room_layout import room_scene
-    from plana3r_core.render import render_primitives
 
-    device = torch.device(args.device)
-    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     info = load()
-    threads = torch.get_num_threads()
     machine = {**machine_info(), "ext_isa": chosen_isa()}
     print(header_line(machine))
+    threads = torch.get_num_threads()
     print(
         f"renderer bench: {args.width}x{args.height}, device {device}, torch threads {threads}, "
         f"statistic {args.stat}, load average {os.getloadavg()[0]:.1f}"
     )
     print(f"native extension: {info.directory} (CPU code built for {machine['ext_isa']})")
-    cases, cpu_ms = [], []
-    for P in args.primitives:
-        s = room_scene(P, height=args.height, width=args.width, seed=0)
-        leaves = [t.to(device) for t in (s.centers, s.quats, s.radii)]
-        K, T = s.K.to(device), s.T_cam_from_world.to(device)
-        gen = torch.Generator().manual_seed(1)
-        up = [
-            torch.randn(shape, generator=gen).to(device)
-            for shape in ((3, s.height, s.width), (3, s.height, s.width))
-        ]
+    return machine
 
-        def forward(backend: str, leaves=leaves, K=K, T=T, s=s) -> None:
-            with torch.no_grad():
-                render_primitives(*leaves, K, T, s.height, s.width, backend=backend)
 
-        def forward_backward(backend: str, leaves=leaves, K=K, T=T, s=s, up=up) -> None:
-            xs = [t.detach().requires_grad_() for t in leaves]
-            o = render_primitives(*xs, K, T, s.height, s.width, backend=backend)
-            maps = torch.stack([o.depth, o.alpha, o.median_depth])
-            loss = (maps * up[0]).sum() + (o.normal * up[1]).sum()
-            loss.backward()
+def _time_case(P: int, args: argparse.Namespace, device, sync: Callable[[], None]) -> tuple[dict, dict]:
+    """One room layout of P primitives: (the JSON row of wall times, the CPU times), both backends, forward
+    and forward+backward."""
+    import torch
 
-        row = {"primitives": P, "height": args.height, "width": args.width}
-        timed = {
-            "reference_fwd_ms": (lambda f=forward: f("reference"), args.reference_repeats),
-            "compiled_fwd_ms": (lambda f=forward: f("compiled"), args.repeats),
-            "reference_fwd_bwd_ms": (lambda f=forward_backward: f("reference"), args.reference_repeats),
-            "compiled_fwd_bwd_ms": (lambda f=forward_backward: f("compiled"), args.repeats),
-        }
-        cpu = {}
-        for key, (fn, reps) in timed.items():
-            row[key], cpu[key] = (round(v, 3) for v in _time_ms(fn, reps, sync, args.stat))
-        cases.append(row)
-        cpu_ms.append(cpu)
+    from bench.room_layout import room_scene
+    from plana3r_core.render import render_primitives
 
+    s = room_scene(P, height=args.height, width=args.width, seed=0)
+    leaves = [t.to(device) for t in (s.centers, s.quats, s.radii)]
+    K, T = s.K.to(device), s.T_cam_from_world.to(device)
+    gen = torch.Generator().manual_seed(1)
+    up = [
+        torch.randn(shape, generator=gen).to(device)
+        for shape in ((3, s.height, s.width), (3, s.height, s.width))
+    ]
+
+    def forward(backend: str) -> None:
+        with torch.no_grad():
+            render_primitives(*leaves, K, T, s.height, s.width, backend=backend)
+
+    def forward_backward(backend: str) -> None:
+        xs = [t.detach().requires_grad_() for t in leaves]
+        o = render_primitives(*xs, K, T, s.height, s.width, backend=backend)
+        maps = torch.stack([o.depth, o.alpha, o.median_depth])
+        loss = (maps * up[0]).sum() + (o.normal * up[1]).sum()
+        loss.backward()
+
+    row = {"primitives": P, "height": args.height, "width": args.width}
+    timed = {
+        "reference_fwd_ms": (lambda: forward("reference"), args.reference_repeats),
+        "compiled_fwd_ms": (lambda: forward("compiled"), args.repeats),
+        "reference_fwd_bwd_ms": (lambda: forward_backward("reference"), args.reference_repeats),
+        "compiled_fwd_bwd_ms": (lambda: forward_backward("compiled"), args.repeats),
+    }
+    cpu = {}
+    for key, (fn, reps) in timed.items():
+        row[key], cpu[key] = (round(v, 3) for v in _time_ms(fn, reps, sync, args.stat))
+    return row, cpu
+
+
+def _print_table(cases: list[dict], cpu_ms: list[dict]) -> None:
     head = (
         f"{'P':>6} | {'ref fwd ms':>10} | {'cmp fwd ms':>10} | {'speed-up':>8} | {'cmp fps':>7} | "
         f"{'ref f+b ms':>10} | {'cmp f+b ms':>10} | {'speed-up':>8} | {'cmp fps':>7} | "
@@ -122,9 +146,3 @@ def run(args: argparse.Namespace) -> int:
             f"{rb:>10.1f} | {cb:>10.2f} | {rb / cb:>7.0f}x | {1e3 / cb:>7.0f} | "
             f"{cpu['compiled_fwd_ms']:>14.2f} | {cpu['compiled_fwd_bwd_ms']:>14.2f}"
         )
-    print(f"load average at the end {os.getloadavg()[0]:.1f}")
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"machine": machine, "cases": cases}, indent=2) + "\n")
-        print(f"wrote {args.json}")
-    return 0
