@@ -10,7 +10,7 @@ import pytest
 
 from plana3r_cli.main import COMMANDS, main
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_version(capsys) -> None:
