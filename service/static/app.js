@@ -14,6 +14,7 @@ const STAGE_WORDS = {
   encode: 'Encoding the photos',
   decode: 'Relating the views',
   primitives: 'Predicting planar primitives',
+  twoview: 'Estimating the camera poses',
   merge: 'Merging primitives into planes',
   segment: 'Segmenting each view',
   export: 'Writing the 3D scene and images',

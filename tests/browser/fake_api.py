@@ -27,8 +27,9 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from jobs.manifest import JOB_STAGES, VIEW_NAMES
+
 STATIC = Path(__file__).resolve().parents[2] / "service" / "static"
-STAGES = ["preprocess", "encode", "decode", "primitives", "merge", "segment", "export"]
 PLANE_COLOURS = [(230, 80, 60), (60, 160, 230), (90, 200, 90), (240, 200, 60)]
 
 
@@ -281,7 +282,7 @@ class FakeApi:
             job.artifacts["scene_textured.glb"] = scene_glb(textured=True)
         job.artifacts["primitives.ply"] = b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"
         for k, (w, hh) in enumerate(sizes):
-            for name in ("segmentation", "labels", "depth", "normal"):
+            for name in VIEW_NAMES:
                 job.artifacts[f"views/{k}/{name}.png"] = overlay_png(w // 4, hh // 4, k)
         self.jobs[job.id] = job
         self.json(h, 202, self.body(job), Location=f"/v1/jobs/{job.id}")
@@ -291,15 +292,15 @@ class FakeApi:
         if job.status in ("succeeded", "canceled", "failed"):
             return
         job.polls += 1
-        job.status = "running" if job.polls <= len(STAGES) else "succeeded"
-        if self.fail_stage and job.polls <= len(STAGES) and STAGES[job.polls - 1] == self.fail_stage:
+        job.status = "running" if job.polls <= len(JOB_STAGES) else "succeeded"
+        if self.fail_stage and job.polls <= len(JOB_STAGES) and JOB_STAGES[job.polls - 1] == self.fail_stage:
             job.status = "failed"
 
     def body(self, job: FakeJob) -> dict[str, Any]:
         base = f"/v1/jobs/{job.id}"
         running = job.status == "running"
         stage = (
-            STAGES[min(job.polls, len(STAGES)) - 1]
+            JOB_STAGES[min(job.polls, len(JOB_STAGES)) - 1]
             if running
             else ("done" if job.status == "succeeded" else "queued")
         )
@@ -307,7 +308,7 @@ class FakeApi:
             "id": job.id,
             "status": job.status,
             "created_at": datetime.fromtimestamp(job.created_at, tz=UTC).isoformat(),
-            "progress": {"stage": stage, "fraction": min(job.polls, len(STAGES)) / len(STAGES)},
+            "progress": {"stage": stage, "fraction": min(job.polls, len(JOB_STAGES)) / len(JOB_STAGES)},
             "links": {"self": base},
         }
         if job.status == "failed":
@@ -326,6 +327,7 @@ class FakeApi:
             )
             if "scene_textured.glb" in job.artifacts:
                 links["scene_textured_glb"] = f"{base}/scene_textured.glb"
-            names = ("segmentation", "labels", "depth", "normal")
-            links["views"] = [{n: f"{base}/views/{k}/{n}.png" for n in names} for k in range(job.n_images)]
+            links["views"] = [
+                {n: f"{base}/views/{k}/{n}.png" for n in VIEW_NAMES} for k in range(job.n_images)
+            ]
         return body

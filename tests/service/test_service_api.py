@@ -8,6 +8,7 @@ import json
 import struct
 import time
 import zlib
+from pathlib import Path
 
 import pytest
 from conftest import AUTH_A, AUTH_B, make_settings
@@ -361,6 +362,20 @@ def test_cleaner_removes_expired_artifacts_only(client, rconn, data_dir, setting
     assert not (data_dir / "jobs" / old).exists() and (data_dir / "jobs" / fresh).exists()
     rconn.zadd(store.expiry_key, {fresh: 1.0})  # expired but still queued: kept
     assert clean_expired(store, results) == 0 and (data_dir / "jobs" / fresh).exists()
+
+
+def test_the_page_has_words_for_every_job_stage():
+    """The page shows each progress stage in words (STAGE_WORDS in app.js); the stages themselves are the
+    manifest's, so a stage added to the pipeline needs its words here, or the page shows its raw name."""
+    import re
+
+    from jobs.manifest import JOB_STAGES
+
+    app_js = (Path(__file__).resolve().parents[2] / "service" / "static" / "app.js").read_text()
+    block = re.search(r"const STAGE_WORDS = \{(.*?)\};", app_js, re.S)
+    assert block is not None
+    words = dict(re.findall(r"^\s*(\w+): '([^']+)',$", block.group(1), re.M))
+    assert set(JOB_STAGES) | {"queued", "done"} == set(words), sorted(words)
 
 
 def test_web_page_and_static_files_are_served_without_auth(client):
