@@ -25,6 +25,7 @@ from rq.timeouts import JobTimeoutException
 
 from jobs.manifest import JOB_STAGES
 from jobs.problems import problem_body
+from plana3r_core.inputs.intrinsics import Intrinsics
 from plana3r_core.inputs.resolution import bound_view
 from plana3r_core.options import ReconstructOptions
 from worker import limits, runtime
@@ -78,10 +79,6 @@ class ProgressReporter:
 def _load_image(path: Path) -> np.ndarray:
     with Image.open(io.BytesIO(path.read_bytes())) as img:
         return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
-
-
-def _k_matrix(k: dict[str, float]) -> np.ndarray:
-    return np.array([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
 def _durable(fn: Callable[[], Any], what: str, give_up_s: float = 600.0) -> Any:
@@ -179,11 +176,16 @@ def _load_inputs(rt: runtime.Runtime, job_id: str) -> JobInputs:
     except FileNotFoundError:
         raise InputsMissingError(job_id) from None
     options = ReconstructOptions.model_validate(request["options"])
-    Ks = [_k_matrix(k) for k in request["intrinsics"]] if request.get("intrinsics") else [None] * len(paths)
+    given = request.get("intrinsics")  # as the API checked and stored them: {fx, fy, cx, cy} per view
+    Ks = (
+        [Intrinsics.from_mapping(k, i).matrix() for i, k in enumerate(given)]
+        if given
+        else [None] * len(paths)
+    )
     # one image decoded at a time, scaled down to the output bound at once (K with it)
     bound = rt.settings.max_output_side
     views = [bound_view(_load_image(p), K, bound) for p, K in zip(paths, Ks, strict=True)]
-    intrinsics = [K for _, K in views] if request.get("intrinsics") else None
+    intrinsics = [K for _, K in views] if given else None
     return JobInputs([im for im, _ in views], intrinsics, options)
 
 
