@@ -120,20 +120,20 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    bench = _prepare(args)
-    ids = bench.render(None)
-    bench.label(ids)
-    write_ms = _time_write_artifacts(bench)
+    case = _prepare(args)
+    ids = case.render(None)
+    case.label(ids)
+    write_ms = _time_write_artifacts(case)
     rows: list[tuple[str, Timing]] = [
-        ("merge", bench.timed(lambda: _merge(bench))),
-        ("render ids (compiled, 2 views)", bench.timed(lambda: bench.render(None))),
-        ("labels + depth/normal maps", bench.timed(lambda: bench.label(ids))),
+        ("merge", case.timed(lambda: _merge(case))),
+        ("render ids (compiled, 2 views)", case.timed(lambda: case.render(None))),
+        ("labels + depth/normal maps", case.timed(lambda: case.label(ids))),
         ("export: write_artifacts", write_ms),
     ]
-    parts = _export_parts(bench)
-    result = _report(bench, rows, parts)
+    parts = _export_parts(case)
+    result = _report(case, rows, parts)
     if not args.no_baseline:
-        result["baseline"] = _baseline(bench)
+        result["baseline"] = _baseline(case)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     return 0
@@ -151,61 +151,59 @@ def _prepare(args: argparse.Namespace) -> _Bench:
     views = _views(args.width, args.height)
     options = ReconstructOptions()
     recon = Reconstruction(model="bench", views=views, primitives=prims)
-    bench = _Bench(args, prims, views, options, recon, None, [np.linalg.inv(v.T_1_from_k) for v in views])
-    bench.merged = _merge(bench)
+    case = _Bench(args, prims, views, options, recon, None, [np.linalg.inv(v.T_1_from_k) for v in views])
+    case.merged = _merge(case)
     recon.planes, recon.primitive_plane, recon.plane_primitives = (
-        bench.merged.planes, bench.merged.primitive_plane, bench.merged.flattened,
+        case.merged.planes, case.merged.primitive_plane, case.merged.flattened,
     )  # fmt: skip
-    return bench
+    return case
 
 
-def _merge(bench: _Bench):
+def _merge(case: _Bench):
     from plana3r_core.planes.merge import merge_primitives
 
-    return merge_primitives(bench.prims, bench.options.merge)
+    return merge_primitives(case.prims, case.options.merge)
 
 
-def _time_write_artifacts(bench: _Bench) -> Timing:
+def _time_write_artifacts(case: _Bench) -> Timing:
     from plana3r_core.export import write_artifacts
 
     with tempfile.TemporaryDirectory() as tmp:
         # every run writes into a new directory, as every job does (replacing the previous run's files
         # would add the kernel's cost of freeing them, ~3 ms CPU here, which a job never pays)
         runs = itertools.count()
-        return bench.timed(
-            lambda: write_artifacts(bench.recon, Path(tmp) / f"run{next(runs)}", bench.options)
-        )
+        return case.timed(lambda: write_artifacts(case.recon, Path(tmp) / f"run{next(runs)}", case.options))
 
 
-def _export_parts(bench: _Bench) -> list[tuple[str, Timing]]:
+def _export_parts(case: _Bench) -> list[tuple[str, Timing]]:
     """Each deliverable's encoder alone."""
     from plana3r_core.export import glb, images, ply, summary
 
     def pngs() -> None:
-        for v in bench.views:
+        for v in case.views:
             images.overlay_png(v.image, v.labels)
             images.labels_png(v.labels)
             images.depth_png(v.plane_depth)
             images.normal_png(v.plane_normal)
 
     return [
-        ("scene.glb", bench.timed(lambda: glb.export_glb(bench.recon))),
-        ("primitives.ply", bench.timed(lambda: ply.ply_bytes(bench.prims, bench.merged.primitive_plane))),
-        ("view PNGs (4 x 2 views)", bench.timed(pngs)),
-        ("result.json", bench.timed(lambda: summary.summary_json(bench.recon))),
+        ("scene.glb", case.timed(lambda: glb.export_glb(case.recon))),
+        ("primitives.ply", case.timed(lambda: ply.ply_bytes(case.prims, case.merged.primitive_plane))),
+        ("view PNGs (4 x 2 views)", case.timed(pngs)),
+        ("result.json", case.timed(lambda: summary.summary_json(case.recon))),
     ]
 
 
-def _report(bench: _Bench, rows: list[tuple[str, Timing]], parts: list[tuple[str, Timing]]) -> dict:
+def _report(case: _Bench, rows: list[tuple[str, Timing]], parts: list[tuple[str, Timing]]) -> dict:
     """Print the table; the JSON result (without the baseline)."""
-    args = bench.args
+    args = case.args
     total = sum(w for _, (w, _) in rows)
     total_cpu = sum(c for _, (_, c) in rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     machine = machine_info()
 
     print(header_line(machine))
-    print(f"plana3r bench planes: {len(bench.prims)} primitives -> {len(bench.merged.planes)} planes, "
+    print(f"plana3r bench planes: {len(case.prims)} primitives -> {len(case.merged.planes)} planes, "
           f"2 views {args.width}x{args.height}, {args.threads} threads, {args.stat} of {args.repeat}, "
           f"load average {load:.1f} on {os.cpu_count()} cores")  # fmt: skip
     print(f"{'stage':<36}{'wall ms':>9}{'cpu ms':>9}{'share':>7}")
@@ -218,8 +216,8 @@ def _report(bench: _Bench, rows: list[tuple[str, Timing]], parts: list[tuple[str
         print(f"  {name:<34}{w:>9.1f}{c:>9.1f}")
     return {
         "machine": machine,
-        "primitives": len(bench.prims),
-        "planes": len(bench.merged.planes),
+        "primitives": len(case.prims),
+        "planes": len(case.merged.planes),
         "views": [args.width, args.height, 2],
         "threads": args.threads,
         "repeat": args.repeat,
@@ -233,22 +231,22 @@ def _report(bench: _Bench, rows: list[tuple[str, Timing]], parts: list[tuple[str
     }
 
 
-def _baseline(bench: _Bench) -> dict:
+def _baseline(case: _Bench) -> dict:
     """The PyTorch reference renderer on view 1 at a quarter of the size each way (the full size takes
     minutes), against the compiled renderer on the same input, in the same run."""
     import numpy as np
 
     from plana3r_core.planes.segment import render_prim_ids
 
-    args, v = bench.args, bench.views[0]
+    args, v = case.args, case.views[0]
     h, w_ = max(8, args.height // 4), max(8, args.width // 4)
     Ks = v.K.copy()
     Ks[:2] *= np.array([[w_ / args.width], [h / args.height]])
 
     def small(backend: str | None):
-        return render_prim_ids(bench.merged, Ks, bench.T_k_from_1[0], h, w_, backend)
+        return render_prim_ids(case.merged, Ks, case.T_k_from_1[0], h, w_, backend)
 
-    comp_ms = bench.timed(lambda: small(None))[0]
+    comp_ms = case.timed(lambda: small(None))[0]
     t0 = time.perf_counter()
     ref = small("reference")
     ref_ms = (time.perf_counter() - t0) * 1e3
