@@ -14,7 +14,16 @@ from plana3r_core.manifest import ARTIFACT_FILES, PIPELINE_STAGES, VIEW_FILES, V
 JOB_STAGES = (*PIPELINE_STAGES, "export")
 """Progress stages of a job, in order: the pipeline's, then the worker's export."""
 
-__all__ = ["ARTIFACT_FILES", "JOB_STAGES", "VIEW_FILES", "VIEW_NAMES", "predicts_fov"]
+ARTIFACT_LINKS: dict[str, tuple[str, str]] = {
+    "result.json": ("result", "result"),
+    "scene.glb": ("scene_glb", "scene.glb"),
+    "scene_textured.glb": ("scene_textured_glb", "scene_textured.glb"),
+    "primitives.ply": ("primitives_ply", "primitives.ply"),
+}
+"""How the API links each whole-job artifact: file name -> (its field in a job's `links`, its path under
+`/v1/jobs/{id}/`).  The result is served as `/result` (the JSON, validated), the others by file name."""
+
+__all__ = ["ARTIFACT_FILES", "ARTIFACT_LINKS", "JOB_STAGES", "VIEW_FILES", "VIEW_NAMES", "predicts_fov"]
 
 
 def predicts_fov(model: str) -> bool:

@@ -226,14 +226,11 @@ def _wait(client: Any, url: str, job: dict[str, Any], bar: ProgressBar, timeout:
 
 
 def download_all(client: Any, job: dict[str, Any], out: Path) -> list[Path]:
+    from jobs.manifest import ARTIFACT_LINKS
+
     links = job["links"]
     todo: list[tuple[str, Path]] = []
-    for key, name in (
-        ("result", "result.json"),
-        ("scene_glb", "scene.glb"),
-        ("scene_textured_glb", "scene_textured.glb"),
-        ("primitives_ply", "primitives.ply"),
-    ):
+    for name, (key, _) in ARTIFACT_LINKS.items():
         if links.get(key):
             todo.append((links[key], out / name))
     for k, view in enumerate(links.get("views", [])):

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from jobs.manifest import JOB_STAGES, VIEW_NAMES
+from jobs.manifest import ARTIFACT_LINKS, JOB_STAGES, VIEW_NAMES
 from jobs.store import JobRecord
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "canceled"]
@@ -70,10 +70,9 @@ class JobPublic(BaseModel):
         links = JobLinks(self=base)
         if rec.status == "succeeded":
             have = set(artifacts or [])
-            links.result = f"{base}/result" if "result.json" in have else None
-            links.scene_glb = f"{base}/scene.glb" if "scene.glb" in have else None
-            links.scene_textured_glb = f"{base}/scene_textured.glb" if "scene_textured.glb" in have else None
-            links.primitives_ply = f"{base}/primitives.ply" if "primitives.ply" in have else None
+            for name, (field_name, path) in ARTIFACT_LINKS.items():
+                if name in have:
+                    setattr(links, field_name, f"{base}/{path}")
             for k in range(rec.n_images):
                 if any(a.startswith(f"views/{k}/") for a in have):
                     v = f"{base}/views/{k}"

@@ -27,7 +27,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from jobs.manifest import JOB_STAGES, VIEW_NAMES
+from jobs.manifest import ARTIFACT_LINKS, JOB_STAGES, VIEW_NAMES
 
 STATIC = Path(__file__).resolve().parents[2] / "service" / "static"
 PLANE_COLOURS = [(230, 80, 60), (60, 160, 230), (90, 200, 90), (240, 200, 60)]
@@ -320,13 +320,9 @@ class FakeApi:
             }
         if job.status == "succeeded":  # the shape of service/schemas.py JobLinks
             links = body["links"]
-            links.update(
-                result=f"{base}/result",
-                scene_glb=f"{base}/scene.glb",
-                primitives_ply=f"{base}/primitives.ply",
-            )
-            if "scene_textured.glb" in job.artifacts:
-                links["scene_textured_glb"] = f"{base}/scene_textured.glb"
+            for name, (field_name, path) in ARTIFACT_LINKS.items():
+                if name in job.artifacts or name == "result.json":  # result.json is made on request
+                    links[field_name] = f"{base}/{path}"
             links["views"] = [
                 {n: f"{base}/views/{k}/{n}.png" for n in VIEW_NAMES} for k in range(job.n_images)
             ]

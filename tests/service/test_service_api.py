@@ -364,6 +364,23 @@ def test_cleaner_removes_expired_artifacts_only(client, rconn, data_dir, setting
     assert clean_expired(store, results) == 0 and (data_dir / "jobs" / fresh).exists()
 
 
+def test_every_artifact_of_the_manifest_has_its_link():
+    """A succeeded job links each whole-job artifact it has (jobs.manifest.ARTIFACT_LINKS), nothing else."""
+    from jobs.manifest import ARTIFACT_FILES, ARTIFACT_LINKS
+    from jobs.store import JobRecord
+    from service.schemas import JobLinks, JobPublic
+
+    assert set(ARTIFACT_LINKS) == set(ARTIFACT_FILES)
+    assert {f for f, _ in ARTIFACT_LINKS.values()} | {"self", "views"} == set(JobLinks.model_fields)
+    rec = JobRecord(
+        id="j1", owner="o", status="succeeded", created_at=1.0, model="tiny", n_images=2, options={}
+    )
+    links = JobPublic.from_record(rec, ["result.json", "scene.glb", "views/1/labels.png"]).links
+    assert (links.result, links.scene_glb) == ("/v1/jobs/j1/result", "/v1/jobs/j1/scene.glb")
+    assert links.scene_textured_glb is None and links.primitives_ply is None
+    assert [v.labels for v in links.views] == ["/v1/jobs/j1/views/1/labels.png"]
+
+
 def test_the_page_has_words_for_every_job_stage():
     """The page shows each progress stage in words (STAGE_WORDS in app.js); the stages themselves are the
     manifest's, so a stage added to the pipeline needs its words here, or the page shows its raw name."""
