@@ -17,7 +17,7 @@ import torch
 
 
 def main(argv: list[str] | None = None) -> int:
-    from plana3r_core.bench.machine import header_line
+    from bench.machine import header_line
     from plana3r_core.evaluation.evaluate import evaluate_set
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.model import load_model
