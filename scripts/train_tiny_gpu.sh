@@ -15,7 +15,8 @@
 # Environment: PYTHON (default python3, the image's CUDA PyTorch), RUN (default runs/tiny-gpu),
 # BATCH (64), WORKERS (14), LR (3e-4), STEPS (LR horizon, 20000), DEVICE (cuda), RENDER_BACKEND (compiled),
 # REAL (packed real training split, default runs/real-train.npz: mixed in when the file exists),
-# REAL_PAIRS (of the BATCH/2 pairs per step, this many are real; default 12).
+# REAL_PAIRS (of the BATCH/2 pairs per step, this many are real; default 12), EXTRA (more `plana3r train`
+# options, word-split, e.g. "--photo-textures runs/real-train.npz --real-scale-free --clutter 2 8").
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 MINUTES="${1:-5}"
@@ -55,7 +56,7 @@ set +e
   --lr "${LR:-3e-4}" --warmup-steps 200 --epoch-steps 300 --no-render-epochs 1 \
   --render-backend "$backend" --ckpt-every 200 --val-every 500 --val-pairs 16 \
   --log-every 20 --seed-offset 500000000 --stop-at "$STOP" --export-weights "$RUN/tiny.safetensors" \
-  "${init[@]}" "${real[@]}" 2>&1 | tee "$DEST/train.log"
+  "${init[@]}" "${real[@]}" ${EXTRA:-} 2>&1 | tee "$DEST/train.log"
 rc=${PIPESTATUS[0]}
 set -e
 cp "$RUN/metrics.jsonl" "$RUN/config.json" "$DEST/" 2>/dev/null || true
