@@ -64,16 +64,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 
+def shared_root() -> Path:
+    """The team's shared folder: PLANA3R_SHARED, else `shared/` beside the repository checkout."""
+    import os
+
+    repo = Path(__file__).resolve().parents[1]  # bench/model.py -> the repository root
+    return Path(os.environ.get("PLANA3R_SHARED") or repo.parent / "shared")
+
+
 def _load_pair(folder: Path | None):
     import numpy as np
 
     from plana3r_core.inputs.preprocess import load_image
 
     if folder is None:
-        import os
-
-        root = Path(os.environ.get("PLANA3R_SHARED", Path(__file__).resolve().parents[3] / "shared"))
-        folder = root / "data" / "real" / "demon_tum_rgbd" / "pair_00001"
+        folder = shared_root() / "data" / "real" / "demon_tum_rgbd" / "pair_00001"
     if folder.is_dir():
         files = sorted(p for p in (folder / "rgb").iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
         return [load_image(p) for p in files[:2]], np.loadtxt(folder / "intrinsics.txt"), str(folder)

@@ -33,3 +33,16 @@ def test_bench_model_json(tmp_path: Path) -> None:
         assert (
             2 * 192 <= m["primitives"] <= 2 * 768
         )  # 128x96 is enlarged to 256x192: 12x16 low cells per view
+
+
+def test_default_pair_is_looked_for_beside_the_checkout(monkeypatch) -> None:
+    """Without --images the bench uses the shared DeMoN pair (two real photos: the two-view stage then runs
+    on matches); after bench/ moved to the top level the path pointed one folder too high and the bench
+    silently fell back to noise images, which never match."""
+    from bench.model import shared_root
+
+    repo = Path(__file__).resolve().parents[2]
+    monkeypatch.delenv("PLANA3R_SHARED", raising=False)
+    assert shared_root() == repo.parent / "shared"
+    monkeypatch.setenv("PLANA3R_SHARED", "/elsewhere")
+    assert shared_root() == Path("/elsewhere")
