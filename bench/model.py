@@ -64,12 +64,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, default=None, help="write the results as JSON")
 
 
+SHARED_ENV = "PLANA3R_SHARED"  # where the team's shared data sets are (default: beside the checkout)
+
+
 def shared_root() -> Path:
-    """The team's shared folder: PLANA3R_SHARED, else `shared/` beside the repository checkout."""
+    """The team's shared folder: $SHARED_ENV, else `shared/` beside the repository checkout."""
     import os
 
     repo = Path(__file__).resolve().parents[1]  # bench/model.py -> the repository root
-    return Path(os.environ.get("PLANA3R_SHARED") or repo.parent / "shared")
+    return Path(os.environ.get(SHARED_ENV) or repo.parent / "shared")
 
 
 def _load_pair(folder: Path | None):

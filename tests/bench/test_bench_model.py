@@ -39,10 +39,10 @@ def test_default_pair_is_looked_for_beside_the_checkout(monkeypatch) -> None:
     """Without --images the bench uses the shared DeMoN pair (two real photos: the two-view stage then runs
     on matches); after bench/ moved to the top level the path pointed one folder too high and the bench
     silently fell back to noise images, which never match."""
-    from bench.model import shared_root
+    from bench.model import SHARED_ENV, shared_root
 
     repo = Path(__file__).resolve().parents[2]
-    monkeypatch.delenv("PLANA3R_SHARED", raising=False)
+    monkeypatch.delenv(SHARED_ENV, raising=False)
     assert shared_root() == repo.parent / "shared"
-    monkeypatch.setenv("PLANA3R_SHARED", "/elsewhere")
+    monkeypatch.setenv(SHARED_ENV, "/elsewhere")
     assert shared_root() == Path("/elsewhere")
