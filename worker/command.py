@@ -101,7 +101,10 @@ def run(args: argparse.Namespace) -> int:
     settings = _settings_from(args, get_settings)
     try:
         backend = load_backend(settings.pipeline)
-        info = backend.start(settings.model, settings.checkpoint, settings.device, settings.precision)
+        # precision is passed only when it is not the default, so that a custom backend (PLANA3R_PIPELINE=
+        # module:Class) written for start(model, checkpoint, device) keeps working
+        extra = {} if settings.precision == "fp32" else {"precision": settings.precision}
+        info = backend.start(settings.model, settings.checkpoint, settings.device, **extra)
     except Exception as exc:
         logger.exception("worker start-up failed")
         print(f"plana3r worker: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr)  # noqa: T201
