@@ -29,7 +29,7 @@
 #   TRAIN_SYNTHETIC      synthetic training rooms: default | real-stats (synthetic.real_statistics_config)
 #   TRAIN_PHOTOS         packed real training split whose photos texture the synthetic rooms (phototex.py)
 #   TRAIN_PHOTO_FRACTION fraction of a room's materials given a photo (default 0.5)
-#   TRAIN_CLUTTER        "MIN MAX" non-planar clutter objects per synthetic room (clutter.py), e.g. "2 8"
+#   TRAIN_CLUTTER        "MIN MAX" or MIN,MAX: non-planar clutter objects per synthetic room (clutter.py), e.g. 2,8
 #   TRAIN_WARMUP         LR warm-up steps (default 300)
 #   TRAIN_LR             peak learning rate (default 3e-4)
 #   TRAIN_KEEP_EVERY     keep checkpoint-{step}.pt every n steps (default 1000)
@@ -77,7 +77,7 @@ if [ -n "${TRAIN_REAL:-}" ]; then
   if [ -n "${TRAIN_REAL_SCALE_FREE:-}" ]; then args+=(--real-scale-free); fi
 fi
 if [ -n "${TRAIN_CLUTTER:-}" ]; then
-  read -r clutter_min clutter_max <<< "$TRAIN_CLUTTER"
+  read -r clutter_min clutter_max <<< "${TRAIN_CLUTTER//,/ }"  # "2 8" or "2,8"
   args+=(--clutter "$clutter_min" "$clutter_max")
 fi
 if [ -n "${TRAIN_PHOTOS:-}" ]; then
