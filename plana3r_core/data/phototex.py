@@ -24,13 +24,11 @@ three real rooms, it learnt their scale and carried it to other rooms, docs/mode
 from __future__ import annotations
 
 import dataclasses
-import io
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
 from torch import Tensor
 
 from plana3r_core.data.scene import SceneRects
@@ -81,13 +79,11 @@ class PhotoBank:
     @classmethod
     def from_pack(cls, path: str | Path) -> PhotoBank:
         """The patches of a packed real training split (`realpack.pack_training_split`)."""
+        from plana3r_core.data.realpack import decode_jpeg
+
         z = np.load(Path(path))
         offs, jp = z["jpeg_offsets"], z["jpeg"]
-        frames = []
-        for i in range(len(offs) - 1):
-            rgb = np.array(Image.open(io.BytesIO(jp[offs[i] : offs[i + 1]].tobytes())).convert("RGB"))
-            frames.append(torch.from_numpy(rgb).permute(2, 0, 1).float().div(255.0))
-        return cls.from_frames(frames)
+        return cls.from_frames([decode_jpeg(jp[offs[i] : offs[i + 1]]) for i in range(len(offs) - 1)])
 
     def lookup(self, index: Tensor, u: Tensor, v: Tensor) -> Tensor:
         """Bilinear sRGB colour [N, 3] of patch `index` [N] at patch coordinates (u, v) [N] in tile units

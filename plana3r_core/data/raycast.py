@@ -123,7 +123,7 @@ class _CameraClutter:
     radius: Tensor  # [Q]
     height: Tensor  # [Q]
     up: Tensor  # [3] the world's +z in the camera frame
-    up_world_frame: Tensor  # [3, 3] R_cw (camera from world) for surface coordinates
+    R_cw: Tensor  # [3, 3] camera from world (rows: world axes in camera coordinates), for surface coordinates
 
 
 def _clutter_in_camera(scene: SceneRects, R_cw: np.ndarray, t_cw: np.ndarray) -> _CameraClutter | None:
@@ -136,7 +136,7 @@ def _clutter_in_camera(scene: SceneRects, R_cw: np.ndarray, t_cw: np.ndarray) ->
         radius=torch.as_tensor(c.radius).float(),
         height=torch.as_tensor(c.height).float(),
         up=torch.as_tensor(R_cw[:, 2]).float(),
-        up_world_frame=torch.as_tensor(R_cw).float(),
+        R_cw=torch.as_tensor(R_cw).float(),
     )
 
 
@@ -188,7 +188,7 @@ def _clutter_surface(cl: _CameraClutter, q: Tensor, X: Tensor) -> tuple[Tensor, 
     n = torch.where((kind == KIND_SPHERE)[:, None], n_sph, n_cyl)
     n = torch.where((kind == KIND_CAP)[:, None], e.expand_as(n), n)
     # angle around the vertical axis, measured in the world frame (view-independent texture coordinates)
-    pw = perp @ cl.up_world_frame  # camera -> world: R_cw^T
+    pw = perp @ cl.R_cw  # camera -> world: R_cw^T applied to row vectors
     around = torch.atan2(pw[:, 1], pw[:, 0]) * r
     local = torch.stack([around, up], -1)
     local = torch.where((kind == KIND_CAP)[:, None], pw[:, :2], local)  # the disc: world x, y offsets

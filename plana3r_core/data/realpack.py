@@ -113,7 +113,7 @@ class PackedReal:
         self.width, self.height = width, height
         offs = z["jpeg_offsets"]
         jp = z["jpeg"]
-        self.rgb = [_decode(jp[offs[i] : offs[i + 1]]) for i in range(len(offs) - 1)]
+        self.rgb = [decode_jpeg(jp[offs[i] : offs[i + 1]]) for i in range(len(offs) - 1)]
         self.depth = torch.from_numpy(z["depth_mm"].astype(np.float32) / 1000.0)
         self.labels = torch.from_numpy(z["plane_labels"].astype(np.int64))
         self.plane_normals = torch.from_numpy(z["plane_normals"].astype(np.float32))
@@ -183,7 +183,8 @@ class PackedReal:
         }
 
 
-def _decode(jpeg: np.ndarray) -> torch.Tensor:
+def decode_jpeg(jpeg: np.ndarray) -> torch.Tensor:
+    """One packed frame's JPEG bytes -> [3, H, W] float RGB in [0, 1]."""
     rgb = np.array(Image.open(io.BytesIO(jpeg.tobytes())).convert("RGB"))
     return torch.from_numpy(rgb).permute(2, 0, 1).float().div(255.0)
 
