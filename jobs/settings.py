@@ -98,6 +98,15 @@ class Settings(BaseSettings):
     max_connections: int = Field(
         512, ge=1, description="concurrent connections per API process (more are answered 503)"
     )
+    submit_threads: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description=(
+            "submissions validated and stored at once per API process (the rest wait their turn; the work "
+            "is CPU-bound under the GIL, so more only adds contention: docs/benchmarks.md, AVX2 section)"
+        ),
+    )
 
     # --- lifecycle
     job_timeout_s: int = Field(600, ge=1, description="RQ job_timeout (hard limit of one job)")

@@ -14,6 +14,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
+from anyio import CapacityLimiter
 from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -97,6 +98,7 @@ def _state(settings: Settings) -> tuple[AppState, CollectorRegistry]:
         results=results,
         metrics=RequestMetrics(registry),
         key_hashes=settings.key_hashes,
+        submit_limiter=CapacityLimiter(settings.submit_threads),
     )
     scrape = scrape_registry(registry)
     scrape.register(

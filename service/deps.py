@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Annotated
 
 import redis
+from anyio import CapacityLimiter
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
@@ -29,6 +30,7 @@ class AppState:
     results: ResultStore
     metrics: RequestMetrics
     key_hashes: frozenset[str]
+    submit_limiter: CapacityLimiter  # Settings.submit_threads: submissions handled at once
 
 
 def get_state(request: Request) -> AppState:

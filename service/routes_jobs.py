@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated
 
+from anyio import to_thread
 from fastapi import APIRouter, Header, Path, Query, Request, Response
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, JSONResponse
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -153,8 +153,11 @@ async def submit_job(
             if len(vals) > 1 or any(not isinstance(v, str) for v in vals):
                 raise ProblemError("invalid-request", f"'{name}' must be one text field")
             fields[name] = vals[0] if vals else None  # type: ignore[assignment]
-        # one thread-pool hop for all the blocking work (rate limit, decode checks, file writes, Redis)
-        return await run_in_threadpool(_submit, state, owner, files, fields, idempotency_key)
+        # one thread-pool hop for all the blocking work (rate limit, decode checks, file writes, Redis),
+        # at most `submit_threads` at once per process: the rest wait here, on the event loop
+        return await to_thread.run_sync(
+            _submit, state, owner, files, fields, idempotency_key, limiter=state.submit_limiter
+        )
     finally:
         await form.close()
 
