@@ -30,6 +30,8 @@
 #   TRAIN_PHOTOS         packed real training split whose photos texture the synthetic rooms (phototex.py)
 #   TRAIN_PHOTO_FRACTION fraction of a room's materials given a photo (default 0.5)
 #   TRAIN_CLUTTER        "MIN MAX" or MIN,MAX: non-planar clutter objects per synthetic room (clutter.py), e.g. 2,8
+#   TRAIN_TABLETOP       "MIN MAX" or MIN,MAX: small objects on the furniture tops (clutter.add_tabletop), e.g. 2,6
+#   TRAIN_CLOSE_UPS      fraction of synthetic pairs that are close-ups of desks and furniture (cameras.sample_close)
 #   TRAIN_WARMUP         LR warm-up steps (default 300)
 #   TRAIN_LR             peak learning rate (default 3e-4)
 #   TRAIN_KEEP_EVERY     keep checkpoint-{step}.pt every n steps (default 1000)
@@ -79,6 +81,13 @@ fi
 if [ -n "${TRAIN_CLUTTER:-}" ]; then
   read -r clutter_min clutter_max <<< "${TRAIN_CLUTTER//,/ }"  # "2 8" or "2,8"
   args+=(--clutter "$clutter_min" "$clutter_max")
+fi
+if [ -n "${TRAIN_TABLETOP:-}" ]; then
+  read -r top_min top_max <<< "${TRAIN_TABLETOP//,/ }"
+  args+=(--tabletop "$top_min" "$top_max")
+fi
+if [ -n "${TRAIN_CLOSE_UPS:-}" ]; then
+  args+=(--close-ups "$TRAIN_CLOSE_UPS")
 fi
 if [ -n "${TRAIN_PHOTOS:-}" ]; then
   args+=(--photo-textures "$TRAIN_PHOTOS" --photo-fraction "${TRAIN_PHOTO_FRACTION:-0.5}")

@@ -3,15 +3,21 @@
 Camera 1 stands at eye height (1.0–1.8 m) with a small pitch/roll; camera 2 is displaced by a baseline of
 0.1–1.5 m (mostly horizontal) and either looks at the same fixation point (high overlap) or turns by a
 yaw drawn from a wide mixture (down to no overlap at all).
+
+Close-ups (`CameraConfig.close_prob`, off by default): camera 1 looks down at a furniture top (a desk or table
+and the objects on it, `clutter.add_tabletop`) from 0.4-1.5 m, or at a furniture face or wall from the
+front, as hand-held photos of desks and shelves do (the TUM desk scenes); camera 2 then moves by 0.05-0.5 m
+and mostly keeps the same point in view.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from plana3r_core.data.clutter import furniture_tops
 from plana3r_core.data.scene import SceneRects
 
 
@@ -26,6 +32,11 @@ class CameraConfig:
     fixate_prob: float = 0.4
     aim_prob: float = 0.6  # camera 1 aims at a piece of furniture
     wall_margin: float = 0.3
+    # close-ups (off by default): this fraction of pairs photographs a furniture top (a desk, a table, with
+    # the things on it) or a furniture face from close_distance metres, and moves by close_baseline
+    close_prob: float = 0.0
+    close_distance: tuple[float, float] = (0.4, 1.5)
+    close_baseline: tuple[float, float] = (0.05, 0.5)
 
 
 def intrinsics(rng: np.random.Generator, cfg: CameraConfig) -> np.ndarray:
@@ -120,4 +131,42 @@ def sample_second(
             pitch = float(np.clip(pitch1 + math.radians(rng.normal(0, 6)), -0.7, 0.45))
             fwd = forward_from_angles(yaw1 + dyaw, pitch)
         return pose(look_rotation(fwd, roll), p)
+    return None
+
+
+def close_up_camera(cfg: CameraConfig) -> CameraConfig:
+    """The second camera's settings after a close-up first view: the small close-range baseline, mostly
+    fixating the same point."""
+    return replace(cfg, baseline=cfg.close_baseline, fixate_prob=0.7, wall_margin=0.15)
+
+
+def sample_close(scene: SceneRects, rng: np.random.Generator, cfg: CameraConfig) -> np.ndarray | None:
+    """A close-up first camera (module doc): aimed at a point of a furniture top from above (elevation
+    30-65 deg) or at a vertical surface from the front (within 50 deg of its normal), close_distance away."""
+    tops = furniture_tops(scene)
+    n = scene.normals
+    faces = [i for i in range(len(scene)) if abs(n[i, 2]) < 0.1 and 0.3 < scene.centers[i, 2] < 2.0]
+    for _ in range(50):
+        on_top = bool(tops) and (not faces or rng.random() < 0.65)
+        if not on_top and not faces:
+            return None
+        i = int(rng.choice(tops if on_top else faces))
+        su, sv = rng.uniform(-0.8, 0.8, 2) * scene.half[i]
+        target = scene.centers[i] + su * scene.axis_u[i] + sv * scene.axis_v[i]
+        if not 0.1 < target[2] < 2.0:
+            continue
+        d = math.exp(rng.uniform(*np.log(cfg.close_distance)))
+        if on_top:
+            yaw, elev = rng.uniform(-math.pi, math.pi), math.radians(rng.uniform(30, 65))
+        else:
+            out = n[i] * (1 if rng.random() < 0.5 else -1)  # the side the camera stands on is tried at random
+            yaw = math.atan2(out[1], out[0]) + math.radians(rng.uniform(-50, 50))
+            elev = math.radians(rng.uniform(-10, 35))
+        p = target + d * np.array(
+            [math.cos(elev) * math.cos(yaw), math.cos(elev) * math.sin(yaw), math.sin(elev)]
+        )
+        if not position_ok(scene, p, 0.15):
+            continue
+        aim = target + rng.normal(0, 0.05, 3)
+        return pose(look_rotation(aim - p, math.radians(rng.normal(0, 3.0))), p)
     return None

@@ -17,8 +17,15 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from plana3r_core.data.cameras import CameraConfig, intrinsics, sample_first, sample_second
-from plana3r_core.data.clutter import add_clutter
+from plana3r_core.data.cameras import (
+    CameraConfig,
+    close_up_camera,
+    intrinsics,
+    sample_close,
+    sample_first,
+    sample_second,
+)
+from plana3r_core.data.clutter import add_clutter, add_tabletop
 from plana3r_core.data.phototex import PhotoBank, assign_photo_textures, photo_bank
 from plana3r_core.data.raycast import raycast
 from plana3r_core.data.scene import SceneConfig, generate_scene
@@ -43,6 +50,8 @@ class SyntheticConfig:
     photo_fraction: float = 0.5
     # non-planar clutter (clutter.py): objects per room, drawn uniformly in this range ((0, 0): none)
     clutter_count: tuple[int, int] = (0, 0)
+    # small objects on the furniture tops (clutter.add_tabletop), for close-ups ((0, 0): none)
+    tabletop_count: tuple[int, int] = (0, 0)
 
 
 def real_statistics_config(width: int = 256, height: int = 192) -> SyntheticConfig:
@@ -124,10 +133,13 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
             scene = assign_photo_textures(scene, len(photos), photo_rng, cfg.photo_fraction)
         if cfg.clutter_count[1] > 0:
             scene = add_clutter(scene, clutter_rng, cfg.clutter_count)
+        if cfg.tabletop_count[1] > 0:
+            scene = add_tabletop(scene, clutter_rng, cfg.tabletop_count)
         views = []
         poses = []
         Ks = []
-        T1 = sample_first(scene, rng, cfg.camera)
+        close = cfg.camera.close_prob > 0 and rng.random() < cfg.camera.close_prob  # no draw when off
+        T1 = sample_close(scene, rng, cfg.camera) if close else sample_first(scene, rng, cfg.camera)
         if T1 is None:
             continue
         K1 = intrinsics(rng, cfg.camera)
@@ -137,7 +149,7 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
         centre = v1["depth"][H // 2, W // 2].item()
         ray = np.linalg.inv(K1) @ np.array([(W - 1) / 2, (H - 1) / 2, 1.0])
         fixation = T1[:3, :3] @ (ray * centre) + T1[:3, 3]
-        T2 = sample_second(scene, T1, fixation, rng, cfg.camera)
+        T2 = sample_second(scene, T1, fixation, rng, close_up_camera(cfg.camera) if close else cfg.camera)
         if T2 is None:
             continue
         K2 = intrinsics(rng, cfg.camera) if rng.random() < 0.3 else K1.copy()

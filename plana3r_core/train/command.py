@@ -72,6 +72,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--photo-fraction", type=float, default=0.5, help="fraction of a room's materials given a photo")
     a("--clutter", type=int, nargs=2, default=None, metavar=("MIN", "MAX"),
       help="non-planar clutter objects per synthetic room (plana3r_core.data.clutter), e.g. 2 8")  # fmt: skip
+    a("--close-ups", type=float, default=0.0, metavar="FRACTION",
+      help="fraction of synthetic pairs that are close-ups of furniture tops and faces from 0.4-1.5 m "
+      "(plana3r_core.data.cameras.sample_close), e.g. 0.4")  # fmt: skip
+    a("--tabletop", type=int, nargs=2, default=None, metavar=("MIN", "MAX"),
+      help="small objects on the synthetic rooms' furniture tops (clutter.add_tabletop), e.g. 2 6")  # fmt: skip
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
@@ -103,6 +108,16 @@ def config_from_args(args: argparse.Namespace):
         if not 0 <= lo <= hi:
             raise ValueError(f"--clutter {lo} {hi}: need 0 <= MIN <= MAX")
         data = dataclasses.replace(data, clutter_count=(lo, hi))
+    if getattr(args, "tabletop", None):
+        lo, hi = args.tabletop
+        if not 0 <= lo <= hi:
+            raise ValueError(f"--tabletop {lo} {hi}: need 0 <= MIN <= MAX")
+        data = dataclasses.replace(data, tabletop_count=(lo, hi))
+    close = getattr(args, "close_ups", 0.0) or 0.0
+    if close:
+        if not 0 < close <= 1:
+            raise ValueError(f"--close-ups {close} must be in (0, 1]")
+        data = dataclasses.replace(data, camera=dataclasses.replace(data.camera, close_prob=close))
     if getattr(args, "photo_textures", None):
         if not 0 < args.photo_fraction <= 1:
             raise ValueError(f"--photo-fraction {args.photo_fraction} must be in (0, 1]")
