@@ -3,15 +3,18 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 
 from plana3r_core.data import generate_pair
 from plana3r_core.data.clutter import KIND_CAP, KIND_SPHERE, TOP_Z, add_tabletop, furniture_tops
 from plana3r_core.data.scene import generate_scene
 from plana3r_core.data.synthetic import SyntheticConfig
+from plana3r_core.train.command import config_from_args, configure
 
 
 def test_furniture_tops_are_upward_horizontal_and_not_doubled():
@@ -89,3 +92,17 @@ def test_close_ups_off_by_default_leave_the_pairs_unchanged():
     other = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, close_distance=(0.2, 0.3)))
     a, b = generate_pair(7100, cfg), generate_pair(7100, other)
     assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["T_1_from_2"], b["T_1_from_2"])
+
+
+def test_train_options_set_close_ups_and_tabletop_objects(tmp_path):
+
+    parser = argparse.ArgumentParser()
+    configure(parser)
+    args = parser.parse_args(["--out", str(tmp_path), "--close-ups", "0.3", "--tabletop", "2", "6"])
+    cfg = config_from_args(args)
+    assert cfg.data.camera.close_prob == 0.3 and cfg.data.tabletop_count == (2, 6)
+    plain = config_from_args(parser.parse_args(["--out", str(tmp_path)]))
+    assert plain.data.camera.close_prob == 0.0 and plain.data.tabletop_count == (0, 0)
+    for bad in (["--close-ups", "1.5"], ["--tabletop", "5", "2"]):
+        with pytest.raises(ValueError):
+            config_from_args(parser.parse_args(["--out", str(tmp_path), *bad]))
