@@ -7,6 +7,12 @@ baseline in metres) is the median of those ratios in log space; its spread is th
 absolute deviation of the log ratios, and the confidence exp(-spread / `SPREAD_REF`) (1 = every point agrees,
 0.37 at a spread of `SPREAD_REF`, i.e. a typical ratio ~28 % off the median).  Fewer than `MIN_POINTS` usable
 ratios: no scale (the caller keeps the network's translation length).
+
+When the photos show too little parallax for a translation direction (`pose.SOURCE_ROTATION`), the pair keeps
+the network's translation, but not more of it than the photos allow: `parallax_length` is the factor (at most
+1) that brings the parallax the network's translation would cause at the inliers (at the network's depth)
+down to the median parallax the photos show. A network that predicts 20 cm of motion for a camera that only
+turned is cut to what the image motion leaves room for.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from plana3r_core.twoview.pose import ray_angles_deg
 
 MIN_POINT_ANGLE_DEG = 0.5  # triangulation angle below this: the point's depth is too uncertain
 MIN_POINTS = 8  # usable depth ratios needed for a scale
@@ -96,3 +104,26 @@ def metric_scale(
     med = float(np.median(lr))
     spread = float(1.4826 * np.median(np.abs(lr - med)))
     return Scale(float(np.exp(med)), float(np.exp(-spread / SPREAD_REF)), spread, len(ratios))
+
+
+def parallax_length(
+    R: np.ndarray, x1: np.ndarray, x2: np.ndarray, z1: np.ndarray, c2: np.ndarray
+) -> float | None:
+    """Factor (<= 1) for the network's camera-2 centre `c2` (camera-1 frame, metres) of a rotation-only pair.
+
+    R: the matches' rotation (T_2_from_1); x1, x2: the inliers' normalised coordinates; z1: the network's
+    depth at their view-1 pixels (0 = none). The parallax `c2` predicts at point X1 = z1 x1 is the angle
+    between X1 and X1 - c2; the photos show the rotation-compensated ray angle. None: fewer than MIN_POINTS
+    points with depth, or a network translation that predicts no parallax."""
+    ok = z1 > 0
+    if int(ok.sum()) < MIN_POINTS:
+        return None
+    X1 = x1[ok] * z1[ok, None]
+    a = X1 / np.linalg.norm(X1, axis=1, keepdims=True)
+    b = X1 - np.asarray(c2, np.float64)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    predicted = float(np.median(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))))
+    if predicted <= 0:
+        return None
+    measured = float(np.median(ray_angles_deg(R, x1[ok], x2[ok])))
+    return min(1.0, measured / predicted)

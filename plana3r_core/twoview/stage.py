@@ -8,7 +8,8 @@
 whenever one was found; "auto" (default) also applies the degeneracy rules of `twoview.pose`.  Whatever the
 mode, a pair on which matching fails keeps the network's pose unchanged.  The length of the translation is
 the metric scale of `twoview.scale` (the network's depth at the triangulated inliers); when no scale can be
-computed, the network's translation length is kept with the matched direction.
+computed, the network's translation length is kept with the matched direction. A rotation-only pair keeps the
+network's translation, shortened to the parallax the photos show (`twoview.scale.parallax_length`).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from plana3r_core.twoview.pose import (
     bearings,
     estimate_pose,
 )
-from plana3r_core.twoview.scale import DepthMap, Scale, metric_scale, triangulate_inliers
+from plana3r_core.twoview.scale import DepthMap, Scale, metric_scale, parallax_length, triangulate_inliers
 
 POSE_MODES = ("auto", "network", "matches")
 
@@ -75,14 +76,19 @@ def _pose(R_2_from_1: np.ndarray, t_2_from_1: np.ndarray) -> np.ndarray:
     return T
 
 
-def _compose(rel: RelativePose, sc: Scale | None, T_net: np.ndarray) -> tuple[np.ndarray, str]:
+def _compose(
+    rel: RelativePose, sc: Scale | None, T_net: np.ndarray, length_factor: float | None = None
+) -> tuple[np.ndarray, str]:
     """The metric T_1_from_2 for a pose estimate (and a note on where its length came from)."""
     if rel.source == SOURCE_NETWORK:
         return T_net.copy(), ""
     if rel.source == SOURCE_ROTATION:
         T = T_net.copy()
         T[:3, :3] = rel.R.T
-        return T, ""
+        if length_factor is None or length_factor >= 1.0:
+            return T, ""
+        T[:3, 3] *= length_factor
+        return T, f"; the network's translation cut to {length_factor:.2f} of its length by the parallax"
     if sc is not None and sc.value is not None:
         return _pose(rel.R, rel.t * sc.value), ""
     length = float(np.linalg.norm(T_net[:3, 3]))
@@ -121,7 +127,12 @@ def estimate_pair(
         tri = triangulate_inliers(rel.R, rel.t, bearings(m.p1, K1), bearings(m.p2, K2), rel.inliers)
         if depth1 is not None and depth2 is not None:
             sc = metric_scale(tri, m.p1, m.p2, depth1, depth2)
-    T, note = _compose(rel, sc, T_net)
+    factor = None
+    if rel.source == SOURCE_ROTATION and depth1 is not None:
+        inl = rel.inliers
+        x1, x2 = bearings(m.p1[inl], K1), bearings(m.p2[inl], K2)
+        factor = parallax_length(rel.R, x1, x2, depth1.sample(m.p1[inl]), T_net[:3, 3])
+    T, note = _compose(rel, sc, T_net, factor)
     timings["scale"] = (time.perf_counter() - t0) * 1e3
     geo = PairGeometry(
         T, rel.source, rel.reason + note, len(m), rel.num_inliers, m.keypoints, rel.parallax_deg,

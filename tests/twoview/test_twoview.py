@@ -153,3 +153,37 @@ def test_triangulation_is_exact_on_noise_free_rays() -> None:
     np.testing.assert_allclose(X1, X, atol=1e-9)
     np.testing.assert_allclose(z2, X2[:, 2], atol=1e-9)
     assert (ang > 0).all()
+
+
+def test_pure_rotation_with_depth_cuts_the_network_translation(synthetic_pairs) -> None:
+    """The camera only turned: with the depth known, the network's 5.5 cm of motion would show as parallax
+    the photos do not have, so it is cut (twoview.scale.parallax_length)."""
+    p = synthetic_pairs[1]
+    im, K = p["images"][0], p["K"][0]
+    a = math.radians(4.0)
+    R_2_from_1 = np.array([[math.cos(a), 0, -math.sin(a)], [0, 1, 0], [math.sin(a), 0, math.cos(a)]])
+    im2 = cv2.warpPerspective(im, K @ R_2_from_1 @ np.linalg.inv(K), (im.shape[1], im.shape[0]))
+    T_net = _net_pose()
+    d = _gt_depth(p, 0)
+    geo = estimate_pair(im, im2, K, K, T_net, d, d)
+    assert geo.pose_source == SOURCE_ROTATION, geo.reason
+    assert np.linalg.norm(geo.T_1_from_2[:3, 3]) < 0.2 * np.linalg.norm(T_net[:3, 3])
+    assert "parallax" in geo.reason
+
+
+def test_parallax_length_keeps_a_translation_the_photos_show() -> None:
+    """Points 2-4 m away seen from two cameras 10 cm apart: the network's translation (the true one, or twice
+    it) is kept, or halved to the parallax the photos show; a camera that did not move cuts it to ~0."""
+    from plana3r_core.twoview.scale import parallax_length
+
+    rng = np.random.default_rng(0)
+    X1 = np.c_[rng.uniform(-1, 1, (200, 2)), rng.uniform(2, 4, 200)]
+    c2 = np.array([0.1, 0.0, 0.02])
+    x1 = X1 / X1[:, 2:3]
+    X2 = X1 - c2  # camera 2: same orientation, centre c2
+    x2 = X2 / X2[:, 2:3]
+    z = X1[:, 2]
+    assert parallax_length(EYE3, x1, x2, z, c2) == pytest.approx(1.0, abs=1e-9)
+    assert parallax_length(EYE3, x1, x2, z, 2 * c2) == pytest.approx(0.5, rel=0.05)
+    assert parallax_length(EYE3, x1, x1, z, c2) == pytest.approx(0.0, abs=1e-6)
+    assert parallax_length(EYE3, x1[:5], x2[:5], z[:5], c2) is None  # too few points with depth
