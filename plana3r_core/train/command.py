@@ -76,7 +76,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
       help="fraction of synthetic pairs that are close-ups of furniture tops and faces from 0.4-1.5 m "
       "(plana3r_core.data.cameras.sample_close), e.g. 0.4")  # fmt: skip
     a("--tabletop", type=int, nargs=2, default=None, metavar=("MIN", "MAX"),
-      help="small objects on the synthetic rooms' furniture tops (clutter.add_tabletop), e.g. 2 6")  # fmt: skip
+      help="small objects on the synthetic rooms' furniture tops (clutter.add_tabletop), "
+      "e.g. 2 6")  # fmt: skip
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
