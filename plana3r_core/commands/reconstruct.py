@@ -8,8 +8,9 @@ result.json count from 0 (view 1's files are in views/0/).
 One image is run as the pair (image, image): it gives that view's planes and depth, and no pose.
 
 --intrinsics: a text file holding one 3x3 K (used for every view; whitespace-separated rows, as read by
-numpy.loadtxt), or a JSON file holding one 3x3 matrix, a list with one 3x3 matrix per image, or an object
-with such a value under "K" or "intrinsics".  K is in pixels of the images as given.
+numpy.loadtxt), or a JSON file holding one 3x3 matrix, a list with one 3x3 matrix per image, an object
+with such a value under "K" or "intrinsics", or the API's form: one {"fx", "fy", "cx", "cy"} object (for
+every view) or a list with one per image, also under "intrinsics".  K is in pixels of the images as given.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from plana3r_core.inputs.intrinsics import FIELDS, Intrinsics, IntrinsicsError
 
 log = logging.getLogger(__name__)
 
@@ -91,11 +94,13 @@ def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: not valid JSON ({exc})") from None
-        if isinstance(data, dict):
+        if isinstance(data, dict) and not set(data) & set(FIELDS):
             key = next((k for k in ("K", "intrinsics") if k in data), None)
             if key is None:
-                raise ValueError(f"{path}: JSON object needs a 'K' or 'intrinsics' entry")
+                raise ValueError(f"{path}: JSON object needs a 'K' or 'intrinsics' entry, or fx, fy, cx, cy")
             data = data[key]
+        if isinstance(data, dict) or (isinstance(data, list) and data and isinstance(data[0], dict)):
+            data = _from_api_objects(path, data)  # the API's form: {fx, fy, cx, cy}, or a list of them
         try:
             arr = np.asarray(data, dtype=np.float64)
         except (TypeError, ValueError):
@@ -112,6 +117,16 @@ def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
             raise ValueError(f"{path}: {arr.shape[0]} intrinsics for {n_views} images (need one per image)")
         return list(arr)
     raise ValueError(f"{path}: intrinsics must be 3x3 or N x 3 x 3, got shape {list(arr.shape)}")
+
+
+def _from_api_objects(path: Path, data: dict | list) -> list:
+    """{fx, fy, cx, cy} objects (the API's `intrinsics` field) as 3x3 matrices."""
+    items = [data] if isinstance(data, dict) else data
+    try:
+        Ks = [Intrinsics.from_mapping(item, k).matrix().tolist() for k, item in enumerate(items)]
+    except IntrinsicsError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    return Ks[0] if isinstance(data, dict) else Ks
 
 
 def run(args: argparse.Namespace) -> int:

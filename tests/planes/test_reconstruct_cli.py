@@ -77,6 +77,14 @@ def test_read_intrinsics_formats(tmp_path):
     obj = tmp_path / "scene.json"
     obj.write_text(json.dumps({"K": K.tolist()}))
     assert np.array_equal(read_intrinsics(obj, 2)[1], K)
+    api = tmp_path / "api.json"  # the API's own form works too: one object, or one per image
+    api.write_text(json.dumps({"fx": 500.0, "fy": 510.0, "cx": 320, "cy": 240}))
+    assert all(np.array_equal(k, K) for k in read_intrinsics(api, 2))
+    api.write_text(json.dumps({"intrinsics": [{"fx": 500.0, "fy": 510.0, "cx": 320, "cy": 240}] * 2}))
+    assert np.array_equal(read_intrinsics(api, 2)[1], K)
+    api.write_text(json.dumps({"fx": 500.0, "fy": 510.0, "cx": 320}))
+    with pytest.raises(ValueError, match="cy must be a number"):
+        read_intrinsics(api, 2)
     bad = tmp_path / "bad.txt"
     bad.write_text("1 2\n3 4\n")
     with pytest.raises(ValueError, match="3x3"):
