@@ -119,10 +119,7 @@ def parallax_length(
     if int(ok.sum()) < MIN_POINTS:
         return None
     X1 = x1[ok] * z1[ok, None]
-    a = X1 / np.linalg.norm(X1, axis=1, keepdims=True)
-    b = X1 - np.asarray(c2, np.float64)
-    b /= np.linalg.norm(b, axis=1, keepdims=True)
-    predicted = float(np.median(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))))
+    predicted = float(np.median(ray_angles_deg(np.eye(3), X1, X1 - np.asarray(c2, np.float64))))
     if predicted <= 0:
         return None
     measured = float(np.median(ray_angles_deg(R, x1[ok], x2[ok])))

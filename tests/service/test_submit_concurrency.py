@@ -1,8 +1,9 @@
 """`PLANA3R_SUBMIT_THREADS`: how many submissions one API process validates and stores at once.
 
 The submit work (JPEG checks, hashing, file writes, Redis) is CPU-bound under the GIL, so running several at
-once in one process only adds lock contention (docs/benchmarks.md, AVX2 section: 172 -> 216 submissions/s with
-1). The others wait on the event loop and are all answered: none is refused or lost."""
+once in one process only adds lock contention (docs/benchmarks.md, AVX2 section: 172/189/155 -> 194/195/169
+submissions/s in three interleaved rounds). The others wait on the event loop and are all answered: none
+is refused or lost."""
 
 from __future__ import annotations
 
