@@ -11,8 +11,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import logging
 import pathlib
 import pickle
@@ -24,9 +22,9 @@ import torch
 from torch import Tensor, nn
 
 from plana3r_core.model.configs import (
-    DecoderConfig,
-    EncoderConfig,
     Plana3RConfig,
+    config_from_json,
+    config_to_json,
     get_config,
     list_models,
 )
@@ -86,13 +84,6 @@ def _extract_state_dict(obj: object, path: Path) -> dict[str, Tensor]:
     return state
 
 
-def _config_from_json(text: str) -> Plana3RConfig:
-    d = json.loads(text)
-    d["encoder"] = EncoderConfig(**d["encoder"])
-    d["decoder"] = DecoderConfig(**d["decoder"])
-    return Plana3RConfig(**d)
-
-
 def infer_config(state: Mapping[str, Tensor]) -> Plana3RConfig:
     """The registered config whose key -> shape table equals the state dict's."""
     shapes = {k: tuple(v.shape) for k, v in state.items()}
@@ -148,7 +139,8 @@ def load_checkpoint(
 ) -> nn.Module:
     """Load a published `.pth` or one of our `.safetensors` files strictly; returns the model in eval mode.
 
-    name: registered config to load into; None infers it (safetensors metadata, else key -> shape matching).
+    name: registered config to load into (a safetensors file that records a config of that name is loaded
+    with its own); None infers it (safetensors metadata, else key -> shape matching).
     """
     path = Path(path)
     if not path.is_file():
@@ -161,16 +153,17 @@ def load_checkpoint(
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
         state = load_file(str(path), device=str(map_location))
-        if cfg is None and "config" in meta:
-            stored = _config_from_json(meta["config"])
-            try:
-                cfg = get_config(stored.name)
-            except ValueError:
-                cfg = stored
-            if cfg != stored:
-                cfg = stored  # an edited config under a registered name: trust the file
+        recorded = meta.get("config")
     else:
-        state = _extract_state_dict(_safe_torch_load(path, map_location), path)
+        obj = _safe_torch_load(path, map_location)
+        state = _extract_state_dict(obj, path)
+        recorded = obj.get("model_config") if isinstance(obj, Mapping) else None  # training checkpoints
+    if isinstance(recorded, str):
+        stored = config_from_json(recorded)
+        if cfg is None or stored.name == cfg.name:
+            # the file records how its weights were trained (an edited config under a registered name, or
+            # one from before a field existed, e.g. canonical_focal): trust the file
+            cfg = stored
     if cfg is None:
         cfg = infer_config(state)
     model = model_from_state_dict(state, cfg)
@@ -188,7 +181,7 @@ def save_safetensors(model: Plana3R, path: str | Path) -> Path:
     meta = {
         "format": "plana3r",
         "model": model.config.name,
-        "config": json.dumps(dataclasses.asdict(model.config)),
+        "config": config_to_json(model.config),
     }
     save_file(state, str(path), metadata=meta)
     return path

@@ -7,6 +7,8 @@ Constructing a config never touches a GPU, the file system or logging.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from dataclasses import dataclass, field
 
 PRECISIONS = ("fp32", "bf16", "int8")
@@ -68,6 +70,12 @@ class Plana3RConfig:
     """primitive half-extents are clamped to at least this (metres)"""
     pts3d_clip: float = 100.0
     """v2 point map: coordinates are clipped to +-pts3d_clip (`depth_mode=('linear', -100, 100)`)"""
+    canonical_focal: float | None = None
+    """canonical-camera depth (Metric3D's canonical space; docs/model.md, "Canonical focal length"): the
+    network sees no intrinsics, so its heads predict the scene as a camera of this focal length (network
+    pixels) would see it, and the forward scales depths, half-extents and the translation by f / this, with
+    f the geometric mean of both views' focal lengths.  None: the heads' output is metric as it is (the
+    published checkpoints)"""
 
     def __post_init__(self) -> None:
         for part in (self.encoder, self.decoder):
@@ -77,6 +85,8 @@ class Plana3RConfig:
                 )
             if (part.embed_dim // part.num_heads) % 4:
                 raise ValueError(f"{self.name}: head width must be a multiple of 4 for RoPE2D")
+        if self.canonical_focal is not None and (self.predicts_fov or not self.canonical_focal > 0):
+            raise ValueError(f"{self.name}: canonical_focal needs given intrinsics and a positive value")
         if self.patch_size % 2 or self.long_side % self.patch_size:
             raise ValueError(f"{self.name}: long_side must be a multiple of an even patch_size")
 
@@ -84,6 +94,19 @@ class Plana3RConfig:
     def high_stride(self) -> int:
         """Stride of the upsampled (high-resolution) primitive grid."""
         return self.patch_size // 2
+
+
+def config_to_json(config: Plana3RConfig) -> str:
+    """The config as JSON, as weight files record it (safetensors metadata, training checkpoints)."""
+    return json.dumps(dataclasses.asdict(config))
+
+
+def config_from_json(text: str) -> Plana3RConfig:
+    """Inverse of `config_to_json`; fields a file predates take their defaults."""
+    d = json.loads(text)
+    d["encoder"] = EncoderConfig(**d["encoder"])
+    d["decoder"] = DecoderConfig(**d["decoder"])
+    return Plana3RConfig(**d)
 
 
 _REGISTRY: dict[str, Plana3RConfig] = {}
@@ -117,5 +140,6 @@ TINY = register_config(
         decoder=DecoderConfig(embed_dim=128, depth=4, num_heads=4),
         head_dim=128,
         long_side=256,
+        canonical_focal=221.7,  # 60° horizontal field of view at 256 px: the training rooms' 45–75° middle
     )
 )

@@ -89,6 +89,9 @@ class Plana3R(nn.Module):
         """
         cfg = self.config
         q_raw, t = self.camera_head(torch.cat([d1, d2], dim=1))
+        scale = self.focal_scale(K1, K2)
+        if scale is not None:
+            t = t * scale[:, None]
         q = quat_normalize(q_raw)
         T_pred = make_pose(quat_to_rotmat(q), t)
         pose = {"quat_raw": q_raw, "quat": q, "t": t, "T_1_from_2": T_pred}
@@ -117,7 +120,7 @@ class Plana3R(nn.Module):
             high_tokens = self.upsample_head(tokens, (h, w))
             levels["high"] = (high_tokens, (2 * h, 2 * w), cfg.high_stride)
             for level, (tok, (gh, gw), stride) in levels.items():
-                out[level] = self._plane_level(tok, gh, gw, stride, K, c2w, clamp_depth)
+                out[level] = self._plane_level(tok, gh, gw, stride, K, c2w, clamp_depth, scale)
             out["boundary"] = boundary_mask(out["low"]["normal_cam"], g_th)
             if with_primitives:
                 out["primitives"] = [
@@ -132,15 +135,40 @@ class Plana3R(nn.Module):
             views.append(out)
         return {"views": views, "pose": pose}
 
+    def focal_scale(self, K1: Tensor | None, K2: Tensor | None) -> Tensor | None:
+        """[B] factor from the heads' canonical camera to the pair's (config.canonical_focal), None when the
+        heads are metric as they are.  K1, K2: [B, 3, 3] network pixels."""
+        f_c = self.config.canonical_focal
+        if f_c is None or K1 is None:
+            return None
+        K2 = K1 if K2 is None else K2
+        f1 = (K1[:, 0, 0] + K1[:, 1, 1]) / 2
+        f2 = (K2[:, 0, 0] + K2[:, 1, 1]) / 2
+        return (f1 * f2).sqrt() / f_c
+
     def _plane_level(
-        self, tokens: Tensor, h: int, w: int, stride: int, K: Tensor, c2w: Tensor, clamp_depth: bool
+        self,
+        tokens: Tensor,
+        h: int,
+        w: int,
+        stride: int,
+        K: Tensor,
+        c2w: Tensor,
+        clamp_depth: bool,
+        scale: Tensor | None = None,
     ) -> dict[str, Tensor]:
         cfg = self.config
         B = tokens.shape[0]
         depth_raw, radii_raw, quat_raw = self.plane_head(tokens)
         depth_raw = depth_raw.reshape(B, h, w)
-        depth = depth_raw.clamp(cfg.depth_min, cfg.depth_max) if clamp_depth else depth_raw
-        radii = radii_raw.reshape(B, h, w, 2).clamp_min(cfg.radius_min)
+        radii = radii_raw.reshape(B, h, w, 2)
+        if scale is not None:  # the canonical camera's scene, brought to this pair's focal length
+            depth = depth_raw * scale.to(depth_raw)[:, None, None]
+            radii = radii * scale.to(radii)[:, None, None, None]
+        else:
+            depth = depth_raw
+        depth = depth.clamp(cfg.depth_min, cfg.depth_max) if clamp_depth else depth
+        radii = radii.clamp_min(cfg.radius_min)
         quat_raw = quat_raw.reshape(B, h, w, 4)
         quat = quat_normalize(quat_raw)
         normal = quat_to_rotmat(quat)[

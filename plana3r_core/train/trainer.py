@@ -30,6 +30,7 @@ from torch import Tensor, nn
 
 from plana3r_core.data.synthetic import HELDOUT_SEED_BASE, TRAIN_SEED_LIMIT, SyntheticConfig, generate_pair
 from plana3r_core.geometry import intrinsics_to_fov, invert_pose
+from plana3r_core.model.configs import config_from_json, config_to_json
 from plana3r_core.train.losses import LossWeights
 from plana3r_core.train.objective import RenderLossConfig, compute_objective
 
@@ -277,6 +278,7 @@ class Trainer:
             "rng_cpu": torch.get_rng_state(),
             "config": self.cfg.to_json(),
             "model_name": self.cfg.model,
+            "model_config": config_to_json(self.model.config),
         }
 
     def save(self, best: bool = False) -> None:
@@ -303,6 +305,12 @@ class Trainer:
         st = torch.load(path, map_location=self.device, weights_only=True)
         if st.get("model_name") != self.cfg.model:
             raise ValueError(f"{path} is a checkpoint of {st.get('model_name')!r}, not {self.cfg.model!r}")
+        if "model_config" in st and config_from_json(st["model_config"]) != self.model.config:
+            raise ValueError(
+                f"{path} was trained with another {self.cfg.model!r} config than the registered one "
+                f"(e.g. canonical_focal {config_from_json(st['model_config']).canonical_focal} vs "
+                f"{self.model.config.canonical_focal}): start a new run folder from its exported weights"
+            )
         self.model.load_state_dict(st["model"])
         self.optimizer.load_state_dict(st["optimizer"])
         self.scaler.load_state_dict(st["scaler"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -14,7 +15,7 @@ import torch
 
 from plana3r_core.model import build_model, init_from_dust3r, load_checkpoint, load_model, save_safetensors
 from plana3r_core.model import checkpoint as ckpt
-from plana3r_core.model.configs import get_config
+from plana3r_core.model.configs import TINY, get_config
 from plana3r_core.model.plana3r import Plana3R
 
 DATA = Path(__file__).parent / "data"
@@ -152,6 +153,19 @@ def test_safetensors_round_trip(tmp_path: Path) -> None:
     loaded = load_checkpoint(path)
     assert loaded.config == model.config
     _same_outputs(model, loaded)
+
+
+def test_file_config_wins_over_the_registry(tmp_path: Path) -> None:
+    """Weights trained before `canonical_focal` existed (metric heads) keep running as trained, even when
+    loaded under the registered name whose config now has a canonical focal length."""
+    metric = Plana3R(dataclasses.replace(TINY, canonical_focal=None)).eval()
+    path = save_safetensors(metric, tmp_path / "tiny.safetensors")
+    for name in (None, "tiny"):
+        loaded = load_checkpoint(path, name=name)
+        assert loaded.config.canonical_focal is None
+        _same_outputs(metric, loaded)
+    canonical = save_safetensors(_random_tiny(5), tmp_path / "c.safetensors")
+    assert load_checkpoint(canonical, name="tiny").config == TINY
 
 
 def test_load_model_tiny(

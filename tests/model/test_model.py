@@ -10,7 +10,7 @@ import torch
 
 from plana3r_core.geometry import grid_rays, make_pose, quat_normalize, quat_to_rotmat
 from plana3r_core.model import build_model
-from plana3r_core.model.configs import TINY, Plana3RConfig
+from plana3r_core.model.configs import PLANA3R_V1, PLANA3R_V2, TINY, Plana3RConfig
 from plana3r_core.model.hppa import boundary_mask, normal_gradient_magnitude, select_primitives
 from plana3r_core.model.plana3r import Plana3R
 from plana3r_core.primitives import LEVEL_HIGH, LEVEL_LOW
@@ -28,7 +28,7 @@ def tiny() -> Plana3R:
 @pytest.fixture(scope="module")
 def tiny_fov() -> Plana3R:
     torch.manual_seed(0)
-    return Plana3R(dataclasses.replace(TINY, name="tiny-fov", predicts_fov=True)).eval()
+    return Plana3R(dataclasses.replace(TINY, name="tiny-fov", predicts_fov=True, canonical_focal=None)).eval()
 
 
 def _inputs(B: int = 2, seed: int = 0):
@@ -131,17 +131,19 @@ def test_centres_orientations_and_pose_hand_made() -> None:
     T = make_pose(R, torch.tensor([0.4, -0.2, 1.1]))[None]
     with torch.no_grad():
         out = model(img1, img2, K, K2, T_1_from_2=T)
+    # the heads' canonical camera (focal TINY.canonical_focal) brought to this pair's focal lengths
+    f = ((70.0 + 65.0) / 2 * (90.0 + 60.0) / 2) ** 0.5 / TINY.canonical_focal
     qn = quat_normalize(torch.tensor(q))
     n_pair = quat_to_rotmat(qn)[:, 2]
     for level, s in (("low", 16), ("high", 8)):
         v1, v2 = out["views"][0][level], out["views"][1][level]
         j, i = 1, 2
         # view 1: centre = 2.5 * ray through (s*i, s*j); no pose
-        expected1 = 2.5 * torch.tensor([(s * i - 40.0) / 70.0, (s * j - 30.0) / 65.0, 1.0])
+        expected1 = 2.5 * f * torch.tensor([(s * i - 40.0) / 70.0, (s * j - 30.0) / 65.0, 1.0])
         torch.testing.assert_close(v1["center"][0, j, i], expected1)
         torch.testing.assert_close(v1["center_cam"][0, j, i], expected1)
         # view 2: centre from view 2's own ray (K2), moved by the pose
-        c2 = 2.5 * torch.tensor([(s * i - 44.0) / 90.0, (s * j - 33.0) / 60.0, 1.0])
+        c2 = 2.5 * f * torch.tensor([(s * i - 44.0) / 90.0, (s * j - 33.0) / 60.0, 1.0])
         torch.testing.assert_close(v2["center_cam"][0, j, i], c2)
         torch.testing.assert_close(v2["center"][0, j, i], R @ c2 + T[0, :3, 3])
         # view-2 orientation is used as predicted (already in the pair frame); camera-frame normal = R^T n
@@ -149,7 +151,7 @@ def test_centres_orientations_and_pose_hand_made() -> None:
         torch.testing.assert_close(v2["normal"][0, j, i], n_pair)
         torch.testing.assert_close(v2["normal_cam"][0, j, i], R.T @ n_pair)
         torch.testing.assert_close(v1["normal_cam"][0, j, i], n_pair)
-        torch.testing.assert_close(v1["radii"][0, j, i], torch.tensor([0.3, 0.1]))
+        torch.testing.assert_close(v1["radii"][0, j, i], f * torch.tensor([0.3, 0.1]))
     # constant normals: no HPPA split, so exactly the low-res primitives
     assert not out["views"][0]["boundary"].any()
     assert len(out["views"][0]["primitives"][0]) == h * w
@@ -164,8 +166,42 @@ def test_depth_clamp_and_warmup() -> None:
         clamped = model(img1, img2, K, K)["views"][0]["low"]
         warm = model(img1, img2, K, K, clamp_depth=False)["views"][0]["low"]
     assert torch.allclose(clamped["depth"], torch.tensor(0.2))
-    assert torch.allclose(warm["depth"], torch.tensor(0.05))
+    assert torch.allclose(warm["depth"], torch.tensor(0.05 * 67.5 / TINY.canonical_focal))
     assert torch.allclose(clamped["radii"], torch.tensor(1e-3))
+
+
+def test_canonical_focal_scales_the_scene() -> None:
+    """The heads predict a canonical camera's scene: a pair photographed with twice the focal length (the same
+    pixels) gets twice the depths, half-extents and translation, and the same orientations and pixels."""
+    torch.manual_seed(0)
+    model = build_model("tiny").eval()
+    img1, img2, K = _inputs(1)
+    K2x = K.clone()
+    K2x[:, 0, 0] *= 2
+    K2x[:, 1, 1] *= 2
+    with torch.no_grad():
+        a = model(img1, img2, K, K, clamp_depth=False)
+        b = model(img1, img2, K2x, K2x, clamp_depth=False)
+    torch.testing.assert_close(model.focal_scale(K, K), torch.tensor([67.5 / TINY.canonical_focal]))
+    torch.testing.assert_close(b["pose"]["t"], 2 * a["pose"]["t"])
+    torch.testing.assert_close(b["pose"]["quat"], a["pose"]["quat"])
+    for v in range(2):
+        la, lb = a["views"][v]["low"], b["views"][v]["low"]
+        torch.testing.assert_close(lb["depth"], 2 * la["depth"])
+        # twice as far along rays of twice the focal length: the same lateral offsets, so the same pixels
+        torch.testing.assert_close(lb["center_cam"][..., 2], 2 * la["center_cam"][..., 2])
+        torch.testing.assert_close(lb["center_cam"][..., :2], la["center_cam"][..., :2])
+        ra, rb = a["views"][v]["low"]["radii"], b["views"][v]["low"]["radii"]
+        free = ra > TINY.radius_min  # not held at the lower clamp
+        assert free.any()
+        torch.testing.assert_close(rb[free], 2 * ra[free])
+        torch.testing.assert_close(b["views"][v]["high"]["normal"], a["views"][v]["high"]["normal"])
+    # the published layouts predict metric depth as it is
+    assert PLANA3R_V1.canonical_focal is None and PLANA3R_V2.canonical_focal is None
+    metric = Plana3R(dataclasses.replace(TINY, name="tiny-metric", canonical_focal=None)).eval()
+    assert metric.focal_scale(K, K) is None
+    with pytest.raises(ValueError, match="canonical_focal"):
+        dataclasses.replace(TINY, name="bad", predicts_fov=True)
 
 
 def test_hppa_hand_made() -> None:

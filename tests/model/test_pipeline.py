@@ -105,7 +105,7 @@ def test_reconstruct_pair(model: Plana3R, small_images) -> None:
 def test_fronto_parallel_plane_maps_back_exactly(small_images) -> None:
     """Every primitive at z = 2 m facing the camera: view 1's rendered depth is 2 m over the whole image."""
     torch.manual_seed(0)
-    model = build_model("tiny").eval()
+    model = Plana3R(dataclasses.replace(TINY, canonical_focal=None)).eval()  # heads metric as they are
     ph = model.plane_head
     with torch.no_grad():
         for layer, bias in (
@@ -182,7 +182,8 @@ def test_views_of_different_sizes(model: Plana3R, small_images) -> None:
 
 def test_fov_model_without_intrinsics(small_images) -> None:
     torch.manual_seed(0)
-    fov_model = Plana3R(dataclasses.replace(TINY, name="tiny-fov", predicts_fov=True)).eval()
+    fov_cfg = dataclasses.replace(TINY, name="tiny-fov", predicts_fov=True, canonical_focal=None)
+    fov_model = Plana3R(fov_cfg).eval()
     images, _ = small_images
     recon = reconstruct(images, None, fov_model, ReconstructOptions(model="tiny-fov"), render_backend=RENDER)
     g = plan_geometry(120, 160, TINY.long_side)

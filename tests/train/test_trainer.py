@@ -98,6 +98,24 @@ def test_checkpoint_resume_is_bit_exact(tmp_path) -> None:
     assert steps == [1, 2, 3, 4]
 
 
+def test_checkpoints_record_the_model_config(tmp_path) -> None:
+    """A training checkpoint loads with the config it was trained with, and a run is never resumed under
+    another one (e.g. a run started before the canonical focal length, resumed after)."""
+    from plana3r_core.model import load_checkpoint
+    from plana3r_core.model.configs import TINY, config_to_json
+
+    tr = Trainer(small_config(tmp_path / "run", steps=1))
+    tr.fit()
+    last = tmp_path / "run" / "checkpoint-last.pt"
+    assert load_checkpoint(last, name="tiny").config == TINY
+    st = torch.load(last, weights_only=True)
+    st["model_config"] = config_to_json(dataclasses.replace(TINY, canonical_focal=None))
+    torch.save(st, last)
+    assert load_checkpoint(last, name="tiny").config.canonical_focal is None
+    with pytest.raises(ValueError, match="canonical_focal"):
+        Trainer(small_config(tmp_path / "run")).maybe_resume()
+
+
 def test_worker_processes_give_the_same_batches(tmp_path) -> None:
     from plana3r_core.train.trainer import _batches
 
