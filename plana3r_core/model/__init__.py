@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 # Lazy (PEP 562): `plana3r_core.model.configs` (the model registry, torch-free) is read by the API process,
 # which has no torch; importing the package must not pull in the network code.
 _EXPORTS = {
+    "average_weights": "checkpoint",
     "build_model": "checkpoint",
     "init_from_dust3r": "checkpoint",
     "load_checkpoint": "checkpoint",
@@ -30,6 +31,7 @@ _EXPORTS = {
 
 if TYPE_CHECKING:
     from plana3r_core.model.checkpoint import (
+        average_weights,
         build_model,
         init_from_dust3r,
         load_checkpoint,
@@ -55,6 +57,7 @@ __all__ = [
     "Plana3R",
     "Plana3RConfig",
     "apply_precision",
+    "average_weights",
     "build_model",
     "get_config",
     "init_from_dust3r",

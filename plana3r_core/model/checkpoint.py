@@ -187,6 +187,20 @@ def save_safetensors(model: Plana3R, path: str | Path) -> Path:
     return path
 
 
+def average_weights(models: list[Plana3R]) -> Plana3R:
+    """A new model whose every tensor is the uniform mean of the models' (one config for all; a "model
+    soup" of a run's last checkpoints, `scripts/average_checkpoints.py`)."""
+    if not models:
+        raise ValueError("average_weights needs at least one model")
+    config = models[0].config
+    for m in models[1:]:
+        if m.config != config:
+            raise ValueError(f"cannot average {m.config.name!r} weights of another config")
+    states = [m.state_dict() for m in models]
+    mean = {k: (sum(s[k].double() for s in states) / len(states)).to(v.dtype) for k, v in states[0].items()}
+    return model_from_state_dict(mean, config).eval()
+
+
 def load_model(
     name: str = "tiny",
     checkpoint: str | Path | None = None,

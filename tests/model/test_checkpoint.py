@@ -13,7 +13,14 @@ import numpy as np
 import pytest
 import torch
 
-from plana3r_core.model import build_model, init_from_dust3r, load_checkpoint, load_model, save_safetensors
+from plana3r_core.model import (
+    average_weights,
+    build_model,
+    init_from_dust3r,
+    load_checkpoint,
+    load_model,
+    save_safetensors,
+)
 from plana3r_core.model import checkpoint as ckpt
 from plana3r_core.model.configs import TINY, get_config
 from plana3r_core.model.plana3r import Plana3R
@@ -166,6 +173,18 @@ def test_file_config_wins_over_the_registry(tmp_path: Path) -> None:
         _same_outputs(metric, loaded)
     canonical = save_safetensors(_random_tiny(5), tmp_path / "c.safetensors")
     assert load_checkpoint(canonical, name="tiny").config == TINY
+
+
+def test_average_weights_is_the_mean() -> None:
+    a, b = _random_tiny(6), _random_tiny(7)
+    mean = average_weights([a, b])
+    sa, sb = a.state_dict(), b.state_dict()
+    for k, v in mean.state_dict().items():
+        torch.testing.assert_close(v, (sa[k] + sb[k]) / 2)
+    assert mean.config == a.config
+    other = Plana3R(dataclasses.replace(TINY, canonical_focal=None))
+    with pytest.raises(ValueError, match="another config"):
+        average_weights([a, other])
 
 
 def test_load_model_tiny(
