@@ -160,13 +160,11 @@ class Plana3R(nn.Module):
         cfg = self.config
         B = tokens.shape[0]
         depth_raw, radii_raw, quat_raw = self.plane_head(tokens)
-        depth_raw = depth_raw.reshape(B, h, w)
+        depth = depth_raw = depth_raw.reshape(B, h, w)
         radii = radii_raw.reshape(B, h, w, 2)
         if scale is not None:  # the canonical camera's scene, brought to this pair's focal length
-            depth = depth_raw * scale.to(depth_raw)[:, None, None]
+            depth = depth * scale.to(depth)[:, None, None]
             radii = radii * scale.to(radii)[:, None, None, None]
-        else:
-            depth = depth_raw
         depth = depth.clamp(cfg.depth_min, cfg.depth_max) if clamp_depth else depth
         radii = radii.clamp_min(cfg.radius_min)
         quat_raw = quat_raw.reshape(B, h, w, 4)

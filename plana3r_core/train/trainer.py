@@ -305,11 +305,12 @@ class Trainer:
         st = torch.load(path, map_location=self.device, weights_only=True)
         if st.get("model_name") != self.cfg.model:
             raise ValueError(f"{path} is a checkpoint of {st.get('model_name')!r}, not {self.cfg.model!r}")
-        if "model_config" in st and config_from_json(st["model_config"]) != self.model.config:
+        trained = config_from_json(st["model_config"]) if "model_config" in st else self.model.config
+        if trained != self.model.config:
             raise ValueError(
                 f"{path} was trained with another {self.cfg.model!r} config than the registered one "
-                f"(e.g. canonical_focal {config_from_json(st['model_config']).canonical_focal} vs "
-                f"{self.model.config.canonical_focal}): start a new run folder from its exported weights"
+                f"(e.g. canonical_focal {trained.canonical_focal} vs {self.model.config.canonical_focal}): "
+                "start a new run folder from its exported weights"
             )
         self.model.load_state_dict(st["model"])
         self.optimizer.load_state_dict(st["optimizer"])
