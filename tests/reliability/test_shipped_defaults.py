@@ -105,6 +105,10 @@ def test_load_and_worker_kill_with_shipped_defaults(everysec_redis, tmp_path):
             t.join(300)
         submit_wall = time.time() - t_start
         assert codes == {202: 2 * PER_KEY}, codes
+        # key A's posts up to its 429 must find room in the queue (limit 100), or a 503 answers first: on a
+        # fast machine all 90 submissions are queued before the workers have drained any
+        room = RATE_LIMIT - PER_KEY + 1
+        wait_until(lambda: rconn.llen("rq:queue:plana3r-tiny") <= 100 - room, 120, "room in the queue", 0.05)
         extra = 0  # key A until its 429 (the window is a calendar minute: at most 2 x 60 posts)
         for _ in range(2 * RATE_LIMIT + 1):
             files, data = good_form(2)
