@@ -32,6 +32,7 @@
 #   TRAIN_CLUTTER        "MIN MAX" or MIN,MAX: non-planar clutter objects per synthetic room (clutter.py), e.g. 2,8
 #   TRAIN_TABLETOP       "MIN MAX" or MIN,MAX: small objects on the furniture tops (clutter.add_tabletop), e.g. 2,6
 #   TRAIN_CLOSE_UPS      fraction of synthetic pairs that are close-ups of desks and furniture (cameras.sample_close)
+#   TRAIN_ROOM_SIZE      "MIN MAX" or MIN,MAX: side lengths of the synthetic rooms in metres (default 3,7), e.g. 3,12
 #   TRAIN_WARMUP         LR warm-up steps (default 300)
 #   TRAIN_LR             peak learning rate (default 3e-4)
 #   TRAIN_KEEP_EVERY     keep checkpoint-{step}.pt every n steps (default 1000)
@@ -85,6 +86,10 @@ fi
 if [ -n "${TRAIN_TABLETOP:-}" ]; then
   read -r top_min top_max <<< "${TRAIN_TABLETOP//,/ }"
   args+=(--tabletop "$top_min" "$top_max")
+fi
+if [ -n "${TRAIN_ROOM_SIZE:-}" ]; then
+  read -r room_min room_max <<< "${TRAIN_ROOM_SIZE//,/ }"
+  args+=(--room-size "$room_min" "$room_max")
 fi
 if [ -n "${TRAIN_CLOSE_UPS:-}" ]; then
   args+=(--close-ups "$TRAIN_CLOSE_UPS")

@@ -78,6 +78,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--tabletop", type=int, nargs=2, default=None, metavar=("MIN", "MAX"),
       help="small objects on the synthetic rooms' furniture tops (clutter.add_tabletop), "
       "e.g. 2 6")  # fmt: skip
+    a("--room-size", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
+      help="side lengths of the synthetic rooms in metres, each side uniform in [MIN, MAX] (default 3 7: "
+      "scene.SceneConfig), e.g. 3 12 for halls and corridors whose far walls are 5-10 m away")  # fmt: skip
     a("--no-resume", action="store_true", help="fail instead of resuming an existing run folder")
     a("--width", type=int, default=None, help="synthetic image width (default: the model's working size)")
     a("--height", type=int, default=None, help="synthetic image height")
@@ -114,6 +117,11 @@ def config_from_args(args: argparse.Namespace):
         if not 0 <= lo <= hi:
             raise ValueError(f"--tabletop {lo} {hi}: need 0 <= MIN <= MAX")
         data = dataclasses.replace(data, tabletop_count=(lo, hi))
+    if getattr(args, "room_size", None):
+        lo, hi = args.room_size
+        if not 2.0 <= lo <= hi:
+            raise ValueError(f"--room-size {lo} {hi}: need 2 <= MIN <= MAX (metres)")
+        data = dataclasses.replace(data, scene=dataclasses.replace(data.scene, room_size=(lo, hi)))
     close = getattr(args, "close_ups", 0.0) or 0.0
     if close:
         if not 0 < close <= 1:
