@@ -1,10 +1,11 @@
 """How much could the plane refinement gain with a perfect dense depth target? (docs/twoview.md, section 5)
 
-Runs the default pipeline (pose=auto) on the pairs of one eval --data spec four ways: without refinement,
-with it (STEPS), and with it plus an oracle: dense target points (every 8th uploaded pixel) whose depth is
-the GT depth brought to the network's own median scale of that view (so the oracle gives the shape, never the
-scale), weight 1, at STEPS and at 40 steps.  Prints view-1 AbsRel raw and after median alignment to the GT,
-δ<1.25 and seconds per pair.  The oracle wraps `pipeline._refine_view`: a diagnostic, not a product path.
+Runs the default pipeline (pose=auto) on the pairs of each set of an eval --data spec four ways: without
+refinement, with it (STEPS), and with it plus an oracle at STEPS and at 40 steps.  The oracle adds dense
+target points (every 8th uploaded pixel, weight 1) whose depth is the GT depth brought to the network's own
+median scale of that view: it gives the shape, never the scale.  Prints view-1 AbsRel raw and after median
+alignment to the GT, δ<1.25 and seconds per pair.  The oracle wraps `pipeline._refine_view`: a diagnostic,
+not a product path.
 
     .venv/bin/python scripts/refine_oracle.py ../shared/data/real/demon_tum_rgbd [--max-pairs 30]
 """
@@ -69,29 +70,30 @@ def main(argv: list[str] | None = None) -> int:
         (f"refine {steps} steps + oracle", True, True, steps),
         ("refine 40 steps + oracle", True, True, 40),
     ]
-    res: dict[str, list] = {r[0]: [] for r in rows}
-    (ps,) = resolve(a.data, max_pairs=a.max_pairs)
-    for pair in ps:
-        if pair.depth[0] is None:
-            continue
-        state["gt"] = pair.depth
-        for name, on, oracle, n in rows:
-            state["on"], refine.STEPS = oracle, n
-            t = time.perf_counter()
-            options = ReconstructOptions(model=model.config.name, refine=on)
-            with torch.inference_mode():
-                rec = pipeline.reconstruct(pair.images, pair.K, model, options)
-            raw = depth_metrics(rec.views[0].depth, pair.depth[0])
-            aligned = depth_metrics(rec.views[0].depth, pair.depth[0], median_scale=True)
-            res[name].append((raw.abs_rel, aligned.abs_rel, raw.delta1, time.perf_counter() - t))
-    refine.STEPS = steps
     out = sys.stdout
-    out.write(f"# {header_line()} | 1 thread | {ps.name}, {len(res[rows[0][0]])} pairs\n")
-    out.write("| run | view-1 AbsRel | median-aligned | δ<1.25 | s/pair |\n|---|---:|---:|---:|---:|\n")
-    for name, x in res.items():
-        x = np.array(x)
-        out.write(f"| {name} | {np.nanmean(x[:, 0]):.3f} | {np.nanmean(x[:, 1]):.3f} | "
-                  f"{np.nanmean(x[:, 2]):.3f} | {x[:, 3].mean():.2f} |\n")  # fmt: skip
+    for ps in resolve(a.data, max_pairs=a.max_pairs):
+        res: dict[str, list] = {r[0]: [] for r in rows}
+        for pair in ps:
+            if pair.depth[0] is None:
+                continue
+            state["gt"] = pair.depth
+            for name, on, oracle, n in rows:
+                state["on"], refine.STEPS = oracle, n
+                t = time.perf_counter()
+                options = ReconstructOptions(model=model.config.name, refine=on)
+                with torch.inference_mode():
+                    rec = pipeline.reconstruct(pair.images, pair.K, model, options)
+                raw = depth_metrics(rec.views[0].depth, pair.depth[0])
+                aligned = depth_metrics(rec.views[0].depth, pair.depth[0], median_scale=True)
+                res[name].append((raw.abs_rel, aligned.abs_rel, raw.delta1, time.perf_counter() - t))
+        refine.STEPS = steps
+        out.write(f"# {header_line()} | 1 thread | {ps.name}, {len(res[rows[0][0]])} pairs\n")
+        out.write("| run | view-1 AbsRel | median-aligned | δ<1.25 | s/pair |\n|---|---:|---:|---:|---:|\n")
+        for name, x in res.items():
+            x = np.array(x)
+            out.write(f"| {name} | {np.nanmean(x[:, 0]):.3f} | {np.nanmean(x[:, 1]):.3f} | "
+                      f"{np.nanmean(x[:, 2]):.3f} | {x[:, 3].mean():.2f} |\n")  # fmt: skip
+        out.flush()
     return 0
 
 
