@@ -7,12 +7,13 @@ log(pred median) = slope * log(GT median) + c and prints, per set: the pairs, th
 predicted scale follows the scene, 0 = the same depth for every scene) and the median per-pair scale ratio.
 
     .venv/bin/python scripts/scene_scale.py --data split:../shared/data/real --data synthetic:100 \
-        [--checkpoint WEIGHTS] [--max-pairs 80]
+        [--checkpoint WEIGHTS] [--max-pairs 80] [--photo-textures /work/runs/real-train.npz]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 import numpy as np
@@ -46,6 +47,7 @@ def fit_row(name: str, medians: list[tuple[float, float]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     from bench.machine import header_line
+    from plana3r_core.data.synthetic import SyntheticConfig
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.model import load_model
     from plana3r_core.options import ReconstructOptions
@@ -55,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default=None, help="weights file (default: the shipped tiny weights)")
     ap.add_argument("--max-pairs", type=int, default=80)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--photo-textures", default=None,
+                    help="packed real split (.npz) whose photos texture the synthetic sets' rooms (a probe: "
+                    "does the slope hold when the surfaces look real?)")  # fmt: skip
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     model = load_model("tiny", checkpoint=a.checkpoint)
@@ -63,8 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     out.write(f"# {header_line()} | threads {a.threads} | {a.checkpoint or 'shipped tiny'}\n")
     out.write("| set | pairs | GT median depth 10/50/90 % (m) | std log GT | std log pred | corr | slope "
               "| scale ratio |\n|---|---:|---|---:|---:|---:|---:|---:|\n")  # fmt: skip
+    synthetic = None
+    if a.photo_textures:
+        synthetic = dataclasses.replace(SyntheticConfig(), photo_textures=a.photo_textures)
     for spec in a.data:
-        for ps in resolve(spec, max_pairs=a.max_pairs):
+        for ps in resolve(spec, synthetic=synthetic, max_pairs=a.max_pairs):
             medians = [m for pair in ps if (m := pair_medians(model, pair, options)) is not None]
             if len(medians) >= 3:
                 out.write(fit_row(ps.name, medians) + "\n")
