@@ -106,8 +106,9 @@ def test_load_and_worker_kill_with_shipped_defaults(everysec_redis, tmp_path):
         submit_wall = time.time() - t_start
         assert codes == {202: 2 * PER_KEY}, codes
         # key A's posts up to its 429 must find room in the queue (limit 100), or a 503 answers first: on a
-        # fast machine all 90 submissions are queued before the workers have drained any
-        room = RATE_LIMIT - PER_KEY + 1
+        # fast machine all 90 submissions are queued before the workers have drained any.  The window is a
+        # calendar minute, so if one ends meanwhile key A may post the rest of this one and a whole new one
+        room = 2 * RATE_LIMIT - PER_KEY + 1
         wait_until(lambda: rconn.llen("rq:queue:plana3r-tiny") <= 100 - room, 120, "room in the queue", 0.05)
         extra = 0  # key A until its 429 (the window is a calendar minute: at most 2 x 60 posts)
         for _ in range(2 * RATE_LIMIT + 1):
