@@ -27,7 +27,6 @@ def main(argv: list[str] | None = None) -> int:
     from plana3r_core.metrics.depth import depth_metrics
     from plana3r_core.model import load_model
     from plana3r_core.options import ReconstructOptions
-    from plana3r_core.render import render_primitives
     from plana3r_core.twoview import refine
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -49,10 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         ok = (z > 0.1) & (z < 10)
         px = np.c_[u[ok], v[ok], np.ones(ok.sum())] @ run.geos[k].affine.T
         pxt = torch.from_numpy(px[:, :2]).to(view.prims.centers)
-        h, w = run.geos[k].network_size
-        p = view.prims
-        r = render_primitives(p.centers, p.quats, p.radii, view.K, view.T_cam_from_1, h, w)
-        d = torch.where(r.alpha > 0.5, r.depth / r.alpha.clamp_min(1e-6), torch.zeros_like(r.depth))
+        d = torch.from_numpy(pipeline._network_depth(run, view.prims, k, view.T_cam_from_1).depth).to(pxt)
         dd = refine._sample(d[None], pxt[None])[0, 0].numpy()
         s = np.median(dd[dd > 0] / z[ok][dd > 0])  # the network's own scale of this view
         tz = torch.from_numpy(z[ok] * s).to(pxt)
