@@ -7,7 +7,8 @@ log(pred median) = slope * log(GT median) + c and prints, per set: the pairs, th
 predicted scale follows the scene, 0 = the same depth for every scene) and the median per-pair scale ratio.
 
     .venv/bin/python scripts/scene_scale.py --data split:../shared/data/real --data synthetic:100 \
-        [--checkpoint WEIGHTS] [--max-pairs 80] [--photo-textures /work/runs/real-train.npz]
+        [--checkpoint WEIGHTS] [--max-pairs 80] [--photo-textures /work/runs/real-train.npz] \
+        [--texture-scale 2]
 """
 
 from __future__ import annotations
@@ -60,6 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--photo-textures", default=None,
                     help="packed real split (.npz) whose photos texture the synthetic sets' rooms (a probe: "
                     "does the slope hold when the surfaces look real?)")  # fmt: skip
+    ap.add_argument("--photo-metric", action="store_true", help="with --photo-textures: at their real width")
+    ap.add_argument("--texture-scale", type=float, default=None, metavar="F",
+                    help="draw the synthetic sets' procedural textures F times their size (a probe: does the "
+                    "network read distance off the textures' apparent size?)")  # fmt: skip
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     model = load_model("tiny", checkpoint=a.checkpoint)
@@ -70,7 +75,11 @@ def main(argv: list[str] | None = None) -> int:
               "| scale ratio |\n|---|---:|---|---:|---:|---:|---:|---:|\n")  # fmt: skip
     synthetic = None
     if a.photo_textures:
-        synthetic = dataclasses.replace(SyntheticConfig(), photo_textures=a.photo_textures)
+        synthetic = dataclasses.replace(SyntheticConfig(), photo_textures=a.photo_textures,
+                                        photo_metric=a.photo_metric)  # fmt: skip
+    if a.texture_scale:
+        base = synthetic or SyntheticConfig()
+        synthetic = dataclasses.replace(base, texture_scale=(a.texture_scale, a.texture_scale))
     for spec in a.data:
         for ps in resolve(spec, synthetic=synthetic, max_pairs=a.max_pairs):
             medians = [m for pair in ps if (m := pair_medians(model, pair, options)) is not None]

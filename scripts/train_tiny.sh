@@ -29,6 +29,7 @@
 #   TRAIN_SYNTHETIC      synthetic training rooms: default | real-stats (synthetic.real_statistics_config)
 #   TRAIN_PHOTOS         packed real training split whose photos texture the synthetic rooms (phototex.py)
 #   TRAIN_PHOTO_FRACTION fraction of a room's materials given a photo (default 0.5)
+#   TRAIN_PHOTO_METRIC=1 print the photo textures at their real width (--photo-metric)
 #   TRAIN_CLUTTER        "MIN MAX" or MIN,MAX: non-planar clutter objects per synthetic room (clutter.py), e.g. 2,8
 #   TRAIN_TABLETOP       "MIN MAX" or MIN,MAX: small objects on the furniture tops (clutter.add_tabletop), e.g. 2,6
 #   TRAIN_CLOSE_UPS      fraction of synthetic pairs that are close-ups of desks and furniture (cameras.sample_close)
@@ -96,6 +97,7 @@ if [ -n "${TRAIN_CLOSE_UPS:-}" ]; then
 fi
 if [ -n "${TRAIN_PHOTOS:-}" ]; then
   args+=(--photo-textures "$TRAIN_PHOTOS" --photo-fraction "${TRAIN_PHOTO_FRACTION:-0.5}")
+  if [ -n "${TRAIN_PHOTO_METRIC:-}" ]; then args+=(--photo-metric); fi
 fi
 
 train() {  # train THREADS [extra args...]

@@ -16,6 +16,11 @@ three real rooms, it learnt their scale and carried it to other rooms, docs/mode
   MAX_TILE_M), like a print on the surface: a real-looking picture of clutter, edges and shading at whatever
   depth and slant the room puts it.  Only `SceneRects.photo` changes, drawn from its own generator, so rooms
   without photos are exactly those of before.
+* Metric size (`--photo-metric`, `SyntheticConfig.photo_metric`): the bank also knows each patch's width in
+  metres where its frame has depth (crop side in pixels × the crop's median depth / fx), and the room then
+  prints every patch at that width instead of COVER of the rectangle: the keyboards, chairs and doors of the
+  photos keep their real size wherever the room puts them, so that a real object's apparent size stays
+  a cue for its distance (with the default sizing it is none: docs/model_tiny.md, "Sixth session").
 * `shading.albedo` looks the patch up in the rectangle's own plane coordinates (mirrored repeat, bilinear),
   converts it to linear light (γ 2.2) and lets the room's lighting and the per-view camera effects act on it
   as on any other texture: both views of a pair see the same surface appearance.
@@ -41,14 +46,18 @@ MAX_TILE_M = 2.5  # ... but never more than this many metres per patch width (it
 
 
 class PhotoBank:
-    """[M, 3, PATCH, PATCH] uint8 patches of real training photos."""
+    """[M, 3, PATCH, PATCH] uint8 patches of real training photos, and [M] their widths in metres (NaN where
+    the frame has no depth)."""
 
-    def __init__(self, patches: Tensor) -> None:
+    def __init__(self, patches: Tensor, metres: np.ndarray | None = None) -> None:
         if patches.dim() != 4 or patches.shape[1] != 3 or patches.dtype != torch.uint8:
             raise ValueError(
                 f"patches must be uint8 [M, 3, S, S], got {patches.dtype} {tuple(patches.shape)}"
             )
         self.patches = patches.contiguous()
+        self.metres = np.full(len(patches), np.nan) if metres is None else np.asarray(metres, np.float64)
+        if self.metres.shape != (len(patches),):
+            raise ValueError(f"metres must have one entry per patch, got {self.metres.shape}")
         self.flat = self.patches.permute(0, 2, 3, 1).reshape(-1, 3).float().div(255.0)  # [M·S·S, 3] sRGB
 
     def __len__(self) -> int:
@@ -59,11 +68,19 @@ class PhotoBank:
         return self.patches.shape[-1]
 
     @classmethod
-    def from_frames(cls, frames: list[Tensor], seed: int = 0) -> PhotoBank:
-        """Cut CROPS_PER_FRAME square patches from each [3, H, W] float frame in [0, 1]."""
+    def from_frames(
+        cls,
+        frames: list[Tensor],
+        seed: int = 0,
+        depths: list[Tensor] | None = None,
+        focals: list[float] | None = None,
+    ) -> PhotoBank:
+        """Cut CROPS_PER_FRAME square patches from each [3, H, W] float frame in [0, 1].  With each frame's
+        depth [H, W] (metres, 0 = none) and fx (pixels), a patch's width in metres is its side × the median
+        depth of its crop / fx (NaN where less than half the crop has depth)."""
         rng = np.random.default_rng([0x9407, seed])
-        out = []
-        for img in frames:
+        out, metres = [], []
+        for f, img in enumerate(frames):
             _, H, W = img.shape
             for _ in range(CROPS_PER_FRAME):
                 side = max(8, round(min(H, W) * rng.uniform(*CROP_FRACTION)))
@@ -72,9 +89,16 @@ class PhotoBank:
                 crop = img[None, :, y0 : y0 + side, x0 : x0 + side]
                 patch = F.interpolate(crop, size=(PATCH, PATCH), mode="area")[0]
                 out.append((patch.clamp(0, 1) * 255).round().to(torch.uint8))
+                width = np.nan
+                if depths is not None and focals is not None:
+                    d = depths[f][y0 : y0 + side, x0 : x0 + side]
+                    valid = d[d > 0]
+                    if valid.numel() >= d.numel() / 2:
+                        width = side * float(valid.median()) / float(focals[f])
+                metres.append(width)
         if not out:
             raise ValueError("no frames to cut photo patches from")
-        return cls(torch.stack(out))
+        return cls(torch.stack(out), np.array(metres))
 
     @classmethod
     def from_pack(cls, path: str | Path) -> PhotoBank:
@@ -83,7 +107,9 @@ class PhotoBank:
 
         z = np.load(Path(path))
         offs, jp = z["jpeg_offsets"], z["jpeg"]
-        return cls.from_frames([decode_jpeg(jp[offs[i] : offs[i + 1]]) for i in range(len(offs) - 1)])
+        frames = [decode_jpeg(jp[offs[i] : offs[i + 1]]) for i in range(len(offs) - 1)]
+        depths = list(torch.from_numpy(z["depth_mm"].astype(np.float32) / 1000.0))
+        return cls.from_frames(frames, depths=depths, focals=[float(K[0, 0]) for K in z["K"]])
 
     def lookup(self, index: Tensor, u: Tensor, v: Tensor) -> Tensor:
         """Bilinear sRGB colour [N, 3] of patch `index` [N] at patch coordinates (u, v) [N] in tile units
@@ -123,19 +149,32 @@ def photo_bank(path: str | Path) -> PhotoBank:
 
 
 def assign_photo_textures(
-    scene: SceneRects, bank_size: int, rng: np.random.Generator, fraction: float
+    scene: SceneRects,
+    bank_size: int,
+    rng: np.random.Generator,
+    fraction: float,
+    metres: np.ndarray | None = None,
 ) -> SceneRects:
     """`scene` with `photo` set: per rectangle (patch, metres per patch width, origin u, origin v in the
-    rectangle's plane coordinates); −1 as patch = no photo.  The other fields are shared, not copied."""
+    rectangle's plane coordinates); −1 as patch = no photo.  The other fields are shared, not copied.
+    With `metres` (the bank's patch widths), only patches of known width are drawn and each is printed at
+    its width; without, at COVER of the rectangle's longer side (at most MAX_TILE_M)."""
     if bank_size <= 0 or fraction <= 0:
         return scene
     _, which = np.unique(scene.material, axis=0, return_inverse=True)
     which = which.reshape(-1)
     n = int(which.max()) + 1
     use = rng.random(n) < fraction
-    patch = rng.integers(0, bank_size, n)
-    cover = rng.uniform(*COVER, n)[which]
     hu, hv = scene.half[:, 0], scene.half[:, 1]
-    tile = np.minimum(2 * np.maximum(hu, hv) * cover, MAX_TILE_M)
+    if metres is None:
+        patch = rng.integers(0, bank_size, n)
+        cover = rng.uniform(*COVER, n)[which]
+        tile = np.minimum(2 * np.maximum(hu, hv) * cover, MAX_TILE_M)
+    else:
+        known = np.flatnonzero(np.isfinite(metres[:bank_size]))
+        if len(known) == 0:
+            raise ValueError("metric photo textures need patches of known width (frames with depth)")
+        patch = known[rng.integers(0, len(known), n)]
+        tile = metres[patch][which]
     photo = np.stack([np.where(use, patch, -1)[which], tile, -hu, hv], -1)  # origin: the (−u, +v) corner
     return dataclasses.replace(scene, photo=photo.astype(np.float64))

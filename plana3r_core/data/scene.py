@@ -62,6 +62,10 @@ class SceneRects:
     )  # obstacles (x0,y0,x1,y1)
     photo: np.ndarray | None = None  # [R, 4] real-photo texture (phototex.py), patch −1 = none
     clutter: Clutter | None = None  # curved objects (clutter.py); ray hits index them after the R rects
+    # multiplies every metric length of the procedural textures (pattern period, noise size, the fine grain):
+    # 1 = the sizes `material` draws; synthetic.py varies it per room so that the apparent size of a
+    # texture is no ruler for the distance (real surfaces come in every size)
+    texture_scale: float = 1.0
 
     # Surfaces = the R rectangles, then the clutter's Q surfaces (the indices `raycast` returns).
     def surface_material(self) -> np.ndarray:

@@ -65,9 +65,10 @@ def albedo(scene: SceneRects, hits: RayHits, photos: PhotoBank | None = None) ->
     idx = rect.clamp_min(0)
     mat = torch.as_tensor(scene.surface_material(), dtype=torch.float32)[idx]  # [N, 12]
     pattern = mat[:, 0].long()
-    scale = mat[:, 1].clamp_min(1e-3)
+    ts = float(scene.texture_scale)
+    scale = mat[:, 1].clamp_min(1e-3) * ts
     ang = mat[:, 2]
-    namp, nscale, nid = mat[:, 3], mat[:, 4].clamp_min(1e-3), mat[:, 5].long()
+    namp, nscale, nid = mat[:, 3], mat[:, 4].clamp_min(1e-3) * ts, mat[:, 5].long()
     c1, c2 = mat[:, 6:9], mat[:, 9:12]
     lu, lv = hits.local.reshape(-1, 2).unbind(-1)
     x = (lu * torch.cos(ang) - lv * torch.sin(ang)) / scale
@@ -102,7 +103,10 @@ def albedo(scene: SceneRects, hits: RayHits, photos: PhotoBank | None = None) ->
         mix = torch.where(pattern == kind, val, mix)
     col = c1 * (1 - mix[:, None]) + c2 * mix[:, None]
     # fine, non-periodic grain (a few cm) so that every surface has some local texture to match
-    n3 = _value_noise(noise, (nid + 2) % noise.shape[0], lu / 0.03 + 13.0 * rid, lv / 0.03 + 5.0 * rid)
+    grain_size = 0.03 * ts
+    n3 = _value_noise(
+        noise, (nid + 2) % noise.shape[0], lu / grain_size + 13.0 * rid, lv / grain_size + 5.0 * rid
+    )
     col = col * (1 + (namp * (0.7 * n1 + 0.3 * n2) + 0.12 * n3)[:, None])
     if photos is not None and scene.photo is not None:  # (clutter is never photo-textured)
         col = _photo_albedo(col, scene, photos, idx, lu, lv, n1)

@@ -70,6 +70,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
       help="texture a fraction of the synthetic rooms' surfaces with crops of the photos of this packed real "
       "training split (.npz; plana3r_core.data.phototex)")  # fmt: skip
     a("--photo-fraction", type=float, default=0.5, help="fraction of a room's materials given a photo")
+    a("--photo-metric", action="store_true",
+      help="print each photo texture at its real width (its crop's median depth × side / fx) instead of "
+      "across its rectangle, so that real objects keep their size (phototex.py)")  # fmt: skip
     a("--clutter", type=int, nargs=2, default=None, metavar=("MIN", "MAX"),
       help="non-planar clutter objects per synthetic room (plana3r_core.data.clutter), e.g. 2 8")  # fmt: skip
     a("--close-ups", type=float, default=0.0, metavar="FRACTION",
@@ -131,8 +134,13 @@ def config_from_args(args: argparse.Namespace):
         if not 0 < args.photo_fraction <= 1:
             raise ValueError(f"--photo-fraction {args.photo_fraction} must be in (0, 1]")
         data = dataclasses.replace(
-            data, photo_textures=args.photo_textures, photo_fraction=args.photo_fraction
+            data,
+            photo_textures=args.photo_textures,
+            photo_fraction=args.photo_fraction,
+            photo_metric=bool(getattr(args, "photo_metric", False)),
         )
+    elif getattr(args, "photo_metric", False):
+        raise ValueError("--photo-metric needs --photo-textures")
     return TrainConfig(
         out_dir=args.out,
         model=args.model,

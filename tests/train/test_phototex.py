@@ -11,7 +11,8 @@ import torch
 from PIL import Image
 
 from plana3r_core.data import generate_pair
-from plana3r_core.data.phototex import PATCH, PhotoBank, _mirror, photo_bank
+from plana3r_core.data.phototex import PATCH, PhotoBank, _mirror, assign_photo_textures, photo_bank
+from plana3r_core.data.scene import generate_scene
 from plana3r_core.data.synthetic import SyntheticConfig
 
 
@@ -32,9 +33,13 @@ def pack(tmp_path_factory) -> str:
         Image.fromarray(arr).save(buf, format="JPEG", quality=95)
         jpegs.append(np.frombuffer(buf.getvalue(), np.uint8))
     path = tmp_path_factory.mktemp("pack") / "real-train.npz"
+    depth_mm = np.stack([np.full((120, 160), 1000 * (i + 1), np.uint16) for i in range(4)])
+    depth_mm[3] = 0  # a frame without depth (TUM's RGB-only frames)
+    K = np.tile(np.array([[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]]), (4, 1, 1))
     np.savez_compressed(
-        path, jpeg=np.concatenate(jpegs), jpeg_offsets=np.cumsum([0] + [len(j) for j in jpegs])
-    )
+        path, jpeg=np.concatenate(jpegs), jpeg_offsets=np.cumsum([0] + [len(j) for j in jpegs]),
+        depth_mm=depth_mm, K=K,
+    )  # fmt: skip
     return str(path)
 
 
@@ -111,3 +116,50 @@ def test_photo_bank_from_a_pack_is_cached_per_process(pack):
     a = photo_bank(pack)
     assert a is photo_bank(pack)
     assert len(a) == 4 * 8 and a.size == PATCH
+
+
+def test_patch_widths_are_the_crops_metric_size(pack):
+    """A patch's width in metres is its crop side × the crop's median depth / fx; NaN without depth."""
+    bank = PhotoBank.from_pack(pack)
+    m = bank.metres.reshape(4, -1)  # CROPS_PER_FRAME patches per frame, frame by frame
+    assert np.isnan(m[3]).all()
+    for f in range(3):
+        side = m[f] * 150.0 / (f + 1)  # depth (f + 1) m, fx 150 px
+        assert np.allclose(side, np.round(side), atol=1e-6)  # an integer number of pixels
+        assert (side >= 0.3 * 120 - 1).all() and (side <= 120).all()  # CROP_FRACTION of the short side
+    assert np.isnan(PhotoBank.from_frames(_frames()).metres).all()  # no depth given: widths unknown
+
+
+def test_metric_rooms_print_each_patch_at_its_width(pack):
+    bank = PhotoBank.from_pack(pack)
+    scene = generate_scene(np.random.default_rng(2))
+    out = assign_photo_textures(scene, len(bank), np.random.default_rng(0), 1.0, bank.metres)
+    patch, tile = out.photo[:, 0].astype(int), out.photo[:, 1]
+    assert (patch >= 0).all()
+    assert np.isfinite(bank.metres[patch]).all()  # patches of unknown width are never drawn
+    assert np.array_equal(tile, bank.metres[patch])
+    # the default sizing spans the rectangle instead, at most MAX_TILE_M
+    plain = assign_photo_textures(scene, len(bank), np.random.default_rng(0), 1.0)
+    assert (plain.photo[:, 1] <= 2.5).all() and not np.array_equal(plain.photo[:, 1], tile)
+    with pytest.raises(ValueError, match="known width"):
+        assign_photo_textures(scene, len(bank), np.random.default_rng(0), 1.0, np.full(len(bank), np.nan))
+    # through the generator: the same geometry, other colours
+    cfg = dataclasses.replace(SyntheticConfig(), photo_textures=pack, photo_fraction=1.0)
+    a, b = generate_pair(3, cfg), generate_pair(3, dataclasses.replace(cfg, photo_metric=True))
+    assert torch.equal(a["depth"], b["depth"]) and (a["rgb"] - b["rgb"]).abs().mean() > 0.01
+
+
+def test_train_option_photo_metric(tmp_path, pack):
+    import argparse
+
+    from plana3r_core.train.command import config_from_args, configure
+
+    def cfg(*extra: str):
+        parser = argparse.ArgumentParser()
+        configure(parser)
+        return config_from_args(parser.parse_args(["--out", str(tmp_path), *extra])).data
+
+    assert not cfg("--photo-textures", pack).photo_metric
+    assert cfg("--photo-textures", pack, "--photo-metric").photo_metric
+    with pytest.raises(ValueError, match="needs --photo-textures"):
+        cfg("--photo-metric")
