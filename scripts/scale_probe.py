@@ -1,4 +1,4 @@
-"""Is the scene's scale in the network's features? A linear probe (docs/model_tiny.md, "Scale probe")
+"""Is the scene's scale in the network's features? A linear probe (docs/model_tiny.md, "Sixth session")
 
 For each pair (network size 256x192) it takes the mean-pooled encoder and decoder tokens of view 1 and the
 network's own log median depth of view 1 (low-grid centres), and fits ridge regressions of the log

@@ -20,7 +20,8 @@ three real rooms, it learnt their scale and carried it to other rooms, docs/mode
   metres where its frame has depth (crop side in pixels × the crop's median depth / fx), and the room then
   prints every patch at that width instead of COVER of the rectangle: the keyboards, chairs and doors of the
   photos keep their real size wherever the room puts them, so that a real object's apparent size stays
-  a cue for its distance (with the default sizing it is none: docs/model_tiny.md, "Sixth session").
+  a cue for its distance (with the default sizing an object is as large as its rectangle makes it, so its
+  apparent size says little about its distance; docs/model_tiny.md, "Sixth session").
 * `shading.albedo` looks the patch up in the rectangle's own plane coordinates (mirrored repeat, bilinear),
   converts it to linear light (γ 2.2) and lets the room's lighting and the per-view camera effects act on it
   as on any other texture: both views of a pair see the same surface appearance.
