@@ -14,7 +14,7 @@ A correction that helps on held-out scenes means the features hold the scale and
 one that does not means the features lack it.
 
     .venv/bin/python scripts/scale_probe.py --pack /work/runs/real-train.npz --real-root ../shared/data/real \
-        [--checkpoint WEIGHTS] [--synthetic 400] [--real 600]
+        [--checkpoint WEIGHTS] [--synthetic 400] [--real 600] [--grid]
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 W, H = 256, 192
+GRID_POOL = False  # --grid: quadrant means and the depth map's spread as well
 
 
 def features(model, rgb: torch.Tensor, K: torch.Tensor) -> tuple[np.ndarray, float]:
@@ -39,8 +40,16 @@ def features(model, rgb: torch.Tensor, K: torch.Tensor) -> tuple[np.ndarray, flo
         d1, d2 = model.decode(f1, p1, f2, p2)
         out = model.predict(d1, d2, grid, K1=K[None, 0].float(), K2=K[None, 1].float(), with_primitives=False)
     z = out["views"][0]["low"]["depth"][0]
-    feat = torch.cat([f1[0].mean(0), f1[0].std(0), d1[0].mean(0), d1[0].std(0)]).numpy()
-    return feat, float(torch.log(z.median()))
+    parts = [f1[0].mean(0), f1[0].std(0), d1[0].mean(0), d1[0].std(0)]
+    if GRID_POOL:  # where things are, too: the means of the image's 2 x 2 quadrants, and the depth's shape
+        h, w = grid
+        for t in (f1[0], d1[0]):
+            q = t.reshape(h, w, -1)
+            parts += [q[: h // 2, : w // 2].mean((0, 1)), q[: h // 2, w // 2 :].mean((0, 1)),
+                      q[h // 2 :, : w // 2].mean((0, 1)), q[h // 2 :, w // 2 :].mean((0, 1))]  # fmt: skip
+        spread = torch.quantile(z.log().reshape(-1), torch.tensor([0.1, 0.25, 0.75, 0.9]))
+        parts.append(spread - z.median().log())
+    return torch.cat(parts).numpy(), float(torch.log(z.median()))
 
 
 def row(model, rgb, K, depth) -> tuple[np.ndarray, float, float] | None:
@@ -95,7 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--synthetic", type=int, default=400, help="synthetic training-mix pairs")
     ap.add_argument("--real", type=int, default=600, help="real training crops")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--grid", action="store_true",
+                    help="also the tokens' means over the image's 2 x 2 quadrants (layout) and the spread of "
+                    "the predicted log depth (1924 features instead of 640)")  # fmt: skip
     a = ap.parse_args(argv)
+    global GRID_POOL
+    GRID_POOL = a.grid
     torch.set_num_threads(a.threads)
     model = load_model("tiny", checkpoint=a.checkpoint).eval()
     out = sys.stdout
