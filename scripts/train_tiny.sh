@@ -37,6 +37,8 @@
 #   TRAIN_WARMUP         LR warm-up steps (default 300)
 #   TRAIN_LR             peak learning rate (default 3e-4)
 #   TRAIN_KEEP_EVERY     keep checkpoint-{step}.pt every n steps (default 1000)
+#   TRAIN_AMP            autocast: auto (default: off on CPU) | off | bf16 | fp16; bf16 trains 1.27x faster on
+#                        an AMX CPU (docs/training.md, "Sixth session")
 # Checkpoints (checkpoint-last.pt, checkpoint-best.pt), metrics.jsonl and config.json go to RUN_DIR, which
 # should be outside git-tracked paths.  A crashed run is restarted (resuming) up to 5 times.
 set -euo pipefail
@@ -75,6 +77,9 @@ if [ -n "${TRAIN_SYNTHETIC:-}" ]; then
 fi
 if [ -n "${TRAIN_STOP_AT:-}" ]; then
   args+=(--stop-at "$TRAIN_STOP_AT")
+fi
+if [ -n "${TRAIN_AMP:-}" ]; then
+  args+=(--amp "$TRAIN_AMP")
 fi
 if [ -n "${TRAIN_REAL:-}" ]; then
   args+=(--real-data "$TRAIN_REAL" --real-pairs "${TRAIN_REAL_PAIRS:-1}")
