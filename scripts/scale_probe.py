@@ -27,12 +27,11 @@ import numpy as np
 import torch
 
 W, H = 256, 192
-GRID_POOL = False  # --grid: quadrant means and the depth map's spread as well
 
 
-def features(model, rgb: torch.Tensor, K: torch.Tensor) -> tuple[np.ndarray, float]:
+def features(model, rgb: torch.Tensor, K: torch.Tensor, grid_pool: bool) -> tuple[np.ndarray, float]:
     """rgb [2, 3, H, W] in [0, 1], K [2, 3, 3] network pixels -> (pooled tokens of view 1, log pred
-    median)."""
+    median); grid_pool: the quadrant means and the depth map's spread as well."""
     img = rgb[None].float() * 2 - 1
     with torch.inference_mode():
         f1, p1, grid = model.encode(img[:, 0])
@@ -41,7 +40,7 @@ def features(model, rgb: torch.Tensor, K: torch.Tensor) -> tuple[np.ndarray, flo
         out = model.predict(d1, d2, grid, K1=K[None, 0].float(), K2=K[None, 1].float(), with_primitives=False)
     z = out["views"][0]["low"]["depth"][0]
     parts = [f1[0].mean(0), f1[0].std(0), d1[0].mean(0), d1[0].std(0)]
-    if GRID_POOL:  # where things are, too: the means of the image's 2 x 2 quadrants, and the depth's shape
+    if grid_pool:  # where things are, too: the means of the image's 2 x 2 quadrants, and the depth's shape
         h, w = grid
         for t in (f1[0], d1[0]):
             q = t.reshape(h, w, -1)
@@ -52,12 +51,12 @@ def features(model, rgb: torch.Tensor, K: torch.Tensor) -> tuple[np.ndarray, flo
     return torch.cat(parts).numpy(), float(torch.log(z.median()))
 
 
-def row(model, rgb, K, depth) -> tuple[np.ndarray, float, float] | None:
+def row(model, rgb, K, depth, grid_pool: bool) -> tuple[np.ndarray, float, float] | None:
     gt = depth[0]
     ok = (gt > 0.1) & (gt < 10)
     if ok.sum() < 500:
         return None
-    feat, logp = features(model, rgb, K)
+    feat, logp = features(model, rgb, K, grid_pool)
     return feat, logp, float(torch.log(gt[ok].median()))
 
 
@@ -108,8 +107,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="also the tokens' means over the image's 2 x 2 quadrants (layout) and the spread of "
                     "the predicted log depth (1924 features instead of 640)")  # fmt: skip
     a = ap.parse_args(argv)
-    global GRID_POOL
-    GRID_POOL = a.grid
     torch.set_num_threads(a.threads)
     model = load_model("tiny", checkpoint=a.checkpoint).eval()
     out = sys.stdout
@@ -122,14 +119,14 @@ def main(argv: list[str] | None = None) -> int:
     cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, close_prob=0.3))
     for i in range(a.synthetic):
         s = generate_pair(TRAIN_SEED_LIMIT - 1 - i, cfg)  # training-range seeds no run has drawn yet
-        if (r := row(model, s["rgb"], s["K"], s["depth"])) is not None:
+        if (r := row(model, s["rgb"], s["K"], s["depth"], a.grid)) is not None:
             train["synthetic"].append(r)
             groups["synthetic"].append(i % 4)
     pack = PackedReal(a.pack, W, H)
     for i in range(a.real):
         s = pack.sample([0x5CA1E, i])
         item = -1 - int(s["seed"])
-        if (r := row(model, s["rgb"], s["K"], s["depth"])) is not None:
+        if (r := row(model, s["rgb"], s["K"], s["depth"], a.grid)) is not None:
             train["real"].append(r)
             groups["real"].append(int(pack.item_source[item]))
     evals = {}
@@ -143,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             rgb = torch.stack([v[0] for v in views])
             depth = torch.stack([v[1] if v[1] is not None else torch.zeros(H, W) for v in views])
             K = torch.stack([torch.as_tensor(v[2]) for v in views])
-            if (r := row(model, rgb, K, depth)) is not None:
+            if (r := row(model, rgb, K, depth, a.grid)) is not None:
                 rows.append(r)
         evals[ps.name] = rows
 

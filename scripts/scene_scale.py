@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                                         photo_metric=a.photo_metric)  # fmt: skip
     if a.texture_scale:
         base = synthetic or SyntheticConfig()
-        synthetic = dataclasses.replace(base, texture_scale=(a.texture_scale, a.texture_scale))
+        synthetic = dataclasses.replace(base, texture_scale=a.texture_scale)
     for spec in a.data:
         for ps in resolve(spec, synthetic=synthetic, max_pairs=a.max_pairs):
             medians = [m for pair in ps if (m := pair_medians(model, pair, options)) is not None]

@@ -63,8 +63,7 @@ class SceneRects:
     photo: np.ndarray | None = None  # [R, 4] real-photo texture (phototex.py), patch −1 = none
     clutter: Clutter | None = None  # curved objects (clutter.py); ray hits index them after the R rects
     # multiplies every metric length of the procedural textures (pattern period, noise size, the fine grain):
-    # 1 = the sizes `material` draws; synthetic.py varies it per room so that the apparent size of a
-    # texture is no ruler for the distance (real surfaces come in every size)
+    # 1 = the sizes `material` draws (SyntheticConfig.texture_scale sets it)
     texture_scale: float = 1.0
 
     # Surfaces = the R rectangles, then the clutter's Q surfaces (the indices `raycast` returns).

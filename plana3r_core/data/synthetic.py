@@ -54,10 +54,9 @@ class SyntheticConfig:
     clutter_count: tuple[int, int] = (0, 0)
     # small objects on the furniture tops (clutter.add_tabletop), for close-ups ((0, 0): none)
     tabletop_count: tuple[int, int] = (0, 0)
-    # per room, a factor on every metric length of the procedural textures, log-uniform in this range
-    # ((1, 1): the sizes of before).  Without it the 3 cm grain and the pattern periods are a ruler: their
-    # apparent size in the image tells the distance in our rooms, and in no real photo.
-    texture_scale: tuple[float, float] = (1.0, 1.0)
+    # a factor on every metric length of the procedural textures (1: the sizes of before); the probe
+    # `scripts/scene_scale.py --texture-scale F` asks whether the network reads distance off them
+    texture_scale: float = 1.0
 
 
 def real_statistics_config(width: int = 256, height: int = 192) -> SyntheticConfig:
@@ -132,7 +131,6 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
     photos = photo_bank(cfg.photo_textures) if cfg.photo_textures and cfg.photo_fraction > 0 else None
     photo_rng = np.random.default_rng([int(seed), 0x9407])  # its own stream: rooms without photos unchanged
     clutter_rng = np.random.default_rng([int(seed), 0xC1077E])  # the same for clutter
-    texture_rng = np.random.default_rng([int(seed), 0x7E75CA1E])  # and for the texture scale
     H, W = cfg.camera.height, cfg.camera.width
     for _attempt in range(20):
         scene = generate_scene(rng, cfg.scene)
@@ -143,9 +141,8 @@ def generate_pair(seed: int, cfg: SyntheticConfig | None = None) -> dict[str, to
             scene = add_clutter(scene, clutter_rng, cfg.clutter_count)
         if cfg.tabletop_count[1] > 0:
             scene = add_tabletop(scene, clutter_rng, cfg.tabletop_count)
-        if cfg.texture_scale != (1.0, 1.0):
-            lo, hi = np.log(cfg.texture_scale)
-            scene = dataclasses.replace(scene, texture_scale=float(np.exp(texture_rng.uniform(lo, hi))))
+        if cfg.texture_scale != 1.0:
+            scene = dataclasses.replace(scene, texture_scale=cfg.texture_scale)
         views = []
         poses = []
         Ks = []

@@ -1,5 +1,5 @@
-"""`SyntheticConfig.texture_scale`: the procedural textures' sizes scaled per room (issue 17), so that their
-apparent size in the image is no ruler for the distance.  `scripts/scene_scale.py --texture-scale F` measures
+"""`SyntheticConfig.texture_scale`: the procedural textures' sizes scaled (issue 17), to ask whether their
+apparent size in the image is a ruler for the distance.  `scripts/scene_scale.py --texture-scale F` measures
 how much the network reads depth off it (docs/model_tiny.md, "Sixth session": not at all)."""
 
 from __future__ import annotations
@@ -35,25 +35,20 @@ def test_a_texture_f_times_larger_looks_the_same_from_f_times_farther():
     assert (albedo(twice, hits) - base).abs().mean() > 0.01
 
 
-def test_texture_scale_changes_only_the_look_and_spans_its_range():
+def test_texture_scale_changes_only_the_look():
     plain = SyntheticConfig()
-    varied = dataclasses.replace(plain, texture_scale=(0.33, 3.0))
-    for seed in (11, 12):
-        a, b = generate_pair(seed, plain), generate_pair(seed, varied)
+    for seed, f in ((11, 0.33), (12, 3.0)):
+        a, b = generate_pair(seed, plain), generate_pair(seed, dataclasses.replace(plain, texture_scale=f))
         for key in ("depth", "normal", "plane_id", "K", "T_1_from_2"):
             assert torch.equal(a[key], b[key]), key  # geometry and ground truth bit for bit
         assert (a["rgb"] - b["rgb"]).abs().mean() > 0.005
-    # the default keeps the rooms of before: no texture-scale draw, factor 1
-    rng = np.random.default_rng([5, 0x7E75CA1E])
-    factors = np.exp(rng.uniform(np.log(0.33), np.log(3.0), 1000))
-    assert factors.min() < 0.4 and factors.max() > 2.5 and 0.8 < np.median(factors) < 1.25
 
 
 def test_larger_textures_have_less_fine_detail():
     """On the photographed view: the mean |horizontal gradient| inside planes falls as the textures grow."""
     grads = []
     for f in (0.33, 3.0):
-        s = generate_pair(21, dataclasses.replace(SyntheticConfig(), texture_scale=(f, f)))
+        s = generate_pair(21, dataclasses.replace(SyntheticConfig(), texture_scale=f))
         rgb, pid = s["rgb"][0], s["plane_id"][0]
         inside = pid[:, 1:] == pid[:, :-1]
         grads.append(float((rgb[:, :, 1:] - rgb[:, :, :-1]).abs().mean(0)[inside].mean()))
