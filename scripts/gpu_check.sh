@@ -28,9 +28,8 @@ nvidia-smi --query-gpu=name,compute_cap,memory.total --format=csv,noheader | tee
   | tee -a "$OUT/summary.txt"
 
 # Import the repository without installing it: `ext/` is the package `plana3r_ext` (setup.py maps it).
-SHIM="$(mktemp -d)"
-ln -s "$PWD/ext" "$SHIM/plana3r_ext"
-export PYTHONPATH="$PWD:$SHIM${PYTHONPATH:+:$PYTHONPATH}"
+# shellcheck source=scripts/uninstalled_env.sh
+source scripts/uninstalled_env.sh "$PWD"
 export PLANA3R_EXT_CACHE="${PLANA3R_EXT_CACHE:-$OUT/ext_cache}"
 if [ -z "${TORCH_CUDA_ARCH_LIST:-}" ]; then
   TORCH_CUDA_ARCH_LIST="$(nvidia-smi --query-gpu=compute_cap --format=csv,noheader | head -1)"
@@ -56,6 +55,6 @@ log "bench render --device cuda"
   --json "$OUT/bench_render_cuda.json" 2>&1 | tee "$OUT/bench_render_cuda.txt"
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
-rm -rf "$SHIM"
+rm -rf "$PLANA3R_SHIM"
 log "done, status $status (results in $OUT)"
 exit $status

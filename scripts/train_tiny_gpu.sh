@@ -24,7 +24,9 @@ PY="${PYTHON:-python3}"
 RUN="${RUN:-$REPO/runs/tiny-gpu}"
 DEST="${OUT:-$RUN/out}"
 mkdir -p "$RUN" "$DEST"
-export PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
+# shellcheck source=scripts/uninstalled_env.sh
+source "$REPO/scripts/uninstalled_env.sh" "$REPO"   # the image has torch, not this package: `plana3r_ext` too
+export PYTHONUNBUFFERED=1
 cd "$REPO"
 "$PY" - <<'EOF'
 import torch
@@ -64,4 +66,5 @@ if [ -f "$RUN/tiny.safetensors" ]; then
   (cd "$RUN" && sha256sum tiny.safetensors) > "$DEST/sha256.txt"
   split -b 15M "$RUN/tiny.safetensors" "$DEST/tiny.safetensors.part-"
 fi
+rm -rf "$PLANA3R_SHIM"
 exit "$rc"
