@@ -39,7 +39,8 @@ class PairScale(NamedTuple):
 
 
 def pair_scale(model, pair, options) -> PairScale | None:
-    """View 1's median depths and AbsRel, or None without GT depth."""
+    """View 1's median depths and AbsRel (metrics.depth), or None without GT depth."""
+    from plana3r_core.metrics.depth import depth_metrics
     from plana3r_core.pipeline import reconstruct
 
     gt = pair.depth[0]
@@ -51,9 +52,9 @@ def pair_scale(model, pair, options) -> PairScale | None:
     ok = (gt > 0.1) & (gt < 10) & (pred > 0)
     if ok.sum() < 100:
         return None
-    p, g = pred[ok], gt[ok]
-    pm, gm = float(np.median(p)), float(np.median(g))
-    return PairScale(pm, gm, float(np.mean(np.abs(p - g) / g)), float(np.mean(np.abs(p * gm / pm - g) / g)))
+    raw = depth_metrics(pred, gt, min_depth=0.1, max_depth=10.0)
+    aligned = depth_metrics(pred, gt, min_depth=0.1, max_depth=10.0, median_scale=True)
+    return PairScale(float(np.median(pred[ok])), float(np.median(gt[ok])), raw.abs_rel, aligned.abs_rel)
 
 
 def fit_row(name: str, rows: list[PairScale]) -> str:
