@@ -28,13 +28,10 @@ nvidia-smi --query-gpu=name,compute_cap,memory.total --format=csv,noheader | tee
   | tee -a "$OUT/summary.txt"
 
 # Import the repository without installing it: `ext/` is the package `plana3r_ext` (setup.py maps it).
-# shellcheck source=scripts/uninstalled_env.sh
-source scripts/uninstalled_env.sh "$PWD"
+# The CUDA arch list is the GPU's own (device_env.sh).
+# shellcheck source=scripts/device_env.sh
+source scripts/device_env.sh "$PWD"
 export PLANA3R_EXT_CACHE="${PLANA3R_EXT_CACHE:-$OUT/ext_cache}"
-if [ -z "${TORCH_CUDA_ARCH_LIST:-}" ]; then
-  TORCH_CUDA_ARCH_LIST="$(nvidia-smi --query-gpu=compute_cap --format=csv,noheader | head -1)"
-  export TORCH_CUDA_ARCH_LIST
-fi
 status=0
 
 log "build-ext (CUDA arch $TORCH_CUDA_ARCH_LIST)"

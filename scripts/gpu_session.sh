@@ -2,7 +2,8 @@
 # The whole GPU work of a lent device machine in one call (the `device` tool's `run`):
 #   1. scripts/gpu_check.sh: build the extension with CUDA, the CUDA tests, `bench render --device cuda`;
 #   2. scripts/train_tiny_gpu.sh MINUTES: train `tiny` from the shipped weights with the real split mixed in.
-# Both share one extension build (one cache, one TORCH_CUDA_ARCH_LIST), so the second compiles nothing.
+# Both share one extension build (one cache here; one TORCH_CUDA_ARCH_LIST from scripts/device_env.sh), so the
+# second compiles nothing.
 # $OUT gets at most 5 files, inside the tool's limit of 8 that come back:
 #   tiny.safetensors.part-aa, -ab, sha256.txt   the trained weights (cat the parts; check the sha256)
 #   logs.tar.gz                                 every log, the bench JSON, metrics.jsonl, config.json
@@ -19,10 +20,6 @@ FINAL="${OUT:-$REPO/gpu_session_out}"
 WORK="$(mktemp -d)"
 mkdir -p "$FINAL"
 export PLANA3R_EXT_CACHE="${PLANA3R_EXT_CACHE:-$WORK/ext_cache}"
-if [ -z "${TORCH_CUDA_ARCH_LIST:-}" ] && command -v nvidia-smi >/dev/null; then
-  TORCH_CUDA_ARCH_LIST="$(nvidia-smi --query-gpu=compute_cap --format=csv,noheader | head -1)"
-  export TORCH_CUDA_ARCH_LIST
-fi
 
 OUT="$WORK/check" bash "$REPO/scripts/gpu_check.sh"
 check=$?

@@ -24,8 +24,8 @@ PY="${PYTHON:-python3}"
 RUN="${RUN:-$REPO/runs/tiny-gpu}"
 DEST="${OUT:-$RUN/out}"
 mkdir -p "$RUN" "$DEST"
-# shellcheck source=scripts/uninstalled_env.sh
-source "$REPO/scripts/uninstalled_env.sh" "$REPO"   # the image has torch, not this package: `plana3r_ext` too
+# shellcheck source=scripts/device_env.sh
+source "$REPO/scripts/device_env.sh" "$REPO"   # uninstalled imports (`plana3r_ext` too), the GPU's CUDA arch
 export PYTHONUNBUFFERED=1
 cd "$REPO"
 "$PY" - <<'EOF'
