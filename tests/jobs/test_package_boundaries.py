@@ -75,9 +75,15 @@ def test_api_process_imports_no_torch_and_no_worker():
 
 def test_job_store_owns_its_connection():
     """Nothing outside jobs/store.py reaches into the store's Redis connection (`store.r.*`)."""
+    import redis
+
     from jobs.store import JobStore
 
-    assert not hasattr(JobStore, "r")
+    conn = redis.Redis(port=1)  # never connected: building a store only registers its scripts
+    store = JobStore(conn)
+    public = {name for name, value in vars(store).items() if value is conn and not name.startswith("_")}
+    assert not public and not hasattr(store, "r")  # the connection is an instance attribute, kept private
+    assert any(value is conn for value in vars(store).values())  # (and it is there: the check can see it)
     offenders = []
     for package in ("service", "worker", "jobs"):
         for path in (REPO / package).rglob("*.py"):

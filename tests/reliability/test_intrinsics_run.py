@@ -67,3 +67,6 @@ def test_every_accepted_k_reconstructs(tiny, size, fx, fy, u, v, absolute):
     for view in recon.views:
         assert view.depth.shape == (h, w)
         assert np.isfinite(view.T_1_from_k).all()
+        d = view.depth
+        assert not np.isnan(d).all() and ((d > 0) & np.isfinite(d)).any()  # some real depth, not all NaN/0
+        assert (np.isfinite(d) | (view.alpha <= 0)).all()  # non-finite depth only where nothing was drawn

@@ -94,6 +94,38 @@ def test_close_ups_off_by_default_leave_the_pairs_unchanged():
     assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["T_1_from_2"], b["T_1_from_2"])
 
 
+def _draws_before_first_camera(monkeypatch, cfg: SyntheticConfig) -> list[bool]:
+    """Per attempt of generate_pair: whether the pair's generator moved between the room and camera 1."""
+    import plana3r_core.data.synthetic as synthetic
+
+    real_scene, real_first, marks = synthetic.generate_scene, synthetic.sample_first, []
+
+    def scene(rng, scene_cfg):
+        out = real_scene(rng, scene_cfg)
+        marks.append(rng.bit_generator.state["state"]["state"])
+        return out
+
+    def first(scene_, rng, camera):
+        marks.append(rng.bit_generator.state["state"]["state"] != marks.pop())
+        return real_first(scene_, rng, camera)
+
+    monkeypatch.setattr(synthetic, "generate_scene", scene)
+    monkeypatch.setattr(synthetic, "sample_first", first)
+    generate_pair(7100, cfg)
+    return marks
+
+
+def test_close_ups_off_make_no_draw(monkeypatch):
+    """'No draw when off': with close_prob 0 the generator goes from the room straight to camera 1, so every
+    pair is the one from before the option existed; any close_prob > 0 makes the extra draw (seen here)."""
+    cfg = SyntheticConfig()
+    off = _draws_before_first_camera(monkeypatch, cfg)
+    assert off and not any(off)
+    rare = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, close_prob=1e-12))
+    on = _draws_before_first_camera(monkeypatch, rare)
+    assert on and all(on)  # the check sees the draw
+
+
 def test_train_options_set_close_ups_and_tabletop_objects(tmp_path):
 
     parser = argparse.ArgumentParser()

@@ -142,13 +142,20 @@ def test_clutter_rooms_keep_the_gt_consistent(clutter_pairs):
     assert seen > 500
 
 
-def test_clutter_is_optional_and_deterministic():
+def test_clutter_is_optional_and_deterministic(monkeypatch):
+    import plana3r_core.data.synthetic as synthetic
+
+    calls = []
+    real_add = synthetic.add_clutter
+    monkeypatch.setattr(synthetic, "add_clutter", lambda *a: calls.append(a[2]) or real_add(*a))
     plain = SyntheticConfig()
-    assert torch.equal(
-        generate_pair(7, plain)["rgb"],
-        generate_pair(7, dataclasses.replace(plain, clutter_count=(0, 0)))["rgb"],
-    )
+    assert plain.clutter_count == (0, 0)  # off by default
     cfg = dataclasses.replace(plain, clutter_count=(4, 8))
+    off = generate_pair(7, plain)
+    assert calls == []  # off: no clutter is placed ...
+    on = generate_pair(7, cfg)
+    assert calls and set(calls) == {(4, 8)}  # ... on: it is, with the configured counts
+    assert not torch.equal(off["rgb"], on["rgb"])  # and the objects change the photos
     a, b = generate_pair(7, cfg), generate_pair(7, cfg)
     for k in ("rgb", "depth", "plane_id"):
         assert torch.equal(a[k], b[k])

@@ -29,8 +29,10 @@ def test_real_root_gives_the_three_sources(real_data_dir) -> None:
     # the fixture holds 2 DeMoN pairs, 3 HoloLens frames (3 pairs) and 3 TUM fr3 frames (2 RGB-D + 1 RGB-only)
     sets = {s.name: s for s in resolve(str(real_data_dir), max_pairs=2)}
     assert set(sets) == {"demon_tum_rgbd", "hololens_dvmvs", "tum_fr3_long_office"}
-    assert len(sets["demon_tum_rgbd"]) == 2  # every DeMoN pair, whatever max_pairs says
-    assert len(sets["hololens_dvmvs"]) == 2  # sampled down to max_pairs
+    capped = {s.name: len(s) for s in resolve(str(real_data_dir), max_pairs=1)}  # below the fixture's counts
+    assert capped["demon_tum_rgbd"] == 2  # every DeMoN pair, whatever max_pairs says
+    assert capped["hololens_dvmvs"] == 1  # sampled down to max_pairs
+    assert len(sets["hololens_dvmvs"]) == 2
     tum = sets["tum_fr3_long_office"]
     assert len(tum) == 2 and min(r.baseline_m for r in tum.refs) < 0.05  # one RGB-D pair (2 cm) ...
     assert max(r.baseline_m for r in tum.refs) > 0.1  # ... and one wide pose-only pair

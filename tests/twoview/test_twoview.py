@@ -129,7 +129,7 @@ def test_deterministic(synthetic_pairs) -> None:
         np.testing.assert_array_equal(g.points_1, runs[0].points_1)
 
 
-def test_matches_are_mutual_and_in_uploaded_pixels(synthetic_pairs) -> None:
+def test_matches_are_in_uploaded_pixels(synthetic_pairs) -> None:
     """Downscaling for SIFT maps keypoints back to the uploaded grid: an image and its 4x enlargement
     (1280x960, detected at 640x480) match at four times the coordinates (pixel centres mapped exactly)."""
     im = synthetic_pairs[0]["images"][0]
@@ -139,6 +139,41 @@ def test_matches_are_mutual_and_in_uploaded_pixels(synthetic_pairs) -> None:
     pred = (m.p2 + 0.5) * 4 - 0.5
     assert np.median(np.linalg.norm(pred - m.p1, axis=1)) < 2.0
     assert m.keypoints[0] > len(m) and m.keypoints[1] > len(m)
+
+
+def _uses_per_keypoint(matched: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per distinct matched position: how often the matches use it, and how many keypoints sit there (SIFT
+    puts several keypoints, one per orientation, at one position)."""
+    pos, uses = np.unique(matched, axis=0, return_counts=True)
+    there = np.array([(keypoints == q).all(axis=1).sum() for q in pos])
+    return uses, there
+
+
+def test_matches_are_mutual_best_and_use_each_keypoint_once(synthetic_pairs) -> None:
+    """Every match (i, j) is i's best (ratio-tested) neighbour in image 2 AND j's best in image 1, recomputed
+    here by brute force from the matcher's own keypoints and descriptors; no keypoint serves two matches."""
+    from plana3r_core.twoview.match import MATCH_LONG_SIDE, MAX_KEYPOINTS, RATIO, _detect
+
+    im1, im2 = synthetic_pairs[0]["images"]
+    m = match_images(im1, im2)
+    assert len(m) > 50
+    (k1, d1), (k2, d2) = (_detect(im, MATCH_LONG_SIDE, MAX_KEYPOINTS) for im in (im1, im2))
+    d1, d2 = d1.astype(np.float64), d2.astype(np.float64)
+    D = np.sqrt(np.maximum((d1**2).sum(1)[:, None] + (d2**2).sum(1)[None] - 2 * d1 @ d2.T, 0))
+    best12, best21 = D.argmin(1), D.argmin(0)
+    second = np.sort(D, axis=1)[:, 1]
+    for a, b in zip(m.p1, m.p2, strict=True):
+        I, J = np.flatnonzero((k1 == a).all(1)), np.flatnonzero((k2 == b).all(1))
+        assert len(I) and len(J), "a match that is not a keypoint"
+        ok = [(i, j) for i in I for j in J if best12[i] == j and best21[j] == i
+              and D[i, j] < RATIO * second[i]]  # fmt: skip
+        assert ok, f"match {a} <-> {b} is not a mutual ratio-tested best match"
+    for matched, keypoints in ((m.p1, k1), (m.p2, k2)):
+        uses, there = _uses_per_keypoint(matched, keypoints)
+        assert (uses <= there).all(), "a keypoint is used by two matches"
+    # the mutual check removes something here: one-way best matches that are not mutual exist
+    one_way = sum(best21[best12[i]] != i for i in range(len(k1)) if D[i, best12[i]] < RATIO * second[i])
+    assert one_way > 0
 
 
 def test_triangulation_is_exact_on_noise_free_rays() -> None:
