@@ -342,6 +342,7 @@ def _render(run: _Run) -> list[ViewResult]:
             }
             if k > 0 and run.twoview:
                 extras["twoview"] = run.twoview[k - 1].summary()
+                extras["twoview_matches"] = run.twoview[k - 1].inlier_matches()  # pair (k-1, k); exports
             views.append(
                 ViewResult(
                     index=k, width=W, height=H, K=K_up, T_1_from_k=run.T_1_from[k].cpu().numpy(), image=im,

@@ -68,6 +68,14 @@ class PairGeometry:
             "scale_points": self.scale_points,
         }
 
+    def inlier_matches(self) -> dict[str, np.ndarray] | None:
+        """The triangulated inlier matches (pixels in both uploaded images, points in camera a), or None
+        when the pose did not come from the matches.  Kept per view for the exports that need
+        correspondences (`ViewResult.extras["twoview_matches"]`, read by export/colmap.py)."""
+        if self.pixels_1 is None or self.pixels_2 is None or self.points_1 is None:
+            return None
+        return {"pixels_1": self.pixels_1, "pixels_2": self.pixels_2, "points_1": self.points_1}
+
 
 def _pose(R_2_from_1: np.ndarray, t_2_from_1: np.ndarray) -> np.ndarray:
     T = np.eye(4)

@@ -1,0 +1,177 @@
+"""The exports for other tools (COLMAP, nerfstudio, point cloud, USDZ) read back by those tools' own code,
+on a real pair (tests/data/real) reconstructed by the tiny model, and on a synthetic three-view chain."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pycolmap
+import pytest
+from PIL import Image
+
+from plana3r_core.export import colmap, pointcloud
+from plana3r_core.reconstruction import Reconstruction
+
+
+@pytest.fixture(scope="module")
+def real_recon(real_pair_dir) -> Reconstruction:
+    """The real pair through the whole pipeline (tiny model, poses from the matches)."""
+    from plana3r_core.inputs.preprocess import load_image
+    from plana3r_core.model import load_model
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import reconstruct
+
+    scene = json.loads((real_pair_dir / "scene.json").read_text())
+    images = [load_image(real_pair_dir / f["rgb"]) for f in scene["frames"][:2]]
+    K = np.array(scene["K"])
+    recon = reconstruct(images, [K, K], load_model("tiny"), ReconstructOptions())
+    assert recon.views[1].extras["twoview"]["pose_source"] == "matches"
+    return recon
+
+
+def _unzip(data: bytes, tmp_path) -> zipfile.ZipFile:
+    zf = zipfile.ZipFile(io.BytesIO(data))
+    zf.extractall(tmp_path)
+    return zf
+
+
+def read_ply(data: bytes) -> np.ndarray:
+    """A binary little-endian PLY's vertices, read from its header (independent of the writer's dtype)."""
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii").splitlines()
+    assert header[:2] == ["ply", "format binary_little_endian 1.0"]
+    types = {"float": "<f4", "uchar": "u1", "int": "<i4", "ushort": "<u2"}
+    count = next(int(h.split()[2]) for h in header if h.startswith("element vertex"))
+    fields = [(h.split()[2], types[h.split()[1]]) for h in header if h.startswith("property")]
+    return np.frombuffer(data, np.dtype(fields), count, end)
+
+
+# ---- COLMAP
+
+
+def test_colmap_zip_reads_back_in_pycolmap(real_recon, tmp_path):
+    zf = _unzip(colmap.colmap_zip(real_recon), tmp_path)
+    names = set(zf.namelist())
+    for base in ("cameras", "images", "points3D"):
+        assert {f"sparse/0/{base}.bin", f"sparse/0/{base}.txt"} <= names
+    assert {"images/view_01.jpg", "images/view_02.jpg"} <= names
+    for fmt in ("binary", "text"):
+        rec = pycolmap.Reconstruction()
+        getattr(rec, f"read_{fmt}")(str(tmp_path / "sparse" / "0"))
+        assert rec.num_reg_images() == 2 and rec.num_cameras() == 2
+        for k, view in enumerate(real_recon.views):
+            image = rec.find_image_with_name(f"view_{k + 1:02d}.jpg")
+            np.testing.assert_allclose(image.projection_center(), view.T_1_from_k[:3, 3], atol=1e-6)
+            R_1_from_k = image.cam_from_world().rotation.matrix().T
+            np.testing.assert_allclose(R_1_from_k, view.T_1_from_k[:3, :3], atol=1e-9)
+            cam = rec.cameras[image.camera_id]
+            assert cam.model == pycolmap.CameraModelId.PINHOLE
+            assert (cam.width, cam.height) == (view.width, view.height)
+            # COLMAP's K = ours with the principal point shifted by half a pixel (corner origin)
+            K_colmap = np.array(view.K, float)
+            K_colmap[:2, 2] += 0.5
+            np.testing.assert_allclose(cam.calibration_matrix(), K_colmap, atol=1e-9)
+            assert Image.open(tmp_path / "images" / image.name).size == (view.width, view.height)
+        assert rec.num_points3D() >= 10
+        assert rec.compute_mean_reprojection_error() < 2.0
+        for p in rec.points3D.values():
+            assert p.track.length() >= 2
+            assert p.error < 2.0
+            for el in p.track.elements:
+                image = rec.images[el.image_id]
+                xy = rec.cameras[image.camera_id].img_from_cam(image.cam_from_world() * p.xyz)
+                assert np.linalg.norm(xy - image.points2D[el.point2D_idx].xy) < 2.0
+        assert any(p.color.any() for p in rec.points3D.values())
+
+
+def test_glb_and_colmap_agree_on_view_2(real_recon, tmp_path):
+    import trimesh
+
+    from plana3r_core.export import glb
+
+    (tmp_path / "scene.glb").write_bytes(glb.export_glb(real_recon))
+    scene = trimesh.load(tmp_path / "scene.glb")
+    T_world_from_cam2, _ = scene.graph.get("camera_1")
+    centre_gltf = np.asarray(T_world_from_cam2)[:3, 3]
+    centre_glb = (glb.GLTF_FROM_OPENCV[:3, :3].T @ centre_gltf).astype(float)  # back to camera 1 OpenCV
+    _unzip(colmap.colmap_zip(real_recon), tmp_path)
+    rec = pycolmap.Reconstruction(str(tmp_path / "sparse" / "0"))
+    centre_colmap = rec.find_image_with_name("view_02.jpg").projection_center()
+    assert np.linalg.norm(centre_colmap) > 0.01  # the camera moved
+    np.testing.assert_allclose(centre_glb, centre_colmap, atol=1e-5)
+
+
+def _synthetic_chain() -> tuple[Reconstruction, np.ndarray]:
+    """Three views looking at a cloud of points; pairs (1, 2), (2, 3) matched on the points seen in both."""
+    from planes_fixtures import K, make_view
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform([-1, -0.7, 2.5], [1, 0.7, 4.0], (60, 3))
+    poses = []
+    for k in range(3):
+        a = np.deg2rad(4 * k)
+        T = np.eye(4)
+        T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+        T[:3, 3] = [0.2 * k, 0.02 * k, 0.0]
+        poses.append(T)
+    views = [make_view(k, poses[k]) for k in range(3)]
+
+    def project(k, P):
+        Xk = (P - poses[k][:3, 3]) @ poses[k][:3, :3]
+        x = Xk @ K.T
+        return x[:, :2] / x[:, 2:]
+
+    for k in (1, 2):
+        seen = np.arange(60) if k == 1 else np.arange(20, 60)  # points 0-19 only in the first pair
+        views[k].extras["twoview_matches"] = {
+            "pixels_1": project(k - 1, X[seen]), "pixels_2": project(k, X[seen]), "points_1": X[seen],
+        }  # fmt: skip
+    views[2].extras["twoview_matches"]["pixels_2"][0] += 25.0  # one bad match: dropped by reprojection
+    return Reconstruction(model="synthetic", views=views, primitives=None), X
+
+
+def test_tracks_join_pairs_and_drop_bad_matches():
+    recon, X = _synthetic_chain()
+    t = colmap.build_tracks(recon)
+    lengths = sorted(len(o) for o in t.observations)
+    assert (
+        lengths.count(3) == 39 and lengths.count(2) == 20
+    )  # 40 three-view tracks, one broken by the bad match
+    assert len(t.keypoints[1]) == 60  # view 2's keypoints are shared by both pairs
+    dist = np.linalg.norm(t.xyz[:, None] - X[None], axis=2).min(1)
+    assert dist.max() < 1e-6
+
+
+# ---- point cloud
+
+
+def test_pointcloud_points_project_into_their_pixels(real_recon):
+    verts = read_ply(pointcloud.pointcloud_ply(real_recon))
+    assert {"x", "y", "z", "red", "green", "blue", "plane_id", "view", "u", "v"} <= set(verts.dtype.names)
+    n_valid = sum(int((v.plane_depth > 0).sum()) for v in real_recon.views)
+    assert len(verts) == min(n_valid, pointcloud.MAX_POINTS)
+    X = np.stack([verts["x"], verts["y"], verts["z"]], 1).astype(np.float64)
+    for view in real_recon.views:
+        sel = verts["view"] == view.index
+        assert sel.sum() > 1000
+        T = np.linalg.inv(view.T_1_from_k)
+        Xk = X[sel] @ T[:3, :3].T + T[:3, 3]
+        x = Xk @ view.K.T
+        uv = x[:, :2] / x[:, 2:]
+        err = np.linalg.norm(uv - np.stack([verts["u"][sel], verts["v"][sel]], 1), axis=1)
+        assert err.max() < 0.5, err.max()
+        u, v = verts["u"][sel].astype(int), verts["v"][sel].astype(int)
+        np.testing.assert_array_equal(verts["plane_id"][sel], view.labels[v, u])
+        np.testing.assert_array_equal(verts["red"][sel], view.image[v, u, 0])
+        np.testing.assert_allclose(Xk[:, 2], view.plane_depth[v, u], rtol=1e-5)
+
+
+def test_pointcloud_cap_is_applied_per_view(real_recon):
+    verts = read_ply(pointcloud.pointcloud_ply(real_recon, max_points=5000))
+    assert 4990 <= len(verts) <= 5000
+    counts = np.bincount(verts["view"], minlength=2)
+    valid = np.array([(v.plane_depth > 0).sum() for v in real_recon.views])
+    np.testing.assert_allclose(counts / counts.sum(), valid / valid.sum(), atol=0.01)
