@@ -32,26 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
+from plana3r_core.export.images import image_name, write_images
 from plana3r_core.reconstruction import Reconstruction, ViewResult
 
 MAX_REPROJ_PX = 2.0
-JPEG_QUALITY = 95
 COLMAP_PIXEL_OFFSET = (
     0.5  # COLMAP pixel coordinates = ours + 0.5 (corner origin vs. first-pixel-centre origin)
 )
-
-
-def image_name(k: int) -> str:
-    """The file name of view k (0-based) in the exports: view_01.jpg for the first view."""
-    return f"view_{k + 1:02d}.jpg"
-
-
-def jpeg_bytes(rgb: np.ndarray) -> bytes:
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb[..., :3], np.uint8)).save(buf, "JPEG", quality=JPEG_QUALITY)
-    return buf.getvalue()
 
 
 @dataclass
@@ -215,9 +202,3 @@ def colmap_zip(recon: Reconstruction) -> bytes:
                 zf.write(path, f"sparse/0/{path.name}", compress_type=zipfile.ZIP_DEFLATED)
         write_images(zf, recon)
     return buf.getvalue()
-
-
-def write_images(zf: zipfile.ZipFile, recon: Reconstruction) -> None:
-    """images/view_NN.jpg of every view into an open zip (stored: JPEG does not deflate)."""
-    for k, view in enumerate(recon.views):
-        zf.writestr(f"images/{image_name(k)}", jpeg_bytes(view.image), compress_type=zipfile.ZIP_STORED)

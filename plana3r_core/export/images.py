@@ -1,8 +1,11 @@
-"""Per-view PNG deliverables: labels (uint16 ids), overlay (RGB), depth (uint16 mm), normals (RGB)."""
+"""Per-view PNG deliverables: labels (uint16 ids), overlay (RGB), depth (uint16 mm), normals (RGB); and the
+photos as view_NN.jpg inside the tool exports (colmap.zip, nerfstudio.zip)."""
 
 from __future__ import annotations
 
+import io
 import struct
+import zipfile
 import zlib
 
 import cv2
@@ -10,6 +13,7 @@ import numpy as np
 from isal import isal_zlib
 
 DEPTH_MAX_MM = 65535
+JPEG_QUALITY = 95
 
 
 def labels_png(labels: np.ndarray) -> bytes:
@@ -121,3 +125,22 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def image_name(k: int) -> str:
+    """The file name of view k (0-based) in the exports: view_01.jpg for the first view."""
+    return f"view_{k + 1:02d}.jpg"
+
+
+def jpeg_bytes(rgb: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb[..., :3], np.uint8)).save(buf, "JPEG", quality=JPEG_QUALITY)
+    return buf.getvalue()
+
+
+def write_images(zf: zipfile.ZipFile, recon) -> None:
+    """images/view_NN.jpg of every view into an open zip (stored: JPEG does not deflate)."""
+    for k, view in enumerate(recon.views):
+        zf.writestr(f"images/{image_name(k)}", jpeg_bytes(view.image), compress_type=zipfile.ZIP_STORED)

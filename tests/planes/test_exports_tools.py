@@ -175,3 +175,39 @@ def test_pointcloud_cap_is_applied_per_view(real_recon):
     counts = np.bincount(verts["view"], minlength=2)
     valid = np.array([(v.plane_depth > 0).sum() for v in real_recon.views])
     np.testing.assert_allclose(counts / counts.sum(), valid / valid.sum(), atol=0.01)
+
+
+# ---- nerfstudio
+
+
+def test_nerfstudio_transforms_read_back_by_its_convention(real_recon, tmp_path):
+    """Read as nerfstudio's data conventions page describes transforms.json: camera-to-world matrices,
+    OpenGL camera axes (+Y up, looking along -Z), a ray of pixel (i, j) through (i + 0.5, j + 0.5)."""
+    from plana3r_core.export import nerfstudio
+
+    zf = _unzip(nerfstudio.nerfstudio_zip(real_recon), tmp_path)
+    meta = json.loads((tmp_path / "transforms.json").read_text())
+    assert meta["camera_model"] == "OPENCV"
+    applied = np.eye(4)
+    applied[:3] = np.array(meta["applied_transform"])
+    ours_from_world = np.linalg.inv(applied)
+    ply = read_ply((tmp_path / meta["ply_file_path"]).read_bytes())
+    Xw = np.stack([ply["x"], ply["y"], ply["z"]], 1).astype(np.float64)
+    up = ours_from_world[:3, :3] @ [0, 0, 1.0]
+    np.testing.assert_allclose(up, [0, -1, 0])  # world +Z = camera 1's up (-y in OpenCV)
+    assert len(meta["frames"]) == 2 and set(zf.namelist()) >= {f["file_path"] for f in meta["frames"]}
+    for k, (frame, view) in enumerate(zip(meta["frames"], real_recon.views, strict=True)):
+        assert frame["file_path"] == f"images/view_{k + 1:02d}.jpg"
+        assert (frame["w"], frame["h"]) == (view.width, view.height)
+        c2w = np.array(frame["transform_matrix"])
+        centre = (ours_from_world @ c2w[:, 3])[:3]
+        np.testing.assert_allclose(centre, view.T_1_from_k[:3, 3], atol=1e-9)
+        look = ours_from_world[:3, :3] @ (c2w[:3, :3] @ [0, 0, -1.0])
+        np.testing.assert_allclose(look, view.T_1_from_k[:3, 2], atol=1e-9)  # our camera's +z
+        # the point cloud projects into the pixels it came from through nerfstudio's pinhole
+        sel = ply["view"] == k
+        Xc = (np.linalg.inv(c2w) @ np.c_[Xw[sel], np.ones(sel.sum())].T)[:3].T
+        i = frame["cx"] + frame["fl_x"] * Xc[:, 0] / -Xc[:, 2] - 0.5
+        j = frame["cy"] - frame["fl_y"] * Xc[:, 1] / -Xc[:, 2] - 0.5
+        err = np.hypot(i - ply["u"][sel], j - ply["v"][sel])
+        assert sel.sum() > 1000 and err.max() < 0.5
