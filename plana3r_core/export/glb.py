@@ -298,14 +298,22 @@ def _add_plane_meshes(
         b.child(root, {"name": name, "mesh": mesh, "extras": extras})
 
 
+def texture_view(plane: PlaneInstance) -> int | None:
+    """The view a plane is textured from: the one where it covers the most pixels (None: no pixels)."""
+    if plane.pixel_counts and max(plane.pixel_counts.values()) > 0:
+        return max(sorted(plane.pixel_counts), key=lambda v: plane.pixel_counts[v])
+    return None
+
+
 def _add_textures(b: _GltfBuilder, recon: Reconstruction, pv: _PlaneVertices) -> _Textures:
     """Texture each plane from the view where it covers the most pixels: one UV buffer view for all, then
     one PNG image (and texture) per view used."""
     tex = _Textures()
     textures = _texture_images(recon)
     for k, p in enumerate(pv.planes):
-        if p.pixel_counts and max(p.pixel_counts.values()) > 0:
-            tex.best[k] = max(sorted(p.pixel_counts), key=lambda v, p=p: p.pixel_counts[v])
+        view = texture_view(p)
+        if view is not None:
+            tex.best[k] = view
     if not tex.best:
         return tex
     order = sorted(tex.best)

@@ -211,3 +211,55 @@ def test_nerfstudio_transforms_read_back_by_its_convention(real_recon, tmp_path)
         j = frame["cy"] - frame["fl_y"] * Xc[:, 1] / -Xc[:, 2] - 0.5
         err = np.hypot(i - ply["u"][sel], j - ply["v"][sel])
         assert sel.sum() > 1000 and err.max() < 0.5
+
+
+# ---- USDZ
+
+
+def _validation_errors(stage) -> list[str]:
+    """Every validator usd-core registers (geometry, shading, USDZ package rules, ...), run on the stage."""
+    from pxr import UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadAllValidators()
+    names = {v.GetMetadata().name for v in validators}
+    assert {"usdUtilsValidators:UsdzPackageValidator", "usdUtilsValidators:RootPackageValidator"} <= names
+    assert {"usdShadeValidators:ShaderSdrCompliance", "usdGeomValidators:StageMetadataChecker"} <= names
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    return [e.GetErrorAsString() for e in errors if not e.HasNoError()]
+
+
+@pytest.mark.parametrize("textured", [False, True])
+def test_usdz_opens_and_passes_every_validator(real_recon, tmp_path, textured):
+    from pxr import Usd, UsdGeom, UsdShade
+
+    from plana3r_core.export import glb, usdz
+
+    path = tmp_path / "scene.usdz"
+    path.write_bytes(usdz.export_usdz(real_recon, textured=textured))
+    stage = Usd.Stage.Open(str(path))
+    assert stage is not None
+    assert _validation_errors(stage) == []
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetDefaultPrim().GetPath() == "/Scene"
+    planes = [p for p in real_recon.planes if len(p.members)]
+    prims = real_recon.plane_primitives
+    pv = glb._plane_vertices(prims, planes)
+    meshes = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    assert len(meshes) == len(planes) >= 1
+    for k, plane in enumerate(planes):
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/Scene/Planes/plane_{plane.id:03d}"))
+        P = np.array(mesh.GetPointsAttr().Get(), np.float64)
+        V = pv.V[pv.vstart[k] : pv.vstart[k] + 4 * pv.m[k]]
+        np.testing.assert_allclose(P, V * [1, -1, -1], atol=1e-5)  # the GLB's vertices, Y-up, metres
+        material = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
+        assert material
+        textures = [s for s in Usd.PrimRange(material.GetPrim()) if s.GetName() == "Texture"]
+        assert bool(textures) == (textured and glb.texture_view(plane) is not None)
+        for t in textures:
+            asset = UsdShade.Shader(t).GetInput("file").Get()
+            assert asset.resolvedPath and ".usdz[" in asset.resolvedPath  # inside the package
+    if textured:
+        assert any(glb.texture_view(p) is not None for p in planes)
+        names = zipfile.ZipFile(path).namelist()
+        assert names[0] == "scene.usdc" and any(n.startswith("textures/view_") for n in names)
