@@ -19,6 +19,10 @@ ARTIFACT_LINKS: dict[str, tuple[str, str]] = {
     "scene.glb": ("scene_glb", "scene.glb"),
     "scene_textured.glb": ("scene_textured_glb", "scene_textured.glb"),
     "primitives.ply": ("primitives_ply", "primitives.ply"),
+    "colmap.zip": ("colmap_zip", "colmap.zip"),
+    "nerfstudio.zip": ("nerfstudio_zip", "nerfstudio.zip"),
+    "pointcloud.ply": ("pointcloud_ply", "pointcloud.ply"),
+    "scene.usdz": ("scene_usdz", "scene.usdz"),
 }
 """How the API links each whole-job artifact: file name -> (its field in a job's `links`, its path under
 `/v1/jobs/{id}/`).  The result is served as `/result` (the JSON, validated), the others by file name."""

@@ -14,6 +14,10 @@ ARTIFACT_FILES: dict[str, str] = {
     "scene.glb": "model/gltf-binary",
     "scene_textured.glb": "model/gltf-binary",
     "primitives.ply": "application/octet-stream",
+    "colmap.zip": "application/zip",
+    "nerfstudio.zip": "application/zip",
+    "pointcloud.ply": "application/octet-stream",
+    "scene.usdz": "model/vnd.usdz+zip",
 }
 """Whole-job artifacts (file name -> media type)."""
 

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Output = Literal["glb", "glb_textured", "ply", "views", "json"]
+Output = Literal["glb", "glb_textured", "ply", "views", "json", "colmap", "nerfstudio", "pointcloud", "usdz"]
 PoseMode = Literal["auto", "network", "matches"]
 
 

@@ -20,7 +20,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.formparsers import MultiPartException
 
 from jobs import lifecycle
-from jobs.manifest import VIEW_NAMES, predicts_fov
+from jobs.manifest import ARTIFACT_FILES, VIEW_NAMES, predicts_fov
 from jobs.settings import Settings
 from jobs.store import FINISHED, JobRecord, new_job_id
 from plana3r_core.options import ReconstructOptions
@@ -522,6 +522,50 @@ def get_primitives(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileRespo
         "application/octet-stream",
         filename=f"{job_id}-primitives.ply",
     )
+
+
+# The exports for other tools (docs/api.md, "Exports"): file name -> (summary, description); the media types
+# are the manifest's (plana3r_core.manifest.ARTIFACT_FILES).  Each is downloaded as "{job id}-{name}".
+_EXPORTS = {
+    "colmap.zip": (
+        "COLMAP sparse model",
+        "zip: sparse/0/ (COLMAP binary and text: PINHOLE cameras, world-to-camera poses in metres, "
+        "points3D from the matches) and images/view_NN.jpg",
+    ),
+    "nerfstudio.zip": (
+        "nerfstudio dataset",
+        "zip: transforms.json (camera-to-world, OpenGL camera axes, +Z up), images/view_NN.jpg, "
+        "pointcloud.ply",
+    ),
+    "pointcloud.ply": (
+        "Coloured point cloud of the depth maps",
+        "binary PLY: x y z (camera 1 OpenCV frame, metres), red green blue, plane_id, view, u v",
+    ),
+    "scene.usdz": (
+        "The planes as USDZ (AR Quick Look)",
+        "USDZ package: metres, Y-up; textured from the photos when glb_textured was asked for",
+    ),
+}
+
+
+def _export_route(name: str, summary: str, description: str) -> None:
+    media_type = ARTIFACT_FILES[name]
+
+    def get_export(state: StateDep, owner: OwnerDep, job_id: JobId) -> FileResponse:
+        return _artifact_response(state, owner, job_id, name, media_type, filename=f"{job_id}-{name}")
+
+    get_export.__doc__ = f"{summary} (only when its output is in options.outputs)."
+    router.add_api_route(
+        f"/jobs/{{job_id}}/{name}", get_export, methods=["GET"], summary=summary,
+        name=f"get_{name.replace('.', '_')}",
+        responses={
+            200: {"content": {media_type: {}}, "description": description}, **problem_responses(401, 404, 409)
+        },
+    )  # fmt: skip
+
+
+for _name, (_summary, _description) in _EXPORTS.items():
+    _export_route(_name, _summary, _description)
 
 
 ViewFile = StrEnum("ViewFile", {name: f"{name}.png" for name in VIEW_NAMES})  # the manifest's view images

@@ -44,6 +44,10 @@ class JobLinks(BaseModel):
     scene_glb: str | None = None
     scene_textured_glb: str | None = None
     primitives_ply: str | None = None
+    colmap_zip: str | None = None
+    nerfstudio_zip: str | None = None
+    pointcloud_ply: str | None = None
+    scene_usdz: str | None = None
     views: list[ViewLinks] = Field(default_factory=list)  # type: ignore[valid-type]
 
 

@@ -20,12 +20,12 @@ import struct
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, get_args
 
 import numpy as np
 
 from jobs.manifest import ARTIFACT_FILES, PIPELINE_STAGES, VIEW_NAMES
-from plana3r_core.options import ReconstructOptions
+from plana3r_core.options import Output, ReconstructOptions
 
 logger = logging.getLogger(__name__)
 
@@ -113,7 +113,8 @@ class RealBackend:
         rng = np.random.default_rng(0)
         images = [(rng.random((96, 128, 3)) * 255).astype(np.uint8) for _ in range(2)]
         K = np.array([[100.0, 0.0, 63.5], [0.0, 100.0, 47.5], [0.0, 0.0, 1.0]])
-        options = ReconstructOptions(model=self.model.config.name)
+        # every output, so that the exports' libraries (pycolmap, usd-core) are loaded here, not in a job
+        options = ReconstructOptions(model=self.model.config.name, outputs=list(get_args(Output)))
         recon = self.reconstruct(images, [K, K], options, lambda *a, **k: None)
         with tempfile.TemporaryDirectory(prefix="plana3r-warm-up-") as d:
             self.write_artifacts(recon, Path(d), options)

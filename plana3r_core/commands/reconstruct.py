@@ -1,7 +1,9 @@
 """`plana3r reconstruct IMG [IMG...] [--intrinsics FILE] [--model NAME] [--checkpoint PATH] --out DIR`
 
 Runs the whole pipeline on local images and writes the same artifacts as the service:
-DIR/result.json, DIR/scene.glb, DIR/primitives.ply, DIR/views/{k}/{segmentation,labels,depth,normal}.png.
+DIR/result.json, DIR/scene.glb, DIR/primitives.ply, DIR/views/{k}/{segmentation,labels,depth,normal}.png,
+and with `--outputs ...,colmap,nerfstudio,pointcloud,usdz` the exports for other tools: DIR/colmap.zip,
+DIR/nerfstudio.zip, DIR/pointcloud.ply, DIR/scene.usdz (docs/api.md, "Exports").
 The printed lines number views from 1 (view 1 = the first image, the reference frame); file paths and
 result.json count from 0 (view 1's files are in views/0/).
 
@@ -20,14 +22,16 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 
 from plana3r_core.inputs.intrinsics import FIELDS, Intrinsics, IntrinsicsError
+from plana3r_core.options import Output
 
 log = logging.getLogger(__name__)
 
-OUTPUTS = ("glb", "glb_textured", "ply", "views", "json")
+OUTPUTS = get_args(Output)  # the options' own list: glb, glb_textured, ply, views, json, colmap, ...
 
 
 def _say(message: str, err: bool = False) -> None:

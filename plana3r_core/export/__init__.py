@@ -8,6 +8,10 @@ Files (k = 0-based view index), each written atomically (temporary name, then re
     scene.glb                   "glb" in options.outputs
     scene_textured.glb          "glb_textured"
     primitives.ply              "ply"
+    colmap.zip                  "colmap": COLMAP sparse model + images (export/colmap.py)
+    nerfstudio.zip              "nerfstudio": transforms.json + images + point cloud (export/nerfstudio.py)
+    pointcloud.ply              "pointcloud": every valid depth pixel, coloured (export/pointcloud.py)
+    scene.usdz                  "usdz": planes for AR Quick Look (export/usdz.py), textured if "glb_textured"
     views/{k}/segmentation.png  "views": colour overlay, 0.7·colour + 0.3·image on planar pixels
     views/{k}/labels.png        uint16 plane ids (0 = non-planar)
     views/{k}/depth.png         uint16 millimetres from the refitted planes (0 = invalid)
@@ -64,7 +68,7 @@ def _write(path: Path, data: bytes) -> None:
 
 def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOptions) -> dict[str, Path]:
     """Write the deliverables selected by `options.outputs` (result.json always) into out_dir."""
-    from plana3r_core.export import glb, images, ply, summary
+    from plana3r_core.export import colmap, glb, images, nerfstudio, ply, pointcloud, summary, usdz
 
     out_dir = Path(out_dir)
     missing = [v.index for v in recon.views if v.labels is None or v.plane_depth is None]
@@ -88,6 +92,15 @@ def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOp
         tasks.append(("scene_textured.glb", lambda: glb.export_glb(recon, textured=True)))
     if "ply" in outputs:
         tasks.append(("primitives.ply", lambda: ply.ply_bytes(recon.primitives, recon.primitive_plane)))
+    # the exports for other tools (docs/api.md, "Exports")
+    if "colmap" in outputs:
+        tasks.append(("colmap.zip", lambda: colmap.colmap_zip(recon)))
+    if "nerfstudio" in outputs:
+        tasks.append(("nerfstudio.zip", lambda: nerfstudio.nerfstudio_zip(recon)))
+    if "pointcloud" in outputs:
+        tasks.append(("pointcloud.ply", lambda: pointcloud.pointcloud_ply(recon)))
+    if "usdz" in outputs:
+        tasks.append(("scene.usdz", lambda: usdz.export_usdz(recon, textured="glb_textured" in outputs)))
     if "views" in outputs:
         for v in recon.views:
             base = f"views/{v.index}/"

@@ -229,6 +229,15 @@ function collectIntrinsics() {
   return $('k-shared').checked ? rows[0] : rows;
 }
 
+// ---------------------------------------------------------------- exports for other tools
+
+/** The `outputs` values of the ticked export boxes (colmap, nerfstudio, pointcloud, usdz). */
+function exportOutputs() {
+  return [...document.querySelectorAll('#exports input[data-output]')]
+    .filter((box) => box.checked)
+    .map((box) => box.dataset.output);
+}
+
 // ---------------------------------------------------------------- submit and progress
 
 async function onSubmit(event) {
@@ -240,6 +249,7 @@ async function onSubmit(event) {
     const intrinsics = collectIntrinsics();
     const outputs = ['glb', 'ply', 'views', 'json'];
     if ($('want-textured').checked) outputs.push('glb_textured');
+    outputs.push(...exportOutputs());
     const options = {
       model: $('model').value,
       g_th: Number($('g-th').value) || 0.5,

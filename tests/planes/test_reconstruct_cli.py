@@ -107,3 +107,20 @@ def test_reconstruct_bad_input_is_a_clear_error(tmp_path, capsys, real_pair_dir)
     rc = main(["reconstruct", str(rgb[0]), str(rgb[1]), "--out", str(tmp_path / "o")])
     assert rc == 2 and "intrinsics" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_reconstruct_writes_the_tool_exports(real_pair_dir, tmp_path, capsys):
+    """`--outputs` takes the exports for other tools and writes them into --out."""
+    import zipfile
+
+    scene = json.loads((real_pair_dir / "scene.json").read_text())
+    rgb = [str(real_pair_dir / f["rgb"]) for f in scene["frames"][:2]]
+    out = tmp_path / "exports"
+    args = [*rgb, "--intrinsics", str(real_pair_dir / "intrinsics.txt"), "--out", str(out)]
+    rc = main(["reconstruct", *args, "--outputs", "json,colmap,nerfstudio,pointcloud,usdz"])
+    assert rc == 0, capsys.readouterr().err
+    files = {p.name for p in out.iterdir()}
+    assert files == {"result.json", "colmap.zip", "nerfstudio.zip", "pointcloud.ply", "scene.usdz"}
+    assert "sparse/0/images.bin" in zipfile.ZipFile(out / "colmap.zip").namelist()
+    assert main(["reconstruct", *args, "--outputs", "json,colmp"]) == 2
+    assert "colmap" in capsys.readouterr().err  # the error names the valid outputs

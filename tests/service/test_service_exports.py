@@ -1,0 +1,98 @@
+"""The exports for other tools through the service: a real worker (tiny model, compiled extension), a real
+Redis and the API; a job asking for colmap, nerfstudio, pointcloud and usdz links each file, and each
+downloads and opens in its tool's reader."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+import zipfile
+
+import numpy as np
+import pytest
+from conftest import AUTH_A, KEY_A, KEY_B, make_settings
+from fastapi.testclient import TestClient
+from svc_helpers import service_env, start_worker, stop_procs, wait_workers
+
+from service.app import create_app
+
+pytestmark = pytest.mark.slow
+
+EXPORTS = {
+    "colmap_zip": ("colmap.zip", "application/zip"),
+    "nerfstudio_zip": ("nerfstudio.zip", "application/zip"),
+    "pointcloud_ply": ("pointcloud.ply", "application/octet-stream"),
+    "scene_usdz": ("scene.usdz", "model/vnd.usdz+zip"),
+}
+
+
+def _wait(c: TestClient, url: str, log) -> dict:
+    deadline = time.time() + 600
+    while True:
+        body = c.get(url, headers=AUTH_A).json()
+        if body["status"] in ("succeeded", "failed", "canceled"):
+            return body
+        assert time.time() < deadline, (body, log.read_text()[-3000:])
+        time.sleep(0.25)
+
+
+def test_job_with_every_export_links_and_serves_them(redis_srv, data_dir, rconn, tmp_path, real_pair_dir):
+    import pycolmap
+    from pxr import Usd
+
+    rconn.flushdb()
+    env = service_env(redis_srv.url, data_dir, PLANA3R_API_KEYS=f"{KEY_A},{KEY_B}")
+    env.pop("PLANA3R_PIPELINE")  # the real backend
+    log = tmp_path / "worker.log"
+    worker = start_worker(env, log)
+    try:
+        wait_workers(rconn, 1, timeout=600)
+        scene = json.loads((real_pair_dir / "scene.json").read_text())
+        K = np.array(scene["K"])
+        intr = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
+        files = [
+            ("images", (p.name, p.read_bytes(), "image/jpeg"))
+            for p in sorted((real_pair_dir / "rgb").iterdir())
+        ]
+        options = {"outputs": ["json", "glb_textured", "colmap", "nerfstudio", "pointcloud", "usdz"]}
+        with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
+            typo = {"intrinsics": json.dumps(intr), "options": json.dumps({"outputs": ["colmp"]})}
+            bad = c.post("/v1/jobs", files=files, headers=AUTH_A, data=typo)
+            assert bad.status_code == 422 and "outputs" in bad.json()["detail"], bad.text
+            r = c.post(
+                "/v1/jobs", files=files, headers=AUTH_A,
+                data={"intrinsics": json.dumps(intr), "options": json.dumps(options)},
+            )  # fmt: skip
+            assert r.status_code == 202, r.text
+            body = _wait(c, r.headers["location"], log)
+            assert body["status"] == "succeeded", (body, log.read_text()[-4000:])
+            links = body["links"]
+            assert links["scene_glb"] is None and links["primitives_ply"] is None  # not asked for
+            got = {}
+            for field, (name, media) in EXPORTS.items():
+                assert links[field] == f"/v1/jobs/{body['id']}/{name}"
+                resp = c.get(links[field], headers=AUTH_A)
+                assert resp.status_code == 200 and resp.headers["content-type"] == media
+                assert f"{body['id']}-{name}" in resp.headers["content-disposition"]
+                assert c.get(links[field], headers={"Authorization": f"Bearer {KEY_B}"}).status_code == 404
+                got[name] = resp.content
+            result = c.get(links["result"], headers=AUTH_A).json()
+    finally:
+        stop_procs([worker])
+    # each download opens in its tool
+    zipfile.ZipFile(io.BytesIO(got["colmap.zip"])).extractall(tmp_path / "colmap")
+    rec = pycolmap.Reconstruction(str(tmp_path / "colmap" / "sparse" / "0"))
+    T2 = np.array(result["views"][1]["T_1_from_k"])
+    np.testing.assert_allclose(
+        rec.find_image_with_name("view_02.jpg").projection_center(), T2[:3, 3], atol=1e-6
+    )
+    assert rec.num_points3D() > 0 and rec.compute_mean_reprojection_error() < 2.0
+    ns = zipfile.ZipFile(io.BytesIO(got["nerfstudio.zip"]))
+    meta = json.loads(ns.read("transforms.json"))
+    assert len(meta["frames"]) == 2 and meta["ply_file_path"] in ns.namelist()
+    assert got["pointcloud.ply"].startswith(b"ply\nformat binary_little_endian 1.0\n")
+    (tmp_path / "scene.usdz").write_bytes(got["scene.usdz"])
+    stage = Usd.Stage.Open(str(tmp_path / "scene.usdz"))
+    assert stage.GetDefaultPrim().GetPath() == "/Scene"
+    assert any(n.startswith("textures/") for n in zipfile.ZipFile(tmp_path / "scene.usdz").namelist())
