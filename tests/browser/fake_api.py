@@ -281,6 +281,11 @@ class FakeApi:
         if "glb_textured" in options.get("outputs", []):
             job.artifacts["scene_textured.glb"] = scene_glb(textured=True)
         job.artifacts["primitives.ply"] = b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"
+        exports = {"colmap": "colmap.zip", "nerfstudio": "nerfstudio.zip", "pointcloud": "pointcloud.ply",
+                   "usdz": "scene.usdz"}  # fmt: skip
+        for output, name in exports.items():  # the exports for other tools: placeholder bytes
+            if output in options.get("outputs", []):
+                job.artifacts[name] = f"fake {name}".encode()
         for k, (w, hh) in enumerate(sizes):
             for name in VIEW_NAMES:
                 job.artifacts[f"views/{k}/{name}.png"] = overlay_png(w // 4, hh // 4, k)

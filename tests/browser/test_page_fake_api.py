@@ -260,3 +260,27 @@ def test_cancel_a_running_job(page, real_pair_dir: Path) -> None:
         assert any(r[0] == "DELETE" for r in api.requests)
         assert page.inner_text("#stage").startswith("Canceled")
         assert page.is_hidden("#result-panel") and page.is_hidden("#cancel")
+
+
+def test_export_boxes_ask_for_the_exports_and_list_their_downloads(page, real_pair_dir: Path) -> None:
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        page.set_input_files("#file-input", _pair(real_pair_dir))
+        page.wait_for_selector("#k-table tbody tr")
+        page.click("details summary")  # "More options"
+        for name in ("colmap", "usdz"):
+            page.check(f"#want-{name}")
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        job = next(iter(api.jobs.values()))
+        outputs = job.options["outputs"]
+        assert "colmap" in outputs and "usdz" in outputs
+        assert "nerfstudio" not in outputs and "pointcloud" not in outputs
+        page.wait_for_selector("#downloads a[href$='/colmap.zip']")
+        hrefs = page.eval_on_selector_all("#downloads a", "els => els.map(e => e.getAttribute('href'))")
+        assert any(h.endswith("/scene.usdz") for h in hrefs)
+        assert not any(h.endswith("/nerfstudio.zip") for h in hrefs)
+        with page.expect_download() as dl:
+            page.click("#downloads a[href$='/colmap.zip']")
+        assert Path(dl.value.path()).read_bytes() == b"fake colmap.zip"
