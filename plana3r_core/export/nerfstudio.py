@@ -97,6 +97,8 @@ def nerfstudio_zip(recon: Reconstruction) -> bytes:
         text = json.dumps(transforms(recon), indent=2, allow_nan=False)
         zf.writestr("transforms.json", text, compress_type=zipfile.ZIP_DEFLATED)
         ply = pointcloud_ply(recon, world_from_1=WORLD_FROM_1)
-        zf.writestr(PLY_NAME, ply, compress_type=zipfile.ZIP_DEFLATED)
+        zf.writestr(
+            PLY_NAME, ply, compress_type=zipfile.ZIP_DEFLATED, compresslevel=1
+        )  # 0.62x; level 6: 2x slower
         write_images(zf, recon)
     return buf.getvalue()

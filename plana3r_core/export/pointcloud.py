@@ -41,12 +41,12 @@ def view_points(view: ViewResult, pixels: np.ndarray) -> np.ndarray:
     d = np.asarray(view.plane_depth if view.plane_depth is not None else view.depth, np.float64)
     v, u = np.divmod(pixels, view.width)
     z = d.reshape(-1)[pixels]
-    rays = np.stack([u, v, np.ones_like(u)], 1).astype(np.float64) @ np.linalg.inv(np.asarray(view.K)).T
-    Xk = rays * z[:, None]
     T = np.asarray(view.T_1_from_k, np.float64)
-    X1 = Xk @ T[:3, :3].T + T[:3, 3]
+    M = T[:3, :3] @ np.linalg.inv(np.asarray(view.K, np.float64))  # pixel (u, v, 1) -> camera-1 ray
     out = np.zeros(len(pixels), VERTEX)
-    out["x"], out["y"], out["z"] = X1.T
+    uf, vf = u.astype(np.float64), v.astype(np.float64)
+    for i, name in enumerate(("x", "y", "z")):  # elementwise: a [M, 3] @ [3, 3] matmul is far slower
+        out[name] = (M[i, 0] * uf + M[i, 1] * vf + M[i, 2]) * z + T[i, 3]
     rgb = np.asarray(view.image)[..., :3].reshape(-1, 3)[pixels]
     out["red"], out["green"], out["blue"] = rgb.T
     if view.labels is not None:
@@ -85,7 +85,8 @@ def pointcloud_ply(
     frame = "camera 1 OpenCV frame (x right, y down, z forward)"
     if world_from_1 is not None:
         W = np.asarray(world_from_1, np.float64)
-        X = np.stack([verts["x"], verts["y"], verts["z"]], 1).astype(np.float64) @ W[:3, :3].T + W[:3, 3]
-        verts["x"], verts["y"], verts["z"] = X.T
+        X = [verts[c].astype(np.float64) for c in ("x", "y", "z")]
+        for i, c in enumerate(("x", "y", "z")):  # elementwise (see view_points)
+            verts[c] = W[i, 0] * X[0] + W[i, 1] * X[1] + W[i, 2] * X[2] + W[i, 3]
         frame = "world = world_from_1 @ camera 1 OpenCV frame, world_from_1 = " + str(W[:3].round(6).tolist())
     return ply_bytes(verts, f"Plana3R point cloud: {frame}, metres; u v = source pixel of view")
