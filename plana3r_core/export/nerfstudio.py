@@ -97,8 +97,7 @@ def nerfstudio_zip(recon: Reconstruction) -> bytes:
         text = json.dumps(transforms(recon), indent=2, allow_nan=False)
         zf.writestr("transforms.json", text, compress_type=zipfile.ZIP_DEFLATED)
         ply = pointcloud_ply(recon, world_from_1=WORLD_FROM_1)
-        zf.writestr(
-            PLY_NAME, ply, compress_type=zipfile.ZIP_DEFLATED, compresslevel=1
-        )  # 0.62x; level 6: 2x slower
+        # deflate level 1: 0.62x the size; level 6 is 2x slower for 0.63x
+        zf.writestr(PLY_NAME, ply, compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
         write_images(zf, recon)
     return buf.getvalue()
