@@ -262,7 +262,9 @@ def test_cancel_a_running_job(page, real_pair_dir: Path) -> None:
         assert page.is_hidden("#result-panel") and page.is_hidden("#cancel")
 
 
-def test_export_boxes_ask_for_the_exports_and_list_their_downloads(page, real_pair_dir: Path) -> None:
+def test_export_boxes_ask_for_the_exports_and_list_their_downloads(
+    page, real_pair_dir: Path, artifacts_dir: Path
+) -> None:
     with FakeApi() as api:
         page.goto(api.url + "/")
         page.wait_for_selector("body[data-ready=true]")
@@ -271,6 +273,7 @@ def test_export_boxes_ask_for_the_exports_and_list_their_downloads(page, real_pa
         page.click("details summary")  # "More options"
         for name in ("colmap", "usdz"):
             page.check(f"#want-{name}")
+        page.locator("form").screenshot(path=str(artifacts_dir / "fake_export_boxes.png"))
         page.click("#submit")
         page.wait_for_selector("body[data-job-status=succeeded]")
         job = next(iter(api.jobs.values()))
