@@ -78,7 +78,7 @@ def shared_root() -> Path:
 def _load_pair(folder: Path | None):
     import numpy as np
 
-    from plana3r_core.inputs.preprocess import load_image
+    from plana3r_core.inputs.photo import load_image
 
     if folder is None:
         folder = shared_root() / "data" / "real" / "demon_tum_rgbd" / "pair_00001"

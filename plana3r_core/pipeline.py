@@ -28,6 +28,7 @@ import torch
 from torch import Tensor, nn
 
 from plana3r_core.geometry import invert_pose
+from plana3r_core.inputs.photo import SOURCES, prior_intrinsics
 from plana3r_core.inputs.preprocess import Geometry, check_image, check_intrinsics, prepare_image
 from plana3r_core.inputs.resolution import MAX_OUTPUT_SIDE, bound_view
 from plana3r_core.options import ReconstructOptions
@@ -81,6 +82,7 @@ class _Run:
 
     images: Sequence[np.ndarray]
     Ks: list[np.ndarray | None]  # uploaded K per view (None: predicted FoV)
+    sources: list[str]  # where each view's K came from (inputs.photo.SOURCES)
     model: nn.Module
     options: ReconstructOptions
     stages: _Stages
@@ -112,7 +114,11 @@ class _Run:
         )
 
 
-def _validate(images: Sequence[np.ndarray], intrinsics, model: nn.Module) -> list[np.ndarray | None]:
+def _validate(
+    images: Sequence[np.ndarray], intrinsics, model: nn.Module, sources: Sequence[str] | None
+) -> tuple[list[np.ndarray | None], list[str]]:
+    """(K per view in uploaded pixels, where each came from): given, the prior (`inputs.photo`) for a model
+    that needs K and got none, None for a FoV model's predicted one ("network")."""
     if isinstance(images, np.ndarray) and images.ndim == 3:
         raise TypeError("images must be a list of [H, W, 3] arrays (wrap a single image in a list)")
     if len(images) < 1:
@@ -123,20 +129,31 @@ def _validate(images: Sequence[np.ndarray], intrinsics, model: nn.Module) -> lis
         check_image(im, i)
     if not hasattr(model, "config"):
         raise TypeError("model must be a Plana3R module (from plana3r_core.model.load_model)")
+    fov = model.config.predicts_fov
     if intrinsics is None:
-        if not model.config.predicts_fov:
-            raise ValueError(
-                f"model {model.config.name!r} needs intrinsics (it does not predict its field of view)"
-            )
-        return [None] * len(images)
-    if isinstance(intrinsics, np.ndarray) and intrinsics.shape == (3, 3):
+        intrinsics = [None] * len(images)
+    elif isinstance(intrinsics, np.ndarray) and intrinsics.shape == (3, 3):
         intrinsics = [intrinsics] * len(images)  # one K for all views
     if len(intrinsics) != len(images):
         raise ValueError(f"got {len(intrinsics)} intrinsics for {len(images)} images (one 3x3 K per image)")
-    return [
-        check_intrinsics(K, im.shape[0], im.shape[1], i)
-        for i, (K, im) in enumerate(zip(intrinsics, images, strict=True))
-    ]
+    Ks: list[np.ndarray | None] = []
+    default: list[str] = []
+    for i, (K, im) in enumerate(zip(intrinsics, images, strict=True)):
+        H, W = im.shape[:2]
+        if K is None:
+            Ks.append(None if fov else prior_intrinsics(W, H).matrix())
+            default.append("network" if fov else "prior")
+        else:
+            Ks.append(check_intrinsics(K, H, W, i))
+            default.append("given")
+    if sources is None:
+        return Ks, default
+    sources = list(sources)
+    if len(sources) != len(images) or any(s not in SOURCES for s in sources):
+        raise ValueError(f"intrinsics_source: one of {list(SOURCES)} per image, got {sources}")
+    if any((s == "network") != (K is None) for s, K in zip(sources, Ks, strict=True)):
+        raise ValueError("intrinsics_source: 'network' exactly for the views without K (FoV models)")
+    return Ks, sources
 
 
 def chain_poses(pair_poses: Sequence[Tensor]) -> list[Tensor]:
@@ -339,6 +356,7 @@ def _render(run: _Run) -> list[ViewResult]:
                 "K_network": run.K_net[k].double().cpu().numpy(),
                 "network_size": g.network_size,
                 "prim_id": np.where(prim_id >= 0, prim_id + offsets[k], -1),
+                "intrinsics_source": run.sources[k],
             }
             if k > 0 and run.twoview:
                 extras["twoview"] = run.twoview[k - 1].summary()
@@ -364,10 +382,16 @@ def reconstruct(
     *,
     render_backend: str | None = None,
     max_output_side: int | None = MAX_OUTPUT_SIDE,
+    intrinsics_source: Sequence[str] | None = None,
 ) -> Reconstruction:
     """Reconstruct the scene seen by `images` (uint8 RGB [H, W, 3], as uploaded; N >= 1).
 
-    intrinsics: one 3x3 K per image in uploaded pixels (or one K for all), or None for a FoV model (v2).
+    intrinsics: one 3x3 K per image in uploaded pixels (or one K for all), or None: a FoV model (v2)
+    predicts it, any other model uses the prior (1.2 x the long side, `plana3r_core.inputs.photo`); a FoV
+    model also takes None for single views.  Files: `inputs.photo.load_photo` + `photo_intrinsics` give
+    the upright pixels and the K from EXIF.
+    intrinsics_source: per view "given" | "exif" | "prior" | "matches" | "network" (stored as
+    `ViewResult.extras["intrinsics_source"]`); None: "given" for a K passed, "prior" / "network" otherwise.
     model: a Plana3R module (its device is used).  progress(stage, fraction) is called for the stages
     preprocess, encode, decode, primitives, twoview (matching, poses, refinement; N > 1) and merge, segment
     (when the planes module runs).
@@ -378,7 +402,7 @@ def reconstruct(
     (scaled down, with K, where the long side exceeds max_output_side).
     """
     options = options or ReconstructOptions(model=getattr(getattr(model, "config", None), "name", "tiny"))
-    Ks = _validate(images, intrinsics, model)
+    Ks, sources = _validate(images, intrinsics, model, intrinsics_source)
     bounded = [bound_view(im, K, max_output_side) for im, K in zip(images, Ks, strict=True)]
     images, Ks = [b[0] for b in bounded], [b[1] for b in bounded]
     if options.model != model.config.name:
@@ -387,8 +411,8 @@ def reconstruct(
             model.config.name,
         )  # fmt: skip
     param = next(model.parameters())
-    run = _Run(images, Ks, model, options, _Stages(progress, param.device), render_backend, param.device,
-               param.dtype)  # fmt: skip
+    run = _Run(images, Ks, sources, model, options, _Stages(progress, param.device), render_backend,
+               param.device, param.dtype)  # fmt: skip
     for step in (_preprocess, _encode, _decode, _heads, _twoview, _refine):
         step(run)
     recon = Reconstruction(

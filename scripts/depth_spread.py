@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from plana3r_core.inputs.preprocess import load_image
+from plana3r_core.inputs.photo import load_image
 from plana3r_core.model import load_checkpoint
 from plana3r_core.options import ReconstructOptions
 from plana3r_core.pipeline import reconstruct

@@ -131,7 +131,7 @@ def _from_api_objects(path: Path, data: dict | list) -> list:
 
 def run(args: argparse.Namespace) -> int:
     from plana3r_core.export import write_artifacts
-    from plana3r_core.inputs.preprocess import load_image
+    from plana3r_core.inputs.photo import load_image
     from plana3r_core.model import load_model
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.pipeline import reconstruct

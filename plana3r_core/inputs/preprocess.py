@@ -16,11 +16,10 @@ so `K_net = affine @ K_uploaded` with the affine A = [[sx, 0, ox], [0, sy, oy], 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from PIL import Image, ImageOps
+from PIL import Image
 
 from plana3r_core.inputs.intrinsics import Intrinsics
 
@@ -120,12 +119,6 @@ def prepare_image(image: np.ndarray, long_side: int = 512, patch: int = 16) -> t
     arr = np.asarray(pil, dtype=np.float32) / 255.0
     tensor = torch.from_numpy(arr).permute(2, 0, 1) * 2 - 1
     return tensor.contiguous(), geo
-
-
-def load_image(path: str | Path) -> np.ndarray:
-    """Read an image file as uploaded: EXIF orientation applied, converted to RGB uint8 [H, W, 3]."""
-    with Image.open(path) as im:
-        return np.asarray(ImageOps.exif_transpose(im).convert("RGB"), dtype=np.uint8).copy()
 
 
 def check_intrinsics(K: object, height: int, width: int, index: int = 0) -> np.ndarray:

@@ -11,7 +11,8 @@ import torch
 from PIL import Image
 
 from plana3r_core.geometry import invert_pose, make_pose, quat_to_rotmat
-from plana3r_core.inputs.preprocess import load_image, plan_geometry, prepare_image
+from plana3r_core.inputs.photo import load_image
+from plana3r_core.inputs.preprocess import plan_geometry, prepare_image
 from plana3r_core.model import build_model
 from plana3r_core.model.configs import TINY
 from plana3r_core.model.plana3r import Plana3R
@@ -196,10 +197,21 @@ def test_fov_model_without_intrinsics(small_images) -> None:
         np.testing.assert_allclose(view.K[:2, 2], g.pixels_to_uploaded(np.array([w / 2, h / 2])))
 
 
+def test_prior_without_intrinsics(model: Plana3R, small_images) -> None:
+    """A model that needs K and got none uses the prior (1.2 x the long side, centred), flagged per view."""
+    images, K = small_images
+    recon = reconstruct(images, None, model, render_backend=RENDER)
+    for view in recon.views:
+        assert view.extras["intrinsics_source"] == "prior"
+        np.testing.assert_allclose(view.K, [[192.0, 0, 79.5], [0, 192.0, 59.5], [0, 0, 1]])
+    given = reconstruct(images, [K, K], model, render_backend=RENDER, intrinsics_source=["exif", "given"])
+    assert [v.extras["intrinsics_source"] for v in given.views] == ["exif", "given"]
+    with pytest.raises(ValueError, match="intrinsics_source"):
+        reconstruct(images, [K, K], model, intrinsics_source=["network", "given"])
+
+
 def test_bad_inputs(model: Plana3R, small_images) -> None:
     images, K = small_images
-    with pytest.raises(ValueError, match="needs intrinsics"):
-        reconstruct(images, None, model)
     with pytest.raises(ValueError, match="one 3x3 K per image"):
         reconstruct(images, [K], model)
     with pytest.raises(ValueError, match="uint8"):
