@@ -15,7 +15,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-MIME = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png", ".webp": "image/webp"}
+MIME = {
+    ".jpg": "image/jpeg",
+    ".jpeg": "image/jpeg",
+    ".png": "image/png",
+    ".webp": "image/webp",
+    ".heic": "image/heic",
+    ".heif": "image/heif",
+}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -26,7 +33,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help=(
             "3x3 K text file (one K for all views), or JSON: {fx,fy,cx,cy}, a list of those (one per view), "
-            "a 3x3 matrix or a list of 3x3 matrices"
+            "a 3x3 matrix or a list of 3x3 matrices; in pixels of the upright photos. Default: the server "
+            "takes each photo's K from its EXIF, else a prior"
         ),
     )
     parser.add_argument("--server", required=True, help="e.g. http://127.0.0.1:8000")

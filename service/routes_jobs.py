@@ -57,15 +57,15 @@ MULTIPART_BODY = {
                         "images": {
                             "type": "array",
                             "items": {"type": "string", "format": "binary"},
-                            "description": "2-16 JPEG/PNG/WebP files (repeat the field), in view order",
+                            "description": "2-16 JPEG/PNG/WebP/HEIC files (repeat the field), in view order",
                         },
                         "intrinsics": {
                             "type": "string",
                             "description": (
                                 'JSON: one {"fx","fy","cx","cy"} object for all images, or a list with one '
-                                "per "
-                                "image, in pixels of the uploaded images. Optional only for a model that "
-                                "predicts its field of view."
+                                "per image (null: found by the server), in pixels of the upright images "
+                                "(EXIF orientation applied). Optional: without it each view's K comes from "
+                                "its EXIF, else the model's field of view or the prior (docs/api.md)."
                             ),
                         },
                         "options": {
@@ -74,7 +74,7 @@ MULTIPART_BODY = {
                         },
                     },
                 },
-                "encoding": {"images": {"contentType": "image/jpeg, image/png, image/webp"}},
+                "encoding": {"images": {"contentType": "image/jpeg, image/png, image/webp, image/heic"}},
             }
         },
     }
@@ -167,7 +167,7 @@ class Upload:
     """A validated submission: what is stored and queued."""
 
     images: list[ImageIn]
-    intrinsics: list[dict] | None
+    intrinsics: list[dict | None] | None
     options: ReconstructOptions
     fingerprint: str
 
@@ -228,7 +228,7 @@ def _validate(settings: Settings, files: list[UploadFile], fields: dict[str, str
     ]
     _check_job_pixels(images, settings.max_job_pixels)
     _check_network_fit(images, options.model)
-    intrinsics = parse_intrinsics(fields["intrinsics"], images, predicts_fov(options.model))
+    intrinsics = parse_intrinsics(fields["intrinsics"], images)
     fp = hashlib.sha256()
     for img in images:
         fp.update(hashlib.sha256(img.data).digest())
@@ -562,7 +562,7 @@ def get_view(
     "/models", response_model=ModelList, summary="Models this server runs", responses=problem_responses(401)
 )
 def list_models(state: StateDep, owner: OwnerDep) -> ModelList:
-    """The model names `options.model` accepts, and whether each needs intrinsics."""
+    """The model names `options.model` accepts, and whether each predicts its field of view."""
     s = state.settings
     return ModelList(
         data=[ModelInfo(name=m, predicts_fov=predicts_fov(m)) for m in s.models], auth=s.auth_enabled

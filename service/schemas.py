@@ -101,7 +101,11 @@ class JobList(BaseModel):
 
 class ModelInfo(BaseModel):
     name: str
-    predicts_fov: bool = Field(..., description="intrinsics are optional for this model")
+    predicts_fov: bool = Field(
+        ...,
+        description="the model predicts its field of view (used for a view without given or EXIF intrinsics; "
+        "other models use the prior)",
+    )
 
 
 class ModelList(BaseModel):

@@ -1,13 +1,15 @@
-"""Validation of an upload before anything is queued: images (format, size, pixel count, decode),
-intrinsics (`plana3r_core.inputs.intrinsics`: finite, focal lengths in range, principal point inside the
-image) and options.
+"""Validation of an upload before anything is queued: images (format, size, pixel count, decode; JPEG,
+PNG, WebP and HEIC/HEIF through pillow-heif), intrinsics (`plana3r_core.inputs.intrinsics`: finite, focal
+lengths in range, principal point inside the image) and options.
+
+Sizes are those of the upright image (EXIF orientation applied: `plana3r_core.inputs.photo`, the rule the
+worker and the CLI load images by), so given intrinsics are checked against the pixels they refer to.
 
 Every failure raises `ProblemError` with a stable type; nothing here touches Redis or the filesystem.
 """
 
 from __future__ import annotations
 
-import io
 import json
 import warnings
 from dataclasses import dataclass
@@ -18,20 +20,25 @@ from pydantic import ValidationError
 
 from jobs.settings import Settings
 from plana3r_core.inputs.intrinsics import Intrinsics, IntrinsicsError
+from plana3r_core.inputs.photo import open_image, upright_size
 from plana3r_core.options import ReconstructOptions
 from service.png_check import png_data_complete
 from service.problems import ProblemError
 
-FORMATS = {"JPEG": "jpg", "PNG": "png", "WEBP": "webp"}
+FORMATS = {"JPEG": "jpg", "PNG": "png", "WEBP": "webp", "HEIF": "heic"}
+KINDS = "JPEG, PNG, WebP or HEIC"
 ACCEPTED_CONTENT_TYPES = {
     "image/jpeg",
     "image/jpg",
     "image/pjpeg",
     "image/png",
     "image/webp",
+    "image/heic",
+    "image/heif",
     "application/octet-stream",
     "",
 }
+HEIF_BRANDS = {b"heic", b"heix", b"heim", b"heis", b"hevc", b"hevx", b"mif1", b"msf1"}
 CHUNK = 1024 * 1024
 _JSON_LIMITS = "nested too deeply or a number with too many digits"
 
@@ -63,16 +70,14 @@ def check_image(data: bytes, content_type: str | None, index: int, settings: Set
     """Identify the format from the bytes, check the pixel count from the header, then decode fully."""
     ctype = (content_type or "").split(";")[0].strip().lower()
     if ctype not in ACCEPTED_CONTENT_TYPES:
-        raise ProblemError(
-            "unsupported-media-type", f"image {index}: content type {ctype!r} is not JPEG, PNG or WebP"
-        )
+        raise ProblemError("unsupported-media-type", f"image {index}: content type {ctype!r} is not {KINDS}")
     if not data:
         raise ProblemError("invalid-image", f"image {index} is empty (0 bytes)", index=index)
     with warnings.catch_warnings():
         # our own pixel cap (below) applies; PIL's bomb error (2x its own threshold) stays as a backstop
         warnings.simplefilter("ignore", Image.DecompressionBombWarning)
         try:
-            img = Image.open(io.BytesIO(data), formats=list(FORMATS))  # reads the header only
+            img = open_image(data, formats=list(FORMATS))  # reads the header only
         except Image.DecompressionBombError as exc:
             raise ProblemError("image-too-large", f"image {index}: {exc}", index=index) from None
         except Exception:
@@ -81,10 +86,16 @@ def check_image(data: bytes, content_type: str | None, index: int, settings: Set
                     "invalid-image", f"image {index} is a damaged {_sniff(data)} file", index=index
                 ) from None
             raise ProblemError(
-                "unsupported-media-type", f"image {index} is not a JPEG, PNG or WebP image", index=index
+                "unsupported-media-type", f"image {index} is not a {KINDS} image", index=index
             ) from None
     with img:
         w, h = img.size
+        try:
+            up_w, up_h = upright_size(img)  # the EXIF orientation is applied before anything uses the image
+        except Exception:  # a damaged EXIF block
+            raise ProblemError(
+                "invalid-image", f"image {index} has a damaged EXIF block", index=index
+            ) from None
         if w * h > settings.max_image_pixels:
             raise ProblemError(
                 "image-too-large",
@@ -115,7 +126,13 @@ def check_image(data: bytes, content_type: str | None, index: int, settings: Set
             raise ProblemError(
                 "invalid-image", f"image {index} cannot be decoded ({type(exc).__name__})", index=index
             ) from None
-    return ImageIn(data=data, ext=FORMATS[fmt], width=w, height=h)
+        try:  # the EXIF orientation is applied before anything uses the image (pixel count, min side: same)
+            up_w, up_h = upright_size(img, (w, h))
+        except Exception:
+            raise ProblemError(
+                "invalid-image", f"image {index} has a damaged EXIF block", index=index
+            ) from None
+    return ImageIn(data=data, ext=FORMATS[fmt], width=up_w, height=up_h)
 
 
 def _sniff(data: bytes) -> str:
@@ -125,15 +142,18 @@ def _sniff(data: bytes) -> str:
         return "PNG"
     if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
         return "WebP"
+    if data[4:8] == b"ftyp" and data[8:12] in HEIF_BRANDS:
+        return "HEIC"
     return ""
 
 
-def parse_intrinsics(raw: str | None, images: list[ImageIn], model_predicts_fov: bool) -> list[dict] | None:
-    """One {fx, fy, cx, cy} object for all images, or a list with one per image, in uploaded pixels."""
+def parse_intrinsics(raw: str | None, images: list[ImageIn]) -> list[dict | None] | None:
+    """One {fx, fy, cx, cy} object for all images, or a list with one per image (null: that view's K is the
+    worker's to find), in pixels of the upright images.  Optional for every model: without it the worker
+    takes each view's K from its EXIF, else the network's field of view (FoV models) or the prior
+    (`plana3r_core.inputs.photo.photo_intrinsics`)."""
     if raw is None or raw.strip() == "":
-        if model_predicts_fov:
-            return None
-        raise ProblemError("invalid-intrinsics", "intrinsics are required for this model")
+        return None
     try:
         value = json.loads(raw)
     except json.JSONDecodeError as exc:
@@ -152,10 +172,11 @@ def parse_intrinsics(raw: str | None, images: list[ImageIn], model_predicts_fov:
         items = value
     else:
         raise ProblemError("invalid-intrinsics", "intrinsics must be an object or a list of objects")
-    out = []
-    for k, (item, img) in enumerate(zip(items, images, strict=True)):
-        out.append(_check_k(item, img, k))
-    return out
+    out = [
+        None if item is None else _check_k(item, img, k)
+        for k, (item, img) in enumerate(zip(items, images, strict=True))
+    ]
+    return None if all(k is None for k in out) else out
 
 
 def _check_k(item: Any, img: ImageIn, k: int) -> dict[str, float]:

@@ -43,10 +43,12 @@ class Backend(Protocol):
     def reconstruct(
         self,
         images: list[np.ndarray],
-        intrinsics: list[np.ndarray] | None,
+        intrinsics: list[np.ndarray | None] | None,
         options: ReconstructOptions,
         progress: Progress,
-    ) -> Any: ...
+        intrinsics_source: list[str] | None = None,
+    ) -> Any:
+        """K per view in pixels of the upright image (None: the FoV model's), and where each came from."""
 
     def write_artifacts(self, recon: Any, out_dir: Path, options: ReconstructOptions) -> None: ...
 
@@ -118,11 +120,12 @@ class RealBackend:
         with tempfile.TemporaryDirectory(prefix="plana3r-warm-up-") as d:
             self.write_artifacts(recon, Path(d), options)
 
-    def reconstruct(self, images, intrinsics, options, progress):
+    def reconstruct(self, images, intrinsics, options, progress, intrinsics_source=None):
         from plana3r_core.pipeline import reconstruct
 
         # the worker bounded the images (and K) to PLANA3R_MAX_OUTPUT_SIDE when it loaded them
-        return reconstruct(images, intrinsics, self.model, options, progress=progress, max_output_side=None)
+        return reconstruct(images, intrinsics, self.model, options, progress=progress, max_output_side=None,
+                           intrinsics_source=intrinsics_source)  # fmt: skip
 
     def write_artifacts(self, recon, out_dir, options):
         from plana3r_core.export import write_artifacts
@@ -177,14 +180,17 @@ class SimulatedBackend:
             "load_s": 0.0,
         }
 
-    def reconstruct(self, images, intrinsics, options, progress):
+    def reconstruct(self, images, intrinsics, options, progress, intrinsics_source=None):
         for stage in PIPELINE_STAGES:
             progress(stage, 0.0)
             if self.stage_s:
                 time.sleep(self.stage_s)
             if stage == self.fail_stage:
                 raise RuntimeError(f"simulated failure in {stage}")
-        return {"images": images, "intrinsics": intrinsics, "model": options.model}
+        sources = intrinsics_source or [
+            "given" if K is not None else "network" for K in intrinsics or [None] * len(images)
+        ]
+        return {"images": images, "intrinsics": intrinsics, "model": options.model, "sources": sources}
 
     def write_artifacts(self, recon, out_dir, options):
         from PIL import Image
@@ -192,13 +198,15 @@ class SimulatedBackend:
         views = []
         for k, img in enumerate(recon["images"]):
             h, w = img.shape[:2]
-            K = recon["intrinsics"][k].tolist() if recon["intrinsics"] is not None else None
+            K = recon["intrinsics"][k] if recon["intrinsics"] is not None else None
+            K = None if K is None else K.tolist()
             views.append(
                 {
                     "index": k,
                     "width": w,
                     "height": h,
                     "K": K,
+                    "intrinsics_source": recon["sources"][k],
                     "T_1_from_k": np.eye(4).tolist(),
                     "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0],
                     "translation_m": [0.0, 0.0, 0.0],

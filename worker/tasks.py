@@ -9,7 +9,6 @@ body; the traceback goes to the worker log (and RQ's failed registry), never to 
 
 from __future__ import annotations
 
-import io
 import logging
 import shutil
 import time
@@ -20,12 +19,12 @@ from typing import Any
 
 import numpy as np
 import redis
-from PIL import Image
 from rq.timeouts import JobTimeoutException
 
-from jobs.manifest import JOB_STAGES
+from jobs.manifest import JOB_STAGES, predicts_fov
 from jobs.problems import problem_body
 from plana3r_core.inputs.intrinsics import Intrinsics
+from plana3r_core.inputs.photo import load_photo, photo_intrinsics
 from plana3r_core.inputs.resolution import bound_view
 from plana3r_core.options import ReconstructOptions
 from worker import limits, runtime
@@ -76,11 +75,6 @@ class ProgressReporter:
         return {k: round(v, 2) for k, v in self.timings_ms.items()}
 
 
-def _load_image(path: Path) -> np.ndarray:
-    with Image.open(io.BytesIO(path.read_bytes())) as img:
-        return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
-
-
 def _durable(fn: Callable[[], Any], what: str, give_up_s: float = 600.0) -> Any:
     """Run a Redis write that must not be lost, retrying through a Redis outage (restart, fail-over)."""
     delay, deadline = 0.25, time.monotonic() + give_up_s
@@ -98,8 +92,9 @@ def _durable(fn: Callable[[], Any], what: str, give_up_s: float = 600.0) -> Any:
 @dataclass
 class JobInputs:
     images: list[np.ndarray]
-    intrinsics: list[np.ndarray] | None
+    intrinsics: list[np.ndarray | None]  # None: the FoV model's prediction
     options: ReconstructOptions
+    intrinsics_source: list[str]  # per view (plana3r_core.inputs.photo.SOURCES)
 
 
 class InputsMissingError(Exception):
@@ -176,17 +171,19 @@ def _load_inputs(rt: runtime.Runtime, job_id: str) -> JobInputs:
     except FileNotFoundError:
         raise InputsMissingError(job_id) from None
     options = ReconstructOptions.model_validate(request["options"])
-    given = request.get("intrinsics")  # as the API checked and stored them: {fx, fy, cx, cy} per view
-    Ks = (
-        [Intrinsics.from_mapping(k, i).matrix() for i, k in enumerate(given)]
-        if given
-        else [None] * len(paths)
-    )
-    # one image decoded at a time, scaled down to the output bound at once (K with it)
-    bound = rt.settings.max_output_side
-    views = [bound_view(_load_image(p), K, bound) for p, K in zip(paths, Ks, strict=True)]
-    intrinsics = [K for _, K in views] if given else None
-    return JobInputs([im for im, _ in views], intrinsics, options)
+    given = request.get("intrinsics") or [None] * len(paths)  # as the API checked them: {fx, fy, cx, cy}
+    fov = predicts_fov(options.model)
+    # one image decoded at a time (EXIF orientation applied, its EXIF K read), scaled down to the output
+    # bound at once (K with it); a view without given K takes it from EXIF, the network or the prior
+    images, Ks, sources = [], [], []
+    for i, (p, k) in enumerate(zip(paths, given, strict=True)):
+        photo = load_photo(p.read_bytes())
+        K, source = photo_intrinsics(photo, None if k is None else Intrinsics.from_mapping(k, i), fov)
+        image, K = bound_view(photo.pixels, K, rt.settings.max_output_side)
+        images.append(image)
+        Ks.append(K)
+        sources.append(source)
+    return JobInputs(images, Ks, options, sources)
 
 
 def _reconstruct_and_publish(
@@ -201,7 +198,13 @@ def _reconstruct_and_publish(
     try:
         t0 = time.perf_counter()
         with limits.job_memory_limit(budget):
-            recon = rt.backend.reconstruct(inputs.images, inputs.intrinsics, inputs.options, reporter)
+            recon = rt.backend.reconstruct(
+                inputs.images,
+                inputs.intrinsics,
+                inputs.options,
+                reporter,
+                intrinsics_source=inputs.intrinsics_source,
+            )
             reporter("export", 0.0)
             tmp = rt.results.new_artifacts_tmp(job_id)
             rt.backend.write_artifacts(recon, tmp, inputs.options)

@@ -10,7 +10,10 @@ One image is run as the pair (image, image): it gives that view's planes and dep
 --intrinsics: a text file holding one 3x3 K (used for every view; whitespace-separated rows, as read by
 numpy.loadtxt), or a JSON file holding one 3x3 matrix, a list with one 3x3 matrix per image, an object
 with such a value under "K" or "intrinsics", or the API's form: one {"fx", "fy", "cx", "cy"} object (for
-every view) or a list with one per image, also under "intrinsics".  K is in pixels of the images as given.
+every view) or a list with one per image, also under "intrinsics".  K is in pixels of the upright images
+(EXIF orientation applied, as the images are used).  Without --intrinsics each view's K comes from the
+photo's EXIF focal length, else the model's field of view (FoV models) or the prior, 1.2 x the long side
+(`plana3r_core.inputs.photo`); the output says which, per view.
 """
 
 from __future__ import annotations
@@ -40,10 +43,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "images",
         nargs="+",
         type=Path,
-        help="1-16 images of one scene (JPEG/PNG/WebP); one image gives its planes and depth but no pose",
+        help="1-16 photos of one scene (JPEG/PNG/WebP/HEIC); one photo gives its planes and depth, no pose",
     )
     parser.add_argument(
-        "--intrinsics", type=Path, help="3x3 K text file (all views) or JSON (one K per view)"
+        "--intrinsics",
+        type=Path,
+        help="3x3 K text file (all views) or JSON (one K per view); default: from EXIF, else a prior",
     )
     parser.add_argument("--model", default="tiny", help="registered model name (default tiny)")
     parser.add_argument("--checkpoint", type=Path, help="weights file (.safetensors or published .pth)")
@@ -131,7 +136,7 @@ def _from_api_objects(path: Path, data: dict | list) -> list:
 
 def run(args: argparse.Namespace) -> int:
     from plana3r_core.export import write_artifacts
-    from plana3r_core.inputs.photo import load_image
+    from plana3r_core.inputs.photo import load_photo, photo_intrinsics
     from plana3r_core.model import load_model
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.pipeline import reconstruct
@@ -148,21 +153,27 @@ def run(args: argparse.Namespace) -> int:
         if args.g_th is not None:
             opts["g_th"] = args.g_th
         options = ReconstructOptions(**opts)
-        images = []
+        photos = []
         for p in args.images:
             try:
-                images.append(load_image(p))
+                photos.append(load_photo(p))
             except OSError as exc:
                 raise ValueError(f"cannot read image {p}: {exc}") from None
-        Ks = read_intrinsics(args.intrinsics, len(images)) if args.intrinsics else None
+        given = read_intrinsics(args.intrinsics, len(photos)) if args.intrinsics else None
         model = load_model(
             args.model, checkpoint=args.checkpoint, device=args.device, precision=args.precision
         )
+        images = [ph.pixels for ph in photos]
+        Ks, sources = given, None
+        if given is None:  # EXIF, else the network's field of view or the prior
+            found = [photo_intrinsics(ph, None, model.config.predicts_fov) for ph in photos]
+            Ks, sources = [K for K, _ in found], [s for _, s in found]
 
         def progress(stage: str, fraction: float) -> None:
             log.debug("%s %.0f%%", stage, 100 * fraction)
 
-        recon = reconstruct(images, Ks, model, options, progress, render_backend=args.render_backend)
+        recon = reconstruct(images, Ks, model, options, progress, render_backend=args.render_backend,
+                            intrinsics_source=sources)  # fmt: skip
     except ValueError as exc:
         _say(f"plana3r reconstruct: {exc}", err=True)
         return 2
@@ -178,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
         t = v.T_1_from_k[:3, 3]
         tv = v.extras.get("twoview")
         how = "" if tv is None else f", pose from {tv['pose_source']} ({tv['inliers']} inliers)"
-        _say(f"  view {v.index + 1} (views/{v.index}/): {v.width}x{v.height}, "
+        src = v.extras.get("intrinsics_source", "given")
+        _say(f"  view {v.index + 1} (views/{v.index}/): {v.width}x{v.height}, fx {v.K[0, 0]:.1f} px ({src}), "
              f"t = ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m{how}")  # fmt: skip
     _say(f"wrote {len(paths)} files to {args.out}")
     stages = ", ".join(f"{k} {v:.0f}" for k, v in recon.timings_ms.items())

@@ -14,6 +14,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from plana3r_core.inputs.photo import IntrinsicsSource
+
 SCHEMA_VERSION = 1
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -66,7 +68,13 @@ class ViewSummary(_Model):
     width: int = Field(gt=0)
     height: int = Field(gt=0)
     K: Annotated[list[Row3], Field(min_length=3, max_length=3)] = Field(
-        description="3x3 intrinsics used, in uploaded pixels (pixel centres at integer coordinates)"
+        description="3x3 intrinsics used, in pixels of the upright image (EXIF orientation applied; pixel "
+        "centres at integer coordinates)"
+    )
+    intrinsics_source: IntrinsicsSource = Field(
+        "given",
+        description="where K came from: given (uploaded), exif (the photo's focal length tags), prior "
+        "(1.2 x the long side), matches (focal estimated from the matches), network (the predicted FoV)",
     )
     T_1_from_k: Annotated[list[Row4], Field(min_length=4, max_length=4)] = Field(
         description="4x4 rigid transform camera-k -> camera-1, metres"

@@ -28,6 +28,7 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
                 width=v.width,
                 height=v.height,
                 K=_matrix(v.K),
+                intrinsics_source=v.extras.get("intrinsics_source", "given"),
                 T_1_from_k=_matrix(T),
                 quaternion_wxyz=q,
                 translation_m=[float(x) for x in T[:3, 3]],

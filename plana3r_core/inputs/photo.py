@@ -28,6 +28,7 @@ import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 from PIL import Image, ImageOps
@@ -40,8 +41,10 @@ F35_RANGE_MM = (10.0, 300.0)
 """Accepted 35 mm-equivalent focal lengths (EXIF values outside it fall back to the next source)."""
 PRIOR_FOCAL_FACTOR = 1.2
 """The prior focal length, as a multiple of the image's long side."""
-SOURCES = ("given", "exif", "prior", "matches", "network")
-"""Where a view's K came from (`intrinsics_source` of `pipeline.reconstruct` and result.json)."""
+IntrinsicsSource = Literal["given", "exif", "prior", "matches", "network"]
+"""Where a view's K came from (`intrinsics_source` of `pipeline.reconstruct` and result.json): given by the
+caller, EXIF, the prior, estimated from the matches (focal from the fundamental matrix), the FoV network."""
+SOURCES: tuple[str, ...] = get_args(IntrinsicsSource)
 
 ORIENTATION = 0x0112
 EXIF_IFD = 0x8769
@@ -76,17 +79,16 @@ def open_image(source: str | Path | bytes, formats: list[str] | None = None) -> 
 
 
 def orientation(img: Image.Image) -> int:
-    """The EXIF orientation (1-8; 1 when absent or unreadable)."""
-    try:
-        value = img.getexif().get(ORIENTATION, 1)
-    except Exception:  # a damaged EXIF block: the image itself may still be fine
-        return 1
+    """The EXIF orientation (1-8; 1 when absent or out of range).  A damaged EXIF block raises, as it
+    would in `ImageOps.exif_transpose` (the API refuses such a file)."""
+    value = img.getexif().get(ORIENTATION, 1)
     return value if isinstance(value, int) and 1 <= value <= 8 else 1
 
 
-def upright_size(img: Image.Image) -> tuple[int, int]:
-    """(width, height) of the image after its EXIF orientation is applied, from the header."""
-    w, h = img.size
+def upright_size(img: Image.Image, size: tuple[int, int] | None = None) -> tuple[int, int]:
+    """(width, height) of the image after its EXIF orientation is applied (`size`: the file's stored
+    (width, height) when `img.size` no longer is, e.g. after a JPEG draft)."""
+    w, h = size or img.size
     return (h, w) if orientation(img) in TRANSPOSING else (w, h)
 
 

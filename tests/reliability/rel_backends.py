@@ -37,7 +37,7 @@ class FaultBackend(SimulatedBackend):
         self.hang_s = float(os.environ.get("PLANA3R_FAULT_HANG_S", "60"))
         return info
 
-    def reconstruct(self, images, intrinsics, options, progress):
+    def reconstruct(self, images, intrinsics, options, progress, intrinsics_source=None):
         job_id = getattr(progress, "job_id", "?")
         self.job_id = job_id
         _journal(f"start {job_id} {os.getpid()}")

@@ -57,7 +57,7 @@ def test_every_accepted_k_reconstructs(tiny, size, fx, fy, u, v, absolute):
     k = {"fx": fx, "fy": fy, "cx": -0.5 + u * w, "cy": -0.5 + v * h}
     images = [ImageIn(b"", "png", w, h), ImageIn(b"", "png", w, h)]
     try:
-        accepted = parse_intrinsics(json.dumps(k), images, False)
+        accepted = parse_intrinsics(json.dumps(k), images)
     except ProblemError as exc:
         assert exc.kind.slug == "invalid-intrinsics"
         assume(False)

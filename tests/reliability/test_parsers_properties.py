@@ -114,21 +114,23 @@ def test_intrinsics_parser_never_raises_unexpectedly() -> None:
     seen = _Verdicts()
 
     @settings(max_examples=1500, deadline=None)
-    @given(raw=raw_json, wh=st.lists(dims, min_size=1, max_size=4), fov=st.booleans())
-    def check(raw: str, wh: list, fov: bool) -> None:
+    @given(raw=raw_json, wh=st.lists(dims, min_size=1, max_size=4))
+    def check(raw: str, wh: list) -> None:
         images = _images(wh)
         try:
-            out = parse_intrinsics(raw, images, fov)
+            out = parse_intrinsics(raw, images)
         except ProblemError as exc:
             _is_clean_4xx(exc)
             seen.rejected += 1
             return
         seen.accepted += 1
-        if out is None:
-            assert fov and raw.strip() == ""
+        if out is None:  # no intrinsics: the worker finds them (EXIF, network or prior)
+            assert raw.strip() == "" or all(v is None for v in json.loads(raw))
             return
         assert len(out) == len(images)
         for k, img in zip(out, images, strict=True):
+            if k is None:  # this view's K is the worker's to find
+                continue
             assert set(k) == {"fx", "fy", "cx", "cy"}
             assert all(isinstance(v, float) and math.isfinite(v) for v in k.values())
             assert k["fx"] > 0 and k["fy"] > 0
@@ -149,7 +151,7 @@ def test_intrinsics_parser_never_raises_unexpectedly() -> None:
 )
 def test_intrinsics_parser_hostile_json_is_422(raw: str) -> None:
     with pytest.raises(ProblemError) as info:
-        parse_intrinsics(raw, _images([(64, 48), (64, 48)]), False)
+        parse_intrinsics(raw, _images([(64, 48), (64, 48)]))
     assert info.value.kind.slug == "invalid-intrinsics"
 
 
@@ -330,8 +332,11 @@ def test_upload_endpoint_gives_clean_4xx_or_a_valid_job(roomy_client, rconn, dat
         names = sorted(p.name for p in inputs.iterdir())
         assert "request.json" in names and len(names) == len(files) + 1  # client file names never used
         req = json.loads((inputs / "request.json").read_text())
-        assert len(req["intrinsics"]) == len(files)
-        for k, (w, h) in zip(req["intrinsics"], req["sizes"], strict=True):
+        given = req["intrinsics"] or [None] * len(files)  # None: the worker finds K (EXIF, network, prior)
+        assert len(given) == len(files)
+        for k, (w, h) in zip(given, req["sizes"], strict=True):
+            if k is None:
+                continue
             assert k["fx"] > 0 and k["fy"] > 0 and -0.5 <= k["cx"] <= w - 0.5 and -0.5 <= k["cy"] <= h - 0.5
 
     check()

@@ -101,14 +101,14 @@ class PathError(Exception):
 class LeakyBackend(SimulatedBackend):
     """Fails in `decode` with messages full of server paths, multi-line, like real library errors do."""
 
-    def reconstruct(self, images, intrinsics, options, progress):
+    def reconstruct(self, images, intrinsics, options, progress, intrinsics_source=None):
         progress("preprocess", 0.0)
         progress("decode", 0.0)
         raise FileNotFoundError(2, "No such file or directory", "/srv/plana3r/secret/weights.safetensors")
 
 
 class LeakyBackend2(SimulatedBackend):
-    def reconstruct(self, images, intrinsics, options, progress):
+    def reconstruct(self, images, intrinsics, options, progress, intrinsics_source=None):
         progress("merge", 0.0)
         raise PathError('bad value\n  File "/work/main/plana3r_core/planes/merge.py", line 10\nC:\\temp\\x')
 

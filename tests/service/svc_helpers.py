@@ -179,3 +179,21 @@ def wait_status(client, job_id: str, statuses: tuple[str, ...], headers=None, ti
             return body
         time.sleep(0.1)
     raise TimeoutError(f"job {job_id} still {body.get('status')} after {timeout} s: {body}")
+
+
+def exif_photo(
+    pixels, fmt: str = "JPEG", orientation: int | None = None, focal_35mm: int | None = None
+) -> bytes:
+    """A photo file with real EXIF written by Pillow (HEIF through pillow-heif): the orientation tag and
+    FocalLengthIn35mmFilm, where given."""
+    from plana3r_core.inputs.photo import EXIF_IFD, FOCAL_35MM, ORIENTATION, register_heif
+
+    register_heif()
+    exif = Image.Exif()
+    if orientation is not None:
+        exif[ORIENTATION] = orientation
+    if focal_35mm is not None:
+        exif.get_ifd(EXIF_IFD)[FOCAL_35MM] = focal_35mm
+    buf = io.BytesIO()
+    Image.fromarray(pixels).save(buf, format=fmt, exif=exif.tobytes(), quality=90)
+    return buf.getvalue()

@@ -14,7 +14,7 @@ import pytest
 from conftest import AUTH_A, AUTH_B, make_settings
 from fastapi.testclient import TestClient
 from PIL import Image
-from svc_helpers import intr, jpeg_bytes, jpeg_scan_start, photo_jpeg, png_bytes
+from svc_helpers import exif_photo, intr, jpeg_bytes, jpeg_scan_start, photo_jpeg, png_bytes
 
 from jobs.store import JobStore
 from service.app import create_app
@@ -66,6 +66,44 @@ def test_one_intrinsics_per_image_and_jpeg(client):
     assert r.json()["n_images"] == 3
 
 
+def _stored_request(data_dir, job_id: str) -> dict:
+    return json.loads((data_dir / "jobs" / job_id / "inputs" / "request.json").read_text())
+
+
+def test_intrinsics_are_optional_for_every_model(client, data_dir):
+    """Without intrinsics (or with null for a view) the worker finds K (EXIF, else the prior)."""
+    r = client.post("/v1/jobs", files=files_of(png_bytes(), png_bytes()), headers=AUTH_A)
+    assert r.status_code == 202, r.text
+    assert r.json()["model"] == "tiny" and _stored_request(data_dir, r.json()["id"])["intrinsics"] is None
+    r = submit(client, intrinsics=[intr(), None])
+    assert r.status_code == 202, r.text
+    assert _stored_request(data_dir, r.json()["id"])["intrinsics"] == [intr(), None]
+
+
+def test_sizes_and_intrinsics_refer_to_the_upright_image(client, data_dir):
+    """A 64 x 48 JPEG with EXIF orientation 6 is a 48 x 64 portrait photo: its K is checked against that."""
+    import numpy as np
+
+    stored = np.zeros((48, 64, 3), np.uint8)
+    portrait = {"fx": 40.0, "fy": 40.0, "cx": 23.5, "cy": 55.0}  # cy inside 64 rows, outside 48
+    blobs = [exif_photo(stored, orientation=6), exif_photo(stored, orientation=6)]
+    r = submit(client, blobs, intrinsics=portrait)
+    assert r.status_code == 202, r.text
+    assert _stored_request(data_dir, r.json()["id"])["sizes"] == [[48, 64], [48, 64]]
+    r = submit(client, [exif_photo(stored, orientation=1)] * 2, intrinsics=portrait)
+    assert r.status_code == 422 and "outside the 64x48 image" in r.json()["detail"], r.text
+
+
+def test_heic_is_accepted(client, data_dir):
+    r = client.post(
+        "/v1/jobs", files=files_of(_heic(), _heic(), ctype="image/heic", name="x.heic"), headers=AUTH_A
+    )
+    assert r.status_code == 202, r.text
+    inputs = data_dir / "jobs" / r.json()["id"] / "inputs"
+    assert sorted(p.name for p in inputs.iterdir()) == ["0.heic", "1.heic", "request.json"]
+    assert _stored_request(data_dir, r.json()["id"])["sizes"] == [[128, 96], [128, 96]]
+
+
 def _png_header_only(w: int, h: int) -> bytes:
     def chunk(t: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + t + data + struct.pack(">I", zlib.crc32(t + data) & 0xFFFFFFFF)
@@ -92,6 +130,20 @@ def _corrupt_mid_scan(data: bytes) -> bytes:
 
 GOOD = png_bytes()
 PHOTO = photo_jpeg()
+
+
+def _heic(damage: bool = False) -> bytes:
+    """A real HEIC (pillow-heif) of a photo-like picture; `damage`: its coded data overwritten."""
+    import numpy as np
+
+    rng = np.random.default_rng(1)
+    data = exif_photo((rng.random((96, 128, 3)) * 255).astype(np.uint8), fmt="HEIF")
+    if damage:
+        mdat = data.index(b"mdat") + 4
+        data = data[:mdat] + bytes(len(data) - mdat)
+    return data
+
+
 BAD_CASES = {
     "zero bytes": dict(blobs=[b"", GOOD], status=422, kind="invalid-image"),
     "truncated jpeg": dict(blobs=[jpeg_bytes(256, 192)[:300], GOOD], status=422, kind="invalid-image"),
@@ -119,7 +171,10 @@ BAD_CASES = {
     ),
     "17 images": dict(blobs=[GOOD] * 17, status=422, kind="invalid-image-count"),
     "intrinsics not json": dict(intrinsics_raw="fx=1", status=422, kind="invalid-intrinsics"),
-    "intrinsics missing": dict(intrinsics_raw="", status=422, kind="invalid-intrinsics"),
+    "intrinsics list of numbers": dict(intrinsics_raw="[1, 2]", status=422, kind="invalid-intrinsics"),
+    "heic truncated": dict(blobs=[_heic()[:600], GOOD], status=422, kind="invalid-image"),
+    "heic damaged after its header": dict(blobs=[_heic(damage=True), GOOD], status=422, kind="invalid-image"),
+    "heic header only": dict(blobs=[_heic()[:40], GOOD], status=422, kind="invalid-image"),
     "unknown option": dict(options={"nope": 1}, status=422, kind="invalid-options"),
     "unknown model": dict(options={"model": "huge"}, status=422, kind="invalid-options"),
     "gif": dict(blobs=[None, GOOD], status=415, kind="unsupported-media-type"),

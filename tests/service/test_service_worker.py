@@ -17,6 +17,7 @@ from conftest import AUTH_A, KEY_A, KEY_B, make_settings
 from fastapi.testclient import TestClient
 from svc_helpers import (
     REPO,
+    exif_photo,
     free_port,
     intr,
     png_bytes,
@@ -269,3 +270,29 @@ def test_50_concurrent_submissions_two_workers_none_lost(env, procs, rconn, tmp_
         workers_seen.add(rconn.hget(key, "worker_name"))
     assert len(workers_seen - {None}) == 2, workers_seen  # both workers took jobs
     assert sum(1 for _ in (data_dir / "jobs").iterdir()) >= 50
+
+
+def test_heic_and_portrait_jpeg_without_intrinsics_succeed(env, procs, rconn, tmp_path, redis_srv, data_dir):
+    """No intrinsics for `tiny`: the worker reads each photo's EXIF from the stored bytes (a HEIC made with
+    pillow-heif, a JPEG with EXIF orientation 6), applies the orientation, and says where K came from."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    px = (rng.random((96, 128, 3)) * 255).astype(np.uint8)
+    files = [
+        ("images", ("a.heic", exif_photo(px, fmt="HEIF", focal_35mm=26), "image/heic")),
+        ("images", ("b.jpg", exif_photo(px, orientation=6), "image/jpeg")),
+    ]
+    procs.append(start_worker(env, tmp_path / "w.log"))
+    wait_workers(rconn, 1)
+    with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
+        r = c.post("/v1/jobs", files=files, headers=AUTH_A)
+        assert r.status_code == 202, r.text
+        body = wait_status(c, r.json()["id"], ("succeeded", "failed"), AUTH_A)
+        assert body["status"] == "succeeded", (body, _log_tail(tmp_path / "w.log"))
+        views = c.get(body["links"]["result"], headers=AUTH_A).json()["views"]
+    assert [v["intrinsics_source"] for v in views] == ["exif", "prior"]
+    assert (views[0]["width"], views[0]["height"]) == (128, 96)
+    assert (views[1]["width"], views[1]["height"]) == (96, 128)  # upright: portrait
+    assert views[0]["K"][0][0] == pytest.approx(26 * 160 / 43.27, rel=0.01)  # diagonal of 128 x 96: 160
+    assert views[1]["K"] == [[153.6, 0.0, 47.5], [0.0, 153.6, 63.5], [0.0, 0.0, 1.0]]  # 1.2 x 128
