@@ -80,3 +80,55 @@ def test_real_pair_end_to_end(redis_srv, data_dir, rconn, tmp_path, real_pair_di
             assert c.get(url, headers={"Authorization": f"Bearer {KEY_B}"}).status_code == 404
     finally:
         stop_procs([worker])
+
+
+def test_portrait_photo_gives_the_same_poses_from_the_cli_and_the_api(
+    redis_srv, data_dir, rconn, tmp_path, real_pair_dir
+):
+    """One orientation rule everywhere: the real pair stored as phones store a portrait photo (landscape
+    pixels, EXIF orientation 6) with its 35 mm-equivalent focal length and no intrinsics: `plana3r
+    reconstruct` and the service (real worker, stored upload bytes) give the same upright views, the same
+    K from EXIF and the same poses."""
+    import subprocess
+    import sys
+
+    from PIL import Image
+    from svc_helpers import exif_photo
+
+    rconn.flushdb()
+    photos = []
+    for k, p in enumerate(sorted((real_pair_dir / "rgb").iterdir())):
+        with Image.open(p) as im:
+            photos.append(tmp_path / f"portrait{k}.jpg")
+            photos[-1].write_bytes(exif_photo(np.asarray(im.convert("RGB")), orientation=6, focal_35mm=28))
+    env = service_env(redis_srv.url, data_dir, PLANA3R_API_KEYS=f"{KEY_A},{KEY_B}")
+    env.pop("PLANA3R_PIPELINE")  # the real backend
+    cli_out = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "plana3r_cli", "reconstruct", *map(str, photos), "--out", str(cli_out)]
+    p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "(exif)" in p.stdout, p.stdout
+    cli = json.loads((cli_out / "result.json").read_text())
+    log = tmp_path / "worker.log"
+    worker = start_worker(env, log)
+    try:
+        wait_workers(rconn, 1, timeout=600)
+        files = [("images", (ph.name, ph.read_bytes(), "image/jpeg")) for ph in photos]
+        with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
+            r = c.post("/v1/jobs", files=files, headers=AUTH_A)  # no intrinsics
+            assert r.status_code == 202, r.text
+            url, deadline = r.headers["location"], time.time() + 900
+            while (body := c.get(url, headers=AUTH_A).json())["status"] not in ("succeeded", "failed"):
+                assert time.time() < deadline, log.read_text()[-3000:]
+                time.sleep(0.5)
+            assert body["status"] == "succeeded", (body, log.read_text()[-4000:])
+            api = c.get(body["links"]["result"], headers=AUTH_A).json()
+    finally:
+        stop_procs([worker])
+    for a, b in zip(cli["views"], api["views"], strict=True):
+        assert (a["width"], a["height"]) == (b["width"], b["height"]) == (480, 640)  # upright portrait
+        assert a["intrinsics_source"] == b["intrinsics_source"] == "exif"
+        np.testing.assert_allclose(a["K"], b["K"], rtol=1e-9)
+        assert a["K"][0][0] == pytest.approx(28 * 800 / 43.27, rel=1e-6)
+        np.testing.assert_allclose(a["T_1_from_k"], b["T_1_from_k"], atol=1e-4)
+    assert cli["views"][1]["twoview"]["pose_source"] == api["views"][1]["twoview"]["pose_source"]
