@@ -1,6 +1,6 @@
 // The Plana3R web page: pick photos, enter intrinsics, submit, follow progress, look at the result.
 import * as api from './api.js';
-import { readPhotoSize, typicalK } from './photos.js';
+import { exifK, readPhotoSize, typicalK } from './photos.js';
 import { artifactLinks, findLink, renderResult, viewsOf } from './result.js';
 
 const $ = (id) => document.getElementById(id);
@@ -22,7 +22,7 @@ const STAGE_WORDS = {
 };
 
 const state = {
-  files: [], // [{file, width, height, url}]
+  files: [], // [{file, width, height, exif, url}] (upright size; exif: photos.js jpegExif)
   fovModels: new Set(DEFAULT_FOV_MODELS),
   predictsFov: null, // whether the selected model predicts its field of view
   job: null,
@@ -133,7 +133,7 @@ function renderFiles() {
     const text = document.createElement('span');
     text.textContent = `${i + 1}. ${entry.file.name} — ${
       entry.unreadable ? 'this browser cannot read it as an image' : `${entry.width}×${entry.height}`
-    }${entry.orientation > 1 ? ' (stored rotated: EXIF orientation is not applied)' : ''}`;
+    }${entry.exif?.orientation > 1 ? ' (upright: EXIF orientation applied)' : ''}`;
     const remove = document.createElement('button');
     remove.type = 'button';
     remove.textContent = 'remove';
@@ -149,6 +149,10 @@ function renderFiles() {
 }
 
 // ---------------------------------------------------------------- intrinsics
+// Feature "intrinsics from EXIF": every field may stay empty (the server then takes that photo's K from its
+// EXIF, else the model's field of view or a prior); a JPEG's EXIF prefills its row, and the row says where
+// its numbers came from. A row left as prefilled from EXIF is sent as null: the server reads the same EXIF
+// and records the view's intrinsics_source as "exif" (typed numbers are sent and recorded as "given").
 
 function wireIntrinsics() {
   $('k-shared').addEventListener('change', renderIntrinsics);
@@ -156,14 +160,11 @@ function wireIntrinsics() {
   $('fov').addEventListener('change', () => renderIntrinsics({ refill: true }));
 }
 
-/** FoV-predicting models may leave the intrinsics "unknown". Re-render only when that changes. */
+/** The hint of an empty row depends on whether the model predicts its field of view. */
 function onModelChange() {
   const predicts = state.fovModels.has($('model').value);
   if (state.predictsFov === predicts) return; // keep what the user typed (and the focus)
   state.predictsFov = predicts;
-  $('k-unknown').disabled = !predicts;
-  $('k-unknown').checked = predicts;
-  $('unknown-row').classList.toggle('disabled', !predicts);
   renderIntrinsics();
 }
 
@@ -176,18 +177,35 @@ function intrinsicsRows() {
   return state.files.map((entry, i) => ({ label: String(i + 1), entry }));
 }
 
+function serverHint() {
+  return state.predictsFov
+    ? "left to the server: the photo's EXIF, else the model's field of view"
+    : "left to the server: the photo's EXIF, else a prior (1.2 × the long side)";
+}
+
+/** A row's prefill: the user's field of view (when set), else the photo's EXIF, else empty. */
+function prefill(entry) {
+  const fov = Number($('fov').value);
+  if (fov > 0 && entry.width) return { k: typicalK(entry.width, entry.height, fov), how: `your ${fov}° field of view` };
+  const fromExif = exifK(entry.width, entry.height, entry.exif);
+  if (fromExif) return { k: fromExif.K, how: fromExif.how, exif: true };
+  return { k: {}, how: serverHint() };
+}
+
 function renderIntrinsics({ refill = false } = {}) {
   const body = $('k-table').querySelector('tbody');
   const unknown = $('k-unknown').checked;
-  const old = new Map([...body.querySelectorAll('tr')].map((tr) => [tr.dataset.key, readRow(tr)]));
+  const old = new Map([...body.querySelectorAll('tr')].map((tr) => [tr.dataset.key, tr]));
   body.replaceChildren();
-  const fov = Number($('fov').value) || 60;
   $('fov').disabled = unknown;
   for (const { label, entry } of intrinsicsRows()) {
     const tr = document.createElement('tr');
     tr.dataset.key = `${label}:${entry.file.name}:${entry.width}x${entry.height}`;
-    const prior = refill ? null : old.get(tr.dataset.key);
-    const k = prior || (entry.width ? typicalK(entry.width, entry.height, fov) : {});
+    const kept = refill ? null : old.get(tr.dataset.key);
+    const auto = prefill(entry);
+    const typed = kept && readRow(kept);
+    const k = typed || (kept ? {} : auto.k);
+    tr.dataset.auto = auto.exif ? JSON.stringify(auto.k) : '';
     const th = document.createElement('th');
     th.textContent = label;
     tr.append(th);
@@ -197,14 +215,45 @@ function renderIntrinsics({ refill = false } = {}) {
       input.type = unknown ? 'text' : 'number';
       input.step = 'any';
       input.name = name;
+      input.placeholder = 'auto';
       input.setAttribute('aria-label', `${name} of photo ${label}`);
       input.disabled = unknown;
       input.value = unknown ? 'unknown' : (k[name] ?? '');
+      input.addEventListener('input', () => updateSource(tr));
       td.append(input);
       tr.append(td);
     }
+    const source = document.createElement('td');
+    source.className = 'k-source';
+    tr.append(source);
+    tr.dataset.hint = auto.how;
     body.append(tr);
+    updateSource(tr);
   }
+}
+
+/** The row's "from" cell: EXIF / field of view while untouched, "typed" once edited, the server's rule when empty. */
+function updateSource(tr) {
+  const cell = tr.querySelector('.k-source');
+  const row = readRow(tr);
+  const auto = tr.dataset.auto ? JSON.parse(tr.dataset.auto) : null;
+  if ($('k-unknown').checked || isEmpty(tr)) cell.textContent = serverHint();
+  else if (row && auto && sameK(row, auto)) cell.textContent = tr.dataset.hint;
+  else if (row && tr.dataset.hint.startsWith('your') && sameK(row, typicalKOf(tr))) cell.textContent = tr.dataset.hint;
+  else cell.textContent = 'typed';
+}
+
+function typicalKOf(tr) {
+  const [w, h] = tr.dataset.key.split(':').pop().split('x').map(Number);
+  return typicalK(w, h, Number($('fov').value));
+}
+
+function sameK(a, b) {
+  return ['fx', 'fy', 'cx', 'cy'].every((n) => Math.abs(a[n] - b[n]) < 1e-6);
+}
+
+function isEmpty(tr) {
+  return [...tr.querySelectorAll('input')].every((input) => input.value === '');
 }
 
 function readRow(tr) {
@@ -216,16 +265,24 @@ function readRow(tr) {
   return out;
 }
 
-/** The `intrinsics` form field: one object for all photos, a list (one per photo), or null (unknown). */
+/** The `intrinsics` form field: one object for all photos, a list (one per photo, null: the server decides),
+ * or null (every photo's K left to the server). A row still as prefilled from EXIF is null (see above). */
 function collectIntrinsics() {
   if ($('k-unknown').checked) return null;
-  const rows = [...$('k-table').querySelectorAll('tbody tr')].map(readRow);
-  rows.forEach((k, i) => {
+  const trs = [...$('k-table').querySelectorAll('tbody tr')];
+  const rows = trs.map((tr, i) => {
+    if (isEmpty(tr)) return null;
+    const k = readRow(tr);
     if (!k || !Object.values(k).every((v) => Number.isFinite(v))) {
-      throw new api.ApiError(`Please fill in fx, fy, cx and cy (numbers, in pixels) for photo ${i + 1}.`);
+      throw new api.ApiError(
+        `Please fill in all of fx, fy, cx and cy (numbers, in pixels) for photo ${i + 1}, or leave all four empty.`,
+      );
     }
     if (k.fx <= 0 || k.fy <= 0) throw new api.ApiError('Focal lengths fx and fy must be positive.');
+    const auto = tr.dataset.auto ? JSON.parse(tr.dataset.auto) : null;
+    return auto && sameK(k, auto) ? null : k;
   });
+  if (rows.every((k) => k === null)) return null;
   return $('k-shared').checked ? rows[0] : rows;
 }
 

@@ -28,6 +28,7 @@ import trimesh
 from PIL import Image
 
 from jobs.manifest import ARTIFACT_LINKS, JOB_STAGES, VIEW_NAMES
+from plana3r_core.inputs.photo import open_image, upright_size
 
 STATIC = Path(__file__).resolve().parents[2] / "service" / "static"
 PLANE_COLOURS = [(230, 80, 60), (60, 160, 230), (90, 200, 90), (240, 200, 60)]
@@ -262,9 +263,10 @@ class FakeApi:
         sizes = []
         for i, part in enumerate(images):
             try:
-                with Image.open(io.BytesIO(part.get_payload(decode=True))) as img:
+                with open_image(part.get_payload(decode=True)) as img:  # the service's orientation rule
+                    stored = img.size
                     img.load()
-                    sizes.append(img.size)
+                    sizes.append(upright_size(img, stored))
             except Exception:
                 return self.problem(
                     h,

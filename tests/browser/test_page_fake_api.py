@@ -33,9 +33,9 @@ def test_full_flow_with_key(page, real_pair_dir: Path, artifacts_dir: Path) -> N
 
         page.set_input_files("#file-input", _pair(real_pair_dir))
         page.wait_for_selector("#k-table tbody tr")
-        # prefilled from the image size (640x480) and the default 60 degree horizontal field of view
-        assert float(page.input_value("#k-table input[name=fx]")) == pytest.approx(554.26, abs=0.01)
-        assert float(page.input_value("#k-table input[name=cx]")) == pytest.approx(319.5)
+        # no EXIF focal length in these frames: the fields stay empty, left to the server
+        assert page.input_value("#k-table input[name=fx]") == ""
+        assert "left to the server" in page.inner_text("#k-table .k-source")
         K = json.loads((real_pair_dir / "scene.json").read_text())["K"]
         for name, value in {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2]}.items():
             page.fill(f"#k-table input[name={name}]", str(value))
@@ -115,10 +115,10 @@ def test_fov_model_sends_no_intrinsics(page, real_pair_dir: Path) -> None:
         page.wait_for_selector("body[data-ready=true]")
         page.set_input_files("#file-input", _pair(real_pair_dir))
         page.wait_for_selector("#k-table tbody tr")
-        assert page.is_disabled("#k-unknown")  # tiny needs intrinsics
+        assert "a prior" in page.inner_text("#k-table .k-source")  # tiny: EXIF, else the prior
         page.select_option("#model", "plana3r-v2")
-        assert page.is_checked("#k-unknown")
-        assert page.input_value("#k-table input[name=fx]") == "unknown"
+        assert "the model's field of view" in page.inner_text("#k-table .k-source")
+        assert page.input_value("#k-table input[name=fx]") == ""
         page.click("#submit")
         page.wait_for_selector("body[data-job-status=succeeded]")
         job = next(iter(api.jobs.values()))
@@ -135,9 +135,9 @@ def test_client_side_checks(page, real_pair_dir: Path) -> None:
         page.wait_for_selector("#k-table tbody tr")
         page.uncheck("#k-shared")
         assert page.locator("#k-table tbody tr").count() == 2
-        page.fill("#k-table tbody tr:nth-child(2) input[name=fy]", "")
+        page.fill("#k-table tbody tr:nth-child(2) input[name=fy]", "500")  # one of four: not usable
         page.click("#submit")
-        assert "photo 2" in page.inner_text("#error")
+        assert "photo 2" in page.inner_text("#error") and "leave all four empty" in page.inner_text("#error")
         assert not any(r[0] == "POST" for r in api.requests)
 
 
@@ -184,7 +184,7 @@ def test_drag_and_drop_progress_and_reopen(page, real_pair_dir: Path) -> None:
         ):
             assert any(words in s for s in seen), (words, seen)
         job = next(iter(api.jobs.values()))
-        assert job.n_images == 2 and job.intrinsics["fx"] == pytest.approx(554.26, abs=0.01)
+        assert job.n_images == 2 and job.intrinsics is None  # nothing typed: the server decides
 
         # a reload reopens the job from the address; so does a click in the recent-jobs list
         assert page.url.endswith(f"#job={job.id}")
@@ -216,34 +216,53 @@ def test_failed_job_shows_its_problem(page, real_pair_dir: Path, artifacts_dir: 
         assert "failed" in page.inner_text("#recent")
 
 
-def test_exif_rotated_jpeg_uses_stored_pixels(page, tmp_path: Path) -> None:
-    """A portrait phone photo stored landscape (EXIF orientation 6): K is for the stored 640x480 pixels."""
+def test_exif_portrait_jpeg_prefills_upright_k(page, tmp_path: Path) -> None:
+    """A portrait phone photo stored landscape (EXIF orientation 6) with its 35 mm-equivalent focal length:
+    the page shows it upright (480 x 640), prefills K from the EXIF exactly as the server computes it
+    (`plana3r_core.inputs.photo`), says so, and sends the untouched row as null (the server reads the EXIF);
+    a typed number is sent as given."""
     from PIL import Image
+
+    from plana3r_core.inputs.photo import EXIF_IFD, FOCAL_35MM, load_photo, photo_intrinsics
 
     paths = []
     for i in range(2):
         img = Image.new("RGB", (640, 480), (40 * i, 120, 200))
         exif = Image.Exif()
         exif[0x0112] = 6  # rotate 90 degrees clockwise for display
+        exif.get_ifd(EXIF_IFD)[FOCAL_35MM] = 26
         paths.append(tmp_path / f"portrait_{i}.jpg")
         img.save(paths[-1], format="JPEG", exif=exif.tobytes())
+    K, source = photo_intrinsics(load_photo(paths[0]), None)
+    assert source == "exif"
     with FakeApi() as api:
         page.goto(api.url + "/")
         page.wait_for_selector("body[data-ready=true]")
-        shown = page.evaluate(
-            "async () => { const r = await fetch('static/app.js'); return r.ok; }"
-        )  # sanity: the page's own files are served
-        assert shown
         page.set_input_files("#file-input", [str(p) for p in paths])
         page.wait_for_selector("#file-list li:nth-child(2)")
-        assert "640×480 (stored rotated" in page.inner_text("#file-list")
-        assert float(page.input_value("#k-table input[name=cx]")) == pytest.approx(319.5)
-        assert float(page.input_value("#k-table input[name=cy]")) == pytest.approx(239.5)
+        assert "480×640 (upright" in page.inner_text("#file-list")
+        for name, value in {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}.items():
+            assert float(page.input_value(f"#k-table input[name={name}]")) == pytest.approx(value, abs=0.01)
+        assert "EXIF: 26 mm" in page.inner_text("#k-table .k-source")
         page.click("#submit")
         page.wait_for_selector("body[data-job-status=succeeded]")
         job = next(iter(api.jobs.values()))
-        assert job.sizes == [(640, 480), (640, 480)]  # what the server decodes (no EXIF transpose)
-        assert job.intrinsics["cx"] == pytest.approx(319.5) and job.intrinsics["cy"] == pytest.approx(239.5)
+        assert job.sizes == [(480, 640), (480, 640)]  # what the server uses: EXIF orientation applied
+        assert job.intrinsics is None  # untouched EXIF prefill: the server reads the same EXIF
+
+        page.fill("#k-table input[name=fx]", "400")
+        assert page.inner_text("#k-table .k-source") == "typed"
+        page.click("#submit")
+        for _ in range(100):
+            if len(api.jobs) == 2:
+                break
+            page.wait_for_timeout(100)
+        jobs = list(api.jobs.values())
+        assert (
+            len(jobs) == 2
+            and jobs[1].intrinsics["fx"] == 400
+            and jobs[1].intrinsics["cy"] == pytest.approx(319.5)
+        )
 
 
 def test_cancel_a_running_job(page, real_pair_dir: Path) -> None:

@@ -1,7 +1,8 @@
 """The web page against a real `plana3r serve` (private Redis, a real worker with the embedded `tiny` model).
 
-A real indoor pair (TUM RGB-D via DeMoN) is uploaded through the page with its K from scene.json; the test
-waits for success and checks what a person would look at: the 3D canvas drew the planes, the overlays
+A real indoor pair (TUM RGB-D via DeMoN), written as a phone writes its photos (EXIF with the 35 mm-equivalent
+focal length of the true K), is uploaded through the page with nothing typed; the test waits for success
+and checks what a person would look at: the 3D canvas drew the planes, the overlays
 loaded, the pose is printed. A corrupt upload must show the server's problem detail.
 """
 
@@ -34,14 +35,32 @@ def _open(page, server: LiveServer) -> None:
     page.dispatch_event("#api-key", "change")
 
 
-def test_real_pair_end_to_end(page, server: LiveServer, real_pair_dir: Path, artifacts_dir: Path) -> None:
+def _phone_photos(real_pair_dir: Path, out: Path) -> list[str]:
+    """The pair with EXIF FocalLengthIn35mmFilm from its true K (as a phone writes it: whole millimetres)."""
+    from PIL import Image
+
+    from plana3r_core.inputs.photo import EXIF_IFD, FOCAL_35MM, FULL_FRAME_DIAGONAL_MM
+
+    K = json.loads((real_pair_dir / "scene.json").read_text())["K"]
+    paths = []
+    for name in ("0000.jpg", "0001.jpg"):
+        with Image.open(real_pair_dir / "rgb" / name) as im:
+            exif = Image.Exif()
+            exif.get_ifd(EXIF_IFD)[FOCAL_35MM] = round(K[0][0] * FULL_FRAME_DIAGONAL_MM / 800)  # 640 x 480
+            paths.append(str(out / name))
+            im.save(paths[-1], format="JPEG", quality=95, exif=exif.tobytes())
+    return paths
+
+
+def test_real_pair_end_to_end(
+    page, server: LiveServer, real_pair_dir: Path, artifacts_dir: Path, tmp_path: Path
+) -> None:
+    """Two phone photos and no typing: the page prefills K from EXIF, the job succeeds, the result says so."""
     outside = block_outside(page, server.url)
     _open(page, server)
-    page.set_input_files("#file-input", [str(real_pair_dir / "rgb" / n) for n in ("0000.jpg", "0001.jpg")])
+    page.set_input_files("#file-input", _phone_photos(real_pair_dir, tmp_path))
     page.wait_for_selector("#k-table tbody tr")
-    K = json.loads((real_pair_dir / "scene.json").read_text())["K"]
-    for name, value in {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2]}.items():
-        page.fill(f"#k-table input[name={name}]", str(value))
+    assert "EXIF" in page.inner_text("#k-table .k-source")
     page.click("#submit")
     page.wait_for_selector("body[data-job-status=running], body[data-job-status=succeeded]", timeout=60_000)
     page.screenshot(path=str(artifacts_dir / "service_progress.png"))
@@ -81,6 +100,13 @@ def test_real_pair_end_to_end(page, server: LiveServer, real_pair_dir: Path, art
     assert "plane" in page.inner_text("#plane-count")
     hrefs = page.eval_on_selector_all("#downloads a", "els => els.map(e => e.getAttribute('href'))")
     assert any(h.endswith("/scene.glb") for h in hrefs) and any(h.endswith("/result") for h in hrefs)
+    job_id = page.evaluate("location.hash").split("=")[-1]
+    result = page.evaluate(
+        "async ([id, key]) => (await fetch(`/v1/jobs/${id}/result`,"
+        " {headers: {Authorization: `Bearer ${key}`}})).json()",
+        [job_id, KEY],
+    )
+    assert [v["intrinsics_source"] for v in result["views"]] == ["exif", "exif"]
     assert outside == [], f"the page reached outside the server: {outside}"
     assert page.log.unexpected(allowed=("status of 401",)) == []
 
