@@ -43,7 +43,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "images",
         nargs="+",
         type=Path,
-        help="1-16 photos of one scene (JPEG/PNG/WebP/HEIC); one photo gives its planes and depth, no pose",
+        help="1-16 images of one scene (JPEG/PNG/WebP/HEIC); one gives its planes and depth, no pose",
     )
     parser.add_argument(
         "--intrinsics",

@@ -103,7 +103,9 @@ def test_reconstruct_bad_input_is_a_clear_error(tmp_path, capsys, real_pair_dir)
     assert rc == 2 and "cannot read image" in capsys.readouterr().err
     rc = main(["reconstruct", str(rgb[0]), str(rgb[1]), "--outputs", "glb,gif", "--out", str(tmp_path / "o")])
     assert rc == 2 and "unknown outputs" in capsys.readouterr().err
-    # the tiny model needs intrinsics
-    rc = main(["reconstruct", str(rgb[0]), str(rgb[1]), "--out", str(tmp_path / "o")])
-    assert rc == 2 and "intrinsics" in capsys.readouterr().err
+    missing = tmp_path / "K.txt"
+    rc = main(
+        ["reconstruct", str(rgb[0]), str(rgb[1]), "--intrinsics", str(missing), "--out", str(tmp_path / "o")]
+    )
+    assert rc == 2 and "intrinsics file not found" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
