@@ -4,6 +4,22 @@ import * as api from './api.js';
 const $ = (id) => document.getElementById(id);
 
 /** Every artifact of a job, as [label, url] pairs, from its `links` (nested objects and lists flattened). */
+// Feature "intrinsics from EXIF": where the view's K came from (result.json views[k].intrinsics_source).
+const INTRINSICS_SOURCES = {
+  given: 'K as given',
+  exif: 'K from EXIF',
+  prior: 'K from a prior (no EXIF focal length)',
+  matches: 'focal length from the photos',
+  network: "K from the model's field of view",
+};
+
+function intrinsicsNote(view) {
+  const K = view.K;
+  const what = INTRINSICS_SOURCES[view.intrinsics_source];
+  if (!what) return '';
+  return ` · ${what}${K ? ` (fx ${Math.round(K[0][0])} px)` : ''}`;
+}
+
 export function artifactLinks(job) {
   const out = [];
   const walk = (value, label) => {
@@ -167,7 +183,7 @@ function renderViews(jobUrl, result, links, base, photos) {
     if (!input.src) input.hidden = true;
     const caption = document.createElement('figcaption');
     const w = view.width ? ` · ${view.width}×${view.height}` : '';
-    caption.textContent = `View ${i + 1}${w}${view.num_planes !== undefined ? ` · ${view.num_planes} planes` : ''}`;
+    caption.textContent = `View ${i + 1}${w}${view.num_planes !== undefined ? ` · ${view.num_planes} planes` : ''}${intrinsicsNote(view)}`;
     const pair = document.createElement('div');
     pair.className = 'pair';
     pair.append(input, overlay);

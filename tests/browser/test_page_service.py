@@ -107,6 +107,7 @@ def test_real_pair_end_to_end(
         [job_id, KEY],
     )
     assert [v["intrinsics_source"] for v in result["views"]] == ["exif", "exif"]
+    assert page.inner_text("#views").count("K from EXIF") == 2  # each view's caption says where K came from
     assert outside == [], f"the page reached outside the server: {outside}"
     assert page.log.unexpected(allowed=("status of 401",)) == []
 
