@@ -22,6 +22,7 @@ import numpy as np
 from PIL import Image
 
 from plana3r_core.inputs.intrinsics import Intrinsics
+from plana3r_core.inputs.photo import load_image  # noqa: F401  (its owner is inputs.photo; kept for callers)
 
 if TYPE_CHECKING:  # torch is imported where it is used: `plan_geometry` is read by the API (no torch)
     from torch import Tensor
