@@ -206,7 +206,7 @@ class SimulatedBackend:
                     "width": w,
                     "height": h,
                     "K": K,
-                    "intrinsics_source": recon["sources"][k],
+                    "intrinsics_source": (recon.get("sources") or ["given"] * len(recon["images"]))[k],
                     "T_1_from_k": np.eye(4).tolist(),
                     "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0],
                     "translation_m": [0.0, 0.0, 0.0],
