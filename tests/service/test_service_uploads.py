@@ -187,3 +187,46 @@ def test_png_check_agrees_with_a_full_decode_on_damaged_files():
             assert ours == full, (mode, *what)
             verdicts[full] += 1
     assert verdicts[True] > 0 and verdicts[False] > 0, verdicts
+
+
+# ---------------------------------------------------------------- HEIC/HEIF (pillow-heif)
+
+
+def _heic(w: int = 160, h: int = 120) -> bytes:
+    from svc_helpers import exif_photo
+
+    rng = np.random.default_rng(3)
+    base = np.linspace(0, 255, w * h * 3).reshape(h, w, 3)
+    return exif_photo((base + rng.normal(0, 20, base.shape)).clip(0, 255).astype(np.uint8), fmt="HEIF")
+
+
+def test_heic_pixel_limit_is_checked_before_decoding(monkeypatch):
+    from pillow_heif.as_plugin import HeifImageFile
+
+    def no_decode(self):
+        raise AssertionError("decoded before the pixel limit was checked")
+
+    monkeypatch.setattr(HeifImageFile, "load", no_decode)
+    with pytest.raises(ProblemError) as info:
+        check_image(_heic(), "image/heic", 0, Settings(max_image_pixels=160 * 120 - 1))
+    assert info.value.kind.slug == "image-too-large" and "160x120" in info.value.detail
+
+
+def test_heic_is_decoded_and_damage_is_invalid_image():
+    good = _heic()
+    img = check_image(good, "image/heic", 0, SETTINGS)
+    assert (img.ext, img.width, img.height) == ("heic", 160, 120)
+    rng = random.Random(7)
+    start = good.index(b"mdat") + 4  # the coded image
+    rejected = 0
+    for _ in range(30):
+        data, how = _corrupt(rng, good, start, 64, ("truncate", "overwrite", "delete"))
+        try:
+            check_image(data, "image/heic", 0, SETTINGS)
+            accepted = True
+        except ProblemError as exc:
+            assert exc.kind.slug in ("invalid-image", "unsupported-media-type"), (how, exc.detail)
+            accepted = False
+            rejected += 1
+        assert accepted == _full_decode_ok(data), how  # as strict as a full decode, never stricter
+    assert rejected >= 5, rejected
