@@ -43,3 +43,8 @@ class ReconstructOptions(BaseModel):
         "'network' (the network alone); see docs/twoview.md",
     )
     refine: bool = Field(True, description="test-time plane refinement against both photos (docs/twoview.md)")
+    bundle: bool = Field(
+        True,
+        description="N > 2 views: one bundle adjustment (pycolmap) over the pairs' tracks and one metric "
+        "scale for the scene, in place of the pair-by-pair chain (docs/twoview.md, 'N views')",
+    )

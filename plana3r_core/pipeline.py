@@ -1,13 +1,16 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
-    validate -> preprocess -> encode -> decode -> heads -> twoview -> refine -> render -> planes
+    validate -> preprocess -> encode -> decode -> heads -> twoview -> bundle -> refine -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
 batch (per network size).  `heads` runs the network's heads per pair (its pose, both views' primitives).
 `twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches with
 the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and moves the
-pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
+pair's second view's primitives onto that pose (re-registration) before chaining.  `bundle` (N > 2,
+`options.bundle`; plana3r_core.twoview.bundle) ties the chained views together: one bundle adjustment over the
+pairs' tracks and one metric scale for the scene, every view's primitives moved onto its adjusted pose (the
+chain is kept when that is not possible, and the result says why).  `refine` optimises the
 primitives against both photos of every pair whose pose came from the matches (`options.refine`).
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
 single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
@@ -96,6 +99,7 @@ class _Run:
     twoview: list = field(default_factory=list)  # twoview.PairGeometry per pair (N > 1)
     T_1_from: list[Tensor] = field(default_factory=list)
     view_prims: list[Primitives | None] = field(default_factory=list)
+    bundle: object | None = None  # twoview.bundle.BundleSolution (N > 2)
 
     @property
     def n(self) -> int:
@@ -278,6 +282,41 @@ def _twoview(run: _Run) -> None:
         run.stages.report("twoview", (n + 1) / len(run.pairs) * (0.5 if run.options.refine else 1.0))
 
 
+def _bundle(run: _Run) -> None:
+    """N > 2: one bundle adjustment over the pairs' tracks and one metric scale for the scene (options.bundle;
+    docs/twoview.md "N views"); every view's primitives move with its new pose (re-registration), and each
+    pair's triangulated points become the adjusted ones (the refinement's depth targets)."""
+    from plana3r_core.twoview import bundle as nview
+
+    if run.n <= 2:
+        return
+    if not run.options.bundle or run.options.pose == "network":
+        why = "bundle=false requested" if not run.options.bundle else "pose=network requested"
+        run.bundle = nview.BundleSolution(nview.STATUS_CHAINED, why)
+        return
+    with run.stages.timed("bundle"):
+        depths = [
+            _network_depth(run, run.view_prims[k], k, invert_pose(T)) for k, T in enumerate(run.T_1_from)
+        ]
+        Ks, sizes = (
+            [run.k_uploaded(k) for k in range(run.n)],
+            [(im.shape[1], im.shape[0]) for im in run.images],
+        )
+        T_1_from = [T.cpu().numpy() for T in run.T_1_from]
+        run.bundle = nview.bundle_adjust(run.pairs, run.twoview, T_1_from, Ks, sizes, depths)
+    if run.bundle.status != nview.STATUS_ADJUSTED:
+        logger.info("N-view bundle adjustment not used: %s", run.bundle.reason)
+        return
+    for k, T_old in enumerate(run.T_1_from):
+        T_new = torch.from_numpy(run.bundle.T_1_from[k]).to(T_old)
+        prims = run.view_prims[k]  # re-registration: each view's primitives move with its pose
+        run.view_prims[k] = prims.transformed((T_new @ invert_pose(T_old)).to(prims.centers), new_frame=0)
+        run.T_1_from[k] = T_new
+    run.twoview = [
+        nview.adjusted_pair(run.bundle, a, b, g) for (a, b), g in zip(run.pairs, run.twoview, strict=True)
+    ]
+
+
 def _refine_view(run: _Run, k: int, geo, first: bool):
     """View k of a pair as the refinement sees it: network-resolution photo, K, pose, and the pair's metric
     triangulated points (depth in camera k, network pixels) when the pose came from the matches."""
@@ -342,6 +381,9 @@ def _render(run: _Run) -> list[ViewResult]:
             }
             if k > 0 and run.twoview:
                 extras["twoview"] = run.twoview[k - 1].summary()
+            if run.bundle is not None and run.bundle.reprojection_error_px:  # N-view bundle adjustment
+                extras["reprojection_error_px"] = run.bundle.reprojection_error_px[k]
+                extras["track_count"] = run.bundle.track_count[k]
             views.append(
                 ViewResult(
                     index=k, width=W, height=H, K=K_up, T_1_from_k=run.T_1_from[k].cpu().numpy(), image=im,
@@ -389,7 +431,7 @@ def reconstruct(
     param = next(model.parameters())
     run = _Run(images, Ks, model, options, _Stages(progress, param.device), render_backend, param.device,
                param.dtype)  # fmt: skip
-    for step in (_preprocess, _encode, _decode, _heads, _twoview, _refine):
+    for step in (_preprocess, _encode, _decode, _heads, _twoview, _bundle, _refine):
         step(run)
     recon = Reconstruction(
         model=model.config.name,
@@ -397,4 +439,5 @@ def reconstruct(
         primitives=Primitives.cat([p for p in run.view_prims if p is not None]).to("cpu"),
         timings_ms=run.stages.timings_ms,
     )
+    recon.bundle = run.bundle.summary() if run.bundle is not None else None
     return build_planes(recon, options, progress, backend=render_backend)

@@ -61,6 +61,33 @@ class TwoViewSummary(_Model):
     scale_points: int = Field(0, ge=0, description="depth ratios the scale was computed from (both views)")
 
 
+class BundleSummary(_Model):
+    """N > 2 views: the one bundle adjustment over all pairs (docs/twoview.md, "N views")."""
+
+    status: Literal["adjusted", "chained"] = Field(
+        description="adjusted: poses from one bundle adjustment over the pairs' tracks, one metric scale for "
+        "the scene; chained: the pair poses chained (bundle adjustment off, or not possible: see reason)"
+    )
+    reason: str = Field(description="why (the track count, or the rule that kept the chain)")
+    tracks: int = Field(0, ge=0, description="tracks over two or more views")
+    initial_reprojection_error_px: float | None = Field(
+        None, ge=0, description="mean reprojection error over all observations with the chained poses"
+    )
+    reprojection_error_px: float | None = Field(None, ge=0, description="... after the adjustment")
+    scale_factor: float | None = Field(
+        None, gt=0, description="the one metric scale: factor from the adjusted scene to the network's depth"
+    )
+    scale_confidence: float | None = Field(None, ge=0, le=1, description="1 = every observation agrees")
+    scale_points: int = Field(0, ge=0, description="depth ratios the scale was computed from")
+
+    @field_validator("initial_reprojection_error_px", "reprojection_error_px", "scale_factor")
+    @classmethod
+    def _check_finite(cls, v: float | None) -> float | None:
+        if v is not None and not math.isfinite(v):
+            raise ValueError("values must be finite")
+        return v
+
+
 class ViewSummary(_Model):
     index: int = Field(ge=0, description="0-based view index (view 1 of the API is index 0)")
     width: int = Field(gt=0)
@@ -78,11 +105,25 @@ class ViewSummary(_Model):
     twoview: TwoViewSummary | None = Field(
         None, description="views k > 0: how the pose relative to view k-1 was obtained (null for view 0)"
     )
+    reprojection_error_px: float | None = Field(
+        None, ge=0, description="N-view bundle adjustment: mean reprojection error of this view's track "
+        "observations (pixels, uploaded image); null when the poses were chained"
+    )  # fmt: skip
+    track_count: int | None = Field(
+        None, ge=0, description="N-view bundle adjustment: tracks this view sees; null when chained"
+    )
 
     @field_validator("K", "T_1_from_k", "translation_m", "quaternion_wxyz")
     @classmethod
     def _check_finite(cls, v: list) -> list:
         _finite(v)
+        return v
+
+    @field_validator("reprojection_error_px")
+    @classmethod
+    def _check_error(cls, v: float | None) -> float | None:
+        if v is not None and not math.isfinite(v):
+            raise ValueError("reprojection_error_px must be finite")
         return v
 
     @field_validator("quaternion_wxyz")
@@ -147,6 +188,9 @@ class ResultSummary(_Model):
     planes: list[PlaneSummary]
     counts: Counts
     timings_ms: dict[str, float] = Field(default_factory=dict)
+    bundle: BundleSummary | None = Field(
+        None, description="N > 2 views: the N-view bundle adjustment (null for one or two views)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ResultSummary:

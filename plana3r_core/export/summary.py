@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from plana3r_core.export.result_schema import Counts, PlaneSummary, ResultSummary, TwoViewSummary, ViewSummary
+from plana3r_core.export.result_schema import (
+    BundleSummary,
+    Counts,
+    PlaneSummary,
+    ResultSummary,
+    TwoViewSummary,
+    ViewSummary,
+)
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.reconstruction import Reconstruction
 
@@ -34,6 +41,8 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
                 num_primitives=int(v.num_primitives),
                 num_planes=n_planes,
                 twoview=TwoViewSummary(**v.extras["twoview"]) if "twoview" in v.extras else None,
+                reprojection_error_px=v.extras.get("reprojection_error_px"),
+                track_count=v.extras.get("track_count"),
             )
         )
     planes = [
@@ -55,7 +64,10 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
         views=len(views), primitives=len(recon.primitives), primitives_assigned=assigned, planes=len(planes)
     )
     timings = {k: round(float(v), 3) for k, v in recon.timings_ms.items()}
-    return ResultSummary(model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings)
+    bundle = BundleSummary(**recon.bundle) if recon.bundle is not None else None
+    return ResultSummary(
+        model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle
+    )
 
 
 def summary_json(recon: Reconstruction) -> bytes:
