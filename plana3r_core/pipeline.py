@@ -303,7 +303,11 @@ def _bundle(run: _Run) -> None:
             [(im.shape[1], im.shape[0]) for im in run.images],
         )
         T_1_from = [T.cpu().numpy() for T in run.T_1_from]
-        run.bundle = nview.bundle_adjust(run.pairs, run.twoview, T_1_from, Ks, sizes, depths)
+
+        def skip(a: int, c: int):  # the non-adjacent pair (a, c), where the adjacent ones tie too little
+            return nview.skip_pair(run.images[a], run.images[c], Ks[a], Ks[c], T_1_from[a], T_1_from[c], a, c)
+
+        run.bundle = nview.bundle_adjust(run.pairs, run.twoview, T_1_from, Ks, sizes, depths, skip)
     if run.bundle.status != nview.STATUS_ADJUSTED:
         logger.info("N-view bundle adjustment not used: %s", run.bundle.reason)
         return

@@ -82,6 +82,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="skip the test-time plane refinement against both photos",
     )
+    parser.add_argument(
+        "--no-bundle",
+        dest="bundle",
+        action="store_false",
+        help="3+ images: chain the pair poses, no bundle adjustment (docs/twoview.md, N views)",
+    )
 
 
 def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
@@ -144,7 +150,13 @@ def run(args: argparse.Namespace) -> int:
         bad = sorted(set(outputs) - set(OUTPUTS))
         if bad:
             raise ValueError(f"unknown outputs {bad}; choose from {list(OUTPUTS)}")
-        opts = {"model": args.model, "outputs": outputs, "pose": args.pose, "refine": args.refine}
+        opts = {
+            "model": args.model,
+            "outputs": outputs,
+            "pose": args.pose,
+            "refine": args.refine,
+            "bundle": args.bundle,
+        }
         if args.g_th is not None:
             opts["g_th"] = args.g_th
         options = ReconstructOptions(**opts)

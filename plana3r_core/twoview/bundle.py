@@ -10,7 +10,9 @@ Method (thresholds are the module constants; docs/twoview.md, "N views"):
    matches (`PairGeometry.pixels_1`, `pixels_2`, `points_1`). The same SIFT keypoint of view b appears, with
    the same coordinates, in pair (a, b) and in pair (b, c) (each image is detected deterministically), so
    observations with the same pixel (to `KEY_DECIMALS`) in the same view are one node; connected nodes form a
-   track. A track that sees one view at two different pixels is dropped (a wrong match somewhere).
+   track. A track that sees one view at two different pixels is dropped (a wrong match somewhere). Where an
+   interior view b has fewer than `MIN_LINK_TRACKS` tracks over b-1, b, b+1, the non-adjacent "skip pair"
+   (b-1, b+1) is matched too (`skip_pair`: same matcher, matches checked against the chained pose).
 2. **Start.** The chained poses, and per track the mean of its pairs' metric points carried into camera 1.
 3. **Bundle adjustment** (`pycolmap.create_default_bundle_adjuster`, Ceres): PINHOLE cameras from the K in
    use, fixed; camera 1's pose fixed, plus one translation coordinate of a second camera
@@ -25,12 +27,16 @@ Method (thresholds are the module constants; docs/twoview.md, "N views"):
 
 Not possible (the caller keeps the chained poses, `status` "chained"): a pair whose pose did not come from
 the matches (its views are tied by nothing but the network), fewer than `MIN_TRACKS` tracks over two or more
-views, a view with fewer than `MIN_VIEW_TRACKS` tracks, or a solve that fails.
+views, a view with fewer than `MIN_VIEW_TRACKS` tracks, an interior view b with fewer than `MIN_LINK_TRACKS`
+tracks over views b-1, b, b+1 (the only thing that ties the scales of pairs (b-1, b) and (b, b+1): without
+them the adjustment's scale along the chain is free and can run away), or a solve that fails or diverges
+(a mean error above `MAX_REPROJ_PX`, or points behind a camera).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +47,10 @@ from plana3r_core.twoview.scale import MIN_POINTS, SPREAD_REF, DepthMap
 KEY_DECIMALS = 2  # pixel coordinates rounded to 0.01 px identify one keypoint of one view
 MIN_TRACKS = 30  # tracks over >= 2 views needed to adjust
 MIN_VIEW_TRACKS = 15  # tracks every view must see
+MIN_LINK_TRACKS = 2  # tracks over (b-1, b, b+1) that tie the scales of pairs (b-1, b) and (b, b+1)
+SKIP_MAX_PX = (
+    2.0  # a skip pair's (b-1, b+1) match is kept when its Sampson error on the chained pose is below
+)
 LOSS_PX = 1.0  # soft-L1 loss scale (pixels)
 MAX_REPROJ_PX = 4.0  # observations farther than this after the first solve are removed
 MAX_ITERATIONS = 100  # Ceres iterations per solve
@@ -110,6 +120,43 @@ def pair_tracks(pairs: list[tuple[int, int]], geos: list) -> tuple[list[PairTrac
             return out, f"pair ({a}, {b}) has no triangulated matches"
         out.append(PairTracks(a, b, g.pixels_1, g.pixels_2, g.points_1))
     return out, None
+
+
+def skip_pair(image_a, image_c, K_a, K_c, T_1_from_a, T_1_from_c, a: int, c: int) -> PairTracks | None:
+    """Matches between two non-adjacent views a, c (a "skip pair"), checked against the chained poses.
+
+    The same SIFT matcher as the pairs (`match.match_images`, so the keypoints coincide with the pairs');
+    a match is kept when its Sampson error under the chained relative pose is below `SKIP_MAX_PX` and its
+    triangulated point (same pose, metric) lies in front of both cameras at an angle of at least
+    `scale.MIN_POINT_ANGLE_DEG`."""
+    from plana3r_core.twoview.match import match_images
+    from plana3r_core.twoview.pose import bearings
+    from plana3r_core.twoview.scale import MIN_POINT_ANGLE_DEG, triangulate
+
+    m = match_images(image_a, image_c)
+    if len(m) == 0:
+        return None
+    T = np.linalg.inv(np.asarray(T_1_from_c, np.float64)) @ np.asarray(T_1_from_a, np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    x1, x2 = bearings(m.p1, K_a), bearings(m.p2, K_c)
+    E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ R
+    Ex1, Etx2 = x1 @ E.T, x2 @ E
+    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
+    err = np.abs(np.einsum("ij,ij->i", x2, Ex1)) / np.sqrt(np.maximum(den, 1e-18))
+    err_px = err * 0.5 * (float(K_a[0, 0]) + float(K_c[0, 0]))
+    X1, z1, z2, ang = triangulate(R, t, x1, x2)
+    keep = (err_px < SKIP_MAX_PX) & (z1 > 0) & (z2 > 0) & (ang >= MIN_POINT_ANGLE_DEG)
+    return PairTracks(a, c, m.p1[keep], m.p2[keep], X1[keep]) if keep.any() else None
+
+
+def _weak_links(tracks: list[Track], n: int) -> list[tuple[int, int]]:
+    """(b, tracks over b-1, b, b+1) for every interior view b with fewer than MIN_LINK_TRACKS of them."""
+    out = []
+    for b in range(1, n - 1):
+        links = sum(1 for t in tracks if np.isin([b - 1, b, b + 1], t.views).all())
+        if links < MIN_LINK_TRACKS:
+            out.append((b, links))
+    return out
 
 
 def build_tracks(pts: list[PairTracks], T_1_from: list[np.ndarray]) -> list[Track]:
@@ -237,7 +284,12 @@ def _solve(tracks: list[Track], X: np.ndarray, T_cam_from_1: list[np.ndarray], K
         config.set_constant_cam_intrinsics(k + 1)
     config.set_constant_rig_from_world_pose(rec.image(1).frame_id)  # camera 1 is the world frame
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)  # + the scale
-    summary = pycolmap.create_default_bundle_adjuster(options, config, rec).solve()
+    level = pycolmap.logging.minloglevel  # Ceres' per-step warnings (a damped step retried) are not errors
+    pycolmap.logging.minloglevel = 2
+    try:
+        summary = pycolmap.create_default_bundle_adjuster(options, config, rec).solve()
+    finally:
+        pycolmap.logging.minloglevel = level
     if summary.termination_type == pycolmap.BundleAdjustmentTerminationType.FAILURE:
         return None
     T_out = []
@@ -274,11 +326,13 @@ def bundle_adjust(
     Ks: list[np.ndarray],
     sizes: list[tuple[int, int]],
     depths: list[DepthMap | None],
+    skip_pairs: Callable[[int, int], PairTracks | None] | None = None,
 ) -> BundleSolution:
     """Adjust the chained poses T_1_from (camera k -> camera 1) of N views over the adjacent pairs' tracks.
 
     geos: the pairs' `PairGeometry`; Ks, sizes (W, H): uploaded pixels; depths: the network's depth per view
-    (for the one metric scale; None entries are skipped)."""
+    (for the one metric scale; None entries are skipped); skip_pairs(b - 1, b + 1): the checked matches of a
+    skip pair (`skip_pair`), asked for only where the pairs alone leave a view's link weak."""
     n = len(T_1_from)
     pts, why = pair_tracks(pairs, geos)
     if why is not None:
@@ -296,6 +350,22 @@ def bundle_adjust(
     if counts.min() < MIN_VIEW_TRACKS:
         k = int(np.argmin(counts))
         return BundleSolution(STATUS_CHAINED, f"view {k} sees {int(counts[k])} tracks (< {MIN_VIEW_TRACKS})",
+                              tracks=len(tracks), track_count=counts.tolist())  # fmt: skip
+    # without 3-view tracks the two pairs' relative scale is free (a gauge): match the skip pair (b-1, b+1)
+    weak, skipped = _weak_links(tracks, n), 0
+    if weak and skip_pairs is not None:
+        for b, _ in weak:
+            extra = skip_pairs(b - 1, b + 1)
+            if extra is not None:
+                pts.append(extra)
+                skipped += 1
+        tracks = build_tracks(pts, T_1_from)
+        counts = np.bincount(np.concatenate([t.views for t in tracks]).astype(np.int64), minlength=n)
+        weak = _weak_links(tracks, n)
+    if weak:
+        b, links = weak[0]
+        return BundleSolution(STATUS_CHAINED, f"{links} tracks over views {b - 1}, {b}, {b + 1} "
+                              f"(< {MIN_LINK_TRACKS}): nothing ties the scales of their two pairs",
                               tracks=len(tracks), track_count=counts.tolist())  # fmt: skip
     T_cam = [np.linalg.inv(T) for T in T_1_from]
     X = np.stack([t.start for t in tracks])
@@ -332,8 +402,11 @@ def bundle_adjust(
         for k, ek in zip(t.views, e, strict=True):
             per_view[k].append(ek)
     final = float(np.mean(np.concatenate(errs)))
+    if not np.isfinite(final) or final > MAX_REPROJ_PX:  # points behind a camera: the solve ran away
+        return BundleSolution(STATUS_CHAINED, f"the adjustment diverged (mean error {final:.3g} px)",
+                              tracks=len(tracks), track_count=counts.tolist())  # fmt: skip
     s, conf, npts = _scene_scale(tracks, X, T_cam, depths)
-    reason = f"{len(tracks)} tracks over {n} views"
+    reason = f"{len(tracks)} tracks over {n} views" + (f", {skipped} skip pairs matched" if skipped else "")
     if s is None:
         s, conf = 1.0, 0.0
         reason += f"; no metric scale ({npts} depth ratios < {MIN_POINTS}): the chain's scale is kept"

@@ -11,6 +11,7 @@ from plana3r_core.twoview.bundle import (
     MIN_TRACKS,
     STATUS_ADJUSTED,
     STATUS_CHAINED,
+    PairTracks,
     build_tracks,
     bundle_adjust,
     pair_tracks,
@@ -150,3 +151,21 @@ def test_falls_back_to_the_chain() -> None:
     empty = _geos(X, T, px, vis)
     empty[0].points_1 = None
     assert "no triangulated" in _run(empty, _chain(empty), depths, 4).reason
+
+
+def test_a_weak_link_is_matched_as_a_skip_pair_or_kept_chained() -> None:
+    X, T, px, vis, depths = _scene(n_views=3)
+    half = np.arange(len(X)) % 2 == 0  # pair (0, 1) and pair (1, 2) see disjoint points: no 3-view tracks
+    geos = _geos(X, T, px, [vis[0] & half, vis[1], vis[2] & ~half], scale_err=[1.0, 1.4])
+    chain = _chain(geos)
+    sol = _run(geos, chain, depths, 3)
+    assert sol.status == STATUS_CHAINED and "tracks over views 0, 1, 2" in sol.reason
+
+    def skip(a, c):  # the skip pair (0, 2): its matches share view 0's and view 2's keypoints
+        m = vis[a] & vis[c]
+        return PairTracks(a, c, px[a][m], px[c][m], (X[m] - T[a][:3, 3]) @ T[a][:3, :3])
+
+    sol = bundle_adjust([(0, 1), (1, 2)], geos, chain, [K] * 3, [(W, H)] * 3,
+                        [DepthMap(d, np.eye(3)) for d in depths], skip)  # fmt: skip
+    assert sol.status == STATUS_ADJUSTED and "1 skip pairs" in sol.reason, sol.reason
+    assert relative_pose_error(sol.T_1_from[2], T[2]).translation_m < 0.01  # the 1.4 scale error is gone
