@@ -20,6 +20,11 @@ class MergeOptions(BaseModel):
     fine_normal_angle_deg: float = Field(15.0, gt=0, le=90, description="fine pass: max normal angle")
     fine_distance_m: float = Field(0.05, gt=0, le=2.0, description="fine pass: max point-to-plane distance")
     min_area_m2: float = Field(0.01, ge=0, description="instances smaller than this are dropped")
+    floor: bool = Field(
+        True,
+        description="the primitives on the floor found in the photos merge into one instance "
+        "(docs/planes.md)",
+    )
 
 
 class ReconstructOptions(BaseModel):
@@ -43,3 +48,8 @@ class ReconstructOptions(BaseModel):
         "'network' (the network alone); see docs/twoview.md",
     )
     refine: bool = Field(True, description="test-time plane refinement against both photos (docs/twoview.md)")
+    floor_prior: bool = Field(
+        False,
+        description="fuse the network's metric scale with the camera's height above the floor found in the "
+        "photos (a prior fitted on the real training split); docs/twoview.md, 'The floor'",
+    )

@@ -21,7 +21,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -96,6 +96,8 @@ class _Run:
     twoview: list = field(default_factory=list)  # twoview.PairGeometry per pair (N > 1)
     T_1_from: list[Tensor] = field(default_factory=list)
     view_prims: list[Primitives | None] = field(default_factory=list)
+    floor: object | None = None  # twoview.floor.FloorCue of pair (0, 1) (current scale), None: no floor
+    floor_scale: dict | None = None  # the floor fusion's numbers (result.json "scale"); None: not run
 
     @property
     def n(self) -> int:
@@ -278,6 +280,44 @@ def _twoview(run: _Run) -> None:
         run.stages.report("twoview", (n + 1) / len(run.pairs) * (0.5 if run.options.refine else 1.0))
 
 
+def _floor_scale(run: _Run) -> None:
+    """The floor in pair (0, 1)'s triangulated matches (always: the planes stage merges the primitives on
+    it) and, with `options.floor_prior`, the fusion of the network's scale with the camera height above it:
+    one factor on every length (poses, primitives, triangulated points).  A user's scale (options.scale,
+    when present) wins: no fusion.  docs/twoview.md, "The floor"."""
+    from plana3r_core.twoview import SOURCE_MATCHES
+    from plana3r_core.twoview.floor import floor_from_points, fuse_scale
+
+    if run.n == 1 or run.twoview[0].pose_source != SOURCE_MATCHES:
+        return
+    run.floor = floor_from_points(run.twoview[0].points_1)
+    if run.floor is not None:
+        run.floor.pixels = run.twoview[0].pixels_1[run.floor.inliers]
+    if not run.options.floor_prior or getattr(run.options, "scale", None) is not None:
+        return
+    fusion = fuse_scale(run.floor)
+    baseline = float(np.linalg.norm(run.twoview[0].T_1_from_2[:3, 3]))
+    run.floor_scale = {
+        "network_baseline_m": baseline, "fused_baseline_m": baseline * fusion.factor,
+        "floor_factor": fusion.floor_factor, "factor": fusion.factor, "floor_weight": fusion.weight,
+        "reason": fusion.reason,
+    }  # fmt: skip
+    f = fusion.factor
+    if f == 1.0:
+        return
+    for k, T in enumerate(run.T_1_from):
+        run.T_1_from[k] = T.clone()
+        run.T_1_from[k][:3, 3] *= f
+    run.view_prims = [None if p is None else replace(p, centers=p.centers * f, radii=p.radii * f)
+                      for p in run.view_prims]  # fmt: skip
+    for geo in run.twoview:
+        geo.T_1_from_2 = geo.T_1_from_2.copy()
+        geo.T_1_from_2[:3, 3] *= f
+        geo.scale = None if geo.scale is None else geo.scale * f
+        geo.points_1 = None if geo.points_1 is None else geo.points_1 * f
+    run.floor = run.floor.scaled(f)
+
+
 def _refine_view(run: _Run, k: int, geo, first: bool):
     """View k of a pair as the refinement sees it: network-resolution photo, K, pose, and the pair's metric
     triangulated points (depth in camera k, network pixels) when the pose came from the matches."""
@@ -389,12 +429,14 @@ def reconstruct(
     param = next(model.parameters())
     run = _Run(images, Ks, model, options, _Stages(progress, param.device), render_backend, param.device,
                param.dtype)  # fmt: skip
-    for step in (_preprocess, _encode, _decode, _heads, _twoview, _refine):
+    for step in (_preprocess, _encode, _decode, _heads, _twoview, _floor_scale, _refine):
         step(run)
     recon = Reconstruction(
         model=model.config.name,
         views=_render(run),
         primitives=Primitives.cat([p for p in run.view_prims if p is not None]).to("cpu"),
         timings_ms=run.stages.timings_ms,
+        floor=run.floor,
+        floor_scale=run.floor_scale,
     )
     return build_planes(recon, options, progress, backend=render_backend)

@@ -41,3 +41,7 @@ class Reconstruction:
     primitive_plane: np.ndarray | None = None  # [P] int64 instance id per primitive (0 = none)
     plane_primitives: Primitives | None = None  # `primitives` snapped onto their instance planes (merge)
     timings_ms: dict[str, float] = field(default_factory=dict)
+    floor: Any = (
+        None  # twoview.floor.FloorCue from the photos (final scale; plane_id set by the planes stage)
+    )
+    floor_scale: dict | None = None  # the floor fusion's numbers (options.floor_prior); None: not run

@@ -82,6 +82,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="skip the test-time plane refinement against both photos",
     )
+    parser.add_argument(
+        "--floor-prior",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="fuse the network's metric scale with the camera's height above the floor seen in the photos "
+        "(off by default: docs/quality.md, 'Run 9, 2026-12-21: the floor')",
+    )
 
 
 def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
@@ -144,7 +151,13 @@ def run(args: argparse.Namespace) -> int:
         bad = sorted(set(outputs) - set(OUTPUTS))
         if bad:
             raise ValueError(f"unknown outputs {bad}; choose from {list(OUTPUTS)}")
-        opts = {"model": args.model, "outputs": outputs, "pose": args.pose, "refine": args.refine}
+        opts = {
+            "model": args.model,
+            "outputs": outputs,
+            "pose": args.pose,
+            "refine": args.refine,
+            "floor_prior": args.floor_prior,
+        }
         if args.g_th is not None:
             opts["g_th"] = args.g_th
         options = ReconstructOptions(**opts)

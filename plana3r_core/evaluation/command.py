@@ -34,6 +34,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--pose", default="auto", choices=["auto", "network", "matches"], help="pose mode (docs/twoview.md)")
     a("--refine", default=True, action=argparse.BooleanOptionalAction, help="test-time plane refinement")
     a(
+        "--floor-prior",
+        action="store_true",
+        help="every row twice, floor prior off and on, plus the floor table (found / real floors, floor "
+        "instances before and after the floor merge; docs/quality.md)",
+    )
+    a(
         "--modes",
         default=None,
         help="several pipeline modes as rows of one run, comma-separated POSE or POSE+refine "
@@ -64,7 +70,12 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.data.cameras import CameraConfig
     from plana3r_core.data.real import DataFormatError
     from plana3r_core.data.synthetic import SyntheticConfig
-    from plana3r_core.evaluation.evaluate import evaluate_set, format_pose_table, format_table
+    from plana3r_core.evaluation.evaluate import (
+        evaluate_set,
+        format_floor_table,
+        format_pose_table,
+        format_table,
+    )
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.model import get_config, load_model
     from plana3r_core.options import ReconstructOptions
@@ -89,9 +100,11 @@ def run(args: argparse.Namespace) -> int:
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
-                         options=options)  # fmt: skip
+                         options=options, floor_rows=args.floor_prior)  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
+        if args.floor_prior:
+            sys.stdout.write(format_floor_table(r) + "\n\n")
         sys.stdout.flush()
     if args.json:
         doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "sets": results}

@@ -47,6 +47,7 @@ class _Acc:
     translation_angle: bool = True
     constant_depth_m: float | None = None
     scale_ratio: list[float] = field(default_factory=list)  # per pair: median of pred / GT depth
+    floor: list[dict] = field(default_factory=list)  # per pair with GT depth of view 1 (floor rows)
 
     def summary(self) -> dict:
         out: dict = {"failures": self.failures, "seconds_per_pair": self.seconds / max(len(self.pose), 1)}
@@ -75,10 +76,33 @@ class _Acc:
                 ):
                     s.pop(k)
             out["pose"] = s
+        if self.scale_ratio:
+            r = np.asarray(self.scale_ratio, float)
+            r = r[np.isfinite(r)]
+            out["scale_within_15"] = float(np.mean(np.abs(r - 1) <= 0.15)) if r.size else float("nan")
+        if self.floor:
+            out["floor"] = _floor_summary(self.floor)
         if self.seg:
             out["segmentation"] = {k: float(np.mean([d[k] for d in self.seg])) for k in ("RI", "VOI", "SC")}
             out["segmentation"]["views"] = len(self.seg)
         return out
+
+
+def _floor_summary(rows: list[dict]) -> dict:
+    """Found / real-floor counts of both detectors and the floor-instance numbers over the pairs."""
+
+    def med(key: str) -> float:
+        v = [r[key] for r in rows if r.get(key) is not None]
+        return float(np.median(v)) if v else float("nan")
+
+    out = {"pairs": len(rows), "gt_floor": sum(r["gt_floor"] for r in rows)}
+    for det in ("photos", "planes"):
+        out[f"{det}_found"] = sum(r[f"{det}_found"] for r in rows)
+        out[f"{det}_real"] = sum(r[f"{det}_real"] for r in rows)
+    out["fused"] = sum(r.get("fused", False) for r in rows)
+    for key in ("instances_before", "instances_after", "normal_deg_before", "normal_deg_after"):
+        out[key] = med(key)
+    return out
 
 
 def _nanmean(values: list[float]) -> float:
@@ -104,6 +128,7 @@ def evaluate_set(
     options=None,
     with_baselines: bool = True,
     modes: list[tuple[str, bool]] | None = None,
+    floor_rows: bool = False,
 ) -> dict:
     """Evaluate `model` (in each (pose, refine) mode of `modes`; default: `options` as given) and the
     baselines on every pair of `pairs`."""
@@ -114,6 +139,10 @@ def evaluate_set(
         mode_name(pose, refine): options.model_copy(update={"pose": pose, "refine": refine})
         for pose, refine in modes
     }  # fmt: skip
+    if floor_rows:  # every mode off and on (plana3r eval --floor-prior)
+        variants = {k: v for name, o in variants.items() for k, v in (
+            (name, o.model_copy(update={"floor_prior": False})),
+            (f"{name} + floor prior", o.model_copy(update={"floor_prior": True})))}  # fmt: skip
     acc = {name: _Acc() for name in variants}
     acc |= {TRIVIAL: _Acc(translation_angle=False), CLASSICAL: _Acc(metric_translation=False)}
     gt_sub: list[np.ndarray] = []  # every 2nd GT pixel, for the constant-depth baseline
@@ -122,11 +151,12 @@ def evaluate_set(
     rows = []
     t_start = time.perf_counter()
     for i, p in enumerate(pairs):
+        gt_fl = _gt_floor(p) if floor_rows else None
         row: dict = {"pair": p.name, "overlap": p.overlap, "gt_rot_deg": _rot_angle_deg(p.T_1_from_2),
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
         for name, opts in variants.items():
             sub = row.setdefault(name, {})
-            _model_pair(model, p, opts, render_backend, acc[name], sub)
+            _model_pair(model, p, opts, render_backend, acc[name], sub, gt_fl if floor_rows else False)
             if "error" in sub:  # also at the pair's level: one place to look for broken pairs
                 row.setdefault("error", sub["error"])
         for v in range(2):
@@ -159,7 +189,75 @@ def _scale_ratio(preds: list[np.ndarray], gts: list[np.ndarray | None]) -> float
     return float(np.median(r)) if r.size else float("nan")
 
 
-def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dict) -> None:
+def _gt_floor(p: EvalPair):
+    from plana3r_core.evaluation.floor import gt_floor
+
+    return gt_floor(p.depth[0], p.K[0]) if p.depth[0] is not None else None
+
+
+def _floor_instances(labels: np.ndarray | None, gt) -> tuple[int, list[int]]:
+    """Instances covering >= 5 % of the GT floor's pixels (view 1), and their ids by coverage."""
+    if labels is None:
+        return 0, []
+    lab = labels[gt.mask]
+    counts = np.bincount(lab[lab > 0].astype(np.int64))
+    ids = [int(i) for i in np.argsort(-counts) if counts[i] >= 0.05 * gt.mask.sum()]
+    return len(ids), ids
+
+
+def _floor_normal_deg(recon, ids: list[int], gt) -> float | None:
+    """Angle of the floor instance's normal (marked floor, else the largest on the GT floor) to the GT's."""
+    planes = {pl.id: pl for pl in recon.planes}
+    pl = next((q for q in recon.planes if getattr(q, "floor", False)), None)
+    if pl is None and ids:
+        pl = planes.get(ids[0])
+    if pl is None:
+        return None
+    return float(np.degrees(np.arccos(np.clip(abs(pl.normal @ gt.normal), -1, 1))))
+
+
+def _floor_row(recon, p: EvalPair, gt, options, render_backend) -> dict:
+    """Floor numbers of one pair: found / real for both detectors, instances on the GT floor and the floor
+    normal's angle, after (this run) and before (the same primitives merged without the floor merge)."""
+    from plana3r_core.planes.stage import build_planes
+    from plana3r_core.twoview.floor import floor_from_planes
+
+    out: dict = {"gt_floor": gt is not None}
+    cue = recon.floor
+    out["photos_found"] = cue is not None
+    out["photos_real"] = False
+    if cue is not None and gt is not None and cue.pixels is not None and len(cue.pixels):
+        u = np.clip(np.rint(cue.pixels[:, 0]).astype(int), 0, gt.mask.shape[1] - 1)
+        v = np.clip(np.rint(cue.pixels[:, 1]).astype(int), 0, gt.mask.shape[0] - 1)
+        out["photos_real"] = bool(gt.mask[v, u].mean() >= 0.5)
+    if cue is not None:
+        out["photos_height_m"] = float(cue.height_m)
+    if gt is not None:
+        out["gt_height_m"] = float(gt.height_m)
+    pc = floor_from_planes(recon.planes)
+    out["planes_found"] = pc is not None
+    out["planes_real"] = False
+    if pc is not None and gt is not None and recon.views[0].labels is not None:
+        on = recon.views[0].labels == pc.plane_id
+        out["planes_real"] = bool(on.any() and gt.mask[on].mean() >= 0.5)
+    out["fused"] = bool(recon.floor_scale and recon.floor_scale["factor"] != 1.0)
+    if gt is not None:
+        out["instances_after"], ids = _floor_instances(recon.views[0].labels, gt)
+        out["normal_deg_after"] = _floor_normal_deg(recon, ids, gt)
+        if cue is not None and options.merge.floor:  # the same primitives without the floor merge
+            no_floor = options.model_copy(update={"merge": options.merge.model_copy(update={"floor": False})})
+            build_planes(recon, no_floor, backend=render_backend)
+            out["instances_before"], ids = _floor_instances(recon.views[0].labels, gt)
+            out["normal_deg_before"] = _floor_normal_deg(recon, ids, gt)
+        else:
+            out["instances_before"], out["normal_deg_before"] = (
+                out["instances_after"],
+                out["normal_deg_after"],
+            )
+    return out
+
+
+def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dict, gt_fl=False) -> None:
     """One pair through the product pipeline in one mode: pose, depth (both views) and segmentation."""
     import torch
 
@@ -200,6 +298,9 @@ def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dic
             if labels is None:
                 raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
             acc.seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
+    if gt_fl is not False and recon is not None and p.depth[0] is not None:  # last: it re-merges the planes
+        row["floor"] = _floor_row(recon, p, gt_fl, options, render_backend)
+        acc.floor.append(row["floor"])
 
 
 def _baselines(p: EvalPair, acc: dict[str, _Acc], row: dict) -> None:
@@ -254,6 +355,31 @@ def format_table(result: dict) -> str:
             f"{f(p.get('translation_median_m'))} | {f(p.get('translation_angle_median_deg'), 1)} | "
             f"{f(s.get('RI'))} | {f(s.get('VOI'))} | {f(s.get('SC'))} | {m['failures']} | "
             f"{f(m['seconds_per_pair'], 2)} |"
+        )
+    return "\n".join(lines)
+
+
+def format_floor_table(result: dict) -> str:
+    """The floor table of docs/quality.md (plana3r eval --floor-prior)."""
+    head = (
+        "| method | pairs with GT depth | GT floor | floor found (photos) | real | floor found (planes) | "
+        "real | fused | scale ratio median | within 15 % | metric transl. error median (m) | view-1 AbsRel | "
+        "floor instances before → after | floor normal error before → after (°) |"
+    )
+    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 14]
+    f = _fmt
+    for name, m in result["methods"].items():
+        fl = m.get("floor")
+        if fl is None:
+            continue
+        p, d = m.get("pose", {}), m.get("depth_view1", {})
+        lines.append(
+            f"| {name} | {fl['pairs']} | {fl['gt_floor']} | {fl['photos_found']} | {fl['photos_real']} | "
+            f"{fl['planes_found']} | {fl['planes_real']} | {fl['fused']} | "
+            f"{f(m.get('depth', {}).get('scale_ratio_median'))} | {f(m.get('scale_within_15'), 2)} | "
+            f"{f(p.get('translation_median_m'))} | {f(d.get('abs_rel'))} | "
+            f"{f(fl['instances_before'], 1)} → {f(fl['instances_after'], 1)} | "
+            f"{f(fl['normal_deg_before'], 1)} → {f(fl['normal_deg_after'], 1)} |"
         )
     return "\n".join(lines)
 

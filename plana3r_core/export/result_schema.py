@@ -109,6 +109,7 @@ class PlaneSummary(_Model):
     )
     num_primitives: int = Field(ge=1)
     pixel_count: dict[str, int] = Field(description="view index (as a string) -> labelled pixels")
+    floor: bool = Field(False, description="this instance is the floor found in the photos (top-level floor)")
 
     @field_validator("normal")
     @classmethod
@@ -137,6 +138,27 @@ class Conventions(_Model):
     normal_png: str = "uint8 RGB = (n + 1) / 2 * 255, camera-k frame, 0 = invalid"
 
 
+class FloorSummary(_Model):
+    """The floor found in pair (0, 1)'s triangulated matches (docs/twoview.md, "The floor")."""
+
+    plane: int | None = Field(description="id of the plane instance marked floor (null: no instance kept)")
+    camera_height_m: float = Field(gt=0, description="camera 1's height above the floor, final scale")
+    normal: Vec3 = Field(description="unit floor normal in camera-1 frame, facing up (the camera)")
+    confidence: float = Field(ge=0, le=1, description="area and fit-residual confidence of the cue")
+    support: int = Field(ge=0, description="triangulated inlier matches on the floor")
+
+
+class ScaleSummary(_Model):
+    """The metric scale before and after the floor fusion (options.floor_prior)."""
+
+    network_baseline_m: float = Field(description="pair (0, 1) baseline from the network's scale")
+    fused_baseline_m: float = Field(description="the same after the floor fusion (= network when not fused)")
+    factor: float = Field(gt=0, description="fused / network: the factor applied to every length")
+    floor_factor: float | None = Field(None, description="prior camera height / measured height")
+    floor_weight: float = Field(ge=0, le=1, description="the floor's share of the weighted geometric mean")
+    reason: str = Field(description="network+floor, no floor, or why the floor was refused")
+
+
 class ResultSummary(_Model):
     """result.json."""
 
@@ -147,6 +169,12 @@ class ResultSummary(_Model):
     planes: list[PlaneSummary]
     counts: Counts
     timings_ms: dict[str, float] = Field(default_factory=dict)
+    scale_source: Literal["network", "network+floor"] = Field(
+        "network",
+        description="where the metric scale came from: network+floor when the floor fusion moved it",
+    )
+    scale: ScaleSummary | None = Field(None, description="the scale before and after the floor fusion")
+    floor: FloorSummary | None = Field(None, description="the floor found in the photos, or null")
 
     @model_validator(mode="after")
     def _check(self) -> ResultSummary:

@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from plana3r_core.export.result_schema import Counts, PlaneSummary, ResultSummary, TwoViewSummary, ViewSummary
+from plana3r_core.export.result_schema import (
+    Counts,
+    FloorSummary,
+    PlaneSummary,
+    ResultSummary,
+    ScaleSummary,
+    TwoViewSummary,
+    ViewSummary,
+)
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.reconstruction import Reconstruction
 
@@ -47,6 +55,7 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
             boundary=[[round(float(x), 6) for x in pt] for pt in p.boundary],
             num_primitives=len(p.members),
             pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
+            floor=bool(getattr(p, "floor", False)),
         )
         for p in recon.planes
     ]
@@ -55,7 +64,17 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
         views=len(views), primitives=len(recon.primitives), primitives_assigned=assigned, planes=len(planes)
     )
     timings = {k: round(float(v), 3) for k, v in recon.timings_ms.items()}
-    return ResultSummary(model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings)
+    fl = recon.floor
+    floor = None if fl is None else FloorSummary(
+        plane=fl.plane_id, camera_height_m=float(fl.height_m), normal=[float(x) for x in fl.normal],
+        confidence=float(fl.confidence), support=int(fl.support),
+    )  # fmt: skip
+    scale = None if recon.floor_scale is None else ScaleSummary(**recon.floor_scale)
+    fused = scale is not None and scale.factor != 1.0
+    return ResultSummary(
+        model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings,
+        scale_source="network+floor" if fused else "network", scale=scale, floor=floor,
+    )  # fmt: skip
 
 
 def summary_json(recon: Reconstruction) -> bytes:

@@ -68,6 +68,7 @@ class PlaneInstance:
     boundary: np.ndarray  # [B, 3] outer boundary polygon of the union (largest part), in the plane
     centroid: np.ndarray  # [3] area-weighted centroid of the member centres, projected on the plane
     pixel_counts: dict[int, int] = field(default_factory=dict)  # view index -> labelled pixels
+    floor: bool = False  # the floor found in the photos (`floor_members`)
 
     def distance(self, X: np.ndarray) -> np.ndarray:
         """Signed distances of points [..., 3] to the plane."""
@@ -291,8 +292,33 @@ def _relabel(labels: np.ndarray) -> tuple[np.ndarray, int]:
     return inv.astype(np.int64), len(uniq)
 
 
-def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> MergeResult:
-    """Merge primitives (any frame; typically frame 0) into plane instances.  See the module docstring."""
+FLOOR_DEPTH_REL = 0.10  # floor merge: |camera-1 ray depth of the centre / the floor's along that ray - 1|
+FLOOR_NORMAL_DEG = 15.0  # floor merge: normal within this of the floor's
+FLOOR_GROUP_SHARE = 0.5  # floor merge: a merged group joins the floor when this share of its area is on it
+
+
+def floor_members(prims: Primitives, normal: np.ndarray, height: float) -> np.ndarray:
+    """[P] bool: the primitives (frame 0) that lie on the floor n·X + height = 0 (n up, camera-1 frame).
+
+    A primitive is on the floor when its normal is within FLOOR_NORMAL_DEG of the floor's and its centre's
+    depth along the ray from camera 1 is within FLOOR_DEPTH_REL of the floor's depth along that ray (a depth
+    tolerance, relative as the depth errors are)."""
+    g = _geometry(prims)
+    n = np.asarray(normal, np.float64)
+    nc = g.C @ n  # < 0 below camera 1
+    t = np.where(nc < -1e-9, -height / np.minimum(nc, -1e-9), np.inf)  # floor hit = t * centre
+    near = np.abs(1.0 / t - 1.0) <= FLOOR_DEPTH_REL
+    return near & (g.N @ n >= np.cos(np.radians(FLOOR_NORMAL_DEG)))
+
+
+def merge_primitives(
+    prims: Primitives, options: MergeOptions | None = None, floor: np.ndarray | None = None
+) -> MergeResult:
+    """Merge primitives (any frame; typically frame 0) into plane instances.  See the module docstring.
+
+    floor: [P] bool, the primitives on the floor (`floor_members`): after both passes, every group with at
+    least FLOOR_GROUP_SHARE of its area on the floor (a lone primitive on the floor included) joins one group,
+    whose instance is marked `floor`."""
     opt = options or MergeOptions()
     g = _geometry(prims)
     if len(g.C) == 0:
@@ -304,7 +330,17 @@ def merge_primitives(prims: Primitives, options: MergeOptions | None = None) -> 
     i, j, ncos = _adjacent_pairs(g, min(cos1, cos2), opt.distance_m)
     labels, G = _coarse_groups(g, i, j, ncos, cos1, opt.distance_m)
     labels, G = _fine_groups(g, i, j, labels, G, cos2, opt.fine_distance_m)
-    return _finish(prims, g, labels, G, opt)
+    if floor is not None and floor.any():  # groups mostly on the floor (by area) and floor singletons join it
+        on = np.bincount(labels, g.area * floor, G) / np.maximum(np.bincount(labels, g.area, G), 1e-12)
+        joins = on[labels] >= FLOOR_GROUP_SHARE
+        labels, G = _relabel(np.where(joins, G, labels))
+        floor = joins
+    out = _finish(prims, g, labels, G, opt)
+    if floor is not None and floor.any():
+        ids = np.unique(out.primitive_plane[floor])
+        for p in out.planes:
+            p.floor = bool(ids.size == 1 and p.id == ids[0] and ids[0] > 0)
+    return out
 
 
 def _adjacent_pairs(

@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 
 from plana3r_core.options import ReconstructOptions
-from plana3r_core.planes.merge import merge_primitives
+from plana3r_core.planes.merge import floor_members, merge_primitives
 from plana3r_core.planes.segment import segment_view
 from plana3r_core.reconstruction import Reconstruction
 
@@ -39,7 +39,12 @@ def build_planes(
 
     t0 = time.perf_counter()
     report("merge", 0.0)
-    merged = merge_primitives(recon.primitives, options.merge)
+    floor = None
+    if recon.floor is not None and options.merge.floor:  # the floor found in the photos: one instance
+        floor = floor_members(recon.primitives, recon.floor.normal, recon.floor.height_m)
+    merged = merge_primitives(recon.primitives, options.merge, floor)
+    if recon.floor is not None:
+        recon.floor.plane_id = next((p.id for p in merged.planes if p.floor), None)
     recon.planes = merged.planes
     recon.primitive_plane = merged.primitive_plane
     recon.plane_primitives = merged.flattened

@@ -270,3 +270,28 @@ def test_adjacency_shortcut_equals_the_full_test(seed, scale, max_tilt_deg):
     fast = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, off_plane)
     np.testing.assert_array_equal(fast, _touches(g, i, j, ADJACENCY_GAP_M, off_plane))
     assert fast.any() and not fast.all()  # both outcomes occur
+
+
+def test_floor_pieces_merge_into_one_instance_marked_floor():
+    from plana3r_core.planes.merge import floor_members
+
+    # two floor pieces 1.4 m below camera 1 with a 0.4 m gap (not adjacent: two instances without the floor),
+    # one of them 4 cm off, a low table top 0.7 m below and a wall
+    up = dict(u=(1, 0, 0), v=(0, 0, 1))  # u × v = (0, -1, 0): facing up, to the camera
+    a = scenes.tile_patch(scenes.Patch(center=(-1.0, 1.4, 3.0), width=1.2, height=1.5, **up), 3, 3)
+    b = scenes.tile_patch(scenes.Patch(center=(0.8, 1.44, 3.0), width=1.2, height=1.5, **up), 3, 3, cell0=9)
+    table = scenes.tile_patch(scenes.Patch(center=(0.8, 0.7, 2.0), width=0.6, height=0.4, **up), 1, 1, cell0=18)
+    wall = scenes.tile_patch(scenes.Patch(center=(0.0, 0.2, 5.0), u=(1, 0, 0), v=(0, -1, 0), width=3.0,
+                                          height=2.0), 2, 2, cell0=19)  # fmt: skip
+    prims = scenes.to_primitives([a, b, table, wall])
+    on = floor_members(prims, np.array([0.0, -1.0, 0.0]), 1.4)
+    assert on[:18].all() and not on[18:].any()
+    before = merge_primitives(prims)
+    assert len({int(x) for x in before.primitive_plane[:18]}) == 2 and not any(p.floor for p in before.planes)
+    after = merge_primitives(prims, floor=on)
+    ids = {int(x) for x in after.primitive_plane[:18]}
+    assert len(ids) == 1 and ids != {0}
+    floor = [p for p in after.planes if p.floor]
+    assert len(floor) == 1 and floor[0].id in ids and len(floor[0].members) == 18
+    assert after.primitive_plane[18] not in ids and after.primitive_plane[19] not in ids
+    assert len(after.planes) == len(before.planes) - 1
