@@ -68,16 +68,16 @@ def test_a_photo_pitched_beyond_the_upright_tolerance_has_no_floor() -> None:
 
 def test_tabletop_close_up_is_not_taken_for_the_floor() -> None:
     rng = np.random.default_rng(2)
-    # 0.5 m above a 1.2 x 0.8 m table top, looking down 45°, objects standing on it; no floor in view
-    top = _rect(rng, 600, (-0.6, 0.6), 0.5, (0.1, 0.9))
-    box = _rect(rng, 150, (-0.2, 0.1), (0.3, 0.5), 0.6)  # a box's front face on the table
-    X = _view(np.concatenate([top, box]), 45.0, rng)
-    cue = floor_from_points(X)  # the table is the lowest plane seen ...
-    fusion = fuse_scale(cue)  # ... but the camera height it implies is refused
-    assert cue is None or cue.height_m < 0.6
+    # 0.5 m above a 1.6 x 1.2 m table top, looking down 30° (within the upright tolerance), a box standing on
+    # it; no floor in view: the table is the lowest plane seen and passes the detector's tests ...
+    top = _rect(rng, 800, (-0.8, 0.8), 0.5, (0.2, 1.4))
+    box = _rect(rng, 150, (-0.2, 0.1), (0.3, 0.5), 0.8)  # a box's front face on the table
+    X = _view(np.concatenate([top, box]), 30.0, rng)
+    cue = floor_from_points(X)
+    assert cue is not None and cue.height_m == pytest.approx(0.5, rel=0.05)
+    fusion = fuse_scale(cue)  # ... but the camera height it implies (0.5 m against the prior) is refused
+    assert fusion.floor_factor > MAX_FACTOR
     assert fusion.factor == 1.0 and fusion.weight == 0.0
-    if cue is not None:
-        assert fusion.floor_factor > MAX_FACTOR
 
 
 def test_photo_with_no_floor_leaves_the_scale_unchanged() -> None:
