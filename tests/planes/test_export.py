@@ -281,3 +281,28 @@ def test_rectangle_corners_equal_the_signed_radius_products_bit_for_bit():
     local = signs[None] * r[:, None, :]
     expected = C[:, None, :] + (R[:, None, :, 0] * local[:, :, 0:1] + R[:, None, :, 1] * local[:, :, 1:2])
     np.testing.assert_array_equal(rectangle_corners(C, R, r), expected)
+
+
+def test_result_json_carries_the_floor_and_the_scale():
+    from planes_fixtures import room_reconstruction
+
+    from plana3r_core.planes.stage import build_planes
+    from plana3r_core.twoview.floor import FloorCue
+
+    recon = room_reconstruction()
+    recon.floor = FloorCue(np.array([0.0, -1.0, 0.0]), 1.2, "photos", 40, 0.4, 0.01, 3.0, 0.9)
+    recon.floor_scale = {"network_baseline_m": 0.3, "fused_baseline_m": 0.33, "factor": 1.1,
+                         "floor_factor": 1.2, "floor_weight": 0.5, "reason": "network+floor"}  # fmt: skip
+    build_planes(recon, ReconstructOptions(), backend="reference")
+    doc = json.loads(build_summary(recon).model_dump_json())
+    ResultSummary.model_validate(doc)
+    floors = [p for p in doc["planes"] if p["floor"]]
+    assert len(floors) == 1 and doc["floor"]["plane"] == floors[0]["id"]
+    assert floors[0]["normal"][1] < -0.99 and floors[0]["offset"] == pytest.approx(1.2, abs=0.02)
+    assert doc["floor"]["camera_height_m"] == pytest.approx(1.2)
+    assert doc["scale_source"] == "network+floor" and doc["scale"]["factor"] == pytest.approx(1.1)
+    recon.floor, recon.floor_scale = None, None
+    build_planes(recon, ReconstructOptions(), backend="reference")
+    doc = json.loads(build_summary(recon).model_dump_json())
+    assert doc["floor"] is None and doc["scale"] is None and doc["scale_source"] == "network"
+    assert not any(p["floor"] for p in doc["planes"])

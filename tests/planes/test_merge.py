@@ -280,7 +280,9 @@ def test_floor_pieces_merge_into_one_instance_marked_floor():
     up = dict(u=(1, 0, 0), v=(0, 0, 1))  # u × v = (0, -1, 0): facing up, to the camera
     a = scenes.tile_patch(scenes.Patch(center=(-1.0, 1.4, 3.0), width=1.2, height=1.5, **up), 3, 3)
     b = scenes.tile_patch(scenes.Patch(center=(0.8, 1.44, 3.0), width=1.2, height=1.5, **up), 3, 3, cell0=9)
-    table = scenes.tile_patch(scenes.Patch(center=(0.8, 0.7, 2.0), width=0.6, height=0.4, **up), 1, 1, cell0=18)
+    table = scenes.tile_patch(
+        scenes.Patch(center=(0.8, 0.7, 2.0), width=0.6, height=0.4, **up), 1, 1, cell0=18
+    )
     wall = scenes.tile_patch(scenes.Patch(center=(0.0, 0.2, 5.0), u=(1, 0, 0), v=(0, -1, 0), width=3.0,
                                           height=2.0), 2, 2, cell0=19)  # fmt: skip
     prims = scenes.to_primitives([a, b, table, wall])
