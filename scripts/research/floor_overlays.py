@@ -16,8 +16,6 @@ import io
 import sys
 from pathlib import Path
 
-import numpy as np
-
 
 def main() -> None:
     ap = argparse.ArgumentParser()
