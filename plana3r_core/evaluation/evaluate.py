@@ -280,6 +280,7 @@ def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dic
     row["pose"] = asdict(e)
     if recon is not None and any(d is not None for d in p.depth):
         acc.scale_ratio.append(_scale_ratio([recon.views[v].depth for v in range(2)], p.depth))
+        row["scale_ratio"] = acc.scale_ratio[-1]
     if recon is not None and "twoview" in recon.views[1].extras:
         tv = recon.views[1].extras["twoview"]
         row["twoview"] = {

@@ -3,8 +3,8 @@
     python scripts/research/floor_overlays.py --data split:../shared/data/real --set hololens_dvmvs \
         --count 2 --out docs/img
 
-Runs the product pipeline (defaults) on the set's pairs in order and keeps the first `--count` pairs on which
-the photos gave a floor that is the real one (GT depth, `evaluation.floor.gt_floor`) and the floor merge
+Runs the product pipeline (defaults) on the set's pairs in order (or only `--pairs`) and keeps the first
+`--count` pairs on which the photos gave a floor that is the real one (GT depth, `evaluation.floor.gt_floor`) and the floor merge
 changed the number of instances on the GT floor; writes `floor_<n>.png`: view 1's segmentation overlay
 without the floor merge (left) and with it (right), each 320 px wide, and prints the numbers.
 """
@@ -24,6 +24,9 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=2)
     ap.add_argument("--out", default="docs/img")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--pairs", default=None, help="comma-separated pair names (as in the eval JSON): only these"
+    )
     args = ap.parse_args()
 
     import torch
@@ -46,7 +49,13 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     kept = 0
-    for p in sets[0]:
+    refs = sets[0].refs
+    if args.pairs:
+        wanted = set(args.pairs.split(","))
+        refs = [
+            r for r in refs if any(w.endswith(f"{r.scene_dir.name}:{r.frame0}-{r.frame1}") for w in wanted)
+        ]
+    for p in type(sets[0])(sets[0].name, sets[0].description, refs, None):
         gt = gt_floor(p.depth[0], p.K[0])
         if gt is None:
             continue
