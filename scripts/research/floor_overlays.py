@@ -5,8 +5,8 @@
 
 Runs the product pipeline (defaults) on the set's pairs in order (or only `--pairs`) and keeps the first
 `--count` pairs on which the photos gave a floor (the GT depth has one, `evaluation.floor.gt_floor`) and
-the floor merge changed the number of instances on the GT floor; writes `floor_<n>.png`: view 1's segmentation overlay
-without the floor merge (left) and with it (right), each 320 px wide, and prints the numbers.
+the floor merge changed the number of instances on the GT floor; writes `floor_<n>.png`: view 1's
+segmentation overlay without the floor merge (left) and with it (right), each 320 px wide; prints the numbers.
 """
 
 from __future__ import annotations
