@@ -5,6 +5,8 @@ of the baselines (identity + median depth; SIFT + essential matrix) computed in 
 
 Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mode), or `--modes` for
 several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
+`--floor-prior`: every row with the floor prior off and on, plus the floor table (floors found and real,
+floor instances before / after the floor merge; docs/quality.md, "Run 9, 2026-12-21: the floor").
 
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one

@@ -53,7 +53,7 @@ def main() -> None:
     if args.pairs:
         wanted = set(args.pairs.split(","))
         refs = [
-            r for r in refs if any(w.endswith(f"{r.scene_dir.name}:{r.frame0}-{r.frame1}") for w in wanted)
+            r for r in refs if any(f"{r.scene_dir.name}:{r.frame0}-{r.frame1}".endswith(w) for w in wanted)
         ]
     for p in type(sets[0])(sets[0].name, sets[0].description, refs, None):
         gt = gt_floor(p.depth[0], p.K[0])
