@@ -1,14 +1,18 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
-    validate -> preprocess -> encode -> decode -> heads -> twoview -> refine -> render -> planes
+    validate -> preprocess -> encode -> decode -> heads -> twoview -> floor_scale -> refine -> render
+    -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
 batch (per network size).  `heads` runs the network's heads per pair (its pose, both views' primitives).
 `twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches with
 the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and moves the
-pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
-primitives against both photos of every pair whose pose came from the matches (`options.refine`).
+pair's second view's primitives onto that pose (re-registration) before chaining.  `floor_scale` finds the
+floor in pair (0, 1)'s triangulated matches (the planes stage merges the primitives on it) and, with
+`options.floor_prior`, fuses the metric scale with the camera's height above it (twoview.floor).
+`refine` optimises the primitives against both photos of every pair whose pose came from the matches
+(`options.refine`).
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
 single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
 draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
