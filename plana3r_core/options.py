@@ -20,6 +20,11 @@ class MergeOptions(BaseModel):
     fine_normal_angle_deg: float = Field(15.0, gt=0, le=90, description="fine pass: max normal angle")
     fine_distance_m: float = Field(0.05, gt=0, le=2.0, description="fine pass: max point-to-plane distance")
     min_area_m2: float = Field(0.01, ge=0, description="instances smaller than this are dropped")
+    floor: bool = Field(
+        True,
+        description="the primitives on the floor found in the photos merge into one instance "
+        "(docs/planes.md)",
+    )
 
 
 class ReconstructOptions(BaseModel):
@@ -47,4 +52,9 @@ class ReconstructOptions(BaseModel):
         True,
         description="N > 2 views: one bundle adjustment (pycolmap) over the pairs' tracks and one metric "
         "scale for the scene, in place of the pair-by-pair chain (docs/twoview.md, 'N views')",
+    )
+    floor_prior: bool = Field(
+        False,
+        description="fuse the network's metric scale with the camera's height above the floor found in the "
+        "photos (a prior fitted on the real training split); docs/twoview.md, 'The floor'",
     )

@@ -42,3 +42,7 @@ class Reconstruction:
     plane_primitives: Primitives | None = None  # `primitives` snapped onto their instance planes (merge)
     timings_ms: dict[str, float] = field(default_factory=dict)
     bundle: dict[str, Any] | None = None  # N > 2: the N-view step's report (twoview.bundle, summary())
+    floor: Any = (
+        None  # twoview.floor.FloorCue from the photos (final scale; plane_id set by the planes stage)
+    )
+    floor_scale: dict | None = None  # the floor fusion's numbers (options.floor_prior); None: not run

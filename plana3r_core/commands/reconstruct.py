@@ -97,6 +97,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="3+ images: chain the pair poses, no bundle adjustment (docs/twoview.md, N views)",
     )
+    parser.add_argument(
+        "--floor-prior",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="fuse the network's metric scale with the camera's height above the floor seen in the photos "
+        "(off by default: docs/quality.md, 'Run 9, 2026-12-21: the floor')",
+    )
 
 
 def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
@@ -165,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
             "pose": args.pose,
             "refine": args.refine,
             "bundle": args.bundle,
+            "floor_prior": args.floor_prior,
         }
         if args.g_th is not None:
             opts["g_th"] = args.g_th

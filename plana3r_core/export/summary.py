@@ -8,8 +8,10 @@ import torch
 from plana3r_core.export.result_schema import (
     BundleSummary,
     Counts,
+    FloorSummary,
     PlaneSummary,
     ResultSummary,
+    ScaleSummary,
     TwoViewSummary,
     ViewSummary,
 )
@@ -57,6 +59,7 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
             boundary=[[round(float(x), 6) for x in pt] for pt in p.boundary],
             num_primitives=len(p.members),
             pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
+            floor=bool(getattr(p, "floor", False)),
         )
         for p in recon.planes
     ]
@@ -65,10 +68,18 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
         views=len(views), primitives=len(recon.primitives), primitives_assigned=assigned, planes=len(planes)
     )
     timings = {k: round(float(v), 3) for k, v in recon.timings_ms.items()}
+    fl = recon.floor
+    floor = None if fl is None else FloorSummary(
+        plane=fl.plane_id, camera_height_m=float(fl.height_m), normal=[float(x) for x in fl.normal],
+        confidence=float(fl.confidence), support=int(fl.support),
+    )  # fmt: skip
+    scale = None if recon.floor_scale is None else ScaleSummary(**recon.floor_scale)
+    fused = scale is not None and scale.factor != 1.0
     bundle = BundleSummary(**recon.bundle) if recon.bundle is not None else None
     return ResultSummary(
-        model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle
-    )
+        model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle,
+        scale_source="network+floor" if fused else "network", scale=scale, floor=floor,
+    )  # fmt: skip
 
 
 def summary_json(recon: Reconstruction) -> bytes:
