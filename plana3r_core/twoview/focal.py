@@ -1,0 +1,300 @@
+"""A shared focal length from the matches, for views whose K is only a prior (docs/twoview.md, "Focal").
+
+    est = estimate_focal([matches_01, matches_12], size=(W, H), centre=(cx, cy))
+    f = est.focal_px if est.reliable else prior_focal  # est.reason says why (not)
+
+Model: every view of the group has the same unknown focal length f (square pixels, no skew) and the
+principal point `centre` (the image centre).  Two views with K = diag(f, f, 1) (+ centre) and a relative
+pose (R, t) satisfy u2ᵀ K⁻ᵀ [t]x R K⁻¹ u1 = 0; a wrong f leaves residuals that no (R, t) removes, so the
+number of essential-matrix inliers peaks near the true f.
+
+1. 1-D search: for `GRID_STEPS` focal lengths spaced evenly in log f between `MIN_FOCAL_FACTOR` and
+   `MAX_FOCAL_FACTOR` times the long side, an essential matrix per pair (OpenCV USAC_MAGSAC on normalised
+   coordinates with that f, threshold `INLIER_PX` pixels; at most `MAX_SEARCH_MATCHES` matches per pair);
+   its inliers are the matches whose Sampson distance (pixels) is at most `INLIER_PX`; the counts are summed
+   over the pairs.  The best f is the grid value with the most inliers, the curve smoothed over 3
+   neighbours first (RANSAC noise).
+2. Refinement with f free: from the best grid f and its poses, f (shared) and every pair's (R, t) minimise
+   the robust Sampson distance in pixels (soft-L1, scale `INLIER_PX`; `scipy.optimize.least_squares`), f
+   within `REFINE_RANGE` of the grid value.  The inliers at a grid f favour that f, so the refinement runs
+   `REFINE_ROUNDS` times, each on the matches within `REFINE_INLIER_PX` of the previous model.  Its
+   Gauss-Newton covariance gives the standard error of ln f (`log_sd`).
+3. Reliability (any failure keeps the prior, with the reason):
+   * fewer than `MIN_MATCHES` matches over the pairs, or fewer than `MIN_INLIERS` inliers at the best f;
+   * the best grid value at a bound of the search (the true f is probably outside it);
+   * a flat curve: the lower of the two (smoothed) inlier counts at f / `FLAT_RATIO` and f x `FLAT_RATIO`
+     is more than `FLAT_FRACTION` of the best count (the matches hardly prefer a focal length: a camera that
+     only turned or only moved, one plane, optical axes that meet);
+   * the median rotation-compensated parallax of the inliers below `MIN_PARALLAX_PX`;
+   * the refined f at a bound of its range, or its standard error above `MAX_LOG_SD`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plana3r_core.twoview.match import Matches
+
+log = logging.getLogger(__name__)
+
+MIN_FOCAL_FACTOR = 0.4  # search bounds: f / long side (horizontal field of view ≈ 103° for 4:3 ...)
+MAX_FOCAL_FACTOR = 2.5  # ... to ≈ 23°)
+GRID_STEPS = 25  # log-spaced focal lengths of the 1-D search (≈ 8 % apart)
+INLIER_PX = 1.0  # Sampson distance of an inlier (pixels), also the MAGSAC threshold
+CONFIDENCE = 0.999
+MAX_SEARCH_MATCHES = 1000  # the 1-D search uses at most this many matches per pair (evenly strided; time)
+MIN_MATCHES = 40  # matches over the pairs needed to try
+MIN_INLIERS = 40  # inliers at the best focal length
+FLAT_RATIO = 1.5  # the curve is tested at f / 1.5 and f x 1.5 ...
+FLAT_FRACTION = 0.97  # ... where at least one count must drop below this fraction of the best
+MIN_PARALLAX_PX = 2.0  # median rotation-compensated parallax of the inliers (angle x f) at least this
+REFINE_RANGE = 1.5  # the refinement may move f by at most this factor from the best grid value
+REFINE_ROUNDS = 3  # refinements, each on the inliers of the previous one's model
+REFINE_INLIER_PX = 2.0  # ... Sampson distance (pixels) of those inliers
+MAX_LOG_SD = 0.15  # standard error of ln f from the refinement above this (≈ 15 %): not determined
+
+SOURCE = "matches"  # intrinsics_source of a view whose focal length was estimated here
+
+
+@dataclass
+class FocalEstimate:
+    """What the matches say about the shared focal length of a group of views."""
+
+    reliable: bool
+    reason: str  # why it is (not) used; human-readable
+    focal_px: float | None = None  # refined focal length (None when no estimate at all)
+    grid_focal_px: float | None = None  # best value of the 1-D search
+    log_sd: float | None = None  # standard error of ln(focal_px) from the refinement
+    inliers: int = 0  # inliers at the best grid focal length (all pairs)
+    matches: int = 0
+    pairs: int = 0
+    curve: list[tuple[float, int]] = field(default_factory=list)  # (focal, inliers) of the search
+
+    def summary(self, prior_focal_px: float) -> dict:
+        """JSON-friendly fields for a view's extras / result.json (`views[k].focal_estimate`)."""
+        return {
+            "used": self.reliable,
+            "reason": self.reason,
+            "focal_px": self.focal_px,
+            "prior_focal_px": float(prior_focal_px),
+            "inliers": self.inliers,
+            "matches": self.matches,
+            "pairs": self.pairs,
+        }
+
+
+def _skew(t: np.ndarray) -> np.ndarray:
+    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3) + _skew(w)
+    k = _skew(w / th)
+    return np.eye(3) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)
+
+
+def _normalised(p: np.ndarray, f: float, centre: tuple[float, float]) -> np.ndarray:
+    return (p - np.asarray(centre)) / f
+
+
+def sampson_px(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, f: float, centre) -> np.ndarray:
+    """Sampson distances in pixels of pixel correspondences under the essential matrix E with K(f, centre).
+
+    With square pixels the pixel Sampson distance of F = K⁻ᵀ E K⁻¹ is f times the normalised one."""
+    x1 = np.c_[_normalised(p1, f, centre), np.ones(len(p1))]
+    x2 = np.c_[_normalised(p2, f, centre), np.ones(len(p2))]
+    Ex1 = x1 @ E.T
+    Etx2 = x2 @ E
+    num = np.einsum("ij,ij->i", x2, Ex1)
+    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
+    return f * num / np.sqrt(np.maximum(den, 1e-30))
+
+
+def _essential(m: Matches, f: float, centre) -> np.ndarray | None:
+    import cv2
+
+    x1, x2 = _normalised(m.p1, f, centre), _normalised(m.p2, f, centre)
+    try:
+        E, _ = cv2.findEssentialMat(
+            x1, x2, np.eye(3), method=cv2.USAC_MAGSAC, prob=CONFIDENCE, threshold=INLIER_PX / f
+        )
+    except cv2.error as err:
+        log.debug("essential matrix failed: %s", err)
+        return None
+    if E is None or E.shape[0] < 3 or E.shape[1] != 3:
+        return None
+    return E[:3]
+
+
+def _inliers(m: Matches, f: float, centre) -> tuple[np.ndarray, np.ndarray | None]:
+    """Inlier mask (Sampson distance <= INLIER_PX) of the essential matrix found with focal f."""
+    E = _essential(m, f, centre)
+    if E is None:
+        return np.zeros(len(m), bool), None
+    return np.abs(sampson_px(E, m.p1, m.p2, f, centre)) <= INLIER_PX, E
+
+
+def _pose(E: np.ndarray, m: Matches, mask: np.ndarray, f: float, centre):
+    """(R, t) of E in front of both cameras (OpenCV's x2 = R x1 + t)."""
+    import cv2
+
+    x1, x2 = _normalised(m.p1[mask], f, centre), _normalised(m.p2[mask], f, centre)
+    _, R, t, _ = cv2.recoverPose(E, x1, x2, np.eye(3))
+    return R, t[:, 0] / max(np.linalg.norm(t), 1e-30)
+
+
+def _parallax_px(R: np.ndarray, m: Matches, mask: np.ndarray, f: float, centre) -> float:
+    a = np.c_[_normalised(m.p1[mask], f, centre), np.ones(int(mask.sum()))] @ R.T
+    b = np.c_[_normalised(m.p2[mask], f, centre), np.ones(int(mask.sum()))]
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    return float(np.median(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))) * f
+
+
+def _refine(f0: float, poses: list, sets: list[tuple[np.ndarray, np.ndarray]], centre, lo: float, hi: float):
+    """(f, [(R, t) per pair], standard error of ln f): the robust pixel Sampson error of `sets` minimised,
+    f shared and within [lo, hi]."""
+    from scipy.optimize import least_squares
+
+    bases = []
+    for _, t0 in poses:
+        e1 = np.cross(t0, [1.0, 0, 0] if abs(t0[0]) < 0.9 else [0, 1.0, 0])
+        e1 /= np.linalg.norm(e1)
+        bases.append((e1, np.cross(t0, e1)))
+
+    def unpack(p: np.ndarray):
+        out = []
+        for k, ((R0, t0), (e1, e2)) in enumerate(zip(poses, bases, strict=True)):
+            q = p[1 + 5 * k : 6 + 5 * k]
+            t = t0 + q[3] * e1 + q[4] * e2
+            out.append((_rodrigues(q[:3]) @ R0, t / np.linalg.norm(t)))
+        return math.exp(p[0]), out
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        f, rts = unpack(p)
+        return np.concatenate(
+            [sampson_px(_skew(t) @ R, p1, p2, f, centre) for (R, t), (p1, p2) in zip(rts, sets, strict=True)]
+        )
+
+    x0 = np.zeros(1 + 5 * len(poses))
+    lower, upper = np.full_like(x0, -np.inf), np.full_like(x0, np.inf)
+    lower[0], upper[0] = math.log(lo), math.log(hi)
+    x0[0] = min(max(math.log(f0), lower[0] + 1e-9), upper[0] - 1e-9)
+    res = least_squares(residuals, x0, bounds=(lower, upper), loss="soft_l1", f_scale=INLIER_PX, method="trf",
+                        x_scale=np.r_[0.05, np.full(5 * len(poses), 1e-2)], max_nfev=100)  # fmt: skip
+    # standard error of log f: Gauss-Newton covariance (robust-loss Jacobian) x the residuals' robust variance
+    sigma_r = 1.4826 * float(np.median(np.abs(res.fun))) if res.fun.size else float("inf")
+    try:
+        cov = np.linalg.inv(res.jac.T @ res.jac)
+        sd = math.sqrt(max(float(cov[0, 0]), 0.0)) * sigma_r
+    except np.linalg.LinAlgError:
+        sd = float("inf")
+    f, rts = unpack(res.x)
+    return f, rts, sd
+
+
+def _strided(m: Matches, n: int) -> Matches:
+    if len(m) <= n:
+        return m
+    idx = np.linspace(0, len(m) - 1, n).round().astype(int)
+    return Matches(m.p1[idx], m.p2[idx], m.keypoints)
+
+
+def focal_grid(long_side: float) -> np.ndarray:
+    """The focal lengths (pixels) of the 1-D search for images with this long side."""
+    return long_side * np.geomspace(MIN_FOCAL_FACTOR, MAX_FOCAL_FACTOR, GRID_STEPS)
+
+
+def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tuple[float, float]
+                   ) -> FocalEstimate:  # fmt: skip
+    """The shared focal length (pixels) of views of `size` (W, H) and principal point `centre`, from the
+    matches of one or more pairs among them (pixel coordinates of the images as used)."""
+    import cv2
+
+    cv2.setRNGSeed(0)
+    pairs = [m for m in matches if len(m) >= 8]
+    total = sum(len(m) for m in matches)
+    est = FocalEstimate(False, "", matches=total, pairs=len(pairs))
+    if total < MIN_MATCHES or not pairs:
+        est.reason = f"too few matches ({total} < {MIN_MATCHES})"
+        return est
+    grid = focal_grid(max(size))
+    search = [_strided(m, MAX_SEARCH_MATCHES) for m in pairs]
+    counts = np.zeros(len(grid))
+    for i, f in enumerate(grid):
+        counts[i] = sum(int(_inliers(m, f, centre)[0].sum()) for m in search)
+    est.curve = [(float(f), int(c)) for f, c in zip(grid, counts, strict=True)]
+    smooth = np.convolve(np.r_[counts[0], counts, counts[-1]], np.ones(3) / 3, mode="valid")
+    best = int(np.argmax(smooth))
+    f_grid = float(grid[best])
+    est.grid_focal_px = f_grid
+    # the inliers and poses at the best focal length (the raw count's best of the 3 neighbours)
+    j = best + int(np.argmax(counts[max(best - 1, 0) : best + 2])) - (1 if best > 0 else 0)
+    found = [_inliers(m, float(grid[j]), centre) for m in pairs]
+    masks = [mask for mask, _ in found]
+    est.inliers = int(sum(mask.sum() for mask in masks))
+    if est.inliers < MIN_INLIERS:
+        est.reason = f"too few inliers at the best focal length ({est.inliers} < {MIN_INLIERS})"
+        return est
+    if best in (0, len(grid) - 1):
+        est.reason = (
+            f"the inliers peak at the bound of the search ({f_grid:.0f} px; searched "
+            f"{grid[0]:.0f}-{grid[-1]:.0f} px)"
+        )
+        return est
+    side = np.interp(np.log([f_grid / FLAT_RATIO, f_grid * FLAT_RATIO]), np.log(grid), smooth)
+    if side.min() > FLAT_FRACTION * smooth[best]:
+        est.reason = (
+            f"flat inlier curve: {side.min():.0f} inliers at f/{FLAT_RATIO} or f x {FLAT_RATIO} against "
+            f"{smooth[best]:.0f} at {f_grid:.0f} px (the focal length is not determined)"
+        )
+        return est
+    fj = float(grid[j])
+    poses, sets, parallax, used = [], [], [], []
+    for m, (mask, E) in zip(pairs, found, strict=True):
+        if E is None or mask.sum() < 8:
+            continue
+        used.append(m)
+        R, t = _pose(E, m, mask, fj, centre)
+        poses.append((R, t))
+        sets.append((m.p1[mask], m.p2[mask]))
+        parallax.append(_parallax_px(R, m, mask, fj, centre))
+    if not poses or max(parallax) < MIN_PARALLAX_PX:
+        est.reason = (
+            f"too little parallax ({max(parallax, default=0.0):.1f} px < {MIN_PARALLAX_PX}: the camera only "
+            "turned, the focal length is not determined by the matches)"
+        )
+        return est
+    lo = max(grid[0], f_grid / REFINE_RANGE)
+    hi = min(grid[-1], f_grid * REFINE_RANGE)
+    f = fj
+    # the inliers at a grid f favour that f: each round re-selects them at the previous round's model
+    for _ in range(REFINE_ROUNDS):
+        f, poses, sd = _refine(f, poses, sets, centre, lo, hi)
+        sets = []
+        for m, (R, t) in zip(used, poses, strict=True):
+            keep = np.abs(sampson_px(_skew(t) @ R, m.p1, m.p2, f, centre)) <= REFINE_INLIER_PX
+            sets.append((m.p1[keep], m.p2[keep]))
+    est.focal_px = f
+    est.log_sd = sd
+    if f <= lo * 1.001 or f >= hi / 1.001:
+        est.reason = f"the refinement went to its bound ({f:.0f} px from {fj:.0f} px)"
+        return est
+    if not sd <= MAX_LOG_SD:
+        est.reason = (
+            f"focal length poorly determined ({f:.0f} px, standard error {100 * sd:.0f} % > "
+            f"{100 * MAX_LOG_SD:.0f} %)"
+        )
+        return est
+    est.reliable = True
+    est.reason = (
+        f"{est.inliers} inliers at {f_grid:.0f} px, refined to {f:.0f} px (standard error {100 * sd:.1f} %)"
+    )
+    return est
