@@ -43,3 +43,8 @@ class ReconstructOptions(BaseModel):
         "'network' (the network alone); see docs/twoview.md",
     )
     refine: bool = Field(True, description="test-time plane refinement against both photos (docs/twoview.md)")
+    focal_from_matches: bool = Field(
+        True,
+        description="views whose intrinsics are only the prior (intrinsics_source 'prior') get a shared "
+        "focal length estimated from the image matches, when the matches determine it (docs/twoview.md)",
+    )

@@ -1,6 +1,6 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
-    validate -> preprocess -> encode -> decode -> heads -> twoview -> refine -> render -> planes
+    validate -> focal -> preprocess -> encode -> decode -> heads -> twoview -> refine -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
@@ -8,7 +8,10 @@ batch (per network size).  `heads` runs the network's heads per pair (its pose, 
 `twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches with
 the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and moves the
 pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
-primitives against both photos of every pair whose pose came from the matches (`options.refine`).
+primitives against both photos of every pair whose pose came from the matches (`options.refine`).  `focal`
+(first, as it changes K) estimates a shared focal length from the matches for the views whose K is only the
+prior (`intrinsics_source` "prior", `options.focal_from_matches`; plana3r_core.twoview.focal); `twoview`
+reuses its matches.
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
 single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
 draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
@@ -39,6 +42,7 @@ logger = logging.getLogger(__name__)
 
 Progress = Callable[[str, float], None]
 MAX_VIEWS = 64
+INTRINSICS_SOURCES = ("given", "exif", "prior", "matches", "network")  # where a view's K came from
 
 
 class _Stages:
@@ -96,6 +100,9 @@ class _Run:
     twoview: list = field(default_factory=list)  # twoview.PairGeometry per pair (N > 1)
     T_1_from: list[Tensor] = field(default_factory=list)
     view_prims: list[Primitives | None] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)  # intrinsics_source per view
+    matches: dict = field(default_factory=dict)  # (a, b) -> twoview.Matches computed by the focal step
+    focal: dict = field(default_factory=dict)  # view -> FocalEstimate.summary() (views whose K was a prior)
 
     @property
     def n(self) -> int:
@@ -154,6 +161,58 @@ def _group_by_shape(items: Sequence[tuple[int, ...]]) -> dict[tuple[int, ...], l
     for i, key in enumerate(items):
         groups.setdefault(key, []).append(i)
     return groups
+
+
+def _sources(intrinsics_source: Sequence[str] | None, Ks: list[np.ndarray | None]) -> list[str]:
+    if intrinsics_source is None:
+        return ["network" if K is None else "given" for K in Ks]
+    out = list(intrinsics_source)
+    if len(out) != len(Ks):
+        raise ValueError(f"got {len(out)} intrinsics_source values for {len(Ks)} images (one per image)")
+    for i, (src, K) in enumerate(zip(out, Ks, strict=True)):
+        if src not in INTRINSICS_SOURCES:
+            raise ValueError(f"intrinsics_source[{i}] must be one of {INTRINSICS_SOURCES}, got {src!r}")
+        if src == "prior" and K is None:
+            raise ValueError(
+                f"intrinsics_source[{i}] is 'prior' but view {i} has no intrinsics (the prior K)"
+            )
+    return out
+
+
+def _focal(run: _Run) -> None:
+    """A shared focal length from the matches for the views whose K is only the prior (docs/twoview.md):
+    per image size, the adjacent pairs of such views; a reliable estimate replaces fx = fy of those views
+    (intrinsics_source "matches"), otherwise they keep the prior and the reason is recorded."""
+    if not run.options.focal_from_matches or run.n == 1 or "prior" not in run.sources:
+        return
+    from plana3r_core.twoview.focal import SOURCE, FocalEstimate, estimate_focal
+    from plana3r_core.twoview.match import match_images
+
+    groups = _group_by_shape([run.images[k].shape[:2] if s == "prior" else (-1,) for k, s in
+                              enumerate(run.sources)])  # fmt: skip
+    for key, views in groups.items():
+        if key == (-1,):
+            continue
+        pairs = [(a, b) for a, b in run.pairs if a in views and b in views]
+        paired = {k for p in pairs for k in p}
+        for k in set(views) - paired:
+            none = FocalEstimate(False, "no adjacent view with a prior focal length and the same image size")
+            run.focal[k] = none.summary(float(run.Ks[k][0, 0]))
+        if not pairs:
+            continue
+        with run.stages.timed("match"):
+            for a, b in pairs:
+                run.matches[(a, b)] = match_images(run.images[a], run.images[b])
+        K0 = run.Ks[min(paired)]
+        h, w = key
+        with run.stages.timed("focal"):
+            est = estimate_focal([run.matches[p] for p in pairs], (w, h), (float(K0[0, 2]), float(K0[1, 2])))
+        for k in paired:
+            run.focal[k] = est.summary(float(run.Ks[k][0, 0]))
+            if est.reliable:
+                K = run.Ks[k].copy()
+                K[0, 0] = K[1, 1] = est.focal_px
+                run.Ks[k], run.sources[k] = K, SOURCE
 
 
 def _preprocess(run: _Run) -> None:
@@ -263,7 +322,8 @@ def _twoview(run: _Run) -> None:
                 depths = (_network_depth(run, h.prims[0], a, eye), _network_depth(run, h.prims[1], b,
                           invert_pose(h.T_net)))  # fmt: skip
         geo = estimate_pair(run.images[a], run.images[b], run.k_uploaded(a), run.k_uploaded(b),
-                            h.T_net.cpu().numpy(), *depths, mode=run.options.pose)  # fmt: skip
+                            h.T_net.cpu().numpy(), *depths, mode=run.options.pose,
+                            matches=run.matches.get((a, b)))  # fmt: skip
         for name, ms in geo.timings_ms.items():
             run.stages.add(name, ms)
         run.twoview.append(geo)
@@ -342,6 +402,9 @@ def _render(run: _Run) -> list[ViewResult]:
             }
             if k > 0 and run.twoview:
                 extras["twoview"] = run.twoview[k - 1].summary()
+            extras["intrinsics_source"] = run.sources[k]
+            if k in run.focal:  # focal length from the matches (the view's K was the prior)
+                extras["focal_estimate"] = run.focal[k]
             views.append(
                 ViewResult(
                     index=k, width=W, height=H, K=K_up, T_1_from_k=run.T_1_from[k].cpu().numpy(), image=im,
@@ -364,6 +427,7 @@ def reconstruct(
     *,
     render_backend: str | None = None,
     max_output_side: int | None = MAX_OUTPUT_SIDE,
+    intrinsics_source: Sequence[str] | None = None,
 ) -> Reconstruction:
     """Reconstruct the scene seen by `images` (uint8 RGB [H, W, 3], as uploaded; N >= 1).
 
@@ -374,11 +438,15 @@ def reconstruct(
     render_backend: the renderer backend of every render, the views' and the planes' id renders
     (`plana3r_core.render.render_primitives`'s `backend`; None = compiled).
     max_output_side: long side of the per-view maps (`plana3r_core.inputs.resolution`; None = as uploaded).
+    intrinsics_source: per view, where its K came from: "given" | "exif" | "prior" | "matches" | "network"
+    (None: "given" for uploaded K, "network" for a FoV model); the views marked "prior" get a focal length
+    from the matches (`options.focal_from_matches`, docs/twoview.md).
     Returns poses T_1_from_k, primitives in camera 1's frame and per-view maps at the uploaded resolution
     (scaled down, with K, where the long side exceeds max_output_side).
     """
     options = options or ReconstructOptions(model=getattr(getattr(model, "config", None), "name", "tiny"))
     Ks = _validate(images, intrinsics, model)
+    sources = _sources(intrinsics_source, Ks)
     bounded = [bound_view(im, K, max_output_side) for im, K in zip(images, Ks, strict=True)]
     images, Ks = [b[0] for b in bounded], [b[1] for b in bounded]
     if options.model != model.config.name:
@@ -388,8 +456,8 @@ def reconstruct(
         )  # fmt: skip
     param = next(model.parameters())
     run = _Run(images, Ks, model, options, _Stages(progress, param.device), render_backend, param.device,
-               param.dtype)  # fmt: skip
-    for step in (_preprocess, _encode, _decode, _heads, _twoview, _refine):
+               param.dtype, sources=sources)  # fmt: skip
+    for step in (_focal, _preprocess, _encode, _decode, _heads, _twoview, _refine):
         step(run)
     recon = Reconstruction(
         model=model.config.name,

@@ -61,6 +61,22 @@ class TwoViewSummary(_Model):
     scale_points: int = Field(0, ge=0, description="depth ratios the scale was computed from (both views)")
 
 
+class FocalEstimateSummary(_Model):
+    """The focal length from the matches of a view whose K was only the prior (docs/twoview.md, "Focal")."""
+
+    used: bool = Field(description="true: K's fx = fy is the estimate (intrinsics_source 'matches'); false: "
+                       "the prior was kept")  # fmt: skip
+    reason: str = Field(description="why (the rule of docs/twoview.md that decided)")
+    focal_px: float | None = Field(None, description="the refined estimate (pixels of the images as used); "
+                                   "null when the search gave none")  # fmt: skip
+    prior_focal_px: float = Field(gt=0, description="the prior's focal length")
+    inliers: int = Field(
+        0, ge=0, description="essential-matrix inliers at the best focal length of the search"
+    )
+    matches: int = Field(0, ge=0, description="matches of the pairs the estimate used")
+    pairs: int = Field(0, ge=0, description="adjacent pairs the estimate used (shared focal length)")
+
+
 class ViewSummary(_Model):
     index: int = Field(ge=0, description="0-based view index (view 1 of the API is index 0)")
     width: int = Field(gt=0)
@@ -77,6 +93,14 @@ class ViewSummary(_Model):
     num_planes: int = Field(0, ge=0, description="plane instances labelled in this view's segmentation")
     twoview: TwoViewSummary | None = Field(
         None, description="views k > 0: how the pose relative to view k-1 was obtained (null for view 0)"
+    )
+    # focal length from the matches (intrinsics_source "matches"): views whose K was only the prior
+    intrinsics_source: Literal["given", "exif", "prior", "matches", "network"] = Field(
+        "given", description="where K came from (docs/api.md)"
+    )
+    focal_estimate: FocalEstimateSummary | None = Field(
+        None,
+        description="views whose K was the prior: the focal length from the matches, used or not and why",
     )
 
     @field_validator("K", "T_1_from_k", "translation_m", "quaternion_wxyz")

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from plana3r_core.export.result_schema import Counts, PlaneSummary, ResultSummary, TwoViewSummary, ViewSummary
+from plana3r_core.export.result_schema import (
+    Counts,
+    FocalEstimateSummary,
+    PlaneSummary,
+    ResultSummary,
+    TwoViewSummary,
+    ViewSummary,
+)
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.reconstruction import Reconstruction
 
@@ -34,6 +41,10 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
                 num_primitives=int(v.num_primitives),
                 num_planes=n_planes,
                 twoview=TwoViewSummary(**v.extras["twoview"]) if "twoview" in v.extras else None,
+                intrinsics_source=v.extras.get("intrinsics_source", "given"),
+                focal_estimate=FocalEstimateSummary(**v.extras["focal_estimate"])
+                if "focal_estimate" in v.extras
+                else None,
             )
         )
     planes = [

@@ -26,7 +26,12 @@ number of essential-matrix inliers peaks near the true f.
      is more than `FLAT_FRACTION` of the best count (the matches hardly prefer a focal length: a camera that
      only turned or only moved, one plane, optical axes that meet);
    * the median rotation-compensated parallax of the inliers below `MIN_PARALLAX_PX`;
-   * the refined f at a bound of its range, or its standard error above `MAX_LOG_SD`.
+   * the refined f at a bound of its range;
+   * a flat cost profile: with every pair's (R, t) re-fitted at f / `PROFILE_RATIO` and at f x
+     `PROFILE_RATIO` (same matches), the lower of the two robust costs is less than `MIN_PROFILE_RISE` above
+     the cost at f.  This is the test that matters on real and rendered photos: the standard error of ln f
+     from the Gauss-Newton covariance (`log_sd`) is reported but is too optimistic there (2 % on pairs 40 %
+     off), so only a value above `MAX_LOG_SD` rejects.
 """
 
 from __future__ import annotations
@@ -56,6 +61,8 @@ MIN_PARALLAX_PX = 2.0  # median rotation-compensated parallax of the inliers (an
 REFINE_RANGE = 1.5  # the refinement may move f by at most this factor from the best grid value
 REFINE_ROUNDS = 3  # refinements, each on the inliers of the previous one's model
 REFINE_INLIER_PX = 2.0  # ... Sampson distance (pixels) of those inliers
+PROFILE_RATIO = 1.2  # the cost profile is probed at f / 1.2 and f x 1.2 ...
+MIN_PROFILE_RISE = 0.3  # ... where the lower of the two costs must be at least 30 % above the cost at f
 MAX_LOG_SD = 0.15  # standard error of ln f from the refinement above this (≈ 15 %): not determined
 
 SOURCE = "matches"  # intrinsics_source of a view whose focal length was estimated here
@@ -70,6 +77,7 @@ class FocalEstimate:
     focal_px: float | None = None  # refined focal length (None when no estimate at all)
     grid_focal_px: float | None = None  # best value of the 1-D search
     log_sd: float | None = None  # standard error of ln(focal_px) from the refinement
+    profile_rise: float | None = None  # relative rise of the cost at f / PROFILE_RATIO or f x PROFILE_RATIO
     inliers: int = 0  # inliers at the best grid focal length (all pairs)
     matches: int = 0
     pairs: int = 0
@@ -158,7 +166,15 @@ def _parallax_px(R: np.ndarray, m: Matches, mask: np.ndarray, f: float, centre) 
     return float(np.median(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))) * f
 
 
-def _refine(f0: float, poses: list, sets: list[tuple[np.ndarray, np.ndarray]], centre, lo: float, hi: float):
+def _refine(
+    f0: float,
+    poses: list,
+    sets: list[tuple[np.ndarray, np.ndarray]],
+    centre,
+    lo: float,
+    hi: float,
+    fixed: bool = False,
+):
     """(f, [(R, t) per pair], standard error of ln f): the robust pixel Sampson error of `sets` minimised,
     f shared and within [lo, hi]."""
     from scipy.optimize import least_squares
@@ -183,6 +199,12 @@ def _refine(f0: float, poses: list, sets: list[tuple[np.ndarray, np.ndarray]], c
             [sampson_px(_skew(t) @ R, p1, p2, f, centre) for (R, t), (p1, p2) in zip(rts, sets, strict=True)]
         )
 
+    if fixed:  # (R, t) only, at f0: the profile of the cost over f
+        res = least_squares(
+            lambda q: residuals(np.r_[math.log(f0), q]), np.zeros(5 * len(poses)), loss="soft_l1",
+            f_scale=INLIER_PX, method="trf", x_scale=1e-2, max_nfev=100,
+        )  # fmt: skip
+        return float(res.cost), unpack(np.r_[math.log(f0), res.x])[1]
     x0 = np.zeros(1 + 5 * len(poses))
     lower, upper = np.full_like(x0, -np.inf), np.full_like(x0, np.inf)
     lower[0], upper[0] = math.log(lo), math.log(hi)
@@ -284,8 +306,20 @@ def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tu
             sets.append((m.p1[keep], m.p2[keep]))
     est.focal_px = f
     est.log_sd = sd
+    # the profile of the robust cost over f (the same matches, (R, t) re-fitted at each f)
+    cost, poses = _refine(f, poses, sets, centre, lo, hi, fixed=True)
+    side = min(
+        _refine(f * r, poses, sets, centre, lo, hi, fixed=True)[0] for r in (1 / PROFILE_RATIO, PROFILE_RATIO)
+    )
+    est.profile_rise = (side - cost) / max(cost, 1e-9)
     if f <= lo * 1.001 or f >= hi / 1.001:
         est.reason = f"the refinement went to its bound ({f:.0f} px from {fj:.0f} px)"
+        return est
+    if not est.profile_rise >= MIN_PROFILE_RISE:
+        est.reason = (
+            f"flat cost profile ({f:.0f} px): the robust Sampson cost at f/{PROFILE_RATIO} or f x "
+            f"{PROFILE_RATIO} is only {100 * est.profile_rise:.0f} % above (< {100 * MIN_PROFILE_RISE:.0f} %)"
+        )
         return est
     if not sd <= MAX_LOG_SD:
         est.reason = (

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plana3r_core.twoview.match import match_images
+from plana3r_core.twoview.match import Matches, match_images
 from plana3r_core.twoview.pose import (
     SOURCE_MATCHES,
     SOURCE_NETWORK,
@@ -104,11 +104,12 @@ def estimate_pair(
     depth1: DepthMap | None,
     depth2: DepthMap | None,
     mode: str = "auto",
+    matches: Matches | None = None,
 ) -> PairGeometry:
     """Pose of camera 2 relative to camera 1 from the photos, metric through the network's depth.
 
     K1, K2 in uploaded pixels; T_net the network's T_1_from_2; depth1, depth2 the network's depth in each
-    view (for the scale; None skips it)."""
+    view (for the scale; None skips it); matches: the pair's matches when already computed (focal step)."""
     if mode not in POSE_MODES:
         raise ValueError(f"pose mode must be one of {POSE_MODES}, got {mode!r}")
     T_net = np.asarray(T_net, np.float64)
@@ -116,7 +117,7 @@ def estimate_pair(
         return PairGeometry(T_net.copy(), SOURCE_NETWORK, "pose=network requested")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    m = match_images(image1, image2)
+    m = matches if matches is not None else match_images(image1, image2)
     timings["match"] = (time.perf_counter() - t0) * 1e3
     t0 = time.perf_counter()
     rel = estimate_pose(m, K1, K2, mode)
