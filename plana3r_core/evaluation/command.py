@@ -5,6 +5,8 @@ of the baselines (identity + median depth; SIFT + essential matrix) computed in 
 
 Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mode), or `--modes` for
 several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
+`--intrinsics true,prior,matches`: rows per mode with the true K, the prior instead of it, and the prior with
+the focal length from the matches (focal-length error and pose error).
 
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
@@ -34,6 +36,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--pose", default="auto", choices=["auto", "network", "matches"], help="pose mode (docs/twoview.md)")
     a("--refine", default=True, action=argparse.BooleanOptionalAction, help="test-time plane refinement")
     a(
+        "--intrinsics",
+        default=None,
+        help="rows per mode with the pairs' true K, the prior (1.2 x long side, centre) and the prior + the "
+        "focal length from the matches: comma-separated true,prior,matches (docs/twoview.md)",
+    )
+    a(
         "--modes",
         default=None,
         help="several pipeline modes as rows of one run, comma-separated POSE or POSE+refine "
@@ -54,6 +62,19 @@ def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]] | None:
     return modes
 
 
+def parse_intrinsics(args: argparse.Namespace) -> list[str] | None:
+    """The --intrinsics rows (evaluate.INTRINSICS); None without --intrinsics."""
+    from plana3r_core.evaluation.evaluate import INTRINSICS
+
+    if not args.intrinsics:
+        return None
+    kinds = [t.strip() for t in args.intrinsics.split(",") if t.strip()]
+    for k in kinds:
+        if k not in INTRINSICS:
+            raise ValueError(f"--intrinsics: {k!r} is not one of {', '.join(INTRINSICS)}")
+    return kinds
+
+
 def run(args: argparse.Namespace) -> int:
     import json
     import sys
@@ -64,7 +85,12 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.data.cameras import CameraConfig
     from plana3r_core.data.real import DataFormatError
     from plana3r_core.data.synthetic import SyntheticConfig
-    from plana3r_core.evaluation.evaluate import evaluate_set, format_pose_table, format_table
+    from plana3r_core.evaluation.evaluate import (
+        evaluate_set,
+        format_focal_table,
+        format_pose_table,
+        format_table,
+    )
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.model import get_config, load_model
     from plana3r_core.options import ReconstructOptions
@@ -73,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     try:
         modes = parse_modes(args)
+        intrinsics = parse_intrinsics(args)
         options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine)
         cfg = get_config(args.model)
         width = cfg.long_side
@@ -89,12 +116,15 @@ def run(args: argparse.Namespace) -> int:
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
-                         options=options)  # fmt: skip
+                         options=options, intrinsics=intrinsics)  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
+        if intrinsics:
+            sys.stdout.write(format_focal_table(r) + "\n\n")
         sys.stdout.flush()
     if args.json:
-        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "sets": results}
+        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "intrinsics": intrinsics,
+               "sets": results}  # fmt: skip
         Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
         log.info("wrote %s", args.json)
     return 0

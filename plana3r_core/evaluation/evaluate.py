@@ -47,6 +47,8 @@ class _Acc:
     translation_angle: bool = True
     constant_depth_m: float | None = None
     scale_ratio: list[float] = field(default_factory=list)  # per pair: median of pred / GT depth
+    focal_error: list[float] = field(default_factory=list)  # per pair: |f used / f true - 1| of view 1
+    focal_from_matches: int = 0  # pairs whose focal length came from the matches
 
     def summary(self) -> dict:
         out: dict = {"failures": self.failures, "seconds_per_pair": self.seconds / max(len(self.pose), 1)}
@@ -75,6 +77,13 @@ class _Acc:
                 ):
                     s.pop(k)
             out["pose"] = s
+        if self.focal_error:
+            fe = np.asarray(self.focal_error)
+            out["focal"] = {
+                "error_median": float(np.median(fe)), "error_mean": float(np.mean(fe)),
+                "within_10pct": float(np.mean(fe <= 0.1)), "from_matches": self.focal_from_matches,
+                "pairs": len(fe),
+            }  # fmt: skip
         if self.seg:
             out["segmentation"] = {k: float(np.mean([d[k] for d in self.seg])) for k in ("RI", "VOI", "SC")}
             out["segmentation"]["views"] = len(self.seg)
@@ -96,6 +105,22 @@ def mode_name(pose: str, refine: bool) -> str:
     return f"{MODEL} (pose={pose}, {'refine' if refine else 'no refine'})"
 
 
+INTRINSICS = ("true", "prior", "matches")  # --intrinsics: the pair's K / the prior / the prior + focal step
+PRIOR_FOCAL_FACTOR = 1.2  # the prior the true K is replaced with: f = 1.2 x the long side, the centre
+
+
+def prior_intrinsics(image: np.ndarray) -> np.ndarray:
+    """The prior K of an image whose K is unknown (COLMAP's: 1.2 x the long side, the image centre)."""
+    h, w = image.shape[:2]
+    f = PRIOR_FOCAL_FACTOR * max(w, h)
+    return np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
+
+
+def _intrinsics_variant(name: str, opts, kind: str):
+    """(method name, options, kind) of one --intrinsics row."""
+    return f"{name} [K={kind}]", opts.model_copy(update={"focal_from_matches": kind == "matches"}), kind
+
+
 def evaluate_set(
     model,
     pairs: PairSet,
@@ -104,9 +129,12 @@ def evaluate_set(
     options=None,
     with_baselines: bool = True,
     modes: list[tuple[str, bool]] | None = None,
+    intrinsics: list[str] | None = None,
 ) -> dict:
     """Evaluate `model` (in each (pose, refine) mode of `modes`; default: `options` as given) and the
-    baselines on every pair of `pairs`."""
+    baselines on every pair of `pairs`.  `intrinsics` (INTRINSICS): rows per mode with the pair's true K,
+    with the prior instead (`prior_intrinsics`, intrinsics_source "prior", no focal step) and with the prior
+    and the focal length from the matches (docs/twoview.md); None: the true K only."""
     from plana3r_core.options import ReconstructOptions
 
     options = options or ReconstructOptions(model=model.config.name)
@@ -114,6 +142,11 @@ def evaluate_set(
         mode_name(pose, refine): options.model_copy(update={"pose": pose, "refine": refine})
         for pose, refine in modes
     }  # fmt: skip
+    kinds = {name: "true" for name in variants}
+    if intrinsics:
+        rows_ = [_intrinsics_variant(name, opts, k) for name, opts in variants.items() for k in intrinsics]
+        variants = {n: o for n, o, _ in rows_}
+        kinds = {n: k for n, _, k in rows_}
     acc = {name: _Acc() for name in variants}
     acc |= {TRIVIAL: _Acc(translation_angle=False), CLASSICAL: _Acc(metric_translation=False)}
     gt_sub: list[np.ndarray] = []  # every 2nd GT pixel, for the constant-depth baseline
@@ -126,7 +159,7 @@ def evaluate_set(
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
         for name, opts in variants.items():
             sub = row.setdefault(name, {})
-            _model_pair(model, p, opts, render_backend, acc[name], sub)
+            _model_pair(model, p, opts, render_backend, acc[name], sub, kinds[name])
             if "error" in sub:  # also at the pair's level: one place to look for broken pairs
                 row.setdefault("error", sub["error"])
         for v in range(2):
@@ -159,17 +192,24 @@ def _scale_ratio(preds: list[np.ndarray], gts: list[np.ndarray | None]) -> float
     return float(np.median(r)) if r.size else float("nan")
 
 
-def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dict) -> None:
-    """One pair through the product pipeline in one mode: pose, depth (both views) and segmentation."""
+def _model_pair(
+    model, p: EvalPair, options, render_backend, acc: _Acc, row: dict, kind: str = "true"
+) -> None:
+    """One pair through the product pipeline in one mode: pose, depth (both views) and segmentation.
+    kind: the intrinsics given (INTRINSICS)."""
     import torch
 
     from plana3r_core.pipeline import reconstruct
 
+    K, sources = p.K, None
+    if kind != "true":
+        K, sources = [prior_intrinsics(im) for im in p.images], ["prior"] * len(p.images)
     t0 = time.perf_counter()
     recon = None
     try:
         with torch.inference_mode():
-            recon = reconstruct(p.images, p.K, model, options, render_backend=render_backend)
+            recon = reconstruct(p.images, K, model, options, render_backend=render_backend,
+                                intrinsics_source=sources)  # fmt: skip
     except (RuntimeError, ValueError) as err:  # one broken pair must not end the evaluation
         log.exception("%s: reconstruction failed", p.name)
         row["error"] = f"{type(err).__name__}: {err}"
@@ -182,6 +222,12 @@ def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dic
     row["pose"] = asdict(e)
     if recon is not None and any(d is not None for d in p.depth):
         acc.scale_ratio.append(_scale_ratio([recon.views[v].depth for v in range(2)], p.depth))
+    if recon is not None and kind != "true":  # the focal length used against the truth (same pixel grid)
+        v = recon.views[0]
+        f_rel = (v.K[0, 0] / v.width) / (p.K[0][0, 0] / p.images[0].shape[1])
+        acc.focal_error.append(abs(f_rel - 1))
+        acc.focal_from_matches += v.extras.get("intrinsics_source") == "matches"
+        row["focal"] = {"relative": f_rel, "estimate": v.extras.get("focal_estimate")}
     if recon is not None and "twoview" in recon.views[1].extras:
         tv = recon.views[1].extras["twoview"]
         row["twoview"] = {
@@ -253,6 +299,30 @@ def format_table(result: dict) -> str:
             f"{f(p.get('rotation_mean_deg'), 2)} | "
             f"{f(p.get('translation_median_m'))} | {f(p.get('translation_angle_median_deg'), 1)} | "
             f"{f(s.get('RI'))} | {f(s.get('VOI'))} | {f(s.get('SC'))} | {m['failures']} | "
+            f"{f(m['seconds_per_pair'], 2)} |"
+        )
+    return "\n".join(lines)
+
+
+def format_focal_table(result: dict) -> str:
+    """The focal-length table of docs/quality.md (rows with --intrinsics): pose and the focal length used."""
+    head = (
+        "| method | rot. median (°) | transl. direction median (°) | focal error median | focal error mean | "
+        "focal within 10 % | focal from the matches | failures | s/pair |"
+    )
+    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 9]
+    f = _fmt
+    for name, m in result["methods"].items():
+        p, fo = m.get("pose", {}), m.get("focal")
+        focal = (
+            f"{f(fo['error_median'])} | {f(fo['error_mean'])} | {f(fo['within_10pct'], 2)} | "
+            f"{fo['from_matches']}/{fo['pairs']}"
+            if fo
+            else ("0 | 0 | 1.00 | —" if name.endswith("[K=true]") else "— | — | — | —")
+        )
+        lines.append(
+            f"| {name} | {f(p.get('rotation_median_deg'), 2)} | "
+            f"{f(p.get('translation_angle_median_deg'), 1)} | {focal} | {m['failures']} | "
             f"{f(m['seconds_per_pair'], 2)} |"
         )
     return "\n".join(lines)

@@ -119,3 +119,32 @@ def test_a_failed_reconstruction_is_counted_not_fatal(monkeypatch) -> None:
     assert m["failures"] == 1 and "simulated failure" in r["per_pair"][0]["error"]
     assert m["depth"]["coverage"] == 0.0
     assert m["pose"]["rotation_mean_deg"] == pytest.approx(r["per_pair"][0]["gt_rot_deg"], abs=1e-6)
+
+
+def test_intrinsics_rows_replace_the_true_k_by_the_prior() -> None:
+    """--intrinsics true,prior,matches: the prior rows run with 1.2 x the long side and report its error."""
+    from plana3r_core.evaluation.evaluate import evaluate_set, format_focal_table, prior_intrinsics
+    from plana3r_core.model import build_model
+    from plana3r_core.options import ReconstructOptions
+
+    (s,) = resolve("synthetic:1")
+    p = next(iter(s))
+    opts = ReconstructOptions(refine=False)
+    r = evaluate_set(
+        build_model("tiny"), s, with_baselines=False, options=opts, intrinsics=["true", "prior", "matches"]
+    )
+    names = [f"{MODEL} [K={k}]" for k in ("true", "prior", "matches")]
+    assert list(r["methods"]) == names
+    assert "focal" not in r["methods"][names[0]]
+    h, w = p.images[0].shape[:2]
+    prior_err = abs(1.2 * max(w, h) / p.K[0][0, 0] - 1)
+    assert prior_intrinsics(p.images[0])[0, 0] == 1.2 * max(w, h)
+    assert r["methods"][names[1]]["focal"]["error_median"] == pytest.approx(prior_err, rel=1e-3)
+    assert r["methods"][names[1]]["focal"]["from_matches"] == 0
+    est = r["per_pair"][0][names[2]]["focal"]["estimate"]
+    assert est is not None and est["prior_focal_px"] == pytest.approx(1.2 * max(w, h))
+    assert "focal from the matches" in format_focal_table(r)
+
+
+def test_eval_rejects_unknown_intrinsics_rows() -> None:
+    assert main(["eval", "--data", "synthetic:1", "--intrinsics", "true,guess"]) == 2
