@@ -62,7 +62,7 @@ REFINE_RANGE = 1.5  # the refinement may move f by at most this factor from the 
 REFINE_ROUNDS = 3  # refinements, each on the inliers of the previous one's model
 REFINE_INLIER_PX = 2.0  # ... Sampson distance (pixels) of those inliers
 PROFILE_RATIO = 1.2  # the cost profile is probed at f / 1.2 and f x 1.2 ...
-MIN_PROFILE_RISE = 0.2  # ... where the lower of the two costs must be at least 20 % above the cost at f
+MIN_PROFILE_RISE = 0.1  # ... where the lower of the two costs must be at least 10 % above the cost at f
 MAX_LOG_SD = 0.15  # standard error of ln f from the refinement above this (≈ 15 %): not determined
 
 SOURCE = "matches"  # intrinsics_source of a view whose focal length was estimated here
