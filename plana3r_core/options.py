@@ -58,3 +58,8 @@ class ReconstructOptions(BaseModel):
         description="fuse the network's metric scale with the camera's height above the floor found in the "
         "photos (a prior fitted on the real training split); docs/twoview.md, 'The floor'",
     )
+    focal_from_matches: bool = Field(
+        True,
+        description="views whose intrinsics are only the prior (intrinsics_source 'prior') get a shared "
+        "focal length estimated from the image matches, when the matches determine it (docs/twoview.md)",
+    )

@@ -1,7 +1,7 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
-    validate -> preprocess -> encode -> decode -> heads -> twoview -> bundle -> floor_scale -> refine
-    -> render -> planes
+    validate -> focal -> preprocess -> encode -> decode -> heads -> twoview -> bundle -> floor_scale
+    -> refine -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
@@ -16,6 +16,11 @@ floor in pair (0, 1)'s triangulated matches (the planes stage merges the primiti
 `options.floor_prior`, fuses the metric scale with the camera's height above it (twoview.floor).
 `refine` optimises the primitives against both photos of every pair whose pose came from the matches
 (`options.refine`).
+pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
+primitives against both photos of every pair whose pose came from the matches (`options.refine`).  `focal`
+(first, as it changes K) estimates a shared focal length from the matches for the views whose K is only the
+prior (`intrinsics_source` "prior", `options.focal_from_matches`; plana3r_core.twoview.focal); `twoview`
+reuses its matches.
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
 single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
 draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
@@ -108,6 +113,8 @@ class _Run:
     bundle: object | None = None  # twoview.bundle.BundleSolution (N > 2)
     floor: object | None = None  # twoview.floor.FloorCue of pair (0, 1) (current scale), None: no floor
     floor_scale: dict | None = None  # the floor fusion's numbers (result.json "scale"); None: not run
+    matches: dict = field(default_factory=dict)  # (a, b) -> twoview.Matches computed by the focal step
+    focal: dict = field(default_factory=dict)  # view -> FocalEstimate.summary() (views whose K was a prior)
 
     @property
     def n(self) -> int:
@@ -181,6 +188,42 @@ def _group_by_shape(items: Sequence[tuple[int, ...]]) -> dict[tuple[int, ...], l
     for i, key in enumerate(items):
         groups.setdefault(key, []).append(i)
     return groups
+
+
+def _focal(run: _Run) -> None:
+    """A shared focal length from the matches for the views whose K is only the prior (docs/twoview.md):
+    per image size, the adjacent pairs of such views; a reliable estimate replaces fx = fy of those views
+    (intrinsics_source "matches"), otherwise they keep the prior and the reason is recorded."""
+    if not run.options.focal_from_matches or run.n == 1 or "prior" not in run.sources:
+        return
+    from plana3r_core.twoview.focal import SOURCE, FocalEstimate, estimate_focal
+    from plana3r_core.twoview.match import match_images
+
+    groups = _group_by_shape([run.images[k].shape[:2] if s == "prior" else (-1,) for k, s in
+                              enumerate(run.sources)])  # fmt: skip
+    for key, views in groups.items():
+        if key == (-1,):
+            continue
+        pairs = [(a, b) for a, b in run.pairs if a in views and b in views]
+        paired = {k for p in pairs for k in p}
+        for k in set(views) - paired:
+            none = FocalEstimate(False, "no adjacent view with a prior focal length and the same image size")
+            run.focal[k] = none.summary(float(run.Ks[k][0, 0]))
+        if not pairs:
+            continue
+        with run.stages.timed("match"):
+            for a, b in pairs:
+                run.matches[(a, b)] = match_images(run.images[a], run.images[b])
+        K0 = run.Ks[min(paired)]
+        h, w = key
+        with run.stages.timed("focal"):
+            est = estimate_focal([run.matches[p] for p in pairs], (w, h), (float(K0[0, 2]), float(K0[1, 2])))
+        for k in paired:
+            run.focal[k] = est.summary(float(run.Ks[k][0, 0]))
+            if est.reliable:
+                K = run.Ks[k].copy()
+                K[0, 0] = K[1, 1] = est.focal_px
+                run.Ks[k], run.sources[k] = K, SOURCE
 
 
 def _preprocess(run: _Run) -> None:
@@ -290,7 +333,8 @@ def _twoview(run: _Run) -> None:
                 depths = (_network_depth(run, h.prims[0], a, eye), _network_depth(run, h.prims[1], b,
                           invert_pose(h.T_net)))  # fmt: skip
         geo = estimate_pair(run.images[a], run.images[b], run.k_uploaded(a), run.k_uploaded(b),
-                            h.T_net.cpu().numpy(), *depths, mode=run.options.pose)  # fmt: skip
+                            h.T_net.cpu().numpy(), *depths, mode=run.options.pose,
+                            matches=run.matches.get((a, b)))  # fmt: skip
         for name, ms in geo.timings_ms.items():
             run.stages.add(name, ms)
         run.twoview.append(geo)
@@ -451,6 +495,8 @@ def _render(run: _Run) -> list[ViewResult]:
             if run.bundle is not None and run.bundle.reprojection_error_px:  # N-view bundle adjustment
                 extras["reprojection_error_px"] = run.bundle.reprojection_error_px[k]
                 extras["track_count"] = run.bundle.track_count[k]
+            if k in run.focal:  # focal length from the matches (the view's K was the prior)
+                extras["focal_estimate"] = run.focal[k]
             views.append(
                 ViewResult(
                     index=k, width=W, height=H, K=K_up, T_1_from_k=run.T_1_from[k].cpu().numpy(), image=im,
@@ -483,6 +529,8 @@ def reconstruct(
     the upright pixels and the K from EXIF.
     intrinsics_source: per view "given" | "exif" | "prior" | "matches" | "network" (stored as
     `ViewResult.extras["intrinsics_source"]`); None: "given" for a K passed, "prior" / "network" otherwise.
+    The views marked "prior" get a focal length from the matches (`options.focal_from_matches`,
+    docs/twoview.md).
     model: a Plana3R module (its device is used).  progress(stage, fraction) is called for the stages
     preprocess, encode, decode, primitives, twoview (matching, poses, refinement; N > 1) and merge, segment
     (when the planes module runs).
@@ -504,7 +552,7 @@ def reconstruct(
     param = next(model.parameters())
     run = _Run(images, Ks, sources, model, options, _Stages(progress, param.device), render_backend,
                param.device, param.dtype)  # fmt: skip
-    for step in (_preprocess, _encode, _decode, _heads, _twoview, _bundle, _floor_scale, _refine):
+    for step in (_focal, _preprocess, _encode, _decode, _heads, _twoview, _bundle, _floor_scale, _refine):
         step(run)
     recon = Reconstruction(
         model=model.config.name,

@@ -7,6 +7,8 @@ Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mo
 several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
 `--floor-prior`: every row with the floor prior off and on, plus the floor table (floors found and real,
 floor instances before / after the floor merge; docs/quality.md, "Run 9, 2026-12-21: the floor").
+`--intrinsics true,prior,matches`: rows per mode with the true K, the prior instead of it, and the prior with
+the focal length from the matches (focal-length error and pose error).
 
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
@@ -42,6 +44,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "instances before and after the floor merge; docs/quality.md)",
     )
     a(
+        "--intrinsics",
+        default=None,
+        help="rows per mode with the pairs' true K, the prior (1.2 x long side, centre) and the prior + the "
+        "focal length from the matches: comma-separated true,prior,matches (docs/twoview.md)",
+    )
+    a(
         "--modes",
         default=None,
         help="several pipeline modes as rows of one run, comma-separated POSE or POSE+refine "
@@ -60,6 +68,19 @@ def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]] | None:
             raise ValueError(f"--modes: {token!r} is not POSE or POSE+refine (POSE: auto, network, matches)")
         modes.append((pose, extra == "refine"))
     return modes
+
+
+def parse_intrinsics(args: argparse.Namespace) -> list[str] | None:
+    """The --intrinsics rows (evaluate.INTRINSICS); None without --intrinsics."""
+    from plana3r_core.evaluation.evaluate import INTRINSICS
+
+    if not args.intrinsics:
+        return None
+    kinds = [t.strip() for t in args.intrinsics.split(",") if t.strip()]
+    for k in kinds:
+        if k not in INTRINSICS:
+            raise ValueError(f"--intrinsics: {k!r} is not one of {', '.join(INTRINSICS)}")
+    return kinds
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     try:
         modes = parse_modes(args)
+        intrinsics = parse_intrinsics(args)
         options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine)
         cfg = get_config(args.model)
         width = cfg.long_side
@@ -109,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
             sys.stdout.write(format_floor_table(r) + "\n\n")
         sys.stdout.flush()
     if args.json:
-        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "sets": results}
+        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "intrinsics": intrinsics,
+               "sets": results}  # fmt: skip
         Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
         log.info("wrote %s", args.json)
     return 0

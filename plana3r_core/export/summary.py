@@ -9,6 +9,7 @@ from plana3r_core.export.result_schema import (
     BundleSummary,
     Counts,
     FloorSummary,
+    FocalEstimateSummary,
     PlaneSummary,
     ResultSummary,
     ScaleSummary,
@@ -46,6 +47,9 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
                 twoview=TwoViewSummary(**v.extras["twoview"]) if "twoview" in v.extras else None,
                 reprojection_error_px=v.extras.get("reprojection_error_px"),
                 track_count=v.extras.get("track_count"),
+                focal_estimate=FocalEstimateSummary(**v.extras["focal_estimate"])
+                if "focal_estimate" in v.extras
+                else None,
             )
         )
     planes = [
