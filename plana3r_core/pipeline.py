@@ -166,8 +166,11 @@ def _validate(
     if sources is None:
         return Ks, default
     sources = list(sources)
-    if len(sources) != len(images) or any(s not in SOURCES for s in sources):
-        raise ValueError(f"intrinsics_source: one of {list(SOURCES)} per image, got {sources}")
+    if len(sources) != len(images):
+        raise ValueError(f"got {len(sources)} intrinsics_source values for {len(images)} images (one each)")
+    for i, src in enumerate(sources):
+        if src not in SOURCES:
+            raise ValueError(f"intrinsics_source[{i}] must be one of {list(SOURCES)}, got {src!r}")
     if any((s == "network") != (K is None) for s, K in zip(sources, Ks, strict=True)):
         raise ValueError("intrinsics_source: 'network' exactly for the views without K (FoV models)")
     return Ks, sources
