@@ -1,29 +1,31 @@
-"""Step 2 of the two-view stage: relative pose (rotation + unit translation direction) from matches.
+"""Step 2 of the two-view stage: relative pose (rotation + unit translation direction) from matches, on
+COLMAP's estimators (pycolmap).
 
 Method (thresholds are the module constants; docs/twoview.md explains each):
 
 1. Fewer than `MIN_MATCHES` matches: no estimate (`network`).
-2. Essential matrix with the known intrinsics on normalised coordinates, `cv2.USAC_MAGSAC` (threshold
-   `RANSAC_PX` pixels, confidence `CONFIDENCE`); `cv2.recoverPose` picks the (R, t) in front of both cameras.
-   Fewer than `MIN_INLIERS` inliers after cheirality: no estimate (`network`).
-3. R and t are refined on those inliers by minimising the Sampson error (pixels, soft-L1 robust loss,
-   `scipy.optimize.least_squares`), t kept unit-norm.
-4. Degeneracy rules (`auto` mode; `matches` mode keeps the E pose whenever step 2 succeeded):
-   * parallax: the median rotation-compensated ray angle of the inliers, in pixels (angle x focal length),
-     below `MIN_PARALLAX_PX` means the rotation-compensated image motion is at the level of the keypoint
-     noise, so the translation is ill-posed (near pure rotation, or no motion): the rotation is re-fitted
-     with the rotation-only model (bearing vectors, Kabsch) and the translation comes from the network
-     (`matches_rotation`);
-   * homography: when a homography (USAC_MAGSAC, same threshold) has at least `MAX_H_RATIO` times the
-     essential matrix's inliers, either the camera (nearly) only rotated or the matches come from one plane.
-     If the homography in normalised coordinates is a rotation up to scale (its singular values agree
-     within `ROTATION_LIKE_H`), the translation is ill-posed: rotation-only fit, network translation
-     (`matches_rotation`).  Otherwise, one plane: its calibrated pose is two-fold ambiguous, and the E pose is
-     kept only if one of the homography's decompositions (with the plane
-     in front of camera 1) agrees with it within `PLANAR_AGREE_ROT_DEG` / `PLANAR_AGREE_DIR_DEG`; otherwise
-     the network's pose is used (`network`).
+2. Each view is a COLMAP PINHOLE camera with the K in use. `pycolmap.estimate_relative_pose` (LO-RANSAC on
+   the tangent Sampson error, `MAX_ERROR_PX` pixels, confidence `CONFIDENCE`, fixed seed) gives (R, t) and
+   its inliers; fewer than `MIN_INLIERS`: no estimate (`network`). `pycolmap.refine_relative_pose` then
+   refines (R, t) on those inliers (Ceres, tangent Sampson error).
+3. Degeneracy (`auto` mode; `matches` mode keeps the step-2 pose whenever there is one): COLMAP's two-view
+   geometry (`pycolmap.estimate_calibrated_two_view_geometry`, same threshold) classifies the pair:
+   * `PANORAMIC` (the homography of the matches is a rotation): the translation is ill-posed, the rotation
+     is re-fitted with the rotation-only model (bearing vectors, Kabsch) and the translation comes from the
+     network (`matches_rotation`). The same photo twice is this case;
+   * `DEGENERATE` / `UNDEFINED` (COLMAP found no model with `MIN_INLIERS` inliers): `network`;
+   * otherwise, parallax: the median rotation-compensated ray angle of the inliers, in pixels (angle x focal
+     length), below `MIN_PARALLAX_PX` means the image motion left after the rotation is at the level of the
+     keypoint noise: rotation-only fit, network translation (`matches_rotation`);
+   * `PLANAR` / `PLANAR_OR_PANORAMIC` (a homography explains at least `MAX_H_RATIO` of the essential
+     matrix's inliers, COLMAP's `max_H_inlier_ratio`): the calibrated pose of one plane is two-fold
+     ambiguous, so the step-2 pose is kept only if COLMAP's pose from the homography agrees with it within
+     `PLANAR_AGREE_ROT_DEG` / `PLANAR_AGREE_DIR_DEG`; otherwise the network's pose (`network`).
 
-Conventions: OpenCV's x2 = R x1 + t, i.e. `T_2_from_1`; translations here are unit directions.
+pycolmap is imported lazily (inside the functions): importing this module does not need it.
+
+Conventions: x2 = R x1 + t (COLMAP's `cam2_from_cam1`, OpenCV's too), i.e. `T_2_from_1`; translations here
+are unit directions.
 """
 
 from __future__ import annotations
@@ -39,16 +41,13 @@ from plana3r_core.twoview.match import Matches
 log = logging.getLogger(__name__)
 
 MIN_MATCHES = 15  # putative matches needed to try
-MIN_INLIERS = 15  # E inliers after cheirality (COLMAP's min_num_inliers)
-RANSAC_PX = 1.0  # MAGSAC threshold, pixels (of the uploaded images)
-CONFIDENCE = 0.999
-CHEIRALITY_DISTANCE = 1e4  # recoverPose: points farther than this (unit baseline) count as at infinity
+MIN_INLIERS = 15  # relative-pose inliers needed (COLMAP's min_num_inliers)
+MAX_ERROR_PX = 1.0  # RANSAC threshold: tangent Sampson error, pixels of the uploaded images
+CONFIDENCE = 0.999  # RANSAC confidence (both estimators)
+RANDOM_SEED = 0  # RANSAC seed: same input, same output
 MIN_PARALLAX_PX = 1.5  # median rotation-compensated ray angle x focal below this: translation ill-posed
 MAX_H_RATIO = 0.8  # H inliers / E inliers at or above this: possibly one plane (COLMAP's max_H_inlier_ratio)
-ROTATION_LIKE_H = (
-    0.02  # (s1 - s3) / s2 of the normalised homography below this: H is a rotation (|t|/d < 2 %)
-)
-PLANAR_AGREE_ROT_DEG = 2.0  # E pose vs a homography decomposition: rotation difference
+PLANAR_AGREE_ROT_DEG = 2.0  # pose from E vs COLMAP's pose from the homography: rotation difference
 PLANAR_AGREE_DIR_DEG = 15.0  # ... and translation-direction difference
 
 SOURCE_MATCHES = "matches"  # rotation and translation direction from the matches
@@ -66,7 +65,8 @@ class RelativePose:
     t: np.ndarray | None = None  # [3] unit translation of T_2_from_1 (SOURCE_MATCHES only)
     inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # [M] mask over the matches
     parallax_deg: float | None = None  # median rotation-compensated ray angle of the inliers
-    h_ratio: float | None = None  # homography inliers / essential inliers
+    h_ratio: float | None = None  # inliers within MAX_ERROR_PX of COLMAP's homography / all inliers
+    config: str | None = None  # COLMAP's two-view geometry configuration (auto mode), e.g. "CALIBRATED"
 
     @property
     def num_inliers(self) -> int:
@@ -77,48 +77,6 @@ def bearings(p: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Normalised image coordinates [M, 3] (z = 1) of pixels p [M, 2]."""
     n = np.linalg.solve(np.asarray(K, np.float64), np.c_[p, np.ones(len(p))].T).T
     return n / n[:, 2:3]
-
-
-def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-
-
-def sampson_px(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, f: float) -> np.ndarray:
-    """Sampson distances (pixels, focal f) of normalised correspondences under E = [t]x R."""
-    E = _skew(t) @ R
-    Ex1 = x1 @ E.T
-    Etx2 = x2 @ E
-    num = np.einsum("ij,ij->i", x2, Ex1)
-    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
-    return f * num / np.sqrt(np.maximum(den, 1e-30))
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3) + _skew(w)
-    k = _skew(w / th)
-    return np.eye(3) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)
-
-
-def refine_sampson(R0: np.ndarray, t0: np.ndarray, x1: np.ndarray, x2: np.ndarray, f: float):
-    """(R, t) minimising the robust (soft-L1, scale RANSAC_PX) Sampson error; t stays unit-norm."""
-    from scipy.optimize import least_squares
-
-    t0 = t0 / np.linalg.norm(t0)
-    e1 = np.cross(t0, [1.0, 0, 0] if abs(t0[0]) < 0.9 else [0, 1.0, 0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(t0, e1)
-
-    def unpack(p):
-        t = t0 + p[3] * e1 + p[4] * e2
-        return _rodrigues(p[:3]) @ R0, t / np.linalg.norm(t)
-
-    res = least_squares(
-        lambda p: sampson_px(*unpack(p), x1, x2, f), np.zeros(5), loss="soft_l1", f_scale=RANSAC_PX,
-        method="trf", x_scale=1e-2, max_nfev=50,
-    )  # fmt: skip
-    return unpack(res.x)
 
 
 def ray_angles_deg(R: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
@@ -153,53 +111,74 @@ def _rot_diff_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, max(-1.0, (np.trace(Ra.T @ Rb) - 1) / 2))))
 
 
-def _homography(x1: np.ndarray, x2: np.ndarray, thr: float):
-    import cv2
+def colmap_camera(K: np.ndarray):
+    """A COLMAP PINHOLE camera with intrinsics K (pixel centres at integers, as everywhere in plana3r: the
+    normalised coordinates are the same as with COLMAP's half-pixel convention, since K and the points
+    share one grid). The size is only nominal (2 c + 1); nothing here depends on it."""
+    import pycolmap
 
-    try:
-        H, mask = cv2.findHomography(x1[:, :2], x2[:, :2], cv2.USAC_MAGSAC, thr, confidence=CONFIDENCE)
-    except cv2.error as err:
-        log.debug("homography failed: %s", err)
-        return None, 0
-    if H is None or mask is None:
-        return None, 0
-    return H, int(mask.sum())
+    K = np.asarray(K, np.float64)
+    w, h = max(1, round(2 * K[0, 2] + 1)), max(1, round(2 * K[1, 2] + 1))
+    return pycolmap.Camera(model="PINHOLE", width=w, height=h, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
 
 
-def _planar_agrees(H: np.ndarray, R: np.ndarray, t: np.ndarray, x1: np.ndarray) -> bool:
-    """Does one decomposition of H (normalised coordinates), with the plane in front of camera 1, agree
-    with the essential matrix's (R, t)?"""
-    import cv2
-
-    _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
-    for Ri, ti, ni in zip(Rs, ts, ns, strict=True):
-        if np.median(x1 @ ni[:, 0]) <= 0:  # plane behind camera 1 for most points
-            continue
-        if np.linalg.norm(ti) < 1e-9:
-            continue
-        if _rot_diff_deg(Ri, R) <= PLANAR_AGREE_ROT_DEG and _angle_deg(ti[:, 0], t) <= PLANAR_AGREE_DIR_DEG:
-            return True
-    return False
+def _ransac_options(opts) -> None:
+    opts.max_error = MAX_ERROR_PX
+    opts.confidence = CONFIDENCE
+    opts.random_seed = RANDOM_SEED
+    opts.num_threads = 1
 
 
-def _essential(x1: np.ndarray, x2: np.ndarray, thr: float):
-    """(R, t, inlier mask) after MAGSAC + cheirality, or None."""
-    import cv2
+def _relative_pose(cam1, p1: np.ndarray, cam2, p2: np.ndarray):
+    """(R, unit t, inlier mask) from LO-RANSAC + refinement on its inliers, or (None, None, mask)."""
+    import pycolmap
 
-    try:
-        E, mask = cv2.findEssentialMat(
-            x1[:, :2], x2[:, :2], np.eye(3), method=cv2.USAC_MAGSAC, prob=CONFIDENCE, threshold=thr
-        )
-        if E is None or mask is None or E.shape[0] < 3 or E.shape[1] != 3:
-            return None
-        # a large distance threshold: far points (depth > 50 baselines, OpenCV's default) stay inliers
-        n, R, t, mask, _ = cv2.recoverPose(
-            E[:3], x1[:, :2], x2[:, :2], np.eye(3), distanceThresh=CHEIRALITY_DISTANCE, mask=mask.copy()
-        )
-    except cv2.error as err:
-        log.debug("essential matrix failed: %s", err)
+    ransac = pycolmap.RANSACOptions()
+    _ransac_options(ransac)
+    est = pycolmap.estimate_relative_pose(cam1, p1, cam2, p2, ransac)
+    if est is None:
+        return None, None, np.zeros(len(p1), bool)
+    inl = np.asarray(est["inlier_mask"], bool).ravel()
+    pose = est["cam2_from_cam1"]
+    if inl.sum() >= MIN_INLIERS:
+        ref = pycolmap.refine_relative_pose(pose, cam1, p1, cam2, p2, inl)
+        if ref is not None:
+            pose = ref["cam2_from_cam1"]
+    R = np.asarray(pose.rotation.matrix(), np.float64)
+    t = np.asarray(pose.translation, np.float64).ravel()
+    n = float(np.linalg.norm(t))
+    return R, (t / n if n > 0 else t), inl
+
+
+def two_view_geometry(cam1, p1: np.ndarray, cam2, p2: np.ndarray):
+    """COLMAP's two-view geometry of the putative matches (configuration, H, pose from the chosen model)."""
+    import pycolmap
+
+    opts = pycolmap.TwoViewGeometryOptions()
+    opts.min_num_inliers = MIN_INLIERS
+    opts.max_H_inlier_ratio = MAX_H_RATIO
+    opts.compute_relative_pose = True
+    opts.detect_watermark = False  # a translation in the image border is a watermark in internet photos
+    _ransac_options(opts.ransac)
+    idx = np.repeat(np.arange(len(p1), dtype=np.uint32)[:, None], 2, axis=1)
+    return pycolmap.estimate_calibrated_two_view_geometry(cam1, p1, cam2, p2, idx, opts)
+
+
+def _config_name(config) -> str:
+    """The name of a TwoViewGeometryConfiguration (pycolmap 4.2.1 returns it as an int)."""
+    import pycolmap
+
+    return pycolmap.TwoViewGeometryConfiguration(int(config)).name
+
+
+def _h_ratio(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, inl: np.ndarray) -> float | None:
+    """Share of the pose inliers that COLMAP's homography maps within MAX_ERROR_PX (image 1 -> image 2)."""
+    if H is None or not np.isfinite(H).all() or abs(H[2, 2]) + np.abs(H).sum() == 0 or not inl.any():
         return None
-    return R, t[:, 0], mask.ravel() > 0
+    q = np.c_[p1[inl], np.ones(int(inl.sum()))] @ np.asarray(H, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.linalg.norm(q[:, :2] / q[:, 2:3] - p2[inl], axis=1)
+    return float(np.mean(err <= MAX_ERROR_PX))
 
 
 def estimate_pose(matches: Matches, K1: np.ndarray, K2: np.ndarray, mode: str = "auto") -> RelativePose:
@@ -209,21 +188,35 @@ def estimate_pose(matches: Matches, K1: np.ndarray, K2: np.ndarray, mode: str = 
     none = np.zeros(M, bool)
     if M < MIN_MATCHES:
         return RelativePose(SOURCE_NETWORK, f"too few matches ({M} < {MIN_MATCHES})", inliers=none)
-    x1, x2 = bearings(matches.p1, K1), bearings(matches.p2, K2)
+    p1, p2 = np.ascontiguousarray(matches.p1, np.float64), np.ascontiguousarray(matches.p2, np.float64)
+    cam1, cam2 = colmap_camera(K1), colmap_camera(K2)
+    R, t, inl = _relative_pose(cam1, p1, cam2, p2)
+    if R is None or inl.sum() < MIN_INLIERS:
+        return RelativePose(
+            SOURCE_NETWORK, f"too few inliers ({int(inl.sum())} < {MIN_INLIERS})", inliers=none
+        )
+    x1, x2 = bearings(p1, K1), bearings(p2, K2)
     f = 0.25 * (K1[0, 0] + K1[1, 1] + K2[0, 0] + K2[1, 1])
-    est = _essential(x1, x2, RANSAC_PX / f)
-    if est is None or est[2].sum() < MIN_INLIERS:
-        n = 0 if est is None else int(est[2].sum())
-        return RelativePose(SOURCE_NETWORK, f"too few inliers ({n} < {MIN_INLIERS})", inliers=none)
-    R, t, inl = est
-    R, t = refine_sampson(R, t, x1[inl], x2[inl], f)
     parallax = float(np.median(ray_angles_deg(R, x1[inl], x2[inl])))
-    H, h_inl = _homography(x1, x2, RANSAC_PX / f)
-    h_ratio = h_inl / max(int(inl.sum()), 1)
-    out = RelativePose(SOURCE_MATCHES, "essential matrix", R, t, inl, parallax, h_ratio)
+    out = RelativePose(SOURCE_MATCHES, "essential matrix", R, t, inl, parallax)
     if mode == "matches":
         return out
+    geo = two_view_geometry(cam1, p1, cam2, p2)
+    config = _config_name(geo.config)
+    out.config = config
+    out.h_ratio = _h_ratio(geo.H, p1, p2, inl)
     parallax_px = math.radians(parallax) * f
+    if config == "PANORAMIC":
+        out.R, out.t, out.source = rotation_only(x1[inl], x2[inl]), None, SOURCE_ROTATION
+        out.reason = (
+            f"panoramic (COLMAP two-view geometry: the homography is a rotation; median parallax "
+            f"{parallax_px:.2f} px): translation ill-posed"
+        )
+        return out
+    if config in ("DEGENERATE", "UNDEFINED"):
+        out.R, out.t, out.source = None, None, SOURCE_NETWORK
+        out.reason = f"degenerate (COLMAP two-view geometry: no model with {MIN_INLIERS} inliers)"
+        return out
     if parallax_px < MIN_PARALLAX_PX:
         out.R, out.t = rotation_only(x1[inl], x2[inl]), None
         out.source = SOURCE_ROTATION
@@ -231,19 +224,19 @@ def estimate_pose(matches: Matches, K1: np.ndarray, K2: np.ndarray, mode: str = 
             f"low parallax (median {parallax_px:.2f} px < {MIN_PARALLAX_PX} px): translation ill-posed"
         )
         return out
-    if H is not None and h_ratio >= MAX_H_RATIO:
-        sv = np.linalg.svd(H, compute_uv=False)
-        if (sv[0] - sv[2]) / sv[1] < ROTATION_LIKE_H:  # panoramic: the homography of a pure rotation
-            out.R, out.t, out.source = rotation_only(x1[inl], x2[inl]), None, SOURCE_ROTATION
-            out.reason = (
-                f"homography explains {h_ratio:.2f} of the inliers and is a rotation: translation ill-posed"
-            )
-            return out
-        if _planar_agrees(H, R, t, x1[inl]):
-            out.reason = f"homography explains {h_ratio:.2f} of the inliers; its decomposition agrees with E"
+    if config in ("PLANAR", "PLANAR_OR_PANORAMIC"):
+        Rh = np.asarray(geo.cam2_from_cam1.rotation.matrix(), np.float64)
+        th = np.asarray(geo.cam2_from_cam1.translation, np.float64).ravel()
+        agree = (
+            np.linalg.norm(th) > 0
+            and _rot_diff_deg(Rh, R) <= PLANAR_AGREE_ROT_DEG
+            and _angle_deg(th, t) <= PLANAR_AGREE_DIR_DEG
+        )
+        if agree:
+            out.reason = "planar (COLMAP two-view geometry); the pose from its homography agrees with E"
             return out
         out.R, out.t, out.source = None, None, SOURCE_NETWORK
         out.reason = (
-            f"planar ambiguity: homography explains {h_ratio:.2f} of the inliers and disagrees with E"
+            "planar ambiguity (COLMAP two-view geometry): the pose from its homography disagrees with E"
         )
     return out

@@ -46,7 +46,9 @@ def test_pose_from_matches_and_reregistration(model, synthetic_pairs) -> None:
 
 
 def test_refinement_runs_in_the_pipeline_and_is_deterministic(model, synthetic_pairs) -> None:
-    p = synthetic_pairs[0]
+    # pair 1: with the untrained network's primitives the refinement lowers its loss there (0.54 -> 0.38);
+    # on pair 0 it does not under COLMAP's pose, and keeps the network's primitives (refine.py's rule)
+    p = synthetic_pairs[1]
     calls: list[tuple[str, float]] = []
     a = reconstruct(p["images"], p["K"], model, ReconstructOptions(), lambda s, f: calls.append((s, f)))
     b = reconstruct(p["images"], p["K"], model, ReconstructOptions())

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from plana3r_core.data.synthetic import HELDOUT_SEED_BASE
 from plana3r_core.metrics import relative_pose_error
 from plana3r_core.twoview import SOURCE_MATCHES, SOURCE_NETWORK, SOURCE_ROTATION, estimate_pair
 from plana3r_core.twoview.match import match_images
@@ -60,14 +61,34 @@ def test_scale_follows_the_network_depth(synthetic_pairs) -> None:
 
 
 def test_same_image_twice_keeps_the_network_translation(synthetic_pairs) -> None:
+    """Zero parallax is the textbook rotation-only case: COLMAP's two-view geometry calls it panoramic, the
+    rotation comes from the matches (none) and the translation from the network (docs/twoview.md)."""
     im, K = synthetic_pairs[0]["images"][0], synthetic_pairs[0]["K"][0]
     T_net = _net_pose()
     geo = estimate_pair(im, im.copy(), K, K, T_net, None, None)
-    assert geo.pose_source in (SOURCE_ROTATION, SOURCE_NETWORK), geo.reason
+    assert geo.pose_source == SOURCE_ROTATION, geo.reason
+    assert geo.reason.startswith("panoramic") and "parallax 0.00 px" in geo.reason, geo.reason
+    assert geo.inliers == geo.matches > 100  # every match is the same keypoint: all are inliers
     np.testing.assert_array_equal(geo.T_1_from_2[:3, 3], T_net[:3, 3])  # translation: the network's
-    if geo.pose_source == SOURCE_ROTATION:  # the matches say: no rotation
-        assert relative_pose_error(geo.T_1_from_2, np.eye(4)).rotation_deg < 0.1
-        assert "parallax" in geo.reason
+    assert relative_pose_error(geo.T_1_from_2, np.eye(4)).rotation_deg < 0.01  # the matches say: no rotation
+
+
+@pytest.mark.parametrize("seed", [HELDOUT_SEED_BASE + 104, HELDOUT_SEED_BASE + 106])
+def test_synthetic_room_pose_is_recovered_to_a_fifth_of_a_degree(seed) -> None:
+    """A rendered synthetic room (640x480, known pose): COLMAP's relative pose on the SIFT matches gets the
+    rotation within 0.2° and the translation direction within 1°."""
+    from plana3r_core.data.cameras import CameraConfig
+    from plana3r_core.data.synthetic import SyntheticConfig, generate_pair
+
+    p = generate_pair(seed, SyntheticConfig(camera=CameraConfig(width=640, height=480)))
+    images = [(p["rgb"][v].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for v in range(2)]
+    K = [p["K"][v].double().numpy() for v in range(2)]
+    geo = estimate_pair(*images, *K, _net_pose(), None, None)
+    assert geo.pose_source == SOURCE_MATCHES, geo.reason
+    assert geo.inliers >= 500
+    e = relative_pose_error(geo.T_1_from_2, p["T_1_from_2"].double().numpy())
+    assert e.rotation_deg < 0.2
+    assert e.translation_angle_deg < 1.0
 
 
 def test_pure_rotation_takes_the_rotation_from_the_matches(synthetic_pairs) -> None:
