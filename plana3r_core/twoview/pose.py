@@ -18,9 +18,11 @@ Method (thresholds are the module constants; docs/twoview.md explains each):
      length), below `MIN_PARALLAX_PX` means the image motion left after the rotation is at the level of the
      keypoint noise: rotation-only fit, network translation (`matches_rotation`);
    * `PLANAR` / `PLANAR_OR_PANORAMIC` (a homography explains at least `MAX_H_RATIO` of the essential
-     matrix's inliers, COLMAP's `max_H_inlier_ratio`): the calibrated pose of one plane is two-fold
-     ambiguous, so the step-2 pose is kept only if COLMAP's pose from the homography agrees with it within
-     `PLANAR_AGREE_ROT_DEG` / `PLANAR_AGREE_DIR_DEG`; otherwise the network's pose (`network`).
+     matrix's inliers, COLMAP's `max_H_inlier_ratio`): if COLMAP's homography, in normalised coordinates,
+     is a rotation up to scale (singular values within `ROTATION_LIKE_H`), rotation-only fit and network
+     translation (`matches_rotation`); otherwise one plane, whose calibrated pose is two-fold ambiguous: the
+     step-2 pose is kept only if one decomposition of that homography (plane in front of camera 1) agrees
+     with it within `PLANAR_AGREE_ROT_DEG` / `PLANAR_AGREE_DIR_DEG`, else the network's pose (`network`).
 
 pycolmap is imported lazily (inside the functions): importing this module does not need it.
 
@@ -45,9 +47,16 @@ MIN_INLIERS = 15  # relative-pose inliers needed (COLMAP's min_num_inliers)
 MAX_ERROR_PX = 1.0  # RANSAC threshold: tangent Sampson error, pixels of the uploaded images
 CONFIDENCE = 0.999  # RANSAC confidence (both estimators)
 RANDOM_SEED = 0  # RANSAC seed: same input, same output
+MIN_TRIALS = 300  # estimate_relative_pose's minimum LO-RANSAC trials (pycolmap's default 1000 is 3-4x slower)
+GEOMETRY_MIN_TRIALS = 100  # estimate_calibrated_two_view_geometry's (COLMAP's TwoViewGeometryOptions default)
+GEOMETRY_MAX_TRIALS = 500  # ... at most (COLMAP: 10000): it only classifies; its 7-point F would run longest
+TRIALS_MULTIPLIER = 1.0  # dynamic trials x this (COLMAP: 3); real pairs mostly stop at the minimum anyway
 MIN_PARALLAX_PX = 1.5  # median rotation-compensated ray angle x focal below this: translation ill-posed
 MAX_H_RATIO = 0.8  # H inliers / E inliers at or above this: possibly one plane (COLMAP's max_H_inlier_ratio)
-PLANAR_AGREE_ROT_DEG = 2.0  # pose from E vs COLMAP's pose from the homography: rotation difference
+ROTATION_LIKE_H = (
+    0.02  # (s1 - s3) / s2 of the normalised homography below this: H is a rotation (|t|/d < 2 %)
+)
+PLANAR_AGREE_ROT_DEG = 2.0  # pose from E vs a decomposition of COLMAP's homography: rotation difference
 PLANAR_AGREE_DIR_DEG = 15.0  # ... and translation-direction difference
 
 SOURCE_MATCHES = "matches"  # rotation and translation direction from the matches
@@ -111,6 +120,24 @@ def _rot_diff_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, max(-1.0, (np.trace(Ra.T @ Rb) - 1) / 2))))
 
 
+def _planar_agrees(H: np.ndarray, R: np.ndarray, t: np.ndarray, x1: np.ndarray) -> bool:
+    """Does one decomposition of H (normalised coordinates), with the plane in front of camera 1, agree
+    with the essential matrix's (R, t)?"""
+    import cv2
+
+    if not np.isfinite(H).all() or np.abs(H).sum() == 0:
+        return False
+    _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
+    for Ri, ti, ni in zip(Rs, ts, ns, strict=True):
+        if np.median(x1 @ ni[:, 0]) <= 0:  # plane behind camera 1 for most points
+            continue
+        if np.linalg.norm(ti) < 1e-9:
+            continue
+        if _rot_diff_deg(Ri, R) <= PLANAR_AGREE_ROT_DEG and _angle_deg(ti[:, 0], t) <= PLANAR_AGREE_DIR_DEG:
+            return True
+    return False
+
+
 def colmap_camera(K: np.ndarray):
     """A COLMAP PINHOLE camera with intrinsics K (pixel centres at integers, as everywhere in plana3r: the
     normalised coordinates are the same as with COLMAP's half-pixel convention, since K and the points
@@ -122,10 +149,12 @@ def colmap_camera(K: np.ndarray):
     return pycolmap.Camera(model="PINHOLE", width=w, height=h, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
 
 
-def _ransac_options(opts) -> None:
+def _ransac_options(opts, min_trials: int) -> None:
     opts.max_error = MAX_ERROR_PX
     opts.confidence = CONFIDENCE
     opts.random_seed = RANDOM_SEED
+    opts.min_num_trials = min_trials
+    opts.dyn_num_trials_multiplier = TRIALS_MULTIPLIER
     opts.num_threads = 1
 
 
@@ -134,7 +163,7 @@ def _relative_pose(cam1, p1: np.ndarray, cam2, p2: np.ndarray):
     import pycolmap
 
     ransac = pycolmap.RANSACOptions()
-    _ransac_options(ransac)
+    _ransac_options(ransac, MIN_TRIALS)
     est = pycolmap.estimate_relative_pose(cam1, p1, cam2, p2, ransac)
     if est is None:
         return None, None, np.zeros(len(p1), bool)
@@ -159,7 +188,8 @@ def two_view_geometry(cam1, p1: np.ndarray, cam2, p2: np.ndarray):
     opts.max_H_inlier_ratio = MAX_H_RATIO
     opts.compute_relative_pose = True
     opts.detect_watermark = False  # a translation in the image border is a watermark in internet photos
-    _ransac_options(opts.ransac)
+    _ransac_options(opts.ransac, GEOMETRY_MIN_TRIALS)
+    opts.ransac.max_num_trials = GEOMETRY_MAX_TRIALS
     idx = np.repeat(np.arange(len(p1), dtype=np.uint32)[:, None], 2, axis=1)
     return pycolmap.estimate_calibrated_two_view_geometry(cam1, p1, cam2, p2, idx, opts)
 
@@ -225,18 +255,16 @@ def estimate_pose(matches: Matches, K1: np.ndarray, K2: np.ndarray, mode: str = 
         )
         return out
     if config in ("PLANAR", "PLANAR_OR_PANORAMIC"):
-        Rh = np.asarray(geo.cam2_from_cam1.rotation.matrix(), np.float64)
-        th = np.asarray(geo.cam2_from_cam1.translation, np.float64).ravel()
-        agree = (
-            np.linalg.norm(th) > 0
-            and _rot_diff_deg(Rh, R) <= PLANAR_AGREE_ROT_DEG
-            and _angle_deg(th, t) <= PLANAR_AGREE_DIR_DEG
-        )
-        if agree:
-            out.reason = "planar (COLMAP two-view geometry); the pose from its homography agrees with E"
+        Hn = np.linalg.inv(K2) @ np.asarray(geo.H, np.float64) @ np.asarray(K1, np.float64)  # normalised
+        sv = np.linalg.svd(Hn, compute_uv=False)
+        ratio = "" if out.h_ratio is None else f" ({out.h_ratio:.2f} of the inliers)"
+        if sv[1] > 0 and (sv[0] - sv[2]) / sv[1] < ROTATION_LIKE_H:  # the homography of a rotation
+            out.R, out.t, out.source = rotation_only(x1[inl], x2[inl]), None, SOURCE_ROTATION
+            out.reason = f"planar (COLMAP){ratio}, its homography is a rotation: translation ill-posed"
+            return out
+        if _planar_agrees(Hn, R, t, x1[inl]):
+            out.reason = f"planar (COLMAP){ratio}; a decomposition of its homography agrees with E"
             return out
         out.R, out.t, out.source = None, None, SOURCE_NETWORK
-        out.reason = (
-            "planar ambiguity (COLMAP two-view geometry): the pose from its homography disagrees with E"
-        )
+        out.reason = f"planar ambiguity (COLMAP){ratio}: its homography disagrees with E"
     return out
