@@ -50,7 +50,7 @@ class TwoViewSummary(_Model):
     parallax_deg: float | None = Field(
         None, description="median rotation-compensated ray angle of the inliers"
     )
-    homography_ratio: float | None = Field(None, description="homography inliers / essential inliers")
+    homography_ratio: float | None = Field(None, description="pose inliers within 1 px of the homography")
     scale_m: float | None = Field(
         None, description="metric scale from the network's depth (metres per unit baseline; the translation "
         "length when pose_source is matches); null when none was computed"
