@@ -90,6 +90,7 @@ def main() -> int:
     ap.add_argument("--model", default="tiny")
     ap.add_argument("--ref", default="main", help="git ref of today's pose.py")
     ap.add_argument("--variants", default="today,colmap,colmap, no parallax rule".replace(", ", "|"))
+    ap.add_argument("--sets", help="comma-separated set names to keep (default: all of --data)")
     ap.add_argument("--json")
     args = ap.parse_args()
 
@@ -107,11 +108,13 @@ def main() -> int:
     cfg = get_config(args.model)
     syn = SyntheticConfig(camera=CameraConfig(width=cfg.long_side, height=cfg.long_side * 3 // 4))
     sets = [s for spec in args.data for s in resolve(spec, syn, args.max_pairs, 0)]
+    if args.sets:
+        sets = [s for s in sets if s.name in args.sets.split(",")]
     model = load_model(args.model)
     doc = {"variants": variants, "sets": []}
     header = (
         "| method | rot. median (°) | rot. mean (°) | dir. median (°) | dir. mean (°) "
-        "| metric transl. median (m) | metric transl. mean (m) | failures | pose sources; pose step ms/pair |\n"
+        "| metric transl. median (m) | metric transl. mean (m) | failures | pose sources; pose ms/pair |\n"
         + "|---" * 9
         + "|"
     )
