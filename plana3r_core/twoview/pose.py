@@ -203,7 +203,7 @@ def _config_name(config) -> str:
 
 def _h_ratio(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, inl: np.ndarray) -> float | None:
     """Share of the pose inliers that COLMAP's homography maps within MAX_ERROR_PX (image 1 -> image 2)."""
-    if H is None or not np.isfinite(H).all() or abs(H[2, 2]) + np.abs(H).sum() == 0 or not inl.any():
+    if H is None or not np.isfinite(H).all() or np.abs(H).sum() == 0 or not inl.any():
         return None
     q = np.c_[p1[inl], np.ones(int(inl.sum()))] @ np.asarray(H, np.float64).T
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -256,7 +256,7 @@ def estimate_pose(matches: Matches, K1: np.ndarray, K2: np.ndarray, mode: str = 
         return out
     if config in ("PLANAR", "PLANAR_OR_PANORAMIC"):
         Hn = np.linalg.inv(K2) @ np.asarray(geo.H, np.float64) @ np.asarray(K1, np.float64)  # normalised
-        sv = np.linalg.svd(Hn, compute_uv=False)
+        sv = np.linalg.svd(Hn, compute_uv=False) if np.isfinite(Hn).all() else np.array([1.0, 0.0, 0.0])
         ratio = "" if out.h_ratio is None else f" ({out.h_ratio:.2f} of the inliers)"
         if sv[1] > 0 and (sv[0] - sv[2]) / sv[1] < ROTATION_LIKE_H:  # the homography of a rotation
             out.R, out.t, out.source = rotation_only(x1[inl], x2[inl]), None, SOURCE_ROTATION
