@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Literal
+import math
+from collections.abc import Sequence
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 Output = Literal["glb", "glb_textured", "ply", "views", "json"]
 PoseMode = Literal["auto", "network", "matches"]
@@ -20,6 +23,176 @@ class MergeOptions(BaseModel):
     fine_normal_angle_deg: float = Field(15.0, gt=0, le=90, description="fine pass: max normal angle")
     fine_distance_m: float = Field(0.05, gt=0, le=2.0, description="fine pass: max point-to-plane distance")
     min_area_m2: float = Field(0.01, ge=0, description="instances smaller than this are dropped")
+
+
+# Bounds of a scale hint (docs/api.md "Known scale"): values outside are refused with a 422 naming the field.
+BASELINE_RANGE_M = (0.005, 100.0)  # a camera step between 5 mm and 100 m
+DISTANCE_RANGE_M = (0.01, 100.0)  # a measured length between 1 cm and 100 m
+MIN_POINT_SEPARATION_PX = 5.0  # the two known-distance pixels at least this far apart (uploaded pixels)
+MAX_POSE_TRANSLATION_M = 1000.0  # |camera centre| of a device pose
+RIGID_TOLERANCE = 1e-3  # max |R^T R - I| entry and |det R - 1| of a device pose's rotation
+POSE_CONVENTIONS = ("opencv", "arkit")
+PoseConvention = Literal["opencv", "arkit"]
+Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Row4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+Matrix4 = Annotated[list[Row4], Field(min_length=4, max_length=4)]
+
+
+class ScaleHintError(ValueError):
+    """A scale hint that does not fit the uploaded views; `field`: its path (scale.known_distance.p)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+def _finite_in(value: float, lo: float, hi: float, what: str) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"{what} must be finite, got {value}")
+    if value <= 0:
+        raise ValueError(f"{what} must be > 0, got {value}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{what} = {value} m is outside the accepted range [{lo}, {hi}] m")
+    return float(value)
+
+
+class KnownDistance(BaseModel):
+    """Two pixels of one view and the metric distance between the 3D points seen there."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    view: int = Field(0, ge=0, description="0-based view index (as result.json's views[k].index)")
+    p: Point2 = Field(description="first pixel [x, y] in uploaded pixels (pixel centres at integers)")
+    q: Point2 = Field(description="second pixel [x, y] in uploaded pixels")
+    distance_m: float = Field(description=f"metres between the two 3D points, in {list(DISTANCE_RANGE_M)}")
+
+    @field_validator("p", "q")
+    @classmethod
+    def _finite_px(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"pixel coordinates must be finite, got {v}")
+        return v
+
+    @field_validator("distance_m")
+    @classmethod
+    def _distance(cls, v: float) -> float:
+        return _finite_in(v, *DISTANCE_RANGE_M, "distance_m")
+
+    @model_validator(mode="after")
+    def _apart(self) -> KnownDistance:
+        d = math.dist(self.p, self.q)
+        if d < MIN_POINT_SEPARATION_PX:
+            raise ValueError(
+                f"p and q are {d:.1f} px apart; mark two points at least {MIN_POINT_SEPARATION_PX:g} px apart"
+            )
+        return self
+
+
+def rigid_error(T: np.ndarray) -> str | None:
+    """Why a 4x4 matrix is not a rigid camera-to-world transform in metres (None: it is)."""
+    T = np.asarray(T, np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        return "must be a finite 4x4 matrix"
+    if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-6:
+        return f"last row must be [0, 0, 0, 1], got {T[3].tolist()}"
+    R = T[:3, :3]
+    ortho = float(np.abs(R.T @ R - np.eye(3)).max())
+    det = float(np.linalg.det(R))
+    if ortho > RIGID_TOLERANCE or abs(det - 1) > RIGID_TOLERANCE:
+        return (
+            f"rotation part is not a rotation (max |R^T R - I| = {ortho:.2g}, det = {det:.4g}; "
+            f"tolerance {RIGID_TOLERANCE:g}): give a rigid transform without scale or shear"
+        )
+    if float(np.linalg.norm(T[:3, 3])) > MAX_POSE_TRANSLATION_M:
+        return f"camera centre is more than {MAX_POSE_TRANSLATION_M:g} m from the origin"
+    return None
+
+
+class ScaleHint(BaseModel):
+    """What the user knows about the metric scale: exactly one of baseline_m, known_distance, poses."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    baseline_m: float | list[float] | None = Field(
+        None,
+        description="metres between the camera centres of views 1 and 2, or a list with one per adjacent "
+        f"pair (1-2, 2-3, ...); each in {list(BASELINE_RANGE_M)}",
+    )
+    known_distance: KnownDistance | None = Field(
+        None, description="two pixels of one view and the metric distance between the points seen there"
+    )
+    poses: list[Matrix4] | None = Field(
+        None, description="one 4x4 camera-to-world matrix per view, metres (e.g. ARKit / ARCore poses)"
+    )
+    convention: PoseConvention = Field(
+        "opencv",
+        description="camera axes of `poses`: 'opencv' (x right, y down, z forward) or 'arkit' (OpenGL: "
+        "x right, y up, z backward)",
+    )
+
+    @field_validator("baseline_m")
+    @classmethod
+    def _baseline(cls, v):
+        if isinstance(v, list):
+            if not v:
+                raise ValueError("give one baseline or a non-empty list with one per adjacent pair")
+            return [_finite_in(x, *BASELINE_RANGE_M, f"baseline_m[{i}]") for i, x in enumerate(v)]
+        return v if v is None else _finite_in(v, *BASELINE_RANGE_M, "baseline_m")
+
+    @field_validator("poses")
+    @classmethod
+    def _poses(cls, v):
+        if v is None:
+            return v
+        if len(v) < 2:
+            raise ValueError(f"give one 4x4 camera-to-world matrix per view (at least 2), got {len(v)}")
+        for i, T in enumerate(v):
+            why = rigid_error(np.asarray(T, np.float64))
+            if why:
+                raise ValueError(f"poses[{i}] {why}")
+        return v
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> ScaleHint:
+        given = [k for k in ("baseline_m", "known_distance", "poses") if getattr(self, k) is not None]
+        if len(given) != 1:
+            got = ", ".join(given) if given else "none"
+            raise ValueError(f"give exactly one of baseline_m, known_distance, poses (got {got})")
+        if self.convention != "opencv" and self.poses is None:
+            raise ValueError("convention applies to poses only")
+        return self
+
+    @property
+    def kind(self) -> str:
+        """'baseline', 'known_distance' or 'poses' (result.json's scale_source)."""
+        if self.baseline_m is not None:
+            return "baseline"
+        return "known_distance" if self.known_distance is not None else "poses"
+
+    def check_views(self, sizes: Sequence[tuple[int, int]]) -> None:
+        """Raise ScaleHintError when the hint does not fit the uploaded views (sizes: (width, height))."""
+        n = len(sizes)
+        if isinstance(self.baseline_m, list) and len(self.baseline_m) != max(n - 1, 1):
+            raise ScaleHintError(
+                "scale.baseline_m",
+                f"{len(self.baseline_m)} baselines for {n} views: give one number, or one per adjacent pair "
+                f"({n - 1})",
+            )
+        if self.baseline_m is not None and n < 2:
+            raise ScaleHintError("scale.baseline_m", "a baseline needs at least two views")
+        if self.poses is not None and len(self.poses) != n:
+            raise ScaleHintError("scale.poses", f"{len(self.poses)} poses for {n} views: give one per view")
+        kd = self.known_distance
+        if kd is not None:
+            if kd.view >= n:
+                raise ScaleHintError("scale.known_distance.view", f"view {kd.view} of {n} (0-based)")
+            w, h = sizes[kd.view]
+            for name, (x, y) in (("p", kd.p), ("q", kd.q)):
+                if not (-0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5):
+                    raise ScaleHintError(
+                        f"scale.known_distance.{name}",
+                        f"[{x:g}, {y:g}] lies outside view {kd.view} ({w}x{h} pixels)",
+                    )
 
 
 class ReconstructOptions(BaseModel):
@@ -43,3 +216,8 @@ class ReconstructOptions(BaseModel):
         "'network' (the network alone); see docs/twoview.md",
     )
     refine: bool = Field(True, description="test-time plane refinement against both photos (docs/twoview.md)")
+    scale: ScaleHint | None = Field(
+        None,
+        description="a metric fact the user knows (baseline, one measured distance, or the device's poses); "
+        "it sets the scale of everything (docs/api.md 'Known scale'); null: the network's scale",
+    )

@@ -1,14 +1,16 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
-    validate -> preprocess -> encode -> decode -> heads -> twoview -> refine -> render -> planes
+    validate -> preprocess -> encode -> decode -> heads -> twoview -> scale -> refine -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
 batch (per network size).  `heads` runs the network's heads per pair (its pose, both views' primitives).
 `twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches with
 the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and moves the
-pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
-primitives against both photos of every pair whose pose came from the matches (`options.refine`).
+pair's second view's primitives onto that pose (re-registration) before chaining.  `scale` applies the
+user's scale hint (`options.scale`, plana3r_core.scaling): one factor for the poses and the primitives
+together, or the device's poses.  `refine` optimises the primitives against both photos of every pair whose
+pose came from the matches or the device (`options.refine`).
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
 single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
 draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
@@ -34,6 +36,7 @@ from plana3r_core.options import ReconstructOptions
 from plana3r_core.planes.stage import build_planes
 from plana3r_core.primitives import Primitives
 from plana3r_core.reconstruction import Reconstruction, ViewResult
+from plana3r_core.scaling import SceneScale
 
 logger = logging.getLogger(__name__)
 
@@ -96,6 +99,8 @@ class _Run:
     twoview: list = field(default_factory=list)  # twoview.PairGeometry per pair (N > 1)
     T_1_from: list[Tensor] = field(default_factory=list)
     view_prims: list[Primitives | None] = field(default_factory=list)
+    scale: SceneScale = field(default_factory=SceneScale)  # the scene's metric scale (_scale)
+    uploaded_hw: list[tuple[int, int]] = field(default_factory=list)  # (H, W) as uploaded, before bounding
 
     @property
     def n(self) -> int:
@@ -278,6 +283,55 @@ def _twoview(run: _Run) -> None:
         run.stages.report("twoview", (n + 1) / len(run.pairs) * (0.5 if run.options.refine else 1.0))
 
 
+def _locate(run: _Run, k: int, pixels: np.ndarray):
+    """3D points (camera k, current scale) under uploaded pixels of view k, on the planes drawn there."""
+    from plana3r_core.render import render_primitives
+    from plana3r_core.scaling import point_on_plane
+
+    prims = run.view_prims[k]
+    prims_k = prims.transformed(invert_pose(run.T_1_from[k]).to(prims.centers), new_frame=k)
+    h, w = run.geos[k].network_size
+    r = render_primitives(prims_k.centers, prims_k.quats, prims_k.radii, run.K_net[k].to(prims.centers),
+                          torch.eye(4).to(prims.centers), h, w, backend=run.render_backend)  # fmt: skip
+    (H, W), (h_b, w_b) = run.uploaded_hw[k], run.images[k].shape[:2]  # uploaded -> bounded -> network
+    pixels = (np.asarray(pixels, np.float64) + 0.5) * [w_b / W, h_b / H] - 0.5
+    px = np.c_[pixels, np.ones(len(pixels))] @ run.geos[k].affine.T
+    return point_on_plane(px[:, :2], run.K_net[k].double().cpu().numpy(), prims_k, r.prim_id.cpu().numpy(),
+                          r.alpha.float().cpu().numpy())  # fmt: skip
+
+
+def _scale(run: _Run) -> None:
+    """The user's scale hint (options.scale) on the poses and primitives at once (plana3r_core.scaling)."""
+    from plana3r_core import scaling
+
+    if run.options.scale is None:
+        run.scale = scaling.scene_scale(None, [g.T_1_from_2 for g in run.twoview], run.twoview)
+        return
+    with run.stages.timed("scale_hint"):
+        pair_T = [g.T_1_from_2 for g in run.twoview]
+        run.scale = sc = scaling.scene_scale(run.options.scale, pair_T, run.twoview,
+                                             lambda k, px: _locate(run, k, px))  # fmt: skip
+        if sc.source == scaling.NETWORK:
+            return
+        new_pairs, run.T_1_from, run.view_prims = scaling.rescale(pair_T, run.T_1_from, run.view_prims, sc)
+        checks = {tuple(c["pair"]): c["contradicted"] for c in sc.pose_checks}
+        factors = sc.factors(len(pair_T))
+        for a, geo in enumerate(run.twoview):  # pair (a, a + 1): its refinement targets follow
+            Ka, Kb = run.k_uploaded(a), run.k_uploaded(a + 1)
+            scaling.rescale_pair_targets(geo, new_pairs[a], factors[a], Ka, Kb, sc.given_poses,
+                                         checks.get((a, a + 1), False))  # fmt: skip
+
+
+def _refinable(run: _Run, n: int) -> bool:
+    """Whether pair n's photos may be compared through its pose: one from the matches, or the device's
+    (unless the photos contradict it)."""
+    from plana3r_core.twoview import SOURCE_MATCHES
+
+    if run.scale.given_poses:
+        return not run.scale.pose_checks[n]["contradicted"]
+    return run.twoview[n].pose_source == SOURCE_MATCHES
+
+
 def _refine_view(run: _Run, k: int, geo, first: bool):
     """View k of a pair as the refinement sees it: network-resolution photo, K, pose, and the pair's metric
     triangulated points (depth in camera k, network pixels) when the pose came from the matches."""
@@ -306,13 +360,12 @@ def _refine(run: _Run) -> None:
     """Test-time plane refinement of both views' primitives of every pair (options.refine)."""
     if not run.options.refine or run.n == 1:
         return
-    from plana3r_core.twoview import SOURCE_MATCHES
     from plana3r_core.twoview.refine import refine_pair
 
     with run.stages.timed("refine"):
         for n, (a, b) in enumerate(run.pairs):
-            if run.twoview[n].pose_source != SOURCE_MATCHES:  # the photos would be compared through a pose
-                continue  # that is not theirs (the network's): the refinement would move the planes wrongly
+            if not _refinable(run, n):  # the photos would be compared through a pose that is not theirs
+                continue  # (the network's): the refinement would move the planes wrongly
             va, vb = (_refine_view(run, k, run.twoview[n], first) for k, first in ((a, True), (b, False)))
             run.view_prims[a], run.view_prims[b], _ = refine_pair(va, vb, backend=run.render_backend)
             run.stages.report("twoview", 0.5 + 0.5 * (n + 1) / len(run.pairs))
@@ -379,6 +432,9 @@ def reconstruct(
     """
     options = options or ReconstructOptions(model=getattr(getattr(model, "config", None), "name", "tiny"))
     Ks = _validate(images, intrinsics, model)
+    uploaded_hw = [im.shape[:2] for im in images]
+    if options.scale is not None:
+        options.scale.check_views([(w, h) for h, w in uploaded_hw])
     bounded = [bound_view(im, K, max_output_side) for im, K in zip(images, Ks, strict=True)]
     images, Ks = [b[0] for b in bounded], [b[1] for b in bounded]
     if options.model != model.config.name:
@@ -388,13 +444,14 @@ def reconstruct(
         )  # fmt: skip
     param = next(model.parameters())
     run = _Run(images, Ks, model, options, _Stages(progress, param.device), render_backend, param.device,
-               param.dtype)  # fmt: skip
-    for step in (_preprocess, _encode, _decode, _heads, _twoview, _refine):
+               param.dtype, uploaded_hw=uploaded_hw)  # fmt: skip
+    for step in (_preprocess, _encode, _decode, _heads, _twoview, _scale, _refine):
         step(run)
     recon = Reconstruction(
         model=model.config.name,
         views=_render(run),
         primitives=Primitives.cat([p for p in run.view_prims if p is not None]).to("cpu"),
         timings_ms=run.stages.timings_ms,
+        scale=run.scale,
     )
     return build_planes(recon, options, progress, backend=render_backend)

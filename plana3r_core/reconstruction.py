@@ -41,3 +41,4 @@ class Reconstruction:
     primitive_plane: np.ndarray | None = None  # [P] int64 instance id per primitive (0 = none)
     plane_primitives: Primitives | None = None  # `primitives` snapped onto their instance planes (merge)
     timings_ms: dict[str, float] = field(default_factory=dict)
+    scale: Any = None  # scaling.SceneScale: where the metric scale came from (None: the network's)

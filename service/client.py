@@ -1,4 +1,5 @@
 """`plana3r submit IMG1 IMG2 [...] [--intrinsics FILE] --server URL [--api-key KEY] --out DIR`
+[--baseline METRES | --known-distance X1,Y1,X2,Y2,METRES | --poses FILE]
 
 Uploads the images, shows a progress bar while the job runs, and downloads every artifact of the finished
 job into DIR (result.json, scene.glb, primitives.ply, views/{k}/*.png). Exit status: 0 succeeded, 1 the job
@@ -14,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from plana3r_core.commands.scale_args import add_scale_arguments, scale_from_args
 
 MIME = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png", ".webp": "image/webp"}
 
@@ -41,6 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--timeout", type=float, default=1800.0, help="give up waiting after this many seconds"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_scale_arguments(parser)  # --baseline, --known-distance, --poses -> options.scale
 
 
 def _k_to_dict(m: Any) -> dict[str, float]:
@@ -137,6 +141,10 @@ def run(args: argparse.Namespace) -> int:
     result = json.loads((args.out / "result.json").read_text()) if (args.out / "result.json").exists() else {}
     planes = len(result.get("planes", []))
     _say(f"job {job['id']} succeeded: {planes} planes, {len(written)} files in {args.out}")
+    if result.get("scale_source") not in (None, "network"):
+        _say(f"scale from {result['scale_source']} (hint / network = {result['scale']['ratio']:.3f})")
+    if result.get("scale_warning"):
+        _say(f"scale warning: {result['scale_warning']}")
     return 0
 
 
@@ -158,6 +166,12 @@ def _form(args: argparse.Namespace) -> dict[str, str]:
         raise _SubmitError(2, f"plana3r submit: {exc}") from exc
     if args.model:
         options["model"] = args.model
+    try:
+        scale = scale_from_args(args)
+    except ValueError as exc:
+        raise _SubmitError(2, f"plana3r submit: {exc}") from exc
+    if scale is not None:
+        options["scale"] = scale
     if options:
         data["options"] = json.dumps(options)
     return data

@@ -29,7 +29,14 @@ from service.limits import BodyTooLargeError
 from service.multipart import FilePartTooLargeError, UploadStalledError, parse_form
 from service.problems import ProblemError
 from service.schemas import JobList, JobPublic, ModelInfo, ModelList, problem_responses
-from service.uploads import ImageIn, check_image, parse_intrinsics, parse_options, read_limited
+from service.uploads import (
+    ImageIn,
+    check_image,
+    check_scale_hint,
+    parse_intrinsics,
+    parse_options,
+    read_limited,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -229,6 +236,7 @@ def _validate(settings: Settings, files: list[UploadFile], fields: dict[str, str
     _check_job_pixels(images, settings.max_job_pixels)
     _check_network_fit(images, options.model)
     intrinsics = parse_intrinsics(fields["intrinsics"], images, predicts_fov(options.model))
+    check_scale_hint(options, images)
     fp = hashlib.sha256()
     for img in images:
         fp.update(hashlib.sha256(img.data).digest())

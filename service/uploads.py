@@ -1,6 +1,6 @@
 """Validation of an upload before anything is queued: images (format, size, pixel count, decode),
 intrinsics (`plana3r_core.inputs.intrinsics`: finite, focal lengths in range, principal point inside the
-image) and options.
+image) and options (with the scale hint checked against the images: `check_scale_hint`).
 
 Every failure raises `ProblemError` with a stable type; nothing here touches Redis or the filesystem.
 """
@@ -18,7 +18,7 @@ from pydantic import ValidationError
 
 from jobs.settings import Settings
 from plana3r_core.inputs.intrinsics import Intrinsics, IntrinsicsError
-from plana3r_core.options import ReconstructOptions
+from plana3r_core.options import ReconstructOptions, ScaleHintError
 from service.png_check import png_data_complete
 from service.problems import ProblemError
 
@@ -181,7 +181,10 @@ def parse_options(raw: str | None, settings: Settings) -> ReconstructOptions:
         try:
             opts = ReconstructOptions.model_validate(value)
         except ValidationError as exc:
-            msgs = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
+            msgs = "; ".join(
+                f"{'.'.join(str(p) for p in e['loc'])}: {e['msg'].removeprefix('Value error, ')}"
+                for e in exc.errors()
+            )
             raise ProblemError("invalid-options", f"options: {msgs}") from None
     if opts.model not in settings.models:
         raise ProblemError(
@@ -189,3 +192,14 @@ def parse_options(raw: str | None, settings: Settings) -> ReconstructOptions:
             f"model {opts.model!r} is not served here (available: {', '.join(settings.models)})",
         )
     return opts
+
+
+def check_scale_hint(options: ReconstructOptions, images: list[ImageIn]) -> None:
+    """options.scale against the uploaded images (view count, known-distance pixels inside their view):
+    the library's `ScaleHint.check_views`, as a 422 naming the field."""
+    if options.scale is None:
+        return
+    try:
+        options.scale.check_views([(img.width, img.height) for img in images])
+    except ScaleHintError as exc:
+        raise ProblemError("invalid-options", f"options.{exc}") from None

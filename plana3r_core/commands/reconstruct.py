@@ -7,6 +7,9 @@ result.json count from 0 (view 1's files are in views/0/).
 
 One image is run as the pair (image, image): it gives that view's planes and depth, and no pose.
 
+--baseline METRES, --known-distance X1,Y1,X2,Y2,METRES, --poses FILE: a metric scale hint (options.scale,
+docs/api.md "Known scale"; plana3r_core.commands.scale_args).
+
 --intrinsics: a text file holding one 3x3 K (used for every view; whitespace-separated rows, as read by
 numpy.loadtxt), or a JSON file holding one 3x3 matrix, a list with one 3x3 matrix per image, an object
 with such a value under "K" or "intrinsics", or the API's form: one {"fx", "fy", "cx", "cy"} object (for
@@ -23,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from plana3r_core.commands.scale_args import add_scale_arguments, scale_from_args
 from plana3r_core.inputs.intrinsics import FIELDS, Intrinsics, IntrinsicsError
 
 log = logging.getLogger(__name__)
@@ -82,6 +86,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="skip the test-time plane refinement against both photos",
     )
+    add_scale_arguments(parser)
 
 
 def read_intrinsics(path: Path, n_views: int) -> list[np.ndarray]:
@@ -130,6 +135,8 @@ def _from_api_objects(path: Path, data: dict | list) -> list:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
     from plana3r_core.export import write_artifacts
     from plana3r_core.inputs.preprocess import load_image
     from plana3r_core.model import load_model
@@ -147,7 +154,14 @@ def run(args: argparse.Namespace) -> int:
         opts = {"model": args.model, "outputs": outputs, "pose": args.pose, "refine": args.refine}
         if args.g_th is not None:
             opts["g_th"] = args.g_th
-        options = ReconstructOptions(**opts)
+        scale = scale_from_args(args)
+        if scale is not None:
+            opts["scale"] = scale
+        try:
+            options = ReconstructOptions(**opts)
+        except ValidationError as exc:
+            msgs = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
+            raise ValueError(msgs) from None
         images = []
         for p in args.images:
             try:
@@ -180,6 +194,12 @@ def run(args: argparse.Namespace) -> int:
         how = "" if tv is None else f", pose from {tv['pose_source']} ({tv['inliers']} inliers)"
         _say(f"  view {v.index + 1} (views/{v.index}/): {v.width}x{v.height}, "
              f"t = ({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m{how}")  # fmt: skip
+    sc = recon.scale
+    if sc is not None and sc.source != "network":
+        _say(f"scale from {sc.source}: {sc.hint:.3f} m given, the network said {sc.network_scale:.3f} m "
+             f"(factor {sc.factor:.3f})")  # fmt: skip
+    if sc is not None and sc.warning:
+        _say(f"scale warning: {sc.warning}")
     _say(f"wrote {len(paths)} files to {args.out}")
     stages = ", ".join(f"{k} {v:.0f}" for k, v in recon.timings_ms.items())
     _say(f"timings (ms): {stages}")

@@ -61,6 +61,43 @@ class TwoViewSummary(_Model):
     scale_points: int = Field(0, ge=0, description="depth ratios the scale was computed from (both views)")
 
 
+class PoseCheck(_Model):
+    """A device pose (scale.poses) against the pose the photos gave for one adjacent pair."""
+
+    pair: Annotated[list[int], Field(min_length=2, max_length=2)] = Field(description="0-based views (a, b)")
+    pose_source: str = Field(description="what the photos gave (views[b].twoview.pose_source)")
+    rotation_diff_deg: float | None = Field(
+        None,
+        description="angle between the device's and the matched relative rotation (null: no matched pose)",
+    )
+    direction_diff_deg: float | None = Field(
+        None,
+        description="angle between the device's and the matched translation direction (null: not compared)",
+    )
+    contradicted: bool = Field(
+        description="rotation_diff_deg > 5 or direction_diff_deg > 30 (plana3r_core.scaling): the photos "
+        "contradict the device pose; the device pose is used, the pair is not refined"
+    )
+
+
+class ScaleSummary(_Model):
+    """How the metric scale was set (docs/api.md "Known scale")."""
+
+    factor: float = Field(description="factor applied to the network-scale reconstruction (1: none)")
+    quantity: str | None = Field(None, description="what network_m and hint_m measure")
+    network_m: float | None = Field(None, description="the network's own value of that quantity (metres)")
+    hint_m: float | None = Field(None, description="the user's value (metres; null without a hint)")
+    ratio: float | None = Field(None, description="hint_m / network_m: how far the network's scale was")
+    pair_factors: list[float] | None = Field(
+        None, description="one factor per adjacent pair (several baselines, poses)"
+    )
+    pose_checks: list[PoseCheck] | None = Field(None, description="poses hint: device vs photos, per pair")
+    points_m: list[Vec3] | None = Field(
+        None,
+        description="known distance: the two 3D points used (camera of that view, metres, after scaling)",
+    )
+
+
 class ViewSummary(_Model):
     index: int = Field(ge=0, description="0-based view index (view 1 of the API is index 0)")
     width: int = Field(gt=0)
@@ -146,6 +183,14 @@ class ResultSummary(_Model):
     views: list[ViewSummary]
     planes: list[PlaneSummary]
     counts: Counts
+    scale_source: Literal["network", "baseline", "known_distance", "poses", "network+floor"] = Field(
+        "network", description="where the metric scale came from: the network's depth, or the user's hint"
+    )
+    scale: ScaleSummary | None = None
+    scale_warning: str | None = Field(
+        None, description="why a hint was not (fully) used, e.g. a known distance on no plane, or a device "
+        "pose the photos contradict"
+    )  # fmt: skip
     timings_ms: dict[str, float] = Field(default_factory=dict)
 
     @model_validator(mode="after")

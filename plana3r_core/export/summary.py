@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from plana3r_core.export.result_schema import Counts, PlaneSummary, ResultSummary, TwoViewSummary, ViewSummary
+from plana3r_core.export.result_schema import (
+    Counts,
+    PlaneSummary,
+    ResultSummary,
+    ScaleSummary,
+    TwoViewSummary,
+    ViewSummary,
+)
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.reconstruction import Reconstruction
 
@@ -55,7 +62,14 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
         views=len(views), primitives=len(recon.primitives), primitives_assigned=assigned, planes=len(planes)
     )
     timings = {k: round(float(v), 3) for k, v in recon.timings_ms.items()}
-    return ResultSummary(model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings)
+    sc = recon.scale
+    scale = (
+        dict(scale_source=sc.source, scale=ScaleSummary(**sc.summary()), scale_warning=sc.warning)
+        if sc
+        else {}
+    )
+    return ResultSummary(model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings,
+                         **scale)  # fmt: skip
 
 
 def summary_json(recon: Reconstruction) -> bytes:

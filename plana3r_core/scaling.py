@@ -1,0 +1,275 @@
+"""The scene's metric scale: the network's own, or one the user knows (`options.scale`, docs/api.md).
+
+The pipeline's `_scale` step (after `_twoview`, before `_refine`) asks `scene_scale` for a `SceneScale` and
+applies it with `rescale`: one factor per adjacent pair multiplies that pair's translation and the
+primitives of the view the pair brings in (pair 1-2 also view 1's), so the poses, the primitives and
+everything drawn from them afterwards (depth maps, plane offsets, the GLB) follow one scale.  A poses hint
+also replaces every pair's relative pose by the device's.
+
+Hints (each gives `factor` = hint / the network's value of the same quantity):
+
+* `baseline_m`: the length of pair 1-2's translation (or of each pair's, given a list);
+* `known_distance`: the distance between the 3D points under two pixels of one view.  Each point is the
+  pixel's ray cut with the plane of a planar primitive drawn there: the median of the cuts with the
+  primitives covering the `WINDOW_PX` x `WINDOW_PX` network pixels around it (robust to a primitive edge or
+  one stray rectangle).  A pixel on which no primitive is drawn gives no point: the scale stays the
+  network's, with `warning` saying why;
+* `poses`: camera-to-world matrices (OpenCV or ARKit/OpenGL camera axes) give T_1_from_k directly; each pair's
+  primitives are scaled by the device's pair baseline over the pipeline's (matches + network depth).  Where
+  the photos gave a pose (`twoview`), it is compared with the device's: a rotation difference above
+  `POSE_ROTATION_FLAG_DEG` or a translation-direction difference above `POSE_DIRECTION_FLAG_DEG` flags the
+  pair (`pose_checks`, `warning`); the device pose is used either way.
+
+A later cue (e.g. the floor height) is one more input to `scene_scale`; a user hint always wins over it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from plana3r_core.options import ScaleHint
+
+WINDOW_PX = 5  # known distance: primitives within this square (network pixels) around each pixel
+MIN_ALPHA = 0.5  # a pixel with less rendered coverage shows no plane
+POSE_ROTATION_FLAG_DEG = 5.0  # device vs matched relative rotation: above this the photos contradict it
+POSE_DIRECTION_FLAG_DEG = 30.0  # device vs matched translation direction (matched pairs only)
+MIN_DIRECTION_BASELINE_M = 0.02  # device pair baselines below this: the direction is not compared
+MIN_PAIR_BASELINE_M = 1e-3  # a pair shorter than this (device or pipeline) gives no scale factor
+CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL/ARKit camera axes -> OpenCV camera axes
+
+NETWORK, BASELINE, KNOWN_DISTANCE, POSES = "network", "baseline", "known_distance", "poses"
+BASELINE_12 = "baseline between views 1 and 2"
+
+
+@dataclass
+class SceneScale:
+    """The scale decided for a run (result.json `scale_source`, `scale`, `scale_warning`)."""
+
+    factor: float = 1.0  # applied to the network-scale reconstruction (pair 1-2's factor for several)
+    source: str = NETWORK  # NETWORK, BASELINE, KNOWN_DISTANCE, POSES
+    network_scale: float | None = None  # the network's value of the hinted quantity (m)
+    hint: float | None = None  # the user's value (m)
+    quantity: str | None = None  # what network_scale / hint measure
+    warning: str | None = None
+    pair_factors: list[float] = field(default_factory=list)  # one per adjacent pair (empty: `factor` all)
+    pair_poses: list[np.ndarray] | None = None  # device T_a_from_b per pair (poses hint)
+    pose_checks: list[dict] = field(default_factory=list)
+    points_m: list[list[float]] | None = None  # known distance: the two 3D points (camera of the view)
+
+    @property
+    def given_poses(self) -> bool:
+        return self.pair_poses is not None
+
+    def factors(self, n_pairs: int) -> list[float]:
+        return list(self.pair_factors) if self.pair_factors else [self.factor] * n_pairs
+
+    def summary(self) -> dict:
+        """result.json `scale` (schema: result_schema.ScaleSummary)."""
+        ratio = None
+        if self.hint is not None and self.network_scale:
+            ratio = self.hint / self.network_scale
+        out = {
+            "factor": self.factor,
+            "quantity": self.quantity,
+            "network_m": self.network_scale,
+            "hint_m": self.hint,
+            "ratio": ratio,
+        }
+        if self.pair_factors:
+            out["pair_factors"] = list(self.pair_factors)
+        if self.pose_checks:
+            out["pose_checks"] = self.pose_checks
+        if self.points_m is not None:
+            out["points_m"] = self.points_m
+        return out
+
+
+def device_poses_opencv(hint: ScaleHint) -> list[np.ndarray]:
+    """The hint's camera-to-world matrices with OpenCV camera axes."""
+    Ts = [np.asarray(T, np.float64) for T in hint.poses]
+    return [T @ CV_FROM_GL for T in Ts] if hint.convention == "arkit" else Ts
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    c = float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
+    return math.degrees(math.acos(float(np.clip(c, -1.0, 1.0))))
+
+
+def _pose_check(pair: tuple[int, int], T_dev: np.ndarray, geo) -> dict:
+    """Device relative pose vs what the photos said (geo: twoview.PairGeometry)."""
+    from plana3r_core.twoview import SOURCE_MATCHES, SOURCE_NETWORK
+
+    check = {"pair": list(pair), "pose_source": geo.pose_source, "rotation_diff_deg": None,
+             "direction_diff_deg": None, "contradicted": False}  # fmt: skip
+    if geo.pose_source == SOURCE_NETWORK:  # no pose from the photos: nothing to compare
+        return check
+    rot = rotation_angle_deg(geo.T_1_from_2[:3, :3].T @ T_dev[:3, :3])
+    check["rotation_diff_deg"] = rot
+    flag = rot > POSE_ROTATION_FLAG_DEG
+    if geo.pose_source == SOURCE_MATCHES and np.linalg.norm(T_dev[:3, 3]) >= MIN_DIRECTION_BASELINE_M:
+        d = _angle_deg(geo.T_1_from_2[:3, 3], T_dev[:3, 3])
+        check["direction_diff_deg"] = d
+        flag = flag or d > POSE_DIRECTION_FLAG_DEG
+    check["contradicted"] = bool(flag)
+    return check
+
+
+def scene_scale(
+    hint: ScaleHint | None, pair_poses: list[np.ndarray], twoview: list, locate=None
+) -> SceneScale:
+    """The scale of a run from the user's hint (None: the network's).
+
+    pair_poses: the pipeline's T_a_from_b per adjacent pair (network scale); twoview: the pairs'
+    PairGeometry; locate(view, pixels [2, 2]) -> [2, 3] points (camera of the view, network scale) or a
+    reason string, for a known distance."""
+    lengths = [float(np.linalg.norm(T[:3, 3])) for T in pair_poses]
+    if hint is None:
+        return SceneScale(network_scale=lengths[0], quantity=BASELINE_12) if lengths else SceneScale()
+    if hint.kind == BASELINE:
+        wanted = hint.baseline_m if isinstance(hint.baseline_m, list) else [hint.baseline_m]
+        if not lengths or lengths[0] < 1e-9:
+            return SceneScale(
+                source=NETWORK, warning="views 1 and 2 have no baseline: the network's scale kept"
+            )
+        factors = [w / max(n, 1e-9) for w, n in zip(wanted, lengths, strict=False)]
+        many = len(wanted) > 1
+        return SceneScale(factors[0], BASELINE, lengths[0], wanted[0], BASELINE_12,
+                          pair_factors=factors if many else [])  # fmt: skip
+    if hint.kind == KNOWN_DISTANCE:
+        kd = hint.known_distance
+        quantity = f"distance between two points of view {kd.view}"
+        got = locate(kd.view, np.array([kd.p, kd.q], np.float64))
+        if isinstance(got, str):
+            return SceneScale(source=NETWORK, quantity=quantity, hint=kd.distance_m,
+                              warning=f"known distance not used, network scale kept: {got}")  # fmt: skip
+        d = float(np.linalg.norm(got[0] - got[1]))
+        if not math.isfinite(d) or d < 1e-6:
+            return SceneScale(source=NETWORK, quantity=quantity, hint=kd.distance_m,
+                              warning="known distance not used, the network's scale kept: the two pixels "
+                              "land on the same 3D point")  # fmt: skip
+        f = kd.distance_m / d
+        return SceneScale(f, KNOWN_DISTANCE, d, kd.distance_m, quantity,
+                          points_m=[[float(x) * f for x in X] for X in got])  # fmt: skip
+    # poses
+    C = device_poses_opencv(hint)
+    dev = [np.linalg.inv(C[a]) @ C[a + 1] for a in range(len(C) - 1)]
+    dev_len = [float(np.linalg.norm(T[:3, 3])) for T in dev]
+    raw = [d / n if d >= MIN_PAIR_BASELINE_M and n >= MIN_PAIR_BASELINE_M else None
+           for d, n in zip(dev_len, lengths, strict=True)]  # fmt: skip
+    valid = [f for f in raw if f is not None]
+    fallback = float(np.median(valid)) if valid else 1.0
+    factors = [fallback if f is None else f for f in raw]
+    checks = [_pose_check((a, a + 1), dev[a], geo) for a, geo in enumerate(twoview)]
+    flagged = [c["pair"] for c in checks if c["contradicted"]]
+    warning = None
+    if flagged:
+        which = ", ".join(f"views {a + 1}-{b + 1}" for a, b in flagged)
+        warning = (
+            f"the photos contradict the device pose of {which} (rotation > {POSE_ROTATION_FLAG_DEG:g} deg or "
+            f"direction > {POSE_DIRECTION_FLAG_DEG:g} deg off the matched pose); the device pose is used"
+        )
+    if not valid:
+        warning = (
+            warning + "; " if warning else ""
+        ) + "no pair has a baseline: the network's depth scale kept"
+    return SceneScale(factors[0], POSES, lengths[0], dev_len[0], BASELINE_12, warning,
+                      pair_factors=factors if len(factors) > 1 else [], pair_poses=dev,
+                      pose_checks=checks)  # fmt: skip
+
+
+def point_on_plane(
+    pixels_net: np.ndarray, K_net: np.ndarray, prims, prim_id: np.ndarray, alpha: np.ndarray
+) -> np.ndarray | str:
+    """3D points (camera frame, where `prims` are) under network pixels [M, 2]: the pixel's ray cut with
+    the planes of the primitives drawn in the WINDOW_PX square around it (median of the cuts)."""
+    h, w = prim_id.shape
+    centers = prims.centers.double().cpu().numpy()
+    normals = prims.normals.double().cpu().numpy()
+    out = []
+    r = WINDOW_PX // 2
+    for x, y in pixels_net:
+        u, v = int(round(x)), int(round(y))
+        if not (0 <= u < w and 0 <= v < h) or alpha[v, u] < MIN_ALPHA or prim_id[v, u] < 0:
+            return f"pixel [{x:.0f}, {y:.0f}] (network pixels) falls on no plane"
+        win = prim_id[max(v - r, 0) : v + r + 1, max(u - r, 0) : u + r + 1]
+        ok = alpha[max(v - r, 0) : v + r + 1, max(u - r, 0) : u + r + 1] >= MIN_ALPHA
+        ids = win[ok & (win >= 0)]
+        d = np.linalg.solve(K_net, np.array([x, y, 1.0]))
+        n, c = normals[ids], centers[ids]
+        den = n @ d
+        lam = np.einsum("ij,ij->i", n, c)[np.abs(den) > 1e-9] / den[np.abs(den) > 1e-9]
+        lam = lam[lam > 0]
+        if not lam.size:
+            return f"pixel [{x:.0f}, {y:.0f}] (network pixels) falls on no plane in front of the camera"
+        out.append(float(np.median(lam)) * d)
+    return np.stack(out)
+
+
+def rescale(T_pairs: list[np.ndarray], T_1_from: list[torch.Tensor], view_prims: list, sc: SceneScale):
+    """Apply `sc` to the chained poses and the primitives (frame 0).  Returns (new pair poses, new chain,
+    new view primitives); view k's primitives are scaled in camera k by the factor of the pair that brought
+    it in (view 0: pair 0's)."""
+    from plana3r_core.geometry import invert_pose
+    from plana3r_core.pipeline import chain_poses
+
+    n_pairs = len(T_pairs)
+    factors = sc.factors(n_pairs) or [sc.factor]  # one view: no pair, the primitives alone
+    new_pairs = []
+    for i, T in enumerate(T_pairs):
+        if sc.pair_poses is not None:
+            new_pairs.append(np.array(sc.pair_poses[i], np.float64))
+        else:
+            Tn = np.array(T, np.float64)
+            Tn[:3, 3] *= factors[i]
+            new_pairs.append(Tn)
+    ref = T_1_from[0]
+    chain = chain_poses([torch.from_numpy(T).to(ref) for T in new_pairs]) if new_pairs else list(T_1_from)
+    prims_out = []
+    for k, prims in enumerate(view_prims):
+        f = factors[max(k - 1, 0)]
+        local = prims.transformed(invert_pose(T_1_from[k]).to(prims.centers), new_frame=k)
+        local = replace(local, centers=local.centers * f, radii=local.radii * f)
+        prims_out.append(local.transformed(chain[k].to(prims.centers), new_frame=0))
+    return new_pairs, chain, prims_out
+
+
+def rescale_pair_targets(
+    geo,
+    T_pair: np.ndarray,
+    factor: float,
+    K_a: np.ndarray,
+    K_b: np.ndarray,
+    given_pose: bool,
+    contradicted: bool,
+) -> None:
+    """Bring a pair's PairGeometry (the refinement's metric targets) onto the new scale / pose in place:
+    the triangulated inliers scaled by `factor`, or, for a device pose, triangulated again through it
+    (none where the photos contradict it).  Its reported fields (scale_m, inliers, ...) stay the photos'."""
+    from plana3r_core.twoview.pose import bearings
+    from plana3r_core.twoview.scale import MIN_POINT_ANGLE_DEG, triangulate
+
+    geo.T_1_from_2 = np.array(T_pair, np.float64)
+    if geo.points_1 is None:
+        return
+    if not given_pose:
+        geo.points_1 = geo.points_1 * factor
+        return
+    if contradicted:
+        geo.points_1 = geo.pixels_1 = geo.pixels_2 = None
+        return
+    T_b_from_a = np.linalg.inv(geo.T_1_from_2)
+    X1, z1, z2, ang = triangulate(T_b_from_a[:3, :3], T_b_from_a[:3, 3], bearings(geo.pixels_1, K_a),
+                                  bearings(geo.pixels_2, K_b))  # fmt: skip
+    keep = (z1 > 0) & (z2 > 0) & (ang >= MIN_POINT_ANGLE_DEG)
+    if not keep.any():
+        geo.points_1 = geo.pixels_1 = geo.pixels_2 = None
+        return
+    geo.points_1, geo.pixels_1, geo.pixels_2 = X1[keep], geo.pixels_1[keep], geo.pixels_2[keep]

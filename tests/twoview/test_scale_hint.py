@@ -1,0 +1,253 @@
+"""The user's scale hint (options.scale, plana3r_core.scaling) on synthetic rooms of known scale."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from plana3r_core import scaling
+from plana3r_core.data.cameras import CameraConfig
+from plana3r_core.data.synthetic import HELDOUT_SEED_BASE, SyntheticConfig, generate_pair
+from plana3r_core.export.summary import build_summary
+from plana3r_core.metrics import relative_pose_error
+from plana3r_core.model import load_model
+from plana3r_core.options import ReconstructOptions, ScaleHint, ScaleHintError
+from plana3r_core.pipeline import reconstruct
+
+SEED = HELDOUT_SEED_BASE + 104  # textured enough for SIFT at 320x240 (tests/twoview/conftest.py)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("tiny")
+
+
+@pytest.fixture(scope="module")
+def room() -> dict:
+    p = generate_pair(SEED, SyntheticConfig(camera=CameraConfig(width=320, height=240)))
+    return {
+        "images": [(p["rgb"][v].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for v in range(2)],
+        "K": [p["K"][v].double().numpy() for v in range(2)],
+        "depth": [p["depth"][v].numpy().astype(np.float64) for v in range(2)],
+        "T_world_from_cam": [p["T_world_from_cam"][v].double().numpy() for v in range(2)],
+        "T_1_from_2": p["T_1_from_2"].double().numpy(),
+    }
+
+
+@pytest.fixture(scope="module")
+def plain(model, room):
+    return reconstruct(room["images"], room["K"], model, ReconstructOptions(refine=False))
+
+
+def _opts(**scale) -> ReconstructOptions:
+    return ReconstructOptions(refine=False, scale=scale)
+
+
+def _depth_ratio(a, b) -> float:
+    ok = (a > 0) & (b > 0)
+    return float(np.median(a[ok] / b[ok]))
+
+
+def _assert_scaled(hinted, plain, factor: float) -> None:
+    """Every view's depth and the primitives' sizes are the network-scale ones times `factor` (1 %)."""
+    for va, vb in zip(hinted.views, plain.views, strict=True):
+        assert _depth_ratio(va.depth, vb.depth) == pytest.approx(factor, rel=0.01)
+    r = hinted.primitives.radii.double() / plain.primitives.radii.double()
+    assert float(r.median()) == pytest.approx(factor, rel=0.01)
+
+
+def test_baseline_hint_sets_translation_and_depth(model, room, plain) -> None:
+    b = float(np.linalg.norm(room["T_1_from_2"][:3, 3]))
+    r = reconstruct(room["images"], room["K"], model, _opts(baseline_m=b))
+    t, t_net = r.views[1].T_1_from_k[:3, 3], plain.views[1].T_1_from_k[:3, 3]
+    assert np.linalg.norm(t) == pytest.approx(b, rel=0.01)
+    factor = b / np.linalg.norm(t_net)
+    assert abs(factor - 1) > 0.05  # the network's scale is off: the hint changes something
+    _assert_scaled(r, plain, factor)
+    np.testing.assert_allclose(r.views[1].T_1_from_k[:3, :3], plain.views[1].T_1_from_k[:3, :3], atol=1e-9)
+    assert relative_pose_error(r.views[1].T_1_from_k, room["T_1_from_2"]).translation_m < 0.05 * b
+    s = build_summary(r)
+    assert s.scale_source == "baseline" and s.scale_warning is None
+    assert s.scale.hint_m == pytest.approx(b) and s.scale.network_m == pytest.approx(np.linalg.norm(t_net))
+    assert s.scale.ratio == pytest.approx(factor)
+    assert build_summary(plain).scale_source == "network" and build_summary(plain).scale.hint_m is None
+
+
+def _gt_point(room, v: int, x: int, y: int) -> np.ndarray:
+    z = room["depth"][v][y, x]
+    return z * np.linalg.solve(room["K"][v], [x, y, 1.0])
+
+
+def test_known_distance_hint(model, room, plain) -> None:
+    p, q = (60, 120), (260, 100)
+    d = float(np.linalg.norm(_gt_point(room, 0, *p) - _gt_point(room, 0, *q)))
+    r = reconstruct(room["images"], room["K"], model, _opts(known_distance={"p": p, "q": q, "distance_m": d}))
+    s = build_summary(r)
+    assert s.scale_source == "known_distance" and s.scale_warning is None
+    factor = s.scale.factor
+    assert factor == pytest.approx(d / s.scale.network_m) and s.scale.hint_m == d
+    assert np.linalg.norm(np.subtract(*s.scale.points_m)) == pytest.approx(d, rel=1e-6)
+    _assert_scaled(r, plain, factor)
+    t, t_net = r.views[1].T_1_from_k[:3, 3], plain.views[1].T_1_from_k[:3, 3]
+    assert np.linalg.norm(t) == pytest.approx(factor * np.linalg.norm(t_net), rel=0.01)
+    # the two points lie on the hinted depth map: their rendered depth, back-projected, is d apart
+    K = r.views[0].K
+    X = [r.views[0].depth[y, x] * np.linalg.solve(K, [x, y, 1.0]) for x, y in (p, q)]
+    assert np.linalg.norm(X[0] - X[1]) == pytest.approx(d, rel=0.03)
+
+
+def test_known_distance_with_one_view(model, room) -> None:
+    p, q = (60, 120), (260, 100)
+    one = reconstruct(room["images"][:1], room["K"][:1], model, ReconstructOptions())
+    hint = {"known_distance": {"p": p, "q": q, "distance_m": 2.0}}
+    r = reconstruct(room["images"][:1], room["K"][:1], model, ReconstructOptions(scale=hint))
+    s = build_summary(r)
+    assert s.scale_source == "known_distance"
+    assert _depth_ratio(r.views[0].depth, one.views[0].depth) == pytest.approx(s.scale.factor, rel=0.01)
+
+
+def test_known_distance_on_no_plane_keeps_the_network_scale(model, room, plain, monkeypatch) -> None:
+    h, w = 8, 8
+    got = scaling.point_on_plane(np.array([[3.0, 3.0]]), np.eye(3), plain.primitives,
+                                 np.full((h, w), -1), np.zeros((h, w)))  # fmt: skip
+    assert isinstance(got, str) and "falls on no plane" in got
+    monkeypatch.setattr(scaling, "point_on_plane", lambda *a: "pixel [1, 1] falls on no plane")
+    r = reconstruct(room["images"], room["K"], model,
+                    _opts(known_distance={"p": [1, 1], "q": [300, 200], "distance_m": 2.0}))  # fmt: skip
+    s = build_summary(r)
+    assert s.scale_source == "network" and "falls on no plane" in s.scale_warning
+    np.testing.assert_array_equal(r.views[0].depth, plain.views[0].depth)
+
+
+def _poses(room, convention: str = "opencv") -> list[list[list[float]]]:
+    flip = scaling.CV_FROM_GL if convention == "arkit" else np.eye(4)  # its own inverse
+    return [(T @ flip).tolist() for T in room["T_world_from_cam"]]
+
+
+@pytest.mark.parametrize("convention", ["opencv", "arkit"])
+def test_poses_hint_takes_the_device_poses(model, room, plain, convention) -> None:
+    r = reconstruct(
+        room["images"], room["K"], model, _opts(poses=_poses(room, convention), convention=convention)
+    )
+    np.testing.assert_allclose(r.views[1].T_1_from_k, room["T_1_from_2"], atol=1e-6)
+    e = relative_pose_error(r.views[1].T_1_from_k, room["T_1_from_2"])
+    assert e.rotation_deg < 0.02 and e.translation_m < 1e-5  # arccos of float32 GT round-off
+    factor = np.linalg.norm(room["T_1_from_2"][:3, 3]) / np.linalg.norm(plain.views[1].T_1_from_k[:3, 3])
+    _assert_scaled(r, plain, factor)
+    s = build_summary(r)
+    assert s.scale_source == "poses" and s.scale_warning is None
+    (check,) = s.scale.pose_checks
+    assert not check.contradicted and check.rotation_diff_deg < 2 and check.direction_diff_deg < 10
+    assert s.views[1].twoview.matches > 0  # the matches are still computed and reported
+
+
+def test_poses_hint_refines_the_planes(model, room) -> None:
+    r = reconstruct(room["images"], room["K"], model, ReconstructOptions(scale={"poses": _poses(room)}))
+    off = reconstruct(room["images"], room["K"], model,
+                      ReconstructOptions(scale={"poses": _poses(room)}, refine=False))  # fmt: skip
+    assert r.timings_ms["refine"] > 0
+    assert not np.array_equal(r.views[0].depth, off.views[0].depth)
+
+
+def _rot_x(deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    T = np.eye(4)
+    T[1:3, 1:3] = [[c, -s], [s, c]]
+    return T
+
+
+def test_device_pose_20_degrees_off_is_flagged(model, room) -> None:
+    poses = [room["T_world_from_cam"][0], room["T_world_from_cam"][1] @ _rot_x(20.0)]
+    r = reconstruct(
+        room["images"], room["K"], model, ReconstructOptions(scale={"poses": [p.tolist() for p in poses]})
+    )
+    s = build_summary(r)
+    (check,) = s.scale.pose_checks
+    assert check.contradicted and check.rotation_diff_deg == pytest.approx(20.0, abs=2.0)
+    assert "contradict" in s.scale_warning and s.scale_source == "poses"
+    hint = {"poses": [p.tolist() for p in poses]}
+    off = reconstruct(room["images"], room["K"], model, ReconstructOptions(refine=False, scale=hint))
+    np.testing.assert_array_equal(r.views[0].depth, off.views[0].depth)  # a contradicted pair is not refined
+    np.testing.assert_allclose(r.views[1].T_1_from_k, np.linalg.inv(poses[0]) @ poses[1], atol=1e-6)
+
+
+def test_hints_with_three_views(model, room) -> None:
+    images, Ks = (
+        [room["images"][0], room["images"][1], room["images"][0]],
+        [room["K"][0], room["K"][1], room["K"][0]],
+    )
+    b = float(np.linalg.norm(room["T_1_from_2"][:3, 3]))
+    r = reconstruct(images, Ks, model, _opts(baseline_m=[b, 2 * b]))
+    T = [v.T_1_from_k for v in r.views]
+    assert np.linalg.norm(T[1][:3, 3]) == pytest.approx(b, rel=0.01)
+    assert np.linalg.norm((np.linalg.inv(T[1]) @ T[2])[:3, 3]) == pytest.approx(2 * b, rel=0.01)
+    assert len(build_summary(r).scale.pair_factors) == 2
+    Tw = room["T_world_from_cam"]
+    r = reconstruct(images, Ks, model, _opts(poses=[Tw[0].tolist(), Tw[1].tolist(), Tw[0].tolist()]))
+    np.testing.assert_allclose(r.views[2].T_1_from_k, np.eye(4), atol=1e-6)
+    np.testing.assert_allclose(r.views[1].T_1_from_k, room["T_1_from_2"], atol=1e-6)
+    s = build_summary(r)
+    assert [c.contradicted for c in s.scale.pose_checks] == [False, False]
+    for v in r.views:  # the depth of each view follows its pair's device baseline
+        assert v.depth.max() > 0
+
+
+I4 = np.eye(4).tolist()
+
+
+@pytest.mark.parametrize(
+    ("scale", "field"),
+    [
+        ({"baseline_m": float("nan")}, "baseline_m"),
+        ({"baseline_m": float("inf")}, "baseline_m"),
+        ({"baseline_m": 0.0}, "baseline_m"),
+        ({"baseline_m": -0.5}, "baseline_m"),
+        ({"baseline_m": 1e4}, "baseline_m"),
+        ({"baseline_m": [0.3, -1.0]}, "baseline_m"),
+        ({"known_distance": {"p": [1, 1], "q": [100, 100], "distance_m": 0}}, "known_distance.distance_m"),
+        ({"known_distance": {"p": [1, 1], "q": [100, 100], "distance_m": 1e9}}, "known_distance.distance_m"),
+        ({"known_distance": {"p": [10, 10], "q": [12, 11], "distance_m": 1.0}}, "known_distance"),
+        ({"known_distance": {"p": [float("nan"), 1], "q": [12, 11], "distance_m": 1.0}}, "known_distance.p"),
+        ({"poses": [I4]}, "poses"),
+        ({"poses": [I4, (2 * np.eye(4)).tolist()]}, "poses"),
+        ({"poses": [I4, [[1, 0.5, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]]}, "poses"),
+        ({"poses": [I4, [[1, 0, 0, float("nan")], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]]}, "poses"),
+        ({"baseline_m": 0.3, "poses": [I4, I4]}, "scale"),
+        ({}, "scale"),
+        ({"baseline_m": 0.3, "convention": "arkit"}, "scale"),
+    ],
+)
+def test_bad_hints_are_refused_naming_the_field(scale, field) -> None:
+    with pytest.raises(ValidationError) as err:
+        ReconstructOptions(scale=scale)
+    locs = [".".join(str(x) for x in e["loc"]) for e in err.value.errors()]
+    assert any(loc == (field if field == "scale" else f"scale.{field}") for loc in locs), locs
+
+
+@pytest.mark.parametrize(
+    ("scale", "sizes", "field"),
+    [
+        ({"baseline_m": [0.3, 0.2]}, [(320, 240)] * 2, "scale.baseline_m"),
+        ({"baseline_m": 0.3}, [(320, 240)], "scale.baseline_m"),
+        ({"poses": [I4, I4]}, [(320, 240)] * 3, "scale.poses"),
+        ({"known_distance": {"p": [330, 10], "q": [10, 10], "distance_m": 1}}, [(320, 240)] * 2,
+         "scale.known_distance.p"),
+        ({"known_distance": {"p": [3, 10], "q": [10, -5], "distance_m": 1}}, [(320, 240)] * 2,
+         "scale.known_distance.q"),
+        ({"known_distance": {"view": 2, "p": [3, 10], "q": [10, 50], "distance_m": 1}}, [(320, 240)] * 2,
+         "scale.known_distance.view"),
+    ],
+)  # fmt: skip
+def test_hints_that_do_not_fit_the_views(scale, sizes, field) -> None:
+    with pytest.raises(ScaleHintError) as err:
+        ScaleHint.model_validate(scale).check_views(sizes)
+    assert err.value.field == field and str(err.value).startswith(field)
+
+
+def test_reconstruct_refuses_a_hint_that_does_not_fit(model, room) -> None:
+    with pytest.raises(ValueError, match="scale.known_distance.p"):
+        reconstruct(room["images"], room["K"], model,
+                    _opts(known_distance={"p": [400, 10], "q": [10, 10], "distance_m": 1}))  # fmt: skip
