@@ -26,7 +26,7 @@ class MergeOptions(BaseModel):
 
 
 # Bounds of a scale hint (docs/api.md "Known scale"): values outside are refused with a 422 naming the field.
-BASELINE_RANGE_M = (0.005, 100.0)  # a camera step between 5 mm and 100 m
+BASELINE_RANGE_M = (0.001, 100.0)  # a camera step between 1 mm and 100 m
 DISTANCE_RANGE_M = (0.01, 100.0)  # a measured length between 1 cm and 100 m
 MIN_POINT_SEPARATION_PX = 5.0  # the two known-distance pixels at least this far apart (uploaded pixels)
 MAX_POSE_TRANSLATION_M = 1000.0  # |camera centre| of a device pose

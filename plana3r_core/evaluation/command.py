@@ -39,6 +39,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="several pipeline modes as rows of one run, comma-separated POSE or POSE+refine "
         "(e.g. network,matches,auto,auto+refine); overrides --pose/--refine",
     )
+    a(
+        "--scale-hint",
+        default=None,
+        help="rows with a metric scale hint taken from the ground truth, comma-separated: none, baseline "
+        "(true baseline), known-distance (two GT points >= 1 m apart, fixed seed), poses (true poses); "
+        "with --pose/--refine (not --modes); see plana3r_core.evaluation.scale_hints",
+    )
 
 
 def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]] | None:
@@ -64,8 +71,14 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.data.cameras import CameraConfig
     from plana3r_core.data.real import DataFormatError
     from plana3r_core.data.synthetic import SyntheticConfig
-    from plana3r_core.evaluation.evaluate import evaluate_set, format_pose_table, format_table
+    from plana3r_core.evaluation.evaluate import (
+        evaluate_set,
+        format_hint_table,
+        format_pose_table,
+        format_table,
+    )
     from plana3r_core.evaluation.pairs import resolve
+    from plana3r_core.evaluation.scale_hints import parse_hints
     from plana3r_core.model import get_config, load_model
     from plana3r_core.options import ReconstructOptions
 
@@ -73,6 +86,9 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     try:
         modes = parse_modes(args)
+        hints = parse_hints(args.scale_hint)
+        if hints and modes:
+            raise ValueError("--scale-hint and --modes: give one of them (the hints use --pose/--refine)")
         options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine)
         cfg = get_config(args.model)
         width = cfg.long_side
@@ -89,12 +105,15 @@ def run(args: argparse.Namespace) -> int:
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
-                         options=options)  # fmt: skip
+                         options=options, scale_hints=hints)  # fmt: skip
         results.append(r)
-        sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
+        sys.stdout.write(
+            format_table(r) + "\n\n" + format_pose_table(r) + "\n\n" + format_hint_table(r) + "\n\n"
+        )
         sys.stdout.flush()
     if args.json:
-        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "sets": results}
+        doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "scale_hints": hints,
+               "sets": results}  # fmt: skip
         Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
         log.info("wrote %s", args.json)
     return 0

@@ -47,6 +47,10 @@ class _Acc:
     translation_angle: bool = True
     constant_depth_m: float | None = None
     scale_ratio: list[float] = field(default_factory=list)  # per pair: median of pred / GT depth
+    scale_hint: str | None = None  # `--scale-hint` kind of this row (None: no hint column)
+    hint_missing: int = 0  # pairs the hint could not be formed for (run without one)
+    scale_warnings: int = 0  # pairs whose result.json has a scale_warning
+    pose_flags: int = 0  # poses hint: pairs whose device pose the photos contradicted
 
     def summary(self) -> dict:
         out: dict = {"failures": self.failures, "seconds_per_pair": self.seconds / max(len(self.pose), 1)}
@@ -60,8 +64,12 @@ class _Acc:
                 out["depth"]["scale_ratio_median"] = float(np.nanmedian(self.scale_ratio))
         if self.depth_view1:
             out["depth_view1"] = {
-                k: _nanmean([d[k] for d in self.depth_view1]) for k in ("abs_rel", "delta1")
+                k: _nanmean([d.get(k, float("nan")) for d in self.depth_view1])
+                for k in ("abs_rel", "delta1", "abs_rel_aligned")
             }
+        if self.scale_hint is not None:
+            out["scale_hint"] = {"kind": self.scale_hint, "missing": self.hint_missing,
+                                 "warnings": self.scale_warnings, "pose_flags": self.pose_flags}  # fmt: skip
         if self.pose:
             s = asdict(summarize_pose(self.pose))
             if not self.metric_translation:
@@ -104,9 +112,10 @@ def evaluate_set(
     options=None,
     with_baselines: bool = True,
     modes: list[tuple[str, bool]] | None = None,
+    scale_hints: list[str] | None = None,
 ) -> dict:
-    """Evaluate `model` (in each (pose, refine) mode of `modes`; default: `options` as given) and the
-    baselines on every pair of `pairs`."""
+    """Evaluate `model` (in each (pose, refine) mode of `modes`, or with each GT scale hint of `scale_hints`
+    (evaluation.scale_hints); default: `options` as given) and the baselines on every pair of `pairs`."""
     from plana3r_core.options import ReconstructOptions
 
     options = options or ReconstructOptions(model=model.config.name)
@@ -114,7 +123,11 @@ def evaluate_set(
         mode_name(pose, refine): options.model_copy(update={"pose": pose, "refine": refine})
         for pose, refine in modes
     }  # fmt: skip
-    acc = {name: _Acc() for name in variants}
+    hint_of: dict[str, str] = {}
+    if scale_hints:
+        variants = {f"{MODEL} (scale hint: {h})": options for h in scale_hints}
+        hint_of = {f"{MODEL} (scale hint: {h})": h for h in scale_hints}
+    acc = {name: _Acc(scale_hint=hint_of.get(name)) for name in variants}
     acc |= {TRIVIAL: _Acc(translation_angle=False), CLASSICAL: _Acc(metric_translation=False)}
     gt_sub: list[np.ndarray] = []  # every 2nd GT pixel, for the constant-depth baseline
     gt_first: list[bool] = []  # gt_sub[i] is of view 1
@@ -126,6 +139,8 @@ def evaluate_set(
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
         for name, opts in variants.items():
             sub = row.setdefault(name, {})
+            if name in hint_of:
+                opts = _with_gt_hint(opts, hint_of[name], p, i, acc[name], sub)
             _model_pair(model, p, opts, render_backend, acc[name], sub)
             if "error" in sub:  # also at the pair's level: one place to look for broken pairs
                 row.setdefault("error", sub["error"])
@@ -146,6 +161,26 @@ def evaluate_set(
     methods = {name: a.summary() for name, a in acc.items() if a.pose}
     return {"name": pairs.name, "description": pairs.description, "pairs": len(rows), "methods": methods,
             "per_pair": rows}  # fmt: skip
+
+
+def _with_gt_hint(options, kind: str, p: EvalPair, index: int, acc: _Acc, row: dict):
+    """options with the GT scale hint of `kind` for pair p (unchanged where none can be formed)."""
+    from pydantic import ValidationError
+
+    from plana3r_core.evaluation.scale_hints import hint_from_gt
+    from plana3r_core.options import ScaleHint
+
+    hint = hint_from_gt(kind, p, index)
+    if hint is not None:
+        try:
+            scale = ScaleHint.model_validate(hint)
+            scale.check_views([(im.shape[1], im.shape[0]) for im in p.images])
+            return options.model_copy(update={"scale": scale})
+        except (ValidationError, ValueError) as err:
+            row["hint_error"] = str(err).splitlines()[0]
+    if kind != "none":
+        acc.hint_missing += 1
+    return options
 
 
 def _scale_ratio(preds: list[np.ndarray], gts: list[np.ndarray | None]) -> float:
@@ -182,6 +217,12 @@ def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dic
     row["pose"] = asdict(e)
     if recon is not None and any(d is not None for d in p.depth):
         acc.scale_ratio.append(_scale_ratio([recon.views[v].depth for v in range(2)], p.depth))
+    if recon is not None and recon.scale is not None:
+        sc = recon.scale
+        row["scale"] = {"source": sc.source, "factor": sc.factor, "network_m": sc.network_scale,
+                        "hint_m": sc.hint, "warning": sc.warning}  # fmt: skip
+        acc.scale_warnings += sc.warning is not None
+        acc.pose_flags += sum(c["contradicted"] for c in sc.pose_checks)
     if recon is not None and "twoview" in recon.views[1].extras:
         tv = recon.views[1].extras["twoview"]
         row["twoview"] = {
@@ -193,6 +234,7 @@ def _model_pair(model, p: EvalPair, options, render_backend, acc: _Acc, row: dic
             dm = depth_metrics(pred, p.depth[v]).as_dict()
             acc.depth.append(dm)  # NaN metrics of an empty prediction are skipped by nanmean
             if v == 0:
+                dm["abs_rel_aligned"] = depth_metrics(pred, p.depth[v], median_scale=True).abs_rel
                 acc.depth_view1.append(dm)
             row.setdefault("abs_rel", []).append(dm["abs_rel"])
         if p.labels[v] is not None and recon is not None:
@@ -258,13 +300,24 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def format_hint_table(result: dict) -> str:
+    """The known-scale rows: how many pairs had the hint, warnings, contradicted device poses."""
+    rows = [(n, m["scale_hint"]) for n, m in result["methods"].items() if "scale_hint" in m]
+    if not rows:
+        return ""
+    lines = [f"**{result['name']}** scale hints", "", "| method | pairs without the hint | scale warnings | "
+             "device poses flagged |", "|---|---|---|---|"]  # fmt: skip
+    lines += [f"| {n} | {h['missing']} | {h['warnings']} | {h['pose_flags']} |" for n, h in rows]
+    return "\n".join(lines)
+
+
 def format_pose_table(result: dict) -> str:
     """The two-view table of docs/quality.md: pose, metric translation, view-1 depth, time per pair."""
     head = (
         "| method | rot. median (°) | transl. direction median (°) | metric transl. error median (m) | "
-        "view-1 AbsRel | view-1 δ<1.25 | failures | s/pair |"
+        "view-1 AbsRel | view-1 AbsRel median-aligned | view-1 δ<1.25 | failures | s/pair |"
     )
-    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 8]
+    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 9]
     f = _fmt
 
     for name, m in result["methods"].items():
@@ -272,7 +325,7 @@ def format_pose_table(result: dict) -> str:
         lines.append(
             f"| {name} | {f(p.get('rotation_median_deg'), 2)} | "
             f"{f(p.get('translation_angle_median_deg'), 1)} | "
-            f"{f(p.get('translation_median_m'))} | {f(d.get('abs_rel'))} | {f(d.get('delta1'))} | "
-            f"{m['failures']} | {f(m['seconds_per_pair'], 2)} |"
+            f"{f(p.get('translation_median_m'))} | {f(d.get('abs_rel'))} | {f(d.get('abs_rel_aligned'))} | "
+            f"{f(d.get('delta1'))} | {m['failures']} | {f(m['seconds_per_pair'], 2)} |"
         )
     return "\n".join(lines)
