@@ -284,9 +284,10 @@ def _twoview(run: _Run) -> None:
 
 
 def _locate(run: _Run, k: int, pixels: np.ndarray):
-    """3D points (camera k, current scale) under uploaded pixels of view k, on the planes drawn there."""
+    """3D points (camera k, current scale) under uploaded pixels of view k, on the planes drawn there, each
+    corrected by the matched points around it (plana3r_core.scaling.point_on_plane, match_correction)."""
     from plana3r_core.render import render_primitives
-    from plana3r_core.scaling import point_on_plane
+    from plana3r_core.scaling import match_correction, point_on_plane
 
     prims = run.view_prims[k]
     prims_k = prims.transformed(invert_pose(run.T_1_from[k]).to(prims.centers), new_frame=k)
@@ -295,9 +296,20 @@ def _locate(run: _Run, k: int, pixels: np.ndarray):
                           torch.eye(4).to(prims.centers), h, w, backend=run.render_backend)  # fmt: skip
     (H, W), (h_b, w_b) = run.uploaded_hw[k], run.images[k].shape[:2]  # uploaded -> bounded -> network
     pixels = (np.asarray(pixels, np.float64) + 0.5) * [w_b / W, h_b / H] - 0.5
-    px = np.c_[pixels, np.ones(len(pixels))] @ run.geos[k].affine.T
-    return point_on_plane(px[:, :2], run.K_net[k].double().cpu().numpy(), prims_k, r.prim_id.cpu().numpy(),
-                          r.alpha.float().cpu().numpy())  # fmt: skip
+    A = run.geos[k].affine
+    px = (np.c_[pixels, np.ones(len(pixels))] @ A.T)[:, :2]
+    X = point_on_plane(px, run.K_net[k].double().cpu().numpy(), prims_k, r.prim_id.cpu().numpy(),
+                       r.alpha.float().cpu().numpy())  # fmt: skip
+    if isinstance(X, str) or not run.twoview:
+        return X
+    first = k < len(run.twoview)  # view k is view a of pair k, else view b of pair k - 1
+    geo = run.twoview[k if first else k - 1]
+    if geo.points_1 is None:
+        return X
+    P = geo.points_1 if first else (geo.points_1 - geo.T_1_from_2[:3, 3]) @ geo.T_1_from_2[:3, :3]
+    tri_px = (np.c_[geo.pixels_1 if first else geo.pixels_2, np.ones(len(P))] @ A.T)[:, :2]
+    depth = torch.where(r.alpha > 0.5, r.depth / r.alpha.clamp_min(1e-6), torch.zeros_like(r.depth))
+    return X * match_correction(px, tri_px, P[:, 2], depth.double().cpu().numpy())[:, None]
 
 
 def _scale(run: _Run) -> None:

@@ -12,8 +12,9 @@ Hints (each gives `factor` = hint / the network's value of the same quantity):
 * `known_distance`: the distance between the 3D points under two pixels of one view.  Each point is the
   pixel's ray cut with the plane of a planar primitive drawn there: the median of the cuts with the
   primitives covering the `WINDOW_PX` x `WINDOW_PX` network pixels around it (robust to a primitive edge or
-  one stray rectangle).  A pixel on which no primitive is drawn gives no point: the scale stays the
-  network's, with `warning` saying why;
+  one stray rectangle), its depth then corrected by the `MATCH_NEIGHBOURS` triangulated matches nearest to
+  the pixel (`match_correction`: the photos' depth ratios, which the network compresses).  A pixel on which
+  no primitive is drawn gives no point: the scale stays the network's, with `warning` saying why;
 * `poses`: camera-to-world matrices (OpenCV or ARKit/OpenGL camera axes) give T_1_from_k directly; each pair's
   primitives are scaled by the device's pair baseline over the pipeline's (matches + network depth).  Where
   the photos gave a pose (`twoview`), it is compared with the device's: a rotation difference above
@@ -35,6 +36,8 @@ from plana3r_core.options import ScaleHint
 
 WINDOW_PX = 5  # known distance: primitives within this square (network pixels) around each pixel
 MIN_ALPHA = 0.5  # a pixel with less rendered coverage shows no plane
+MATCH_NEIGHBOURS = 12  # known distance: matched points nearest to each pixel that correct its depth
+MIN_MATCH_NEIGHBOURS = 5  # fewer matched points with a depth in the view: no correction
 POSE_ROTATION_FLAG_DEG = 5.0  # device vs matched relative rotation: above this the photos contradict it
 POSE_DIRECTION_FLAG_DEG = 30.0  # device vs matched translation direction (matched pairs only)
 MIN_DIRECTION_BASELINE_M = 0.02  # device pair baselines below this: the direction is not compared
@@ -211,6 +214,26 @@ def point_on_plane(
             return f"pixel [{x:.0f}, {y:.0f}] (network pixels) falls on no plane in front of the camera"
         out.append(float(np.median(lam)) * d)
     return np.stack(out)
+
+
+def match_correction(px: np.ndarray, tri_px: np.ndarray, tri_z: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Per query pixel [M, 2] (network pixels): the median of triangulated depth / rendered depth over the
+    MATCH_NEIGHBOURS matched points nearest to it (1 where fewer than MIN_MATCH_NEIGHBOURS have a depth).
+    The matches' structure has the photos' true depth ratios; the network's depth is often compressed in
+    depth, so two points at different depths would be measured too close without it."""
+    h, w = depth.shape
+    u = np.clip(np.rint(tri_px[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.rint(tri_px[:, 1]).astype(int), 0, h - 1)
+    z_net = depth[v, u]
+    ok = (z_net > 0) & (tri_z > 0)
+    out = np.ones(len(px))
+    if int(ok.sum()) < MIN_MATCH_NEIGHBOURS:
+        return out
+    ratios, where = tri_z[ok] / z_net[ok], tri_px[ok]
+    for i, x in enumerate(px):
+        near = np.argsort(np.linalg.norm(where - x, axis=1))[:MATCH_NEIGHBOURS]
+        out[i] = float(np.median(ratios[near]))
+    return out
 
 
 def rescale(T_pairs: list[np.ndarray], T_1_from: list[torch.Tensor], view_prims: list, sc: SceneScale):
