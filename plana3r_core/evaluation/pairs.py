@@ -8,7 +8,8 @@
 * the real-data root (a folder whose sub-folders are such sources): the sources of REAL_SOURCES;
 * a single scene folder (`scene.json` layout or a ScanNet export): pairs computed from depth + poses;
 * `split:ROOT` — the evaluation split of the real data under ROOT (`plana3r_core.data.split`:
-  demon_tum_rgbd all pairs, hololens_dvmvs frames ≥ 100, tum_fr1_pairs_lucassheng), one set per source.
+  demon_tum_rgbd all pairs, hololens_dvmvs frames ≥ 100, tum_fr1_pairs_lucassheng), one set per source;
+  `split:ROOT@SOURCE` only that source's set (e.g. `split:../shared/data/real@hololens_dvmvs`).
 
 Real sources are subsampled by overlap (`sample_by_overlap`) to at most `max_pairs` pairs each.
 """
@@ -156,7 +157,10 @@ def resolve(spec: str, synthetic: SyntheticConfig | None = None, max_pairs: int 
     if spec.startswith("split:"):
         from plana3r_core.data.split import evaluation_pairs
 
-        sets = evaluation_pairs(spec.partition(":")[2])
+        root, _, only = spec.partition(":")[2].partition("@")
+        sets = evaluation_pairs(root)
+        if only:
+            sets = {n: r for n, r in sets.items() if n == only}
         if not sets:
             raise DataFormatError(f"--data {spec}: no evaluation-split sources found")
         return [PairSet(n, f"{len(r)} evaluation-split pairs of {n}", r, None) for n, r in sets.items()]

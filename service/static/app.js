@@ -2,6 +2,7 @@
 import * as api from './api.js';
 import { readPhotoSize, typicalK } from './photos.js';
 import { artifactLinks, findLink, renderResult, viewsOf } from './result.js';
+import { collectScale, initKnownScale, renderScale, updateScalePhoto } from './scale.js'; // Known scale
 
 const $ = (id) => document.getElementById(id);
 const TERMINAL = new Set(['succeeded', 'failed', 'canceled']);
@@ -38,6 +39,7 @@ const state = {
 async function init() {
   wireFiles();
   wireIntrinsics();
+  initKnownScale(); // Known scale
   $('job-form').addEventListener('submit', onSubmit);
   $('cancel').addEventListener('click', onCancel);
   $('refresh-recent').addEventListener('click', loadRecent);
@@ -120,6 +122,7 @@ async function addFiles(files) {
 }
 
 function renderFiles() {
+  updateScalePhoto(state.files[0]); // Known scale: the points are marked on photo 1
   const list = $('file-list');
   list.replaceChildren();
   state.files.forEach((entry, i) => {
@@ -247,6 +250,8 @@ async function onSubmit(event) {
       pose: $('pose-mode').value,
       refine: $('want-refine').checked,
     };
+    const knownScale = collectScale(); // Known scale
+    if (knownScale) options.scale = knownScale;
     $('submit').disabled = true;
     setStage('Uploading…', 0);
     $('status-panel').hidden = false;
@@ -367,6 +372,7 @@ async function showResult(job) {
   }
   $('result-panel').hidden = false;
   renderResult({ jobUrl: base, result: state.result, links, photos: state.jobFiles, onError: showError });
+  renderScale(state.result); // Known scale
   const texturedUrl = findLink(links, /textured[^/]*\.glb$/);
   $('textured-toggle').hidden = !texturedUrl;
   state.sceneUrls = {
