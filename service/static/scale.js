@@ -179,8 +179,9 @@ export function renderScale(result) {
   const s = result?.scale;
   line.dataset.source = source;
   let text = `Metric scale from ${SOURCE_WORDS[source] || source}`;
-  if (s && s.hint_m != null && s.network_m) {
-    text += `: ${s.hint_m.toFixed(3)} m given, the network said ${s.network_m.toFixed(3)} m (× ${s.ratio.toFixed(2)})`;
+  if (s && s.hint_m != null && s.network_m && source !== 'network') {
+    const ratio = s.ratio ?? s.hint_m / s.network_m;
+    text += `: ${s.hint_m.toFixed(3)} m given, the network said ${s.network_m.toFixed(3)} m (× ${ratio.toFixed(2)})`;
   }
   line.textContent = `${text}.`;
   warning.hidden = !result?.scale_warning;

@@ -109,11 +109,34 @@ def result_json(job: FakeJob) -> dict[str, Any]:
             }
         )
     return {
+        **_scale_fields(job),
         "model": job.options.get("model", "tiny"),
         "views": views,
         "planes": [{"id": i + 1, "colour": list(c)} for i, c in enumerate(PLANE_COLOURS)],
         "counts": {"planes": 4, "primitives": 37},
     }
+
+
+def _scale_fields(job: FakeJob) -> dict[str, Any]:
+    """result.json's scale_source / scale / scale_warning for the job's options.scale, shaped like the real
+    one (docs/api.md "Known scale"); a known distance whose distance_m is 13 m is "on no plane" (the warning
+    the page must show)."""
+    hint = job.options.get("scale")
+    if not hint:
+        return {"scale_source": "network", "scale": {"factor": 1.0, "network_m": 0.255, "hint_m": None},
+                "scale_warning": None}  # fmt: skip
+    kind = next(k for k in ("baseline_m", "known_distance", "poses") if k in hint)
+    if kind == "known_distance" and hint[kind]["distance_m"] == 13.0:
+        return {
+            "scale_source": "network",
+            "scale": {"factor": 1.0, "network_m": 1.1, "hint_m": 13.0},
+            "scale_warning": "known distance not used, network scale kept: pixel [3, 4] falls on no plane",
+        }
+    value = {"baseline_m": lambda h: h, "known_distance": lambda h: h["distance_m"], "poses": lambda h: 0.3}
+    hint_m = float(value[kind](hint[kind]))
+    source = {"baseline_m": "baseline", "known_distance": "known_distance", "poses": "poses"}[kind]
+    return {"scale_source": source, "scale": {"factor": hint_m / 1.1, "network_m": 1.1, "hint_m": hint_m,
+            "ratio": hint_m / 1.1}, "scale_warning": None}  # fmt: skip
 
 
 class FakeApi:

@@ -7,12 +7,15 @@ real `plana3r serve`.
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from browser_util import block_outside, canvas_stats
 from fake_api import FakeApi
+from PIL import Image
 
 pytestmark = pytest.mark.browser
 KEY = "test-key-0123456789abcdef"
@@ -260,3 +263,88 @@ def test_cancel_a_running_job(page, real_pair_dir: Path) -> None:
         assert any(r[0] == "DELETE" for r in api.requests)
         assert page.inner_text("#stage").startswith("Canceled")
         assert page.is_hidden("#result-panel") and page.is_hidden("#cancel")
+
+
+def _mark_two_points(page, real_pair_dir: Path, distance: str) -> None:
+    """Known scale: photo 1, two clicks on the drawn photo, a distance."""
+    page.set_input_files("#file-input", _pair(real_pair_dir))
+    page.wait_for_selector("#k-table tbody tr")
+    page.check("input[name=scale-kind][value=distance]")
+    page.wait_for_selector("#scale-canvas:not([hidden])")
+    box = page.locator("#scale-canvas").bounding_box()
+    assert box["width"] == pytest.approx(480, abs=1)  # photo 1 (640 px wide) drawn at 480 px
+    page.mouse.click(box["x"] + 60, box["y"] + 90)
+    page.mouse.click(box["x"] + 420, box["y"] + 300)
+    page.wait_for_selector("#scale-canvas[data-points='2']")
+    page.fill("#scale-distance", distance)
+
+
+def test_known_distance_two_clicks_and_a_number(page, real_pair_dir: Path, artifacts_dir: Path) -> None:
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        _mark_two_points(page, real_pair_dir, "1.25")
+        # the two points are drawn on the photo (yellow markers and the line between them)
+        png = page.locator("#scale-canvas").screenshot()
+        rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+        yellow = (rgb[..., 0] > 230) & (rgb[..., 1] > 190) & (rgb[..., 2] < 60)
+        assert (
+            yellow[80:100, 50:70].any()
+            and yellow[290:310, 410:430].any()
+            and yellow[195, 240 - 8 : 240 + 8].any()
+        )
+        assert "point 1 at (79." in page.inner_text("#scale-points")
+        page.locator("#known-scale").screenshot(path=str(artifacts_dir / "known_scale_points.png"))
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        page.wait_for_selector("#scale-line[data-source=known_distance]")
+        job = next(iter(api.jobs.values()))
+        kd = job.options["scale"]["known_distance"]
+        # canvas pixel (60, 90) of a 480 px wide drawing of a 640 px photo -> photo pixel 60 * 4/3 - 0.5
+        assert kd["view"] == 0 and kd["distance_m"] == 1.25, kd  # (mouse clicks land on whole CSS pixels)
+        assert kd["p"] == pytest.approx([79.5, 119.5], abs=1.0) and kd["q"] == pytest.approx(
+            [559.5, 399.5], abs=1.0
+        )
+        assert "the distance you marked" in page.inner_text("#scale-line")
+        assert page.is_hidden("#scale-warning")
+        page.screenshot(path=str(artifacts_dir / "known_scale_result.png"), full_page=True)
+        assert page.log.unexpected() == []
+
+
+def test_known_scale_warning_and_bad_input_shown(page, real_pair_dir: Path) -> None:
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        _mark_two_points(page, real_pair_dir, "")
+        page.click("#submit")
+        page.wait_for_selector("#error:not([hidden])")
+        assert "distance between the two points in metres" in page.inner_text("#error")
+        assert not api.jobs  # nothing was sent
+        page.fill("#scale-distance", "13")
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        page.wait_for_selector("#scale-warning:not([hidden])")
+        assert "falls on no plane" in page.inner_text("#scale-warning")
+        assert page.get_attribute("#scale-line", "data-source") == "network"
+
+
+def test_baseline_and_poses_file_are_sent(page, real_pair_dir: Path, tmp_path: Path) -> None:
+    poses = tmp_path / "poses.json"
+    eye = np.eye(4).tolist()
+    poses.write_text(json.dumps({"poses": [eye, eye], "convention": "arkit"}))
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        page.set_input_files("#file-input", _pair(real_pair_dir))
+        page.wait_for_selector("#k-table tbody tr")
+        page.check("input[name=scale-kind][value=baseline]")
+        page.fill("#scale-baseline", "0.4")
+        page.click("#submit")
+        page.wait_for_selector("#scale-line[data-source=baseline]")
+        page.check("input[name=scale-kind][value=poses]")
+        page.set_input_files("#scale-poses", str(poses))
+        page.wait_for_function("document.getElementById('poses-info').textContent.includes('2 poses')")
+        page.click("#submit")
+        page.wait_for_selector("#scale-line[data-source=poses]")
+        sent = [j.options.get("scale") for j in api.jobs.values()]
+        assert {"baseline_m": 0.4} in sent and {"poses": [eye, eye], "convention": "arkit"} in sent
