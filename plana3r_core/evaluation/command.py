@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
-                         options=options, scale_hints=hints)  # fmt: skip
+                         options=options, scale_hints=hints, partial=_partial_writer(args.json))  # fmt: skip
         results.append(r)
         sys.stdout.write(
             format_table(r) + "\n\n" + format_pose_table(r) + "\n\n" + format_hint_table(r) + "\n\n"
@@ -117,6 +117,19 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
         log.info("wrote %s", args.json)
     return 0
+
+
+def _partial_writer(path: str | None):
+    """Write each set's summary so far to PATH.partial (None without --json)."""
+    if not path:
+        return None
+    import json
+    from pathlib import Path
+
+    def write(summary: dict) -> None:
+        Path(path + ".partial").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+
+    return write
 
 
 def _warm_up(model, sets, backend) -> None:

@@ -113,9 +113,12 @@ def evaluate_set(
     with_baselines: bool = True,
     modes: list[tuple[str, bool]] | None = None,
     scale_hints: list[str] | None = None,
+    partial=None,
 ) -> dict:
     """Evaluate `model` (in each (pose, refine) mode of `modes`, or with each GT scale hint of `scale_hints`
-    (evaluation.scale_hints); default: `options` as given) and the baselines on every pair of `pairs`."""
+    (evaluation.scale_hints); default: `options` as given) and the baselines on every pair of `pairs`.
+    partial(summary) is called every 10 pairs with the summary so far (the baselines' constant depth
+    excepted)."""
     from plana3r_core.options import ReconstructOptions
 
     options = options or ReconstructOptions(model=model.config.name)
@@ -156,6 +159,9 @@ def evaluate_set(
         rows.append(row)
         if (i + 1) % 10 == 0 or i + 1 == len(pairs):
             log.info("%s: %d/%d pairs (%.0f s)", pairs.name, i + 1, len(pairs), time.perf_counter() - t_start)
+            if partial is not None:  # the summary so far (a long run can be read before it ends)
+                partial({"name": pairs.name, "pairs": len(rows), "per_pair": rows,
+                         "methods": {n: a.summary() for n, a in acc.items() if a.pose}})  # fmt: skip
     if with_baselines:
         _constant_depth_baseline(acc[TRIVIAL], gt_sub, gt_first, gt_labels)
     methods = {name: a.summary() for name, a in acc.items() if a.pose}
