@@ -59,6 +59,7 @@ class SceneScale:
     quantity: str | None = None  # what network_scale / hint measure
     warning: str | None = None
     pair_factors: list[float] = field(default_factory=list)  # one per adjacent pair (empty: `factor` all)
+    depth_factors: list[float] | None = None  # per pair, for the primitives where not the translation's
     pair_poses: list[np.ndarray] | None = None  # device T_a_from_b per pair (poses hint)
     pose_checks: list[dict] = field(default_factory=list)
     points_m: list[list[float]] | None = None  # known distance: the two 3D points (camera of the view)
@@ -68,7 +69,13 @@ class SceneScale:
         return self.pair_poses is not None
 
     def factors(self, n_pairs: int) -> list[float]:
+        """Translation factor per adjacent pair."""
         return list(self.pair_factors) if self.pair_factors else [self.factor] * n_pairs
+
+    def depths(self, n_pairs: int) -> list[float]:
+        """Primitive (depth) factor per adjacent pair: the translation's, except where the pair's translation
+        length is not tied to the depth (no matched pose with a metric scale: see `depth_tied`)."""
+        return list(self.depth_factors) if self.depth_factors is not None else self.factors(n_pairs)
 
     def summary(self) -> dict:
         """result.json `scale` (schema: result_schema.ScaleSummary)."""
@@ -84,6 +91,8 @@ class SceneScale:
         }
         if self.pair_factors:
             out["pair_factors"] = list(self.pair_factors)
+        if self.depth_factors is not None:
+            out["depth_factors"] = list(self.depth_factors)
         if self.pose_checks:
             out["pose_checks"] = self.pose_checks
         if self.points_m is not None:
@@ -143,9 +152,10 @@ def scene_scale(
                 source=NETWORK, warning="views 1 and 2 have no baseline: the network's scale kept"
             )
         factors = [w / max(n, 1e-9) for w, n in zip(wanted, lengths, strict=False)]
-        many = len(wanted) > 1
-        return SceneScale(factors[0], BASELINE, lengths[0], wanted[0], BASELINE_12,
-                          pair_factors=factors if many else [])  # fmt: skip
+        factors = factors if len(wanted) > 1 else factors * len(lengths)
+        depths, warning = _depth_factors(factors, twoview)
+        return SceneScale(factors[0], BASELINE, lengths[0], wanted[0], BASELINE_12, warning,
+                          pair_factors=factors if len(wanted) > 1 else [], depth_factors=depths)  # fmt: skip
     if hint.kind == KNOWN_DISTANCE:
         kd = hint.known_distance
         quantity = f"distance between two points of view {kd.view}"
@@ -165,8 +175,8 @@ def scene_scale(
     C = device_poses_opencv(hint)
     dev = [np.linalg.inv(C[a]) @ C[a + 1] for a in range(len(C) - 1)]
     dev_len = [float(np.linalg.norm(T[:3, 3])) for T in dev]
-    raw = [d / n if d >= MIN_PAIR_BASELINE_M and n >= MIN_PAIR_BASELINE_M else None
-           for d, n in zip(dev_len, lengths, strict=True)]  # fmt: skip
+    raw = [d / n if d >= MIN_PAIR_BASELINE_M and n >= MIN_PAIR_BASELINE_M and depth_tied(g) else None
+           for d, n, g in zip(dev_len, lengths, twoview, strict=True)]  # fmt: skip
     valid = [f for f in raw if f is not None]
     fallback = float(np.median(valid)) if valid else 1.0
     factors = [fallback if f is None else f for f in raw]
@@ -183,9 +193,43 @@ def scene_scale(
         warning = (
             warning + "; " if warning else ""
         ) + "no pair has a baseline: the network's depth scale kept"
-    return SceneScale(factors[0], POSES, lengths[0], dev_len[0], BASELINE_12, warning,
-                      pair_factors=factors if len(factors) > 1 else [], pair_poses=dev,
-                      pose_checks=checks)  # fmt: skip
+    return SceneScale(
+        factors[0],
+        POSES,
+        lengths[0],
+        dev_len[0],
+        BASELINE_12,
+        warning,
+        pair_factors=factors if len(factors) > 1 else [],
+        pair_poses=dev,
+        pose_checks=checks,
+    )  # fmt: skip  (factors: the primitives'; translations: the device's)
+
+
+def depth_tied(geo) -> bool:
+    """Whether a pair's translation length is the network's depth scale (a matched pose with a metric
+    scale from the triangulated inliers); a rotation-only pair's or the network's translation is not."""
+    from plana3r_core.twoview import SOURCE_MATCHES
+
+    return geo.pose_source == SOURCE_MATCHES and geo.scale is not None
+
+
+def _depth_factors(factors: list[float], twoview: list) -> tuple[list[float] | None, str | None]:
+    """Baseline hint: the primitives' factor per pair (None: the translation's everywhere) and a warning for
+    pairs whose photos show too little parallax to tie a baseline to the depth (their depth keeps the
+    median factor of the tied pairs, or the network's scale)."""
+    tied = [depth_tied(g) for g in twoview]
+    if all(tied):
+        return None, None
+    good = [f for f, t in zip(factors, tied, strict=True) if t]
+    fallback = float(np.median(good)) if good else 1.0
+    loose = ", ".join(f"views {a + 1}-{a + 2}" for a, t in enumerate(tied) if not t)
+    kept = "the other pairs' factor" if good else "the network's depth scale"
+    warning = (
+        f"{loose}: no matched pose with a metric scale (too little parallax, or matching failed), so the "
+        f"baseline sets the translation but not the depth there; the depth keeps {kept}"
+    )
+    return [f if t else fallback for f, t in zip(factors, tied, strict=True)], warning
 
 
 def point_on_plane(
@@ -245,6 +289,7 @@ def rescale(T_pairs: list[np.ndarray], T_1_from: list[torch.Tensor], view_prims:
 
     n_pairs = len(T_pairs)
     factors = sc.factors(n_pairs) or [sc.factor]  # one view: no pair, the primitives alone
+    depths = sc.depths(n_pairs) or [sc.factor]
     new_pairs = []
     for i, T in enumerate(T_pairs):
         if sc.pair_poses is not None:
@@ -257,7 +302,7 @@ def rescale(T_pairs: list[np.ndarray], T_1_from: list[torch.Tensor], view_prims:
     chain = chain_poses([torch.from_numpy(T).to(ref) for T in new_pairs]) if new_pairs else list(T_1_from)
     prims_out = []
     for k, prims in enumerate(view_prims):
-        f = factors[max(k - 1, 0)]
+        f = depths[max(k - 1, 0)]
         local = prims.transformed(invert_pose(T_1_from[k]).to(prims.centers), new_frame=k)
         local = replace(local, centers=local.centers * f, radii=local.radii * f)
         prims_out.append(local.transformed(chain[k].to(prims.centers), new_frame=0))

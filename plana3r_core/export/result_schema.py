@@ -91,6 +91,10 @@ class ScaleSummary(_Model):
     pair_factors: list[float] | None = Field(
         None, description="one factor per adjacent pair (several baselines, poses)"
     )
+    depth_factors: list[float] | None = Field(
+        None, description="per pair, the primitives' (depth) factor where it is not the translation's: a "
+        "baseline on a pair without a matched metric pose sets its translation, not its depth"
+    )  # fmt: skip
     pose_checks: list[PoseCheck] | None = Field(None, description="poses hint: device vs photos, per pair")
     points_m: list[Vec3] | None = Field(
         None,
