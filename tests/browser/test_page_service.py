@@ -100,3 +100,33 @@ def test_corrupt_file_shows_problem_detail(
     assert "damaged JPEG" in text or "cannot be decoded" in text, text
     assert "corrupt.jpg" in text, text
     assert page.get_attribute("body", "data-job-status") is None  # no job was created
+
+
+def test_known_distance_on_the_real_service(page, server: LiveServer, real_pair_dir: Path) -> None:
+    """Two clicks on photo 1 plus a number: the real job's result.json says scale_source known_distance."""
+    import httpx
+
+    _open(page, server)
+    page.set_input_files("#file-input", [str(real_pair_dir / "rgb" / n) for n in ("0000.jpg", "0001.jpg")])
+    page.wait_for_selector("#k-table tbody tr")
+    K = json.loads((real_pair_dir / "scene.json").read_text())["K"]
+    for name, value in {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2]}.items():
+        page.fill(f"#k-table input[name={name}]", str(value))
+    page.check("input[name=scale-kind][value=distance]")
+    page.wait_for_selector("#scale-canvas:not([hidden])")
+    box = page.locator("#scale-canvas").bounding_box()
+    page.mouse.click(box["x"] + 0.3 * box["width"], box["y"] + 0.5 * box["height"])
+    page.mouse.click(box["x"] + 0.7 * box["width"], box["y"] + 0.5 * box["height"])
+    page.fill("#scale-distance", "0.8")
+    page.click("#submit")
+    page.wait_for_selector(
+        "body[data-job-status=succeeded], body[data-job-status=failed]", timeout=JOB_TIMEOUT_MS
+    )
+    assert page.get_attribute("body", "data-job-status") == "succeeded", server.log_tail()
+    page.wait_for_selector("#scale-line[data-source]")
+    job_id = page.evaluate("new URLSearchParams(location.hash.slice(1)).get('job')")
+    r = httpx.get(f"{server.url}/v1/jobs/{job_id}/result", headers={"Authorization": f"Bearer {KEY}"})
+    result = r.json()
+    assert result["scale_source"] == "known_distance", result.get("scale_warning")
+    assert result["scale"]["hint_m"] == 0.8 and result["scale"]["ratio"] > 0
+    assert page.get_attribute("#scale-line", "data-source") == "known_distance"
