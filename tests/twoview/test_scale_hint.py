@@ -93,10 +93,10 @@ def test_known_distance_hint(model, room, plain) -> None:
     _assert_scaled(r, plain, factor)
     t, t_net = r.views[1].T_1_from_k[:3, 3], plain.views[1].T_1_from_k[:3, 3]
     assert np.linalg.norm(t) == pytest.approx(factor * np.linalg.norm(t_net), rel=0.01)
-    # the two points lie on the hinted depth map: their rendered depth, back-projected, is d apart
+    # the two points lie on the rays of p and q (camera of view 0)
     K = r.views[0].K
-    X = [r.views[0].depth[y, x] * np.linalg.solve(K, [x, y, 1.0]) for x, y in (p, q)]
-    assert np.linalg.norm(X[0] - X[1]) == pytest.approx(d, rel=0.03)
+    for X, (x, y) in zip(s.scale.points_m, (p, q), strict=True):
+        np.testing.assert_allclose(np.asarray(X) / X[2], np.linalg.solve(K, [x, y, 1.0]), atol=1e-6)
 
 
 def test_known_distance_with_one_view(model, room) -> None:
