@@ -6,6 +6,10 @@ of the baselines (identity + median depth; SIFT + essential matrix) computed in 
 Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mode), or `--modes` for
 several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
 
+`--scale-hint none,baseline,known-distance,poses`: one row per metric scale hint taken from the ground truth
+(evaluation/scale_hints.py; docs/quality.md "known scale"), with the view-1 median-aligned AbsRel beside the
+raw one; `--json PATH` also gets PATH.partial every 10 pairs.
+
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
 scene folder (scene.json layout or ScanNet export).
