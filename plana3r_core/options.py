@@ -38,6 +38,15 @@ Row4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 Matrix4 = Annotated[list[Row4], Field(min_length=4, max_length=4)]
 
 
+def describe_errors(exc) -> str:
+    """A pydantic ValidationError of the options as one line: `field.path: message; ...` (the CLI's and the
+    API's wording)."""
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc'])}: {e['msg'].removeprefix('Value error, ')}"
+        for e in exc.errors()
+    )
+
+
 class ScaleHintError(ValueError):
     """A scale hint that does not fit the uploaded views; `field`: its path (scale.known_distance.p)."""
 

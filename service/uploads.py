@@ -18,7 +18,7 @@ from pydantic import ValidationError
 
 from jobs.settings import Settings
 from plana3r_core.inputs.intrinsics import Intrinsics, IntrinsicsError
-from plana3r_core.options import ReconstructOptions, ScaleHintError
+from plana3r_core.options import ReconstructOptions, ScaleHintError, describe_errors
 from service.png_check import png_data_complete
 from service.problems import ProblemError
 
@@ -181,11 +181,7 @@ def parse_options(raw: str | None, settings: Settings) -> ReconstructOptions:
         try:
             opts = ReconstructOptions.model_validate(value)
         except ValidationError as exc:
-            msgs = "; ".join(
-                f"{'.'.join(str(p) for p in e['loc'])}: {e['msg'].removeprefix('Value error, ')}"
-                for e in exc.errors()
-            )
-            raise ProblemError("invalid-options", f"options: {msgs}") from None
+            raise ProblemError("invalid-options", f"options: {describe_errors(exc)}") from None
     if opts.model not in settings.models:
         raise ProblemError(
             "invalid-options",

@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.export import write_artifacts
     from plana3r_core.inputs.preprocess import load_image
     from plana3r_core.model import load_model
-    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.options import ReconstructOptions, describe_errors
     from plana3r_core.pipeline import reconstruct
 
     try:
@@ -160,8 +160,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             options = ReconstructOptions(**opts)
         except ValidationError as exc:
-            msgs = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
-            raise ValueError(msgs) from None
+            raise ValueError(describe_errors(exc)) from None
         images = []
         for p in args.images:
             try:
