@@ -115,7 +115,7 @@ function drawPoints() {
   const words = scale.points.map((p, i) => `point ${i + 1} at (${p[0]}, ${p[1]})`).join(', ');
   note.textContent = scale.points.length
     ? `${words} px of photo 1${scale.points.length < 2 ? ' — click the second point' : ''}`
-    : 'Click two points on photo 1 whose distance you know (a door’s width, a table’s edge).';
+    : 'Click two points on photo 1 whose distance you know, best at about the same distance from the camera (a door’s width, a table’s edge).';
 }
 
 async function onPosesFile(event) {
