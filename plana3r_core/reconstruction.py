@@ -46,3 +46,4 @@ class Reconstruction:
         None  # twoview.floor.FloorCue from the photos (final scale; plane_id set by the planes stage)
     )
     floor_scale: dict | None = None  # the floor fusion's numbers (options.floor_prior); None: not run
+    scale: Any = None  # scaling.SceneScale: where the metric scale came from (None: the network's)

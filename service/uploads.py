@@ -3,7 +3,8 @@ PNG, WebP and HEIC/HEIF through pillow-heif), intrinsics (`plana3r_core.inputs.i
 lengths in range, principal point inside the image) and options.
 
 Sizes are those of the upright image (EXIF orientation applied: `plana3r_core.inputs.photo`, the rule the
-worker and the CLI load images by), so given intrinsics are checked against the pixels they refer to.
+worker and the CLI load images by), so given intrinsics and the scale hint's pixels (`check_scale_hint`)
+are checked against the pixels they refer to.
 
 Every failure raises `ProblemError` with a stable type; nothing here touches Redis or the filesystem.
 """
@@ -21,7 +22,7 @@ from pydantic import ValidationError
 from jobs.settings import Settings
 from plana3r_core.inputs.intrinsics import Intrinsics, IntrinsicsError
 from plana3r_core.inputs.photo import open_image, upright_size
-from plana3r_core.options import ReconstructOptions
+from plana3r_core.options import ReconstructOptions, ScaleHintError, describe_errors
 from service.png_check import png_data_complete
 from service.problems import ProblemError
 
@@ -202,11 +203,21 @@ def parse_options(raw: str | None, settings: Settings) -> ReconstructOptions:
         try:
             opts = ReconstructOptions.model_validate(value)
         except ValidationError as exc:
-            msgs = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors())
-            raise ProblemError("invalid-options", f"options: {msgs}") from None
+            raise ProblemError("invalid-options", f"options: {describe_errors(exc)}") from None
     if opts.model not in settings.models:
         raise ProblemError(
             "invalid-options",
             f"model {opts.model!r} is not served here (available: {', '.join(settings.models)})",
         )
     return opts
+
+
+def check_scale_hint(options: ReconstructOptions, images: list[ImageIn]) -> None:
+    """options.scale against the uploaded images (view count, known-distance pixels inside their view):
+    the library's `ScaleHint.check_views`, as a 422 naming the field."""
+    if options.scale is None:
+        return
+    try:
+        options.scale.check_views([(img.width, img.height) for img in images])
+    except ScaleHintError as exc:
+        raise ProblemError("invalid-options", f"options.{exc}") from None

@@ -10,6 +10,10 @@ floor instances before / after the floor merge; docs/quality.md, "Run 9, 2026-12
 `--intrinsics true,prior,matches`: rows per mode with the true K, the prior instead of it, and the prior with
 the focal length from the matches (focal-length error and pose error).
 
+`--scale-hint none,baseline,known-distance,poses`: one row per metric scale hint taken from the ground truth
+(evaluation/scale_hints.py; docs/quality.md "known scale"), with the view-1 median-aligned AbsRel beside the
+raw one; `--json PATH` also gets PATH.partial every 10 pairs.
+
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
 scene folder (scene.json layout or ScanNet export).
@@ -55,6 +59,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="several pipeline modes as rows of one run, comma-separated POSE or POSE+refine "
         "(e.g. network,matches,auto,auto+refine); overrides --pose/--refine",
     )
+    a(
+        "--scale-hint",
+        default=None,
+        help="rows with a metric scale hint taken from the ground truth, comma-separated: none, baseline "
+        "(true baseline), known-distance (two GT points >= 1 m apart, fixed seed), poses (true poses); "
+        "with --pose/--refine (not --modes); see plana3r_core.evaluation.scale_hints",
+    )
 
 
 def parse_modes(args: argparse.Namespace) -> list[tuple[str, bool]] | None:
@@ -96,10 +107,13 @@ def run(args: argparse.Namespace) -> int:
     from plana3r_core.evaluation.evaluate import (
         evaluate_set,
         format_floor_table,
+        format_focal_table,
+        format_hint_table,
         format_pose_table,
         format_table,
     )
     from plana3r_core.evaluation.pairs import resolve
+    from plana3r_core.evaluation.scale_hints import parse_hints
     from plana3r_core.model import get_config, load_model
     from plana3r_core.options import ReconstructOptions
 
@@ -108,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         modes = parse_modes(args)
         intrinsics = parse_intrinsics(args)
+        hints = parse_hints(args.scale_hint)
+        if hints and modes:
+            raise ValueError("--scale-hint and --modes: give one of them (the hints use --pose/--refine)")
         options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine)
         cfg = get_config(args.model)
         width = cfg.long_side
@@ -124,18 +141,34 @@ def run(args: argparse.Namespace) -> int:
     for s in sets:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
-                         options=options, floor_rows=args.floor_prior)  # fmt: skip
+                         options=options, floor_rows=args.floor_prior, intrinsics=intrinsics,
+                         scale_hints=hints, partial=_partial_writer(args.json))  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
-        if args.floor_prior:
-            sys.stdout.write(format_floor_table(r) + "\n\n")
+        for wanted, table in ((args.floor_prior, format_floor_table), (intrinsics, format_focal_table),
+                              (hints, format_hint_table)):  # fmt: skip
+            if wanted:
+                sys.stdout.write(table(r) + "\n\n")
         sys.stdout.flush()
     if args.json:
         doc = {"model": args.model, "checkpoint": args.checkpoint, "modes": modes, "intrinsics": intrinsics,
-               "sets": results}  # fmt: skip
+               "scale_hints": hints, "sets": results}  # fmt: skip
         Path(args.json).write_text(json.dumps(doc, indent=1, default=float) + "\n")
         log.info("wrote %s", args.json)
     return 0
+
+
+def _partial_writer(path: str | None):
+    """Write each set's summary so far to PATH.partial (None without --json)."""
+    if not path:
+        return None
+    import json
+    from pathlib import Path
+
+    def write(summary: dict) -> None:
+        Path(path + ".partial").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+
+    return write
 
 
 def _warm_up(model, sets, backend) -> None:

@@ -106,6 +106,61 @@ class FocalEstimateSummary(_Model):
     pairs: int = Field(0, ge=0, description="adjacent pairs the estimate used (shared focal length)")
 
 
+class PoseCheck(_Model):
+    """A device pose (scale.poses) against the pose the photos gave for one adjacent pair."""
+
+    pair: Annotated[list[int], Field(min_length=2, max_length=2)] = Field(description="0-based views (a, b)")
+    pose_source: str = Field(description="what the photos gave (views[b].twoview.pose_source)")
+    rotation_diff_deg: float | None = Field(
+        None,
+        description="angle between the device's and the matched relative rotation (null: no matched pose)",
+    )
+    direction_diff_deg: float | None = Field(
+        None,
+        description="angle between the device's and the matched translation direction (null: not compared)",
+    )
+    contradicted: bool = Field(
+        description="rotation_diff_deg > 5 or direction_diff_deg > 30 (plana3r_core.scaling): the photos "
+        "contradict the device pose; the device pose is used, the pair is not refined"
+    )
+
+
+class FloorFusionSummary(_Model):
+    """The metric scale before and after the floor fusion (options.floor_prior; docs/twoview.md)."""
+
+    network_baseline_m: float = Field(description="pair (0, 1) baseline from the network's scale")
+    fused_baseline_m: float = Field(description="the same after the floor fusion (= network when not fused)")
+    factor: float = Field(gt=0, description="fused / network: the factor applied to every length")
+    floor_factor: float | None = Field(None, description="prior camera height / measured height")
+    floor_weight: float = Field(ge=0, le=1, description="the floor's share of the weighted geometric mean")
+    reason: str = Field(description="network+floor, no floor, or why the floor was refused")
+
+
+class ScaleSummary(_Model):
+    """How the metric scale was set (docs/api.md "Known scale")."""
+
+    factor: float = Field(description="factor applied to the network-scale reconstruction (1: none)")
+    quantity: str | None = Field(None, description="what network_m and hint_m measure")
+    network_m: float | None = Field(None, description="the network's own value of that quantity (metres)")
+    hint_m: float | None = Field(None, description="the user's value (metres; null without a hint)")
+    ratio: float | None = Field(None, description="hint_m / network_m: how far the network's scale was")
+    pair_factors: list[float] | None = Field(
+        None, description="one factor per adjacent pair (several baselines, poses)"
+    )
+    depth_factors: list[float] | None = Field(
+        None, description="per pair, the primitives' (depth) factor where it is not the translation's: a "
+        "baseline on a pair without a matched metric pose sets its translation, not its depth"
+    )  # fmt: skip
+    pose_checks: list[PoseCheck] | None = Field(None, description="poses hint: device vs photos, per pair")
+    points_m: list[Vec3] | None = Field(
+        None,
+        description="known distance: the two 3D points used (camera of that view, metres, after scaling)",
+    )
+    floor_fusion: FloorFusionSummary | None = Field(
+        None, description="options.floor_prior without a hint: the scale before and after the floor fusion"
+    )
+
+
 class ViewSummary(_Model):
     index: int = Field(ge=0, description="0-based view index (view 1 of the API is index 0)")
     width: int = Field(gt=0)
@@ -217,17 +272,6 @@ class FloorSummary(_Model):
     support: int = Field(ge=0, description="triangulated inlier matches on the floor")
 
 
-class ScaleSummary(_Model):
-    """The metric scale before and after the floor fusion (options.floor_prior)."""
-
-    network_baseline_m: float = Field(description="pair (0, 1) baseline from the network's scale")
-    fused_baseline_m: float = Field(description="the same after the floor fusion (= network when not fused)")
-    factor: float = Field(gt=0, description="fused / network: the factor applied to every length")
-    floor_factor: float | None = Field(None, description="prior camera height / measured height")
-    floor_weight: float = Field(ge=0, le=1, description="the floor's share of the weighted geometric mean")
-    reason: str = Field(description="network+floor, no floor, or why the floor was refused")
-
-
 class ResultSummary(_Model):
     """result.json."""
 
@@ -237,15 +281,20 @@ class ResultSummary(_Model):
     views: list[ViewSummary]
     planes: list[PlaneSummary]
     counts: Counts
+    scale_source: Literal["network", "baseline", "known_distance", "poses", "network+floor"] = Field(
+        "network",
+        description="where the metric scale came from: the network's depth, the user's hint, or "
+        "network+floor when the floor fusion moved it",
+    )
+    scale: ScaleSummary | None = None
+    scale_warning: str | None = Field(
+        None, description="why a hint was not (fully) used, e.g. a known distance on no plane, or a device "
+        "pose the photos contradict"
+    )  # fmt: skip
     timings_ms: dict[str, float] = Field(default_factory=dict)
     bundle: BundleSummary | None = Field(
         None, description="N > 2 views: the N-view bundle adjustment (null for one or two views)"
     )
-    scale_source: Literal["network", "network+floor"] = Field(
-        "network",
-        description="where the metric scale came from: network+floor when the floor fusion moved it",
-    )
-    scale: ScaleSummary | None = Field(None, description="the scale before and after the floor fusion")
     floor: FloorSummary | None = Field(None, description="the floor found in the photos, or null")
 
     @model_validator(mode="after")

@@ -8,6 +8,7 @@ import torch
 from plana3r_core.export.result_schema import (
     BundleSummary,
     Counts,
+    FloorFusionSummary,
     FloorSummary,
     FocalEstimateSummary,
     PlaneSummary,
@@ -77,13 +78,27 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
         plane=fl.plane_id, camera_height_m=float(fl.height_m), normal=[float(x) for x in fl.normal],
         confidence=float(fl.confidence), support=int(fl.support),
     )  # fmt: skip
-    scale = None if recon.floor_scale is None else ScaleSummary(**recon.floor_scale)
-    fused = scale is not None and scale.factor != 1.0
     bundle = BundleSummary(**recon.bundle) if recon.bundle is not None else None
     return ResultSummary(
         model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle,
-        scale_source="network+floor" if fused else "network", scale=scale, floor=floor,
+        floor=floor, **_scale_fields(recon),
     )  # fmt: skip
+
+
+def _scale_fields(recon: Reconstruction) -> dict:
+    """`scale_source`, `scale`, `scale_warning`: a user's hint (scaling.SceneScale), else the floor fusion
+    (options.floor_prior), else the network's scale."""
+    sc, fusion = recon.scale, recon.floor_scale
+    if sc is None and fusion is None:
+        return {}
+    scale = sc.summary() if sc is not None else {"factor": 1.0}
+    source = sc.source if sc is not None else "network"
+    if fusion is not None:
+        scale["floor_fusion"] = FloorFusionSummary(**fusion)
+        if source == "network" and fusion["factor"] != 1.0:
+            source, scale["factor"] = "network+floor", fusion["factor"]
+    return {"scale_source": source, "scale": ScaleSummary(**scale),
+            "scale_warning": sc.warning if sc is not None else None}  # fmt: skip
 
 
 def summary_json(recon: Reconstruction) -> bytes:
