@@ -427,103 +427,183 @@ def _fmt(x, nd: int = 3) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
 
+def _markdown(title: str, columns: list[str], rows: list[list]) -> str:
+    """A markdown table: a bold title line, the header, one line per row (cells already formatted)."""
+    lines = [title, "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows])
+
+
 def format_table(result: dict) -> str:
     """A markdown table of one pair set's summary."""
-    head = (
-        "| method | AbsRel | δ<1.25 | RMSE (m) | coverage | scale ratio (median) | rot. median (°) | "
-        "rot. mean (°) | transl. median (m) | transl. angle median (°) | RI | VOI | SC | failures | s/pair |"
-    )
-    lines = [f"**{result['name']}** — {result['description']}", "", head, "|" + "---|" * 15]
     f = _fmt
-
+    columns = [
+        "method",
+        "AbsRel",
+        "δ<1.25",
+        "RMSE (m)",
+        "coverage",
+        "scale ratio (median)",
+        "rot. median (°)",
+        "rot. mean (°)",
+        "transl. median (m)",
+        "transl. angle median (°)",
+        "RI",
+        "VOI",
+        "SC",
+        "failures",
+        "s/pair",
+    ]
+    rows = []
     for name, m in result["methods"].items():
         d, p, s = m.get("depth", {}), m.get("pose", {}), m.get("segmentation", {})
-        lines.append(
-            f"| {name} | {f(d.get('abs_rel'))} | {f(d.get('delta1'))} | {f(d.get('rmse'))} | "
-            f"{f(d.get('coverage'), 2)} | {f(d.get('scale_ratio_median'))} | "
-            f"{f(p.get('rotation_median_deg'), 2)} | "
-            f"{f(p.get('rotation_mean_deg'), 2)} | "
-            f"{f(p.get('translation_median_m'))} | {f(p.get('translation_angle_median_deg'), 1)} | "
-            f"{f(s.get('RI'))} | {f(s.get('VOI'))} | {f(s.get('SC'))} | {m['failures']} | "
-            f"{f(m['seconds_per_pair'], 2)} |"
+        rows.append(
+            [
+                name,
+                f(d.get("abs_rel")),
+                f(d.get("delta1")),
+                f(d.get("rmse")),
+                f(d.get("coverage"), 2),
+                f(d.get("scale_ratio_median")),
+                f(p.get("rotation_median_deg"), 2),
+                f(p.get("rotation_mean_deg"), 2),
+                f(p.get("translation_median_m")),
+                f(p.get("translation_angle_median_deg"), 1),
+                f(s.get("RI")),
+                f(s.get("VOI")),
+                f(s.get("SC")),
+                m["failures"],
+                f(m["seconds_per_pair"], 2),
+            ]
         )
-    return "\n".join(lines)
+    return _markdown(f"**{result['name']}** — {result['description']}", columns, rows)
 
 
 def format_floor_table(result: dict) -> str:
     """The floor table of docs/quality.md (plana3r eval --floor-prior)."""
-    head = (
-        "| method | pairs with GT depth | GT floor | floor found (photos) | real | floor found (planes) | "
-        "real | fused | scale ratio median | within 15 % | metric transl. error median (m) | view-1 AbsRel | "
-        "floor instances before → after | floor normal error before → after (°) |"
-    )
-    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 14]
     f = _fmt
+    columns = [
+        "method",
+        "pairs with GT depth",
+        "GT floor",
+        "floor found (photos)",
+        "real",
+        "floor found (planes)",
+        "real",
+        "fused",
+        "scale ratio median",
+        "within 15 %",
+        "metric transl. error median (m)",
+        "view-1 AbsRel",
+        "floor instances before → after",
+        "floor normal error before → after (°)",
+    ]
+    rows = []
     for name, m in result["methods"].items():
         fl = m.get("floor")
         if fl is None:
             continue
         p, d = m.get("pose", {}), m.get("depth_view1", {})
-        lines.append(
-            f"| {name} | {fl['pairs']} | {fl['gt_floor']} | {fl['photos_found']} | {fl['photos_real']} | "
-            f"{fl['planes_found']} | {fl['planes_real']} | {fl['fused']} | "
-            f"{f(m.get('depth', {}).get('scale_ratio_median'))} | {f(m.get('scale_within_15'), 2)} | "
-            f"{f(p.get('translation_median_m'))} | {f(d.get('abs_rel'))} | "
-            f"{f(fl['instances_before'], 1)} → {f(fl['instances_after'], 1)} | "
-            f"{f(fl['normal_deg_before'], 1)} → {f(fl['normal_deg_after'], 1)} |"
+        rows.append(
+            [
+                name,
+                fl["pairs"],
+                fl["gt_floor"],
+                fl["photos_found"],
+                fl["photos_real"],
+                fl["planes_found"],
+                fl["planes_real"],
+                fl["fused"],
+                f(m.get("depth", {}).get("scale_ratio_median")),
+                f(m.get("scale_within_15"), 2),
+                f(p.get("translation_median_m")),
+                f(d.get("abs_rel")),
+                f"{f(fl['instances_before'], 1)} → {f(fl['instances_after'], 1)}",
+                f"{f(fl['normal_deg_before'], 1)} → {f(fl['normal_deg_after'], 1)}",
+            ]
         )
-    return "\n".join(lines)
+    return _markdown(f"**{result['name']}** ({result['pairs']} pairs)", columns, rows)
 
 
 def format_focal_table(result: dict) -> str:
     """The focal-length table of docs/quality.md (rows with --intrinsics): pose and the focal length used."""
-    head = (
-        "| method | rot. median (°) | transl. direction median (°) | focal error median | focal error mean | "
-        "focal within 10 % | focal from the matches | failures | s/pair |"
-    )
-    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 9]
     f = _fmt
+    columns = [
+        "method",
+        "rot. median (°)",
+        "transl. direction median (°)",
+        "focal error median",
+        "focal error mean",
+        "focal within 10 %",
+        "focal from the matches",
+        "failures",
+        "s/pair",
+    ]
+    rows = []
     for name, m in result["methods"].items():
         p, fo = m.get("pose", {}), m.get("focal")
-        focal = (
-            f"{f(fo['error_median'])} | {f(fo['error_mean'])} | {f(fo['within_10pct'], 2)} | "
-            f"{fo['from_matches']}/{fo['pairs']}"
-            if fo
-            else ("0 | 0 | 1.00 | —" if name.endswith("[K=true]") else "— | — | — | —")
+        if fo:
+            focal = [
+                f(fo["error_median"]),
+                f(fo["error_mean"]),
+                f(fo["within_10pct"], 2),
+                f"{fo['from_matches']}/{fo['pairs']}",
+            ]
+        else:
+            focal = ["0", "0", "1.00", "—"] if name.endswith("[K=true]") else ["—"] * 4
+        rows.append(
+            [
+                name,
+                f(p.get("rotation_median_deg"), 2),
+                f(p.get("translation_angle_median_deg"), 1),
+                *focal,
+                m["failures"],
+                f(m["seconds_per_pair"], 2),
+            ]
         )
-        lines.append(
-            f"| {name} | {f(p.get('rotation_median_deg'), 2)} | "
-            f"{f(p.get('translation_angle_median_deg'), 1)} | {focal} | {m['failures']} | "
-            f"{f(m['seconds_per_pair'], 2)} |"
-        )
+    return _markdown(f"**{result['name']}** ({result['pairs']} pairs)", columns, rows)
 
 
 def format_hint_table(result: dict) -> str:
     """The known-scale rows: how many pairs had the hint, warnings, contradicted device poses."""
-    rows = [(n, m["scale_hint"]) for n, m in result["methods"].items() if "scale_hint" in m]
+    rows = [
+        [n, m["scale_hint"]["missing"], m["scale_hint"]["warnings"], m["scale_hint"]["pose_flags"]]
+        for n, m in result["methods"].items()
+        if "scale_hint" in m
+    ]
     if not rows:
         return ""
-    lines = [f"**{result['name']}** scale hints", "", "| method | pairs without the hint | scale warnings | "
-             "device poses flagged |", "|---|---|---|---|"]  # fmt: skip
-    lines += [f"| {n} | {h['missing']} | {h['warnings']} | {h['pose_flags']} |" for n, h in rows]
-    return "\n".join(lines)
+    columns = ["method", "pairs without the hint", "scale warnings", "device poses flagged"]
+    return _markdown(f"**{result['name']}** scale hints", columns, rows)
 
 
 def format_pose_table(result: dict) -> str:
     """The two-view table of docs/quality.md: pose, metric translation, view-1 depth, time per pair."""
-    head = (
-        "| method | rot. median (°) | transl. direction median (°) | metric transl. error median (m) | "
-        "view-1 AbsRel | view-1 AbsRel median-aligned | view-1 δ<1.25 | failures | s/pair |"
-    )
-    lines = [f"**{result['name']}** ({result['pairs']} pairs)", "", head, "|" + "---|" * 9]
     f = _fmt
-
+    columns = [
+        "method",
+        "rot. median (°)",
+        "transl. direction median (°)",
+        "metric transl. error median (m)",
+        "view-1 AbsRel",
+        "view-1 AbsRel median-aligned",
+        "view-1 δ<1.25",
+        "failures",
+        "s/pair",
+    ]
+    rows = []
     for name, m in result["methods"].items():
         p, d = m.get("pose", {}), m.get("depth_view1", {})
-        lines.append(
-            f"| {name} | {f(p.get('rotation_median_deg'), 2)} | "
-            f"{f(p.get('translation_angle_median_deg'), 1)} | "
-            f"{f(p.get('translation_median_m'))} | {f(d.get('abs_rel'))} | {f(d.get('abs_rel_aligned'))} | "
-            f"{f(d.get('delta1'))} | {m['failures']} | {f(m['seconds_per_pair'], 2)} |"
+        rows.append(
+            [
+                name,
+                f(p.get("rotation_median_deg"), 2),
+                f(p.get("translation_angle_median_deg"), 1),
+                f(p.get("translation_median_m")),
+                f(d.get("abs_rel")),
+                f(d.get("abs_rel_aligned")),
+                f(d.get("delta1")),
+                m["failures"],
+                f(m["seconds_per_pair"], 2),
+            ]
         )
-    return "\n".join(lines)
+    return _markdown(f"**{result['name']}** ({result['pairs']} pairs)", columns, rows)
