@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import os
 import signal
 import subprocess
@@ -197,3 +198,11 @@ def exif_photo(
     buf = io.BytesIO()
     Image.fromarray(pixels).save(buf, format=fmt, exif=exif.tobytes(), quality=90)
     return buf.getvalue()
+
+
+def real_pair_upload(pair_dir: Path) -> tuple[dict[str, float], list]:
+    """A real fixture pair as an upload: its K as the API's intrinsics object, and the `images` form files."""
+    K = json.loads((pair_dir / "scene.json").read_text())["K"]
+    intr = {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2]}
+    files = [("images", (p.name, p.read_bytes(), "image/jpeg")) for p in sorted((pair_dir / "rgb").iterdir())]
+    return intr, files

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import AUTH_A, KEY_A, KEY_B, make_settings
 from fastapi.testclient import TestClient
-from svc_helpers import REPO, service_env, start_worker, stop_procs, wait_workers
+from svc_helpers import REPO, real_pair_upload, service_env, start_worker, stop_procs, wait_workers
 
 from service.app import create_app
 
@@ -37,13 +37,7 @@ def test_real_pair_end_to_end(redis_srv, data_dir, rconn, tmp_path, real_pair_di
         wait_workers(rconn, 1, timeout=600)  # the first start may compile the extension (about a minute)
         info = next(rconn.hgetall(k) for k in rconn.scan_iter(match="plana3r:worker:*"))
         assert info["backend"] == "real" and info["ext_loaded"] == "1" and "source_hash" in info["ext"]
-        scene = json.loads((real_pair_dir / "scene.json").read_text())
-        K = np.array(scene["K"])
-        intr = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
-        files = [
-            ("images", (p.name, p.read_bytes(), "image/jpeg"))
-            for p in sorted((real_pair_dir / "rgb").iterdir())
-        ]
+        intr, files = real_pair_upload(real_pair_dir)
         with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
             assert c.get("/readyz").json()["ready"] is True
             r = c.post("/v1/jobs", files=files, data={"intrinsics": json.dumps(intr)}, headers=AUTH_A)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import AUTH_A, KEY_A, KEY_B, make_settings
 from fastapi.testclient import TestClient
-from svc_helpers import service_env, start_worker, stop_procs, wait_workers
+from svc_helpers import real_pair_upload, service_env, start_worker, stop_procs, wait_workers
 
 from service.app import create_app
 
@@ -48,13 +48,7 @@ def test_job_with_every_export_links_and_serves_them(redis_srv, data_dir, rconn,
     worker = start_worker(env, log)
     try:
         wait_workers(rconn, 1, timeout=600)
-        scene = json.loads((real_pair_dir / "scene.json").read_text())
-        K = np.array(scene["K"])
-        intr = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
-        files = [
-            ("images", (p.name, p.read_bytes(), "image/jpeg"))
-            for p in sorted((real_pair_dir / "rgb").iterdir())
-        ]
+        intr, files = real_pair_upload(real_pair_dir)
         options = {"outputs": ["json", "glb_textured", "colmap", "nerfstudio", "pointcloud", "usdz"]}
         with TestClient(create_app(make_settings(redis_srv, data_dir))) as c:
             typo = {"intrinsics": json.dumps(intr), "options": json.dumps({"outputs": ["colmp"]})}
