@@ -18,7 +18,9 @@ from PIL import Image, ImageDraw
 
 PANEL_W = 320
 # a perceptual ramp (near = dark blue ... far = yellow) for the depth panel
-RAMP = np.array([[48, 18, 59], [70, 107, 227], [27, 207, 212], [97, 252, 108], [210, 233, 53], [249, 186, 56]])
+RAMP = np.array(
+    [[48, 18, 59], [70, 107, 227], [27, 207, 212], [97, 252, 108], [210, 233, 53], [249, 186, 56]]
+)
 
 
 def depth_image(path: Path) -> tuple[Image.Image, float, float]:
@@ -58,7 +60,9 @@ def main() -> None:
         panel(args.result / "views/0/segmentation.png", f"view 1: {len(res['planes'])} plane instances"),
         panel(depth, f"view 1: metric depth, {lo:.1f} m (blue) to {hi:.1f} m (yellow)"),
     ]
-    sheet = Image.new("RGB", (sum(p.width for p in panels) + 6 * (len(panels) - 1), panels[0].height), "white")
+    sheet = Image.new(
+        "RGB", (sum(p.width for p in panels) + 6 * (len(panels) - 1), panels[0].height), "white"
+    )
     x = 0
     for p in panels:
         sheet.paste(p, (x, 0))
