@@ -25,6 +25,14 @@ def _pair(real_pair_dir: Path) -> list[str]:
     return [str(real_pair_dir / "rgb" / "0000.jpg"), str(real_pair_dir / "rgb" / "0001.jpg")]
 
 
+def _open_with_pair(page, api, real_pair_dir: Path) -> None:
+    """The page of the fake API, ready, with the real pair chosen and its intrinsics rows shown."""
+    page.goto(api.url + "/")
+    page.wait_for_selector("body[data-ready=true]")
+    page.set_input_files("#file-input", _pair(real_pair_dir))
+    page.wait_for_selector("#k-table tbody tr")
+
+
 def test_full_flow_with_key(page, real_pair_dir: Path, artifacts_dir: Path) -> None:
     with FakeApi(api_key=KEY) as api:
         outside = block_outside(page, api.url)
@@ -114,10 +122,7 @@ def test_bad_image_shows_problem_detail(
 
 def test_fov_model_sends_no_intrinsics(page, real_pair_dir: Path) -> None:
     with FakeApi() as api:
-        page.goto(api.url + "/")
-        page.wait_for_selector("body[data-ready=true]")
-        page.set_input_files("#file-input", _pair(real_pair_dir))
-        page.wait_for_selector("#k-table tbody tr")
+        _open_with_pair(page, api, real_pair_dir)
         assert "a prior" in page.inner_text("#k-table .k-source")  # tiny: EXIF, else the prior
         page.select_option("#model", "plana3r-v2")
         assert "the model's field of view" in page.inner_text("#k-table .k-source")
@@ -204,10 +209,7 @@ def test_drag_and_drop_progress_and_reopen(page, real_pair_dir: Path) -> None:
 
 def test_failed_job_shows_its_problem(page, real_pair_dir: Path, artifacts_dir: Path) -> None:
     with FakeApi(fail_stage="merge") as api:
-        page.goto(api.url + "/")
-        page.wait_for_selector("body[data-ready=true]")
-        page.set_input_files("#file-input", _pair(real_pair_dir))
-        page.wait_for_selector("#k-table tbody tr")
+        _open_with_pair(page, api, real_pair_dir)
         page.click("#submit")
         page.wait_for_selector("body[data-job-status=failed]")
         page.screenshot(path=str(artifacts_dir / "fake_failed_job.png"))
@@ -270,10 +272,7 @@ def test_exif_portrait_jpeg_prefills_upright_k(page, tmp_path: Path) -> None:
 
 def test_cancel_a_running_job(page, real_pair_dir: Path) -> None:
     with FakeApi() as api:
-        page.goto(api.url + "/")
-        page.wait_for_selector("body[data-ready=true]")
-        page.set_input_files("#file-input", _pair(real_pair_dir))
-        page.wait_for_selector("#k-table tbody tr")
+        _open_with_pair(page, api, real_pair_dir)
         page.click("#submit")
         page.wait_for_selector("body[data-job-status=running]")
         page.wait_for_selector("#recent li.status-running")  # the list follows the job's status
@@ -284,10 +283,8 @@ def test_cancel_a_running_job(page, real_pair_dir: Path) -> None:
         assert page.is_hidden("#result-panel") and page.is_hidden("#cancel")
 
 
-def _mark_two_points(page, real_pair_dir: Path, distance: str) -> None:
-    """Known scale: photo 1, two clicks on the drawn photo, a distance."""
-    page.set_input_files("#file-input", _pair(real_pair_dir))
-    page.wait_for_selector("#k-table tbody tr")
+def _mark_two_points(page, distance: str) -> None:
+    """Known scale (the pair chosen): photo 1, two clicks on the drawn photo, a distance."""
     page.check("input[name=scale-kind][value=distance]")
     page.wait_for_selector("#scale-canvas:not([hidden])")
     box = page.locator("#scale-canvas").bounding_box()
@@ -300,9 +297,8 @@ def _mark_two_points(page, real_pair_dir: Path, distance: str) -> None:
 
 def test_known_distance_two_clicks_and_a_number(page, real_pair_dir: Path, artifacts_dir: Path) -> None:
     with FakeApi() as api:
-        page.goto(api.url + "/")
-        page.wait_for_selector("body[data-ready=true]")
-        _mark_two_points(page, real_pair_dir, "1.25")
+        _open_with_pair(page, api, real_pair_dir)
+        _mark_two_points(page, "1.25")
         # the two points are drawn on the photo (yellow markers and the line between them)
         png = page.locator("#scale-canvas").screenshot()
         rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
@@ -332,9 +328,8 @@ def test_known_distance_two_clicks_and_a_number(page, real_pair_dir: Path, artif
 
 def test_known_scale_warning_and_bad_input_shown(page, real_pair_dir: Path) -> None:
     with FakeApi() as api:
-        page.goto(api.url + "/")
-        page.wait_for_selector("body[data-ready=true]")
-        _mark_two_points(page, real_pair_dir, "")
+        _open_with_pair(page, api, real_pair_dir)
+        _mark_two_points(page, "")
         page.click("#submit")
         page.wait_for_selector("#error:not([hidden])")
         assert "distance between the two points in metres" in page.inner_text("#error")
@@ -352,10 +347,7 @@ def test_baseline_and_poses_file_are_sent(page, real_pair_dir: Path, tmp_path: P
     eye = np.eye(4).tolist()
     poses.write_text(json.dumps({"poses": [eye, eye], "convention": "arkit"}))
     with FakeApi() as api:
-        page.goto(api.url + "/")
-        page.wait_for_selector("body[data-ready=true]")
-        page.set_input_files("#file-input", _pair(real_pair_dir))
-        page.wait_for_selector("#k-table tbody tr")
+        _open_with_pair(page, api, real_pair_dir)
         page.check("input[name=scale-kind][value=baseline]")
         page.fill("#scale-baseline", "0.4")
         page.click("#submit")
@@ -373,10 +365,7 @@ def test_export_boxes_ask_for_the_exports_and_list_their_downloads(
     page, real_pair_dir: Path, artifacts_dir: Path
 ) -> None:
     with FakeApi() as api:
-        page.goto(api.url + "/")
-        page.wait_for_selector("body[data-ready=true]")
-        page.set_input_files("#file-input", _pair(real_pair_dir))
-        page.wait_for_selector("#k-table tbody tr")
+        _open_with_pair(page, api, real_pair_dir)
         page.click("details summary")  # "More options"
         for name in ("colmap", "usdz"):
             page.check(f"#want-{name}")
