@@ -1,6 +1,11 @@
 // Known scale (options.scale, docs/api.md "Known scale"): a baseline, two clicked points of photo 1 and
 // their distance, or a poses JSON file. Everything of this feature lives here; app.js calls
 // initKnownScale, updateScalePhoto (when the photos change), collectScale (on submit), renderScale (result).
+//
+// Orientation (docs/api.md, "Orientation"): photo 1 is drawn upright, EXIF orientation applied by the same
+// decode that gave its size (photos.js readPhotoSize: createImageBitmap), and the points are sent in pixels
+// of that upright photo, the coordinates the server checks and uses. A portrait phone photo stored
+// landscape therefore takes its points as the person sees it.
 import { ApiError } from './api.js';
 
 const $ = (id) => document.getElementById(id);
@@ -32,26 +37,31 @@ function showKind() {
   if (k === 'distance') drawPoints();
 }
 
-/** photo: the first picked photo ({file, url, width, height, orientation}) or undefined. */
+/** photo: the first picked photo ({file, url, width, height, exif}: upright size) or undefined. */
 export function updateScalePhoto(photo) {
   if (scale.photo === photo) return;
   scale.photo = photo || null;
   scale.points = [];
+  scale.image?.close();
   scale.image = null;
   if (!photo || !photo.width) {
     drawPoints();
     return;
   }
-  const img = new Image();
-  img.onload = () => {
-    if (scale.photo !== photo) return;
-    scale.image = img;
-    drawPoints();
-  };
-  img.src = photo.url;
+  createImageBitmap(photo.file).then(
+    (bitmap) => {
+      // EXIF orientation applied: the same decode as readPhotoSize's, so bitmap size = photo's upright size
+      if (scale.photo !== photo) return bitmap.close();
+      scale.image = bitmap;
+      drawPoints();
+    },
+    () => {
+      if (scale.photo === photo) $('scale-points').textContent = 'This browser cannot draw photo 1.';
+    },
+  );
 }
 
-/** Canvas pixel -> uploaded (stored) pixel of photo 1, pixel centres at integers. */
+/** Canvas pixel -> pixel of upright photo 1 (EXIF orientation applied), pixel centres at integers. */
 function toPhoto(canvas, event) {
   const rect = canvas.getBoundingClientRect();
   const sx = scale.photo.width / rect.width;
@@ -76,11 +86,6 @@ function drawPoints() {
   if (!photo || !scale.image) {
     canvas.hidden = true;
     note.textContent = photo ? 'Reading photo 1…' : 'Choose the photos first: the points are marked on photo 1.';
-    return;
-  }
-  if (photo.orientation > 1) {
-    canvas.hidden = true;
-    note.textContent = 'Photo 1 is stored rotated (EXIF): give a baseline or poses instead.';
     return;
   }
   canvas.hidden = false;
@@ -113,8 +118,9 @@ function drawPoints() {
     ctx.fillText(String(i + 1), cx - 3, cy + 4);
   });
   const words = scale.points.map((p, i) => `point ${i + 1} at (${p[0]}, ${p[1]})`).join(', ');
+  const upright = photo.exif?.orientation > 1 ? ' (upright)' : '';
   note.textContent = scale.points.length
-    ? `${words} px of photo 1${scale.points.length < 2 ? ' — click the second point' : ''}`
+    ? `${words} px of photo 1${upright}${scale.points.length < 2 ? ' — click the second point' : ''}`
     : 'Click two points on photo 1 whose distance you know, best at about the same distance from the camera (a door’s width, a table’s edge).';
 }
 

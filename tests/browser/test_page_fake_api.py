@@ -326,6 +326,59 @@ def test_known_distance_two_clicks_and_a_number(page, real_pair_dir: Path, artif
         assert page.log.unexpected() == []
 
 
+def _stored_rotated(real_pair_dir: Path, out: Path) -> list[str]:
+    """The real pair as a portrait phone photo stored landscape: the 640 x 480 pixels untouched, EXIF
+    orientation 6 (rotate 90 degrees clockwise for display), so the upright photo is 480 x 640."""
+    paths = []
+    for name in ("0000.jpg", "0001.jpg"):
+        with Image.open(real_pair_dir / "rgb" / name) as im:
+            exif = Image.Exif()
+            exif[0x0112] = 6
+            paths.append(str(out / name))
+            im.save(paths[-1], format="JPEG", quality=95, exif=exif.tobytes())
+    return paths
+
+
+def test_known_distance_on_a_photo_stored_rotated(page, real_pair_dir: Path, tmp_path: Path) -> None:
+    """Photo 1 stored rotated (EXIF orientation 6): the page draws it upright, as the person sees it, and the
+    two clicks are sent in pixels of that upright photo (docs/api.md "Orientation"): a point lower than the
+    stored photo's height is accepted, where the server checks it."""
+    from PIL import ImageOps
+
+    paths = _stored_rotated(real_pair_dir, tmp_path)
+    with Image.open(paths[0]) as im:
+        upright = np.asarray(ImageOps.exif_transpose(im).convert("RGB")).astype(int)
+    assert upright.shape == (640, 480, 3)
+    with FakeApi() as api:
+        page.goto(api.url + "/")
+        page.wait_for_selector("body[data-ready=true]")
+        page.set_input_files("#file-input", paths)
+        page.wait_for_selector("#k-table tbody tr")
+        page.check("input[name=scale-kind][value=distance]")
+        page.wait_for_selector("#scale-canvas:not([hidden])")
+        box = page.locator("#scale-canvas").bounding_box()
+        assert (box["width"], box["height"]) == (pytest.approx(480, abs=1), pytest.approx(640, abs=1))
+        drawn = np.asarray(Image.open(io.BytesIO(page.locator("#scale-canvas").screenshot())).convert("RGB"))
+        drawn = drawn.astype(int)[:640, :480]
+        stretched = np.asarray(Image.open(paths[0]).convert("RGB").resize((480, 640))).astype(int)
+        assert np.abs(drawn - upright).mean() < 8 < np.abs(drawn - stretched).mean()  # drawn upright
+        canvas = page.locator("#scale-canvas")  # 640 px high: a click scrolls it into view first
+        canvas.click(position={"x": 60, "y": 90})
+        canvas.click(position={"x": 420, "y": 560})
+        page.wait_for_selector("#scale-canvas[data-points='2']")
+        assert "px of photo 1 (upright)" in page.inner_text("#scale-points")
+        page.fill("#scale-distance", "0.9")
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]")
+        job = next(iter(api.jobs.values()))
+        assert job.sizes == [(480, 640), (480, 640)]
+        kd = job.options["scale"]["known_distance"]
+        # drawn at the upright photo's own size (480 px wide): canvas pixel (x, y) -> (x - 0.5, y - 0.5)
+        assert kd["p"] == pytest.approx([59.5, 89.5], abs=1.0), kd
+        assert kd["q"] == pytest.approx([419.5, 559.5], abs=1.0), kd  # y > 480: upright pixels
+        assert page.log.unexpected() == []
+
+
 def test_known_scale_warning_and_bad_input_shown(page, real_pair_dir: Path) -> None:
     with FakeApi() as api:
         _open_with_pair(page, api, real_pair_dir)

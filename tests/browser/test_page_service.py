@@ -12,6 +12,7 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from browser_util import block_outside, canvas_stats
 from live_server import LiveServer, live_server
@@ -157,3 +158,59 @@ def test_known_distance_on_the_real_service(page, server: LiveServer, real_pair_
     assert result["scale_source"] == "known_distance", result.get("scale_warning")
     assert result["scale"]["hint_m"] == 0.8 and result["scale"]["ratio"] > 0
     assert page.get_attribute("#scale-line", "data-source") == "known_distance"
+
+
+def test_known_distance_on_a_photo_stored_rotated(
+    page, server: LiveServer, real_pair_dir: Path, tmp_path: Path
+) -> None:
+    """A portrait phone photo stored landscape (EXIF orientation 6): the two clicks land on the upright photo
+    the page draws, the job's scale comes from them, and each 3D point lies on the ray of its upright pixel
+    (it projects back there through view 1's K): page, API check and worker use one orientation."""
+    import httpx
+    from PIL import Image
+
+    paths = []
+    for name in ("0000.jpg", "0001.jpg"):  # stored pixels untouched: the upright photo is them turned 90° cw
+        with Image.open(real_pair_dir / "rgb" / name) as im:
+            exif = Image.Exif()
+            exif[0x0112] = 6
+            paths.append(str(tmp_path / name))
+            im.save(paths[-1], format="JPEG", quality=95, exif=exif.tobytes())
+    K = np.asarray(json.loads((real_pair_dir / "scene.json").read_text())["K"], float)
+    # upright pixel (x, y) = (479 - stored y, stored x): fx and fy swap, cx = 479 - stored cy, cy = stored cx
+    K_up = {"fx": K[1, 1], "fy": K[0, 0], "cx": 479 - K[1, 2], "cy": K[0, 2]}
+    _open(page, server)
+    page.set_input_files("#file-input", paths)
+    page.wait_for_selector("#k-table tbody tr")
+    assert "480×640 (upright" in page.inner_text("#file-list")
+    for name, value in K_up.items():
+        page.fill(f"#k-table input[name={name}]", str(value))
+    page.check("input[name=scale-kind][value=distance]")
+    page.wait_for_selector("#scale-canvas:not([hidden])")
+    canvas = page.locator("#scale-canvas")  # the upright photo at its own size, 480 x 640
+    clicks = [(240, 192), (240, 448)]  # the scene points of test_known_distance_on_the_real_service
+    for x, y in clicks:
+        canvas.click(position={"x": x, "y": y})
+    page.wait_for_selector("#scale-canvas[data-points='2']")
+    page.fill("#scale-distance", "0.8")
+    page.click("#submit")
+    page.wait_for_selector(
+        "body[data-job-status=succeeded], body[data-job-status=failed]", timeout=JOB_TIMEOUT_MS
+    )
+    assert page.get_attribute("body", "data-job-status") == "succeeded", server.log_tail()
+    page.wait_for_selector("#scale-line[data-source]")
+    job_id = page.evaluate("new URLSearchParams(location.hash.slice(1)).get('job')")
+    result = httpx.get(
+        f"{server.url}/v1/jobs/{job_id}/result", headers={"Authorization": f"Bearer {KEY}"}
+    ).json()
+    assert result["scale_source"] == "known_distance", result.get("scale_warning")
+    assert page.get_attribute("#scale-line", "data-source") == "known_distance"
+    view = result["views"][0]
+    assert (view["width"], view["height"]) == (480, 640)
+    K_used = np.asarray(view["K"], float)
+    points = np.asarray(result["scale"]["points_m"], float)
+    assert np.linalg.norm(points[0] - points[1]) == pytest.approx(0.8, rel=1e-6)
+    for X, (x, y) in zip(points, clicks, strict=True):
+        assert X[2] > 0
+        u, v = (K_used @ X)[:2] / X[2]
+        assert (u, v) == (pytest.approx(x - 0.5, abs=2.0), pytest.approx(y - 0.5, abs=2.0)), (X, u, v)

@@ -79,3 +79,37 @@ def test_good_scale_hints_are_queued(client, rconn, scale):
     r = _post(client, json.dumps(scale), 3)
     assert r.status_code == 202, r.text
     assert int(rconn.llen("rq:queue:plana3r-tiny")) == 1
+
+
+def _stored_rotated_jpeg() -> bytes:
+    """A 64 x 48 JPEG with EXIF orientation 6 (rotate 90 degrees clockwise for display): upright 48 x 64."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    Image.new("RGB", (64, 48), (120, 80, 40)).save(buf, format="JPEG", exif=exif.tobytes())
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("p", "q", "status"),
+    [
+        ([5, 5], [40, 60], 202),  # q lies below the stored photo (48 rows) but inside the upright one (64)
+        ([60, 10], [5, 5], 422),  # p inside the stored photo (64 columns), right of the upright one (48)
+    ],
+)
+def test_known_distance_points_are_upright_pixels(client, rconn, p, q, status):
+    """Known-distance pixels of a photo stored rotated are checked against the upright size (docs/api.md
+    "Orientation"), the image the page draws and the worker uses."""
+    files = [("images", (f"{k}.jpg", _stored_rotated_jpeg(), "image/jpeg")) for k in range(2)]
+    scale = {"known_distance": {"view": 0, "p": p, "q": q, "distance_m": 1.0}}
+    data = {"intrinsics": json.dumps(intr(48, 64)), "options": json.dumps({"scale": scale})}
+    r = client.post("/v1/jobs", files=files, data=data, headers=AUTH_A)
+    assert r.status_code == status, r.text
+    if status == 422:
+        detail = r.json()["detail"]
+        assert "scale.known_distance.p:" in detail and "(48x64 pixels)" in detail, detail
+    assert int(rconn.llen("rq:queue:plana3r-tiny")) == (1 if status == 202 else 0)
