@@ -35,7 +35,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -401,6 +401,7 @@ def _floor_scale(run: _Run) -> None:
     it) and, with `options.floor_prior`, the fusion of the network's scale with the camera height above it:
     one factor on every length (poses, primitives, triangulated points).  A user's scale (options.scale,
     when present) wins: no fusion.  docs/twoview.md, "The floor"."""
+    from plana3r_core.scaling import rescale_uniform  # the one mechanism that scales a scene (the hint's too)
     from plana3r_core.twoview import SOURCE_MATCHES
     from plana3r_core.twoview.floor import floor_from_points, fuse_scale
 
@@ -421,16 +422,9 @@ def _floor_scale(run: _Run) -> None:
     f = fusion.factor
     if f == 1.0:
         return
-    for k, T in enumerate(run.T_1_from):
-        run.T_1_from[k] = T.clone()
-        run.T_1_from[k][:3, 3] *= f
-    run.view_prims = [None if p is None else replace(p, centers=p.centers * f, radii=p.radii * f)
-                      for p in run.view_prims]  # fmt: skip
-    for geo in run.twoview:
-        geo.T_1_from_2 = geo.T_1_from_2.copy()
-        geo.T_1_from_2[:3, 3] *= f
+    run.T_1_from, run.view_prims = rescale_uniform(f, run.T_1_from, run.view_prims, run.twoview)
+    for geo in run.twoview:  # the fused scale is the pairs' metric scale now (a hint leaves it the photos')
         geo.scale = None if geo.scale is None else geo.scale * f
-        geo.points_1 = None if geo.points_1 is None else geo.points_1 * f
     run.floor = run.floor.scaled(f)
 
 

@@ -302,6 +302,9 @@ def rescale(T_pairs: list[np.ndarray], T_1_from: list[torch.Tensor], view_prims:
     chain = chain_poses([torch.from_numpy(T).to(ref) for T in new_pairs]) if new_pairs else list(T_1_from)
     prims_out = []
     for k, prims in enumerate(view_prims):
+        if prims is None:  # a view without primitives (none drawn yet)
+            prims_out.append(None)
+            continue
         f = depths[max(k - 1, 0)]
         local = prims.transformed(invert_pose(T_1_from[k]).to(prims.centers), new_frame=k)
         local = replace(local, centers=local.centers * f, radii=local.radii * f)
@@ -313,14 +316,15 @@ def rescale_pair_targets(
     geo,
     T_pair: np.ndarray,
     factor: float,
-    K_a: np.ndarray,
-    K_b: np.ndarray,
-    given_pose: bool,
-    contradicted: bool,
+    K_a: np.ndarray | None = None,
+    K_b: np.ndarray | None = None,
+    given_pose: bool = False,
+    contradicted: bool = False,
 ) -> None:
     """Bring a pair's PairGeometry (the refinement's metric targets) onto the new scale / pose in place:
-    the triangulated inliers scaled by `factor`, or, for a device pose, triangulated again through it
-    (none where the photos contradict it).  Its reported fields (scale_m, inliers, ...) stay the photos'."""
+    the triangulated inliers scaled by `factor`, or, for a device pose (K_a, K_b needed), triangulated again
+    through it (none where the photos contradict it).  Its reported fields (scale_m, inliers, ...) stay the
+    photos'."""
     from plana3r_core.twoview.pose import bearings
     from plana3r_core.twoview.scale import MIN_POINT_ANGLE_DEG, triangulate
 
@@ -341,3 +345,15 @@ def rescale_pair_targets(
         geo.points_1 = geo.pixels_1 = geo.pixels_2 = None
         return
     geo.points_1, geo.pixels_1, geo.pixels_2 = X1[keep], geo.pixels_1[keep], geo.pixels_2[keep]
+
+
+def rescale_uniform(factor: float, T_1_from: list[torch.Tensor], view_prims: list, twoview: list):
+    """One factor on every length of the scene, through the hint's own mechanism (`rescale` with a
+    SceneScale of that factor, then `rescale_pair_targets` per pair): the chained poses, the primitives and
+    each pair's pose and triangulated points.  For a scale decided before the hint step (the floor fusion,
+    `pipeline._floor_scale`).  Returns (new chain, new view primitives); `twoview` is updated in place."""
+    new_pairs, chain, prims = rescale([g.T_1_from_2 for g in twoview], T_1_from, view_prims,
+                                      SceneScale(factor=factor))  # fmt: skip
+    for geo, T in zip(twoview, new_pairs, strict=True):
+        rescale_pair_targets(geo, T, factor)
+    return chain, prims

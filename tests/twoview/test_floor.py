@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from types import SimpleNamespace
 
 import numpy as np
@@ -146,3 +147,59 @@ def test_fusion_step_applies_one_factor_everywhere() -> None:
     run2.twoview = [PairGeometry(T.copy(), "matches", "", points_1=X.copy(), pixels_1=np.zeros((len(X), 2)))]
     _floor_scale(run2)
     assert run2.floor is not None and run2.floor_scale is None
+
+
+def _fusion_run(options):
+    """The scene of test_fusion_step_applies_one_factor_everywhere, as a pipeline run (fresh copies)."""
+    from plana3r_core.primitives import Primitives
+    from plana3r_core.twoview.stage import PairGeometry
+
+    rng = np.random.default_rng(4)
+    X = _view(_room(rng, PRIOR.median_m), 10.0, rng) * 0.8
+    T = np.eye(4)
+    T[:3, 3] = [0.3, 0.0, 0.1]
+    geo = PairGeometry(T.copy(), "matches", "", scale=0.32, points_1=X.copy(), pixels_1=np.zeros((len(X), 2)))
+    prims = Primitives(
+        centers=torch.tensor([[0.0, 1.0, 3.0], [0.5, -0.2, 2.0]], dtype=torch.float64),
+        quats=torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.9, 0.1, 0.3, 0.0]], dtype=torch.float64),
+        radii=torch.tensor([[0.5, 0.4], [0.2, 0.3]], dtype=torch.float64),
+        view=torch.zeros(2, dtype=torch.long), cell=torch.zeros(2, 2, dtype=torch.long),
+        level=torch.zeros(2, dtype=torch.long), frame=0,
+    )  # fmt: skip
+    return SimpleNamespace(
+        n=2, twoview=[geo], options=options, floor=None, floor_scale=None, scale=None,
+        T_1_from=[torch.eye(4, dtype=torch.float64), torch.from_numpy(T.copy())],
+        view_prims=[prims, prims.transformed(torch.from_numpy(T), new_frame=0)],
+        stages=SimpleNamespace(timed=lambda name: contextlib.nullcontext()), k_uploaded=lambda k: np.eye(3),
+    )  # fmt: skip
+
+
+def test_floor_fusion_and_a_baseline_hint_scale_through_one_function(monkeypatch) -> None:
+    """The floor fusion (`_floor_scale`) and the user's hint (`_scale`) multiply the scene through the same
+    `scaling.rescale`; a baseline hint equal to the fused baseline gives the very same scene."""
+    from plana3r_core import scaling
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import _floor_scale, _scale
+
+    calls: list[float] = []
+    real = scaling.rescale
+
+    def spy(T_pairs, T_1_from, view_prims, sc):
+        calls.append(sc.factor)
+        return real(T_pairs, T_1_from, view_prims, sc)
+
+    monkeypatch.setattr(scaling, "rescale", spy)
+    fused = _fusion_run(ReconstructOptions(floor_prior=True))
+    _floor_scale(fused)
+    f = fused.floor_scale["factor"]
+    assert f != 1.0 and calls == [f]
+    hinted = _fusion_run(ReconstructOptions(scale={"baseline_m": fused.floor_scale["fused_baseline_m"]}))
+    _scale(hinted)
+    assert hinted.scale.source == scaling.BASELINE and calls == [f, pytest.approx(f)]
+    for a, b in zip(fused.T_1_from, hinted.T_1_from, strict=True):
+        assert torch.allclose(a, b)
+    for a, b in zip(fused.view_prims, hinted.view_prims, strict=True):
+        assert torch.allclose(a.centers, b.centers) and torch.allclose(a.radii, b.radii)
+        assert torch.allclose(a.quats, b.quats)
+    assert np.allclose(fused.twoview[0].T_1_from_2, hinted.twoview[0].T_1_from_2)
+    assert np.allclose(fused.twoview[0].points_1, hinted.twoview[0].points_1)
