@@ -22,6 +22,8 @@ Hints (each gives `factor` = hint / the network's value of the same quantity):
   pair (`pose_checks`, `warning`); the device pose is used either way.
 
 A later cue (e.g. the floor height) is one more input to `scene_scale`; a user hint always wins over it.
+The floor fusion (`pipeline._floor_scale`, the step before) applies its one factor with `rescale_uniform`,
+i.e. this module's `rescale` and `rescale_pair_targets`: one mechanism multiplies a scene.
 """
 
 from __future__ import annotations
