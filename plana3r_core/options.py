@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 Output = Literal["glb", "glb_textured", "ply", "views", "json", "colmap", "nerfstudio", "pointcloud", "usdz"]
 PoseMode = Literal["auto", "network", "matches"]
+DepthShapeMode = Literal["hint", "always", "off"]
 
 
 class MergeOptions(BaseModel):
@@ -244,6 +245,12 @@ class ReconstructOptions(BaseModel):
         True,
         description="views whose intrinsics are only the prior (intrinsics_source 'prior') get a shared "
         "focal length estimated from the image matches, when the matches determine it (docs/twoview.md)",
+    )
+    depth_shape: DepthShapeMode = Field(
+        "hint",
+        description="correct each view's depth shape (not only its scale) by its pair's triangulated "
+        "matches, a log-depth remap and per-primitive factors: 'hint' (default) when a scale hint made the "
+        "matches metric, 'always', or 'off' (docs/twoview.md, 'Depth shape from the matches')",
     )
     scale: ScaleHint | None = Field(
         None,

@@ -1,7 +1,7 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
     validate -> focal -> preprocess -> encode -> decode -> heads -> twoview -> bundle -> floor_scale
-    -> scale -> refine -> render -> planes
+    -> scale -> shape -> refine -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
@@ -22,7 +22,9 @@ primitives against both photos of every pair whose pose came from the matches (`
 prior (`intrinsics_source` "prior", `options.focal_from_matches`; plana3r_core.twoview.focal); `twoview`
 reuses its matches.  `scale` applies the user's scale hint (`options.scale`, plana3r_core.scaling): one
 factor for the poses and the primitives together, or the device's poses (a hint wins over the floor fusion);
-`refine` then also runs through the device's poses.
+`refine` then also runs through the device's poses.  `shape` (`options.depth_shape`,
+plana3r_core.twoview.shape) corrects each view's depth shape by its pair's triangulated inliers at the final
+scale: a log-depth remap and per-primitive factors, each primitive moved along its viewing ray.
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
 single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
 draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
@@ -119,6 +121,7 @@ class _Run:
     matches: dict = field(default_factory=dict)  # (a, b) -> twoview.Matches computed by the focal step
     focal: dict = field(default_factory=dict)  # view -> FocalEstimate.summary() (views whose K was a prior)
     scale: SceneScale = field(default_factory=SceneScale)  # the scene's metric scale (_scale)
+    shape: dict = field(default_factory=dict)  # view -> twoview.shape summary (_shape, result.json)
     uploaded_hw: list[tuple[int, int]] = field(default_factory=list)  # (H, W) as uploaded, before bounding
 
     @property
@@ -495,6 +498,52 @@ def _refinable(run: _Run, n: int) -> bool:
     return run.twoview[n].pose_source == SOURCE_MATCHES
 
 
+def _pair_points(run: _Run, k: int, geo, first: bool) -> tuple[np.ndarray, np.ndarray]:
+    """A pair's triangulated inliers as seen by its view k (view a: first): network pixels [M, 2] of view k
+    and depth [M] in camera k, at the current scale."""
+    X = (
+        geo.points_1
+        if first
+        else geo.points_1 @ geo.T_1_from_2[:3, :3] - geo.T_1_from_2[:3, 3] @ geo.T_1_from_2[:3, :3]
+    )
+    px = np.c_[geo.pixels_1 if first else geo.pixels_2, np.ones(len(X))] @ run.geos[k].affine.T
+    return px[:, :2], X[:, 2]
+
+
+def _shape(run: _Run) -> None:
+    """Depth shape from the matches (options.depth_shape; plana3r_core.twoview.shape, docs/twoview.md): each
+    view's primitives corrected, about its camera centre, by the triangulated inliers of the pair that brought
+    it in (view 1: pair 1-2), at the final scale.  "hint" (default): only when a user's scale hint set that
+    scale (the measured gain; docs/quality.md "Run 10").  A pair whose photos may not be compared through its
+    pose (`_refinable`) leaves its view as it is."""
+    from plana3r_core.scaling import NETWORK
+
+    mode = run.options.depth_shape
+    if mode == "off" or run.n == 1:
+        return
+    from plana3r_core.twoview.shape import correct_view, not_applied
+
+    if mode == "hint" and run.scale.source == NETWORK:
+        run.shape = {k: not_applied("no scale hint: the network's depth kept (depth_shape 'hint')")
+                     for k in range(run.n)}  # fmt: skip
+        return
+    with run.stages.timed("depth_shape"):
+        for k in range(run.n):
+            n, first = (0, True) if k == 0 else (k - 1, False)
+            geo = run.twoview[n]
+            if not _refinable(run, n) or geo.points_1 is None:
+                run.shape[k] = not_applied("no triangulated matches through a pose from the photos (or a "
+                                           "contradicted device pose)")  # fmt: skip
+                continue
+            T = run.T_1_from[k]
+            prims = run.view_prims[k]
+            local = prims.transformed(invert_pose(T).to(prims.centers), new_frame=k)
+            px, z = _pair_points(run, k, geo, first)
+            local, run.shape[k] = correct_view(local, run.K_net[k], run.geos[k].network_size, px, z,
+                                               backend=run.render_backend)  # fmt: skip
+            run.view_prims[k] = local.transformed(T.to(prims.centers), new_frame=0)
+
+
 def _refine_view(run: _Run, k: int, geo, first: bool):
     """View k of a pair as the refinement sees it: network-resolution photo, K, pose, and the pair's metric
     triangulated points (depth in camera k, network pixels) when the pose came from the matches."""
@@ -507,14 +556,9 @@ def _refine_view(run: _Run, k: int, geo, first: bool):
     )  # fmt: skip
     if geo.points_1 is None or not geo.scale_confidence:
         return view
-    X = (
-        geo.points_1
-        if first
-        else geo.points_1 @ geo.T_1_from_2[:3, :3] - geo.T_1_from_2[:3, 3] @ geo.T_1_from_2[:3, :3]
-    )
-    px = np.c_[geo.pixels_1 if first else geo.pixels_2, np.ones(len(X))] @ run.geos[k].affine.T
-    view.target_px = torch.from_numpy(px[:, :2]).to(prims.centers)
-    view.target_z = torch.from_numpy(X[:, 2]).to(prims.centers)
+    px, z = _pair_points(run, k, geo, first)
+    view.target_px = torch.from_numpy(px).to(prims.centers)
+    view.target_z = torch.from_numpy(z).to(prims.centers)
     view.target_weight = float(geo.scale_confidence)
     return view
 
@@ -565,6 +609,8 @@ def _render(run: _Run) -> list[ViewResult]:
                 extras["track_count"] = run.bundle.track_count[k]
             if k in run.focal:  # focal length from the matches (the view's K was the prior)
                 extras["focal_estimate"] = run.focal[k]
+            if k in run.shape:  # depth shape from the matches
+                extras["depth_shape"] = run.shape[k]
             views.append(
                 ViewResult(
                     index=k, width=W, height=H, K=K_up, T_1_from_k=run.T_1_from[k].cpu().numpy(), image=im,
@@ -623,7 +669,8 @@ def reconstruct(
     param = next(model.parameters())
     run = _Run(images, Ks, sources, model, options, _Stages(progress, param.device), render_backend,
                param.device, param.dtype, uploaded_hw=uploaded_hw)  # fmt: skip
-    steps = (_focal, _preprocess, _encode, _decode, _heads, _twoview, _bundle, _floor_scale, _scale, _refine)
+    steps = (_focal, _preprocess, _encode, _decode, _heads, _twoview, _bundle, _floor_scale, _scale, _shape,
+             _refine)  # fmt: skip
     for step in steps:
         step(run)
     recon = Reconstruction(

@@ -12,7 +12,8 @@ the focal length from the matches (focal-length error and pose error).
 
 `--scale-hint none,baseline,known-distance,poses`: one row per metric scale hint taken from the ground truth
 (evaluation/scale_hints.py; docs/quality.md "known scale"), with the view-1 median-aligned AbsRel beside the
-raw one; `--json PATH` also gets PATH.partial every 10 pairs.
+raw one; `--json PATH` also gets PATH.partial every 10 pairs.  `--depth-shape hint|always|off`: the
+depth-shape step from the matches (options.depth_shape; docs/quality.md "Run 10, 2026-12-22").
 
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
@@ -41,6 +42,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--no-baselines", action="store_true", help="skip the baselines")
     a("--pose", default="auto", choices=["auto", "network", "matches"], help="pose mode (docs/twoview.md)")
     a("--refine", default=True, action=argparse.BooleanOptionalAction, help="test-time plane refinement")
+    a(
+        "--depth-shape",
+        default="hint",
+        help="options.depth_shape (the depth shape from the matches, docs/twoview.md): hint (default), "
+        "always or off; several, comma-separated (e.g. off,always), give every row once per mode",
+    )
     a(
         "--floor-prior",
         action="store_true",
@@ -125,7 +132,9 @@ def run(args: argparse.Namespace) -> int:
         hints = parse_hints(args.scale_hint)
         if hints and modes:
             raise ValueError("--scale-hint and --modes: give one of them (the hints use --pose/--refine)")
-        options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine)
+        shapes = [t.strip() for t in args.depth_shape.split(",") if t.strip()]
+        options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine,
+                                     depth_shape=shapes[0])  # fmt: skip
         cfg = get_config(args.model)
         width = cfg.long_side
         height = (width * 3 // 4) // cfg.patch_size * cfg.patch_size
@@ -142,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
                          options=options, floor_rows=args.floor_prior, intrinsics=intrinsics,
-                         scale_hints=hints, partial=_partial_writer(args.json))  # fmt: skip
+                         scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None,
+                         partial=_partial_writer(args.json))  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         for wanted, table in ((args.floor_prior, format_floor_table), (intrinsics, format_focal_table),

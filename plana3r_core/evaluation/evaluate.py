@@ -156,6 +156,7 @@ def evaluate_set(
     floor_rows: bool = False,
     intrinsics: list[str] | None = None,
     scale_hints: list[str] | None = None,
+    depth_shapes: list[str] | None = None,
     partial=None,
 ) -> dict:
     """Evaluate `model` (in each (pose, refine) mode of `modes`, or with each GT scale hint of `scale_hints`
@@ -163,7 +164,8 @@ def evaluate_set(
     `floor_rows`: every row with the floor prior off and on.  `intrinsics` (INTRINSICS): rows per mode with
     the pair's true K, with the prior instead (`inputs.photo.prior_intrinsics`, intrinsics_source "prior",
     no focal step) and with the prior and the focal length from the matches (docs/twoview.md); None: the
-    true K only.  partial(summary) is called every 10 pairs with the summary so far (the baselines'
+    true K only.  depth_shapes: every row once per options.depth_shape mode (None: `options`' own).
+    partial(summary) is called every 10 pairs with the summary so far (the baselines'
     constant depth excepted)."""
     from plana3r_core.options import ReconstructOptions
 
@@ -178,6 +180,10 @@ def evaluate_set(
     if scale_hints:
         variants = {f"{MODEL} (scale hint: {h})": options for h in scale_hints}
         hint_of = {f"{MODEL} (scale hint: {h})": h for h in scale_hints}
+    if depth_shapes:  # every row once per depth-shape mode (plana3r eval --depth-shape off,always)
+        hint_of = {f"{n}, depth shape {m}": h for n, h in hint_of.items() for m in depth_shapes}
+        variants = {f"{n}, depth shape {m}": o.model_copy(update={"depth_shape": m})
+                    for n, o in variants.items() for m in depth_shapes}  # fmt: skip
     if floor_rows:  # every mode off and on (plana3r eval --floor-prior)
         variants = {k: v for name, o in variants.items() for k, v in (
             (name, o.model_copy(update={"floor_prior": False})),

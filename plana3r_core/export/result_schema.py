@@ -106,6 +106,24 @@ class FocalEstimateSummary(_Model):
     pairs: int = Field(0, ge=0, description="adjacent pairs the estimate used (shared focal length)")
 
 
+class DepthShapeSummary(_Model):
+    """The depth-shape correction of one view from its pair's triangulated matches (docs/twoview.md, "Depth
+    shape"; options.depth_shape)."""
+
+    applied: bool = Field(description="true: the view's primitives were moved along their rays")
+    reason: str | None = Field(None, description="why not (null when applied)")
+    slope: float | None = Field(None, description="log-depth remap slope b (log z = a + b log d): 1 = one "
+                                "factor; > 1: the network's depth range was too narrow")  # fmt: skip
+    factor_at_points: float | None = Field(None, gt=0, description="the remap's factor at the points' median "
+                                           "network depth")  # fmt: skip
+    points: int = Field(0, ge=0, description="triangulated points with a network depth that the fit used")
+    spread: float | None = Field(None, ge=0, description="robust spread of the fit's log residuals")
+    log_span: float | None = Field(None, ge=0, description="std of the points' log network depth")
+    primitives_with_points: int = Field(0, ge=0, description="primitives with their own points (own factor)")
+    factor_min: float | None = Field(None, gt=0, description="smallest factor applied to a primitive")
+    factor_max: float | None = Field(None, gt=0, description="largest factor applied to a primitive")
+
+
 class PoseCheck(_Model):
     """A device pose (scale.poses) against the pose the photos gave for one adjacent pair."""
 
@@ -195,6 +213,10 @@ class ViewSummary(_Model):
         None,
         description="views whose K was the prior: the focal length from the matches, used or not and why",
     )
+    depth_shape: DepthShapeSummary | None = Field(
+        None, description="the depth-shape correction from the matches (null when options.depth_shape is off "
+        "or for a single view)"
+    )  # fmt: skip
 
     @field_validator("K", "T_1_from_k", "translation_m", "quaternion_wxyz")
     @classmethod

@@ -8,6 +8,7 @@ import torch
 from plana3r_core.export.result_schema import (
     BundleSummary,
     Counts,
+    DepthShapeSummary,
     FloorFusionSummary,
     FloorSummary,
     FocalEstimateSummary,
@@ -50,6 +51,9 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
                 track_count=v.extras.get("track_count"),
                 focal_estimate=FocalEstimateSummary(**v.extras["focal_estimate"])
                 if "focal_estimate" in v.extras
+                else None,
+                depth_shape=DepthShapeSummary(**v.extras["depth_shape"])
+                if "depth_shape" in v.extras
                 else None,
             )
         )
