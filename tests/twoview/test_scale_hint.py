@@ -43,7 +43,8 @@ def plain(model, room):
 
 
 def _opts(**scale) -> ReconstructOptions:
-    return ReconstructOptions(refine=False, scale=scale)
+    """The scale step alone: no refinement, no depth-shape step (tests/twoview/test_shape.py tests that)."""
+    return ReconstructOptions(refine=False, depth_shape="off", scale=scale)
 
 
 def _depth_ratio(a, b) -> float:
