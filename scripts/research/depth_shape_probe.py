@@ -41,7 +41,9 @@ METHODS = {
     "remap+local": {"slope": True, "local": True, "clamp": False},
     "remap+local clamped": {"slope": True, "local": True, "clamp": True},  # the product's (shape.py defaults)
     "local only": {"slope": False, "local": True, "keep_others": True},
+    "shape first": {},  # the product's method at the network's scale, before the hint's `_scale` step
 }
+HINTS_OF = {"shape first": ("known-distance",)}  # methods measured with some hints only
 
 
 def view_points(run, k: int):
@@ -109,11 +111,17 @@ def probe_pair(blob: bytes, index: int, methods: dict = METHODS) -> dict:
             row[hint] = None
             continue
         for name, params in methods.items():
+            if hint not in HINTS_OF.get(name, HINTS):
+                continue
             run = pickle.loads(blob)["run"]
             run.options = run.options.model_copy(update={"scale": ScaleHint.model_validate(h) if h else None})
             with torch.inference_mode():
-                pipeline._scale(run)
-                summ = apply_method(run, params)
+                if name == "shape first":  # equivalent for a baseline (scale-equivariant), not for a known
+                    summ = apply_method(run, params)  # distance, whose points are located on the primitives
+                    pipeline._scale(run)
+                else:
+                    pipeline._scale(run)
+                    summ = apply_method(run, params)
                 pred = render_view1(run)
             m = depth_metrics(pred, gt0)
             aligned = depth_metrics(pred, gt0, median_scale=True).abs_rel

@@ -40,8 +40,9 @@ def _scene() -> tuple[Primitives, np.ndarray]:
     ray = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(len(u))], -1)
     half = 0.55 * CELL * d / K[0, 0]  # a little overlap: no holes between the cells
     P = len(u)
+    facing = torch.tensor([[0.0, 1.0, 0, 0]] * P, dtype=torch.float64)  # normal -z: facing the camera
     prims = Primitives(
-        centers=torch.tensor(ray * d[:, None]), quats=torch.tensor([[0.0, 1.0, 0, 0]] * P, dtype=torch.float64),  # normal -z: facing the camera
+        centers=torch.tensor(ray * d[:, None]), quats=facing,
         radii=torch.tensor(np.stack([half, half], -1)), view=torch.zeros(P, dtype=torch.long),
         cell=torch.zeros(P, 2, dtype=torch.long), level=torch.ones(P, dtype=torch.long),
     )  # fmt: skip
@@ -82,8 +83,8 @@ def test_remap_recovers_a_known_log_slope() -> None:
     fit = shape.fit_remap(d, z)
     assert fit.slope == pytest.approx(1.5, rel=0.03)
     # factor at depth d: z / d
-    np.testing.assert_allclose(np.exp(fit.log_factor(np.array([1.0, 3.0]))), 1.7 * np.array([1.0, 3.0]) ** 0.5,
-                               rtol=0.03)  # fmt: skip
+    at = np.array([1.0, 3.0])
+    np.testing.assert_allclose(np.exp(fit.log_factor(at)), 1.7 * at**0.5, rtol=0.03)
     z_bad = z.copy()
     z_bad[:40] *= rng.uniform(3, 6, 40)  # 20 % gross outliers (wrong matches)
     assert shape.fit_remap(d, z_bad).slope == pytest.approx(1.5, rel=0.1)
