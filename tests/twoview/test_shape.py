@@ -173,3 +173,21 @@ def test_pipeline_step_with_a_baseline_hint(model, room) -> None:
     assert err[1] <= err[0]
     plain = build_summary(run("hint", False))  # no hint: "hint" leaves the network's depth, and says why
     assert not plain.views[0].depth_shape.applied and "no scale hint" in plain.views[0].depth_shape.reason
+
+
+def test_pipeline_step_with_three_views_and_device_poses(model, room) -> None:
+    """N = 3 (photos 1, 2, 1) with the true poses: every view is corrected by the pair that brought it in
+    (the points triangulated again through the device's poses); view 3 is photo 1 again."""
+    images, Ks = (
+        [room["images"][0], room["images"][1], room["images"][0]],
+        [room["K"][0], room["K"][1], room["K"][0]],
+    )
+    Tw = [np.eye(4), room["T_1_from_2"], np.eye(4)]
+    hint = {"poses": [T.tolist() for T in Tw]}
+    runs = {m: reconstruct(images, Ks, model, ReconstructOptions(refine=False, depth_shape=m, scale=hint))
+            for m in ("off", "hint")}  # fmt: skip
+    s = build_summary(runs["hint"])
+    assert [v.depth_shape.applied for v in s.views] == [True, True, True]
+    for k in (0, 2):  # photo 1, as view 1 (pair 1-2's view a) and as view 3 (pair 2-3's view b)
+        err = [depth_metrics(runs[m].views[k].depth, room["depth"][0]).abs_rel for m in ("off", "hint")]
+        assert err[1] <= err[0]
