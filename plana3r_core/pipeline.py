@@ -524,8 +524,8 @@ def _shape(run: _Run) -> None:
     from plana3r_core.twoview.shape import correct_view, not_applied
 
     if mode == "hint" and run.scale.source == NETWORK:
-        run.shape = {k: not_applied("no scale hint: the network's depth kept (depth_shape 'hint')")
-                     for k in range(run.n)}  # fmt: skip
+        why = "no scale hint used (the network's scale): the network's depth kept (depth_shape 'hint')"
+        run.shape = {k: not_applied(why) for k in range(run.n)}
         return
     with run.stages.timed("depth_shape"):
         for k in range(run.n):

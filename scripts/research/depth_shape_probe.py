@@ -170,17 +170,48 @@ def summarise(paths: str) -> None:
                 )
 
 
+def eval_tables(paths: str) -> None:
+    """docs/quality.md's tables from `plana3r eval --json` files (comma-separated): the summary's columns and
+    the median over pairs of view 1's raw AbsRel (from the per-pair rows)."""
+    f = lambda v, n=3: "—" if v is None or not np.isfinite(v) else f"{v:.{n}f}"  # noqa: E731
+    out = sys.stdout
+    for path in paths.split(","):
+        doc = json.loads(Path(path).read_text())
+        for st in doc.get("sets", [doc]):  # a .partial file holds one set
+            out.write(
+                f"\n**{st['name']}** ({st['pairs']} pairs)\n\n| method | rot. median (°) | transl. direction "
+                "median (°) | metric transl. error median (m) | view-1 AbsRel | view-1 AbsRel median-aligned "
+                "| view-1 AbsRel, median over pairs | view-1 δ<1.25 | no hint / scale warnings |\n"
+            )
+            out.write("|---|---|---|---|---|---|---|---|---|\n")
+            for name, m in st["methods"].items():
+                p, d, h = m.get("pose", {}), m.get("depth_view1", {}), m.get("scale_hint")
+                per = [r[name]["abs_rel"][0] for r in st["per_pair"] if r.get(name, {}).get("abs_rel")]
+                med = float(np.median(per)) if per else None
+                hint = f"{h['missing']} / {h['warnings']}" if h else f"failures {m['failures']}"
+                out.write(
+                    f"| {name} | {f(p.get('rotation_median_deg'), 2)} | "
+                    f"{f(p.get('translation_angle_median_deg'), 1)} | {f(p.get('translation_median_m'))} | "
+                    f"{f(d.get('abs_rel'))} | {f(d.get('abs_rel_aligned'))} | {f(med)} | "
+                    f"{f(d.get('delta1'))} | {hint} |\n"
+                )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cache", default=None)
     ap.add_argument("--out", default=None)
     ap.add_argument("--summary", default=None)
+    ap.add_argument("--eval-tables", default=None, help="plana3r eval --json files: docs/quality.md tables")
     ap.add_argument("--sets", default=None, help="comma-separated set names (default all)")
     ap.add_argument("--methods", default=None, help="comma-separated METHODS (default all)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.summary:
         summarise(args.summary)
+        return
+    if args.eval_tables:
+        eval_tables(args.eval_tables)
         return
     done = set()
     out = Path(args.out)
