@@ -70,7 +70,7 @@ def not_applied(reason: str) -> dict:
 
 def fit_remap(d: np.ndarray, z: np.ndarray, slope: bool = True) -> Remap | None:
     """The remap from network depths d and triangulated depths z of the same points (None: < MIN_POINTS
-    usable).  slope=False: one factor (slope 1), the robust median of log(z / d)."""
+    usable).  slope=False: one factor (slope 1), the Cauchy-weighted mean of log(z / d)."""
     ok = np.isfinite(d) & np.isfinite(z) & (d > 0) & (z > 0)
     if int(ok.sum()) < MIN_POINTS:
         return None
