@@ -151,3 +151,28 @@ def test_intrinsics_rows_replace_the_true_k_by_the_prior() -> None:
 
 def test_eval_rejects_unknown_intrinsics_rows() -> None:
     assert main(["eval", "--data", "synthetic:1", "--intrinsics", "true,guess"]) == 2
+
+
+def test_depth_shape_rows_per_hint() -> None:
+    """--scale-hint none,baseline --depth-shape off,always: one row per hint and mode, each with its hint."""
+    from plana3r_core.evaluation.evaluate import evaluate_set
+    from plana3r_core.model import build_model
+    from plana3r_core.options import ReconstructOptions
+
+    (s,) = resolve("synthetic:1")
+    r = evaluate_set(build_model("tiny"), s, with_baselines=False, options=ReconstructOptions(refine=False),
+                     scale_hints=["none", "baseline"], depth_shapes=["off", "always"])  # fmt: skip
+    names = [
+        f"{MODEL} (scale hint: {h}), depth shape {m}" for h in ("none", "baseline") for m in ("off", "always")
+    ]
+    assert list(r["methods"]) == names
+    assert all(
+        r["methods"][n]["scale_hint"]["kind"] == h
+        for n, h in zip(names, ["none"] * 2 + ["baseline"] * 2, strict=True)
+    )
+    row = r["per_pair"][0]
+    assert row[names[2]]["scale"]["source"] == "baseline" and row[names[0]]["scale"]["source"] == "network"
+
+
+def test_eval_rejects_an_unknown_depth_shape_mode() -> None:
+    assert main(["eval", "--data", "synthetic:1", "--depth-shape", "sometimes"]) == 2
