@@ -64,6 +64,10 @@ REFINE_INLIER_PX = 2.0  # ... Sampson distance (pixels) of those inliers
 PROFILE_RATIO = 1.2  # the cost profile is probed at f / 1.2 and f x 1.2 ...
 MIN_PROFILE_RISE = 0.1  # ... where the lower of the two costs must be at least 10 % above the cost at f
 MAX_LOG_SD = 0.15  # standard error of ln f from the refinement above this (≈ 15 %): not determined
+ROTATION_INLIER_PX = 2.0  # transfer error (pixels) of an inlier of the rotation-only model, also its RANSAC's
+ROTATION_SHARE = 0.8  # the rotation-only model explains the pair when its inliers are at least this share of
+#   the essential matrix's (COLMAP's max_H_inlier_ratio for "the homography explains the matches")
+MIN_ROTATION_RISE = 0.1  # its cost profile at f / PROFILE_RATIO or f x PROFILE_RATIO rises at least this much
 
 SOURCE = "matches"  # intrinsics_source of a view whose focal length was estimated here
 
@@ -222,6 +226,109 @@ def _refine(
     return f, rts, sd
 
 
+def _transfer_px(f: float, R: np.ndarray, p1: np.ndarray, p2: np.ndarray, centre) -> np.ndarray:
+    """Pixel distance between p2 and p1 mapped by the rotation-only model (the homography K R K⁻¹)."""
+    x = np.c_[_normalised(p1, f, centre), np.ones(len(p1))] @ R.T
+    z = np.where(x[:, 2] > 1e-6, x[:, 2], 1.0)
+    d = np.linalg.norm(x[:, :2] / z[:, None] * f + np.asarray(centre) - p2, axis=1)
+    return np.where(x[:, 2] > 1e-6, d, 1e6)  # a point turned behind the camera: not explained
+
+
+def _kabsch(f: float, p1: np.ndarray, p2: np.ndarray, centre) -> np.ndarray:
+    """The rotation R (x2 ∝ R x1) that best aligns the bearing vectors of p1 and p2 under K(f)."""
+    b1 = np.c_[_normalised(p1, f, centre), np.ones(len(p1))]
+    b2 = np.c_[_normalised(p2, f, centre), np.ones(len(p2))]
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+    U, _, Vt = np.linalg.svd(b2.T @ b1)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def _homography_inliers(m: Matches) -> np.ndarray:
+    """Inliers (transfer error <= ROTATION_INLIER_PX) of COLMAP's homography (LO-RANSAC) of the matches."""
+    import pycolmap
+
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = ROTATION_INLIER_PX
+    opts.confidence = CONFIDENCE
+    opts.random_seed = 0
+    est = pycolmap.estimate_homography_matrix(np.ascontiguousarray(m.p1), np.ascontiguousarray(m.p2), opts)
+    if est is None:
+        return np.zeros(len(m), bool)
+    return np.asarray(est["inlier_mask"], bool).ravel()
+
+
+def _refine_rotation(
+    f0: float, rotations: list, sets: list, centre, lo: float, hi: float, fixed: bool = False
+):
+    """Rotation-only model: f (shared, within [lo, hi]) and every pair's R minimising the robust transfer
+    error (soft-L1, scale INLIER_PX) of `sets`; (f, [R], cost), or (cost, [R]) at f0 when `fixed`."""
+    from scipy.optimize import least_squares
+
+    def unpack(p: np.ndarray):
+        return math.exp(p[0]), [_rodrigues(p[1 + 3 * k : 4 + 3 * k]) @ R0 for k, R0 in enumerate(rotations)]
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        f, rs = unpack(p)
+        return np.concatenate([_transfer_px(f, R, a, b, centre) for R, (a, b) in zip(rs, sets, strict=True)])
+
+    if fixed:
+        res = least_squares(
+            lambda q: residuals(np.r_[math.log(f0), q]), np.zeros(3 * len(rotations)), loss="soft_l1",
+            f_scale=INLIER_PX, method="trf", x_scale=1e-2, max_nfev=100,
+        )  # fmt: skip
+        return float(res.cost), unpack(np.r_[math.log(f0), res.x])[1]
+    x0 = np.r_[math.log(f0), np.zeros(3 * len(rotations))]
+    lower, upper = np.full_like(x0, -np.inf), np.full_like(x0, np.inf)
+    lower[0], upper[0] = math.log(lo), math.log(hi)
+    x0[0] = min(max(x0[0], lower[0] + 1e-9), upper[0] - 1e-9)
+    res = least_squares(residuals, x0, bounds=(lower, upper), loss="soft_l1", f_scale=INLIER_PX, method="trf",
+                        x_scale=np.r_[0.05, np.full(3 * len(rotations), 1e-2)], max_nfev=200)  # fmt: skip
+    f, rs = unpack(res.x)
+    return f, rs, float(res.cost)
+
+
+@dataclass
+class _Rotation:
+    focal_px: float
+    inliers: int  # matches within ROTATION_INLIER_PX of the rotation-only model at focal_px (all pairs)
+    rise: float  # relative rise of its cost at f / PROFILE_RATIO or f x PROFILE_RATIO
+    at_bound: bool
+
+
+def _rotation_focal(pairs: list[Matches], grid: np.ndarray, centre) -> _Rotation | None:
+    """The rotation-only explanation of the pairs (a camera that turned about its centre: x2 ∝ K R K⁻¹ x1,
+    Hartley's self-calibration of a rotating camera): f from a 1-D search (rotation by Kabsch on the
+    homography's inliers at every grid f, counting the matches within ROTATION_INLIER_PX), then refined
+    with every R; None when no pair has a homography."""
+    support = [_homography_inliers(m) for m in pairs]
+    sets = [(m.p1[k], m.p2[k]) for m, k in zip(pairs, support, strict=True) if k.sum() >= 4]
+    if not sets:
+        return None
+
+    def count(f: float) -> int:
+        return sum(int((_transfer_px(f, _kabsch(f, a, b, centre), a, b, centre) <= ROTATION_INLIER_PX).sum())
+                   for a, b in sets)  # fmt: skip
+
+    f = float(grid[int(np.argmax([count(float(g)) for g in grid]))])
+    rotations = [_kabsch(f, a, b, centre) for a, b in sets]
+    f, rotations, _ = _refine_rotation(f, rotations, sets, centre, grid[0], grid[-1])
+    used = [m for m, k in zip(pairs, support, strict=True) if k.sum() >= 4]
+    # re-select the inliers at the refined model (all matches), refine once more
+    sets = []
+    for m, R in zip(used, rotations, strict=True):
+        keep = _transfer_px(f, R, m.p1, m.p2, centre) <= ROTATION_INLIER_PX
+        sets.append((m.p1[keep], m.p2[keep]))
+    f, rotations, _ = _refine_rotation(f, rotations, sets, centre, grid[0], grid[-1])
+    inliers = sum(int((_transfer_px(f, R, m.p1, m.p2, centre) <= ROTATION_INLIER_PX).sum())
+                  for m, R in zip(used, rotations, strict=True))  # fmt: skip
+    cost, rotations = _refine_rotation(f, rotations, sets, centre, 0, 0, fixed=True)
+    side = min(_refine_rotation(f * r, rotations, sets, centre, 0, 0, fixed=True)[0]
+               for r in (1 / PROFILE_RATIO, PROFILE_RATIO))  # fmt: skip
+    at_bound = f <= grid[0] * 1.001 or f >= grid[-1] / 1.001
+    return _Rotation(f, inliers, (side - cost) / max(cost, 1e-9), at_bound)
+
+
 def _strided(m: Matches, n: int) -> Matches:
     if len(m) <= n:
         return m
@@ -265,6 +372,9 @@ def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tu
     if est.inliers < MIN_INLIERS:
         est.reason = f"too few inliers at the best focal length ({est.inliers} < {MIN_INLIERS})"
         return est
+    rot = _rotation_focal(pairs, grid, centre)
+    if rot is not None and rot.inliers >= ROTATION_SHARE * est.inliers:
+        return _from_rotation(est, rot)
     if best in (0, len(grid) - 1):
         est.reason = (
             f"the inliers peak at the bound of the search ({f_grid:.0f} px; searched "
@@ -331,4 +441,26 @@ def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tu
     est.reason = (
         f"{est.inliers} inliers at {f_grid:.0f} px, refined to {f:.0f} px (standard error {100 * sd:.1f} %)"
     )
+    return est
+
+
+def _from_rotation(est: FocalEstimate, rot: _Rotation) -> FocalEstimate:
+    """The estimate of pairs that the rotation-only model explains (the essential matrix is degenerate
+    there): its focal length when the matches determine it."""
+    est.focal_px = rot.focal_px
+    est.profile_rise = rot.rise
+    what = (
+        f"the camera turned about its centre ({rot.inliers} matches fit a rotation at {rot.focal_px:.0f} px, "
+        f"{est.inliers} the essential matrix)"
+    )
+    if rot.at_bound:
+        est.reason = f"{what}, but the focal length went to the bound of the search"
+    elif not rot.rise >= MIN_ROTATION_RISE:
+        est.reason = (
+            f"{what}, but the rotation does not determine the focal length (its cost at f/{PROFILE_RATIO} or "
+            f"f x {PROFILE_RATIO} is only {100 * rot.rise:.0f} % above; e.g. a turn about the optical axis)"
+        )
+    else:
+        est.reliable = True
+        est.reason = f"{what}; cost {100 * rot.rise:.0f} % higher at f/{PROFILE_RATIO} or f x {PROFILE_RATIO}"
     return est

@@ -61,9 +61,44 @@ def test_two_pairs_share_one_focal() -> None:
     assert est.reliable and est.pairs == 2 and abs(est.focal_px / 500.0 - 1) < 0.03
 
 
-def test_pure_rotation_keeps_the_prior() -> None:
-    est = estimate_focal([_matches(500.0, GENERAL[0], np.zeros(3))], (W, H), CENTRE)
-    assert not est.reliable and est.reason
+@pytest.mark.parametrize("f_true", [420.0, 900.0])
+def test_pure_rotation_gives_the_focal_of_the_rotating_camera(f_true: float) -> None:
+    """A camera that only turned: the essential matrix does not determine f, the homography K R K⁻¹ does."""
+    m = _matches(f_true, GENERAL[0], np.zeros(3))
+    est = estimate_focal([m], (W, H), CENTRE)
+    assert est.reliable and "turned" in est.reason, est.reason
+    assert abs(est.focal_px / f_true - 1) < 0.03, (est.focal_px, f_true)
+
+
+def test_rotation_with_a_small_translation_is_still_a_rotation() -> None:
+    """2 cm of translation at 2-6 m: the rotation-only model explains the matches within the noise."""
+    est = estimate_focal([_matches(420.0, GENERAL[0], np.array([0.02, 0.0, 0.0]))], (W, H), CENTRE)
+    assert est.reliable and "turned" in est.reason and abs(est.focal_px / 420.0 - 1) < 0.04, est
+
+
+def test_turn_about_the_optical_axis_keeps_the_prior() -> None:
+    """A roll about the optical axis is the same image rotation for every f: f is not determined."""
+    est = estimate_focal([_matches(500.0, _rot([0, 0, 1], 10), np.zeros(3))], (W, H), CENTRE)
+    assert not est.reliable and "turned" in est.reason, est.reason
+
+
+def _wall(f: float, t: np.ndarray, seed: int = 0) -> Matches:
+    """Matches on one fronto-parallel wall 3 m away, the camera moved by t without turning (0.5 px noise)."""
+    rng = np.random.default_rng(seed)
+    X = np.c_[rng.uniform(-2.5, 2.5, 800), rng.uniform(-2, 2, 800), np.full(800, 3.0)]
+    K = np.array([[f, 0, CENTRE[0]], [0, f, CENTRE[1]], [0, 0, 1]])
+    u1, u2 = (P @ K.T for P in (X, X + t))
+    u1, u2 = u1[:, :2] / u1[:, 2:], u2[:, :2] / u2[:, 2:]
+    ok = np.all((u1 >= 0) & (u1 < [W, H]) & (u2 >= 0) & (u2 < [W, H]), axis=1)
+    return Matches(u1[ok] + rng.normal(0, 0.5, (ok.sum(), 2)), u2[ok] + rng.normal(0, 0.5, (ok.sum(), 2)),
+                   (int(ok.sum()), int(ok.sum())))  # fmt: skip
+
+
+@pytest.mark.parametrize("t", [[0.3, 0.0, 0.0], [0.2, 0.1, 0.3]])
+def test_one_plane_and_a_translation_is_refused_or_right(t) -> None:
+    """A plane's homography is not a rotation: its f must not be taken as one (refused, or right)."""
+    est = estimate_focal([_wall(500.0, np.asarray(t))], (W, H), CENTRE)
+    assert not est.reliable or abs(est.focal_px / 500.0 - 1) < 0.05, est.reason
 
 
 def test_pure_translation_keeps_the_prior() -> None:
