@@ -51,7 +51,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--intrinsics",
         default=None,
         help="rows per mode with the pairs' true K, the prior (1.2 x long side, centre) and the prior + the "
-        "focal length from the matches: comma-separated true,prior,matches (docs/twoview.md)",
+        "focal length from the matches: comma-separated true,prior,matches (docs/twoview.md); phone and "
+        "phone+matches: a 26 mm-equivalent phone camera instead of the prior (a measured alternative)",
     )
     a(
         "--modes",

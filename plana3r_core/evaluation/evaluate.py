@@ -137,12 +137,31 @@ def mode_name(pose: str, refine: bool) -> str:
     return f"{MODEL} (pose={pose}, {'refine' if refine else 'no refine'})"
 
 
-INTRINSICS = ("true", "prior", "matches")  # --intrinsics: the pair's K / the prior / the prior + focal step
+INTRINSICS = ("true", "prior", "matches", "phone", "phone+matches")
+"""--intrinsics: the pair's K / the prior / the prior + focal step / PHONE_F35_MM instead of the prior,
+without and with the focal step (a measured alternative prior, not the product's; docs/quality.md, Run 10)."""
+PHONE_F35_MM = (
+    26.0  # 35 mm-equivalent focal length of a typical phone main camera (fx = f35 x diagonal / 43.27)
+)
 
 
 def _intrinsics_variant(name: str, opts, kind: str):
     """(method name, options, kind) of one --intrinsics row."""
-    return f"{name} [K={kind}]", opts.model_copy(update={"focal_from_matches": kind == "matches"}), kind
+    return (
+        f"{name} [K={kind}]",
+        opts.model_copy(update={"focal_from_matches": kind.endswith("matches")}),
+        kind,
+    )
+
+
+def phone_intrinsics(image: np.ndarray) -> np.ndarray:
+    """K of the `phone` rows: fx = fy = PHONE_F35_MM on the diagonal, the principal point at the centre."""
+    from plana3r_core.inputs.photo import FULL_FRAME_DIAGONAL_MM, centred
+
+    h, w = image.shape[:2]
+    f = PHONE_F35_MM * math.hypot(w, h) / FULL_FRAME_DIAGONAL_MM
+    c = centred(f, w, h)
+    return np.array([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]])
 
 
 def evaluate_set(
@@ -337,8 +356,10 @@ def _model_pair(
     from plana3r_core.pipeline import reconstruct
 
     K, sources = p.K, None
-    if kind != "true":
+    if kind in ("prior", "matches"):
         K, sources = None, None  # the pipeline takes the prior (inputs.photo.prior_intrinsics), "prior"
+    elif kind.startswith("phone"):  # the alternative prior, marked "prior" so that the focal step may run
+        K, sources = [phone_intrinsics(im) for im in p.images], ["prior"] * len(p.images)
     t0 = time.perf_counter()
     recon = None
     try:
