@@ -225,7 +225,8 @@ def _focal(run: _Run) -> None:
         K0 = run.Ks[min(paired)]
         h, w = key
         with run.stages.timed("focal"):
-            est = estimate_focal([run.matches[p] for p in pairs], (w, h), (float(K0[0, 2]), float(K0[1, 2])))
+            est = estimate_focal([run.matches[p] for p in pairs], (w, h), (float(K0[0, 2]), float(K0[1, 2])),
+                                 prior_focal=float(K0[0, 0]))  # fmt: skip
         for k in paired:
             run.focal[k] = est.summary(float(run.Ks[k][0, 0]))
             if est.reliable:

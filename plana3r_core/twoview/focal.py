@@ -53,8 +53,9 @@ GRID_STEPS = 25  # log-spaced focal lengths of the 1-D search (≈ 8 % apart)
 INLIER_PX = 1.0  # Sampson distance of an inlier (pixels), also the MAGSAC threshold
 CONFIDENCE = 0.999
 MAX_SEARCH_MATCHES = 1000  # the 1-D search uses at most this many matches per pair (evenly strided; time)
-MIN_MATCHES = 40  # matches over the pairs needed to try
-MIN_INLIERS = 40  # inliers at the best focal length
+MIN_MATCHES = 15  # matches over the pairs needed to try (the pose step's minimum, twoview/pose.py)
+MIN_PROFILE_INLIERS = 15  # inliers at the best grid focal length for step 4 (the prior's company)
+MIN_INLIERS = 40  # ... for the matches alone (steps 2-3)
 FLAT_RATIO = 1.5  # the curve is tested at f / 1.5 and f x 1.5 ...
 FLAT_FRACTION = 0.97  # ... where at least one count must drop below this fraction of the best
 MIN_PARALLAX_PX = 2.0  # median rotation-compensated parallax of the inliers (angle x f) at least this
@@ -68,6 +69,8 @@ ROTATION_INLIER_PX = 2.0  # transfer error (pixels) of an inlier of the rotation
 ROTATION_SHARE = 0.8  # the rotation-only model explains the pair when its inliers are at least this share of
 #   the essential matrix's (COLMAP's max_H_inlier_ratio for "the homography explains the matches")
 MIN_ROTATION_RISE = 0.1  # its cost profile at f / PROFILE_RATIO or f x PROFILE_RATIO rises at least this much
+PROFILE_STEPS = 37  # step 4: the cost profile at this many focal lengths, log-spaced over the search (≈ 5 %)
+PRIOR_LOG_SD = 0.4  # step 4: the prior's spread, a standard deviation of ln f (x/÷ 1.5)
 
 SOURCE = "matches"  # intrinsics_source of a view whose focal length was estimated here
 
@@ -178,9 +181,10 @@ def _refine(
     lo: float,
     hi: float,
     fixed: bool = False,
+    loss: str = "soft_l1",
 ):
     """(f, [(R, t) per pair], standard error of ln f): the robust pixel Sampson error of `sets` minimised,
-    f shared and within [lo, hi]."""
+    f shared and within [lo, hi]; `fixed`: (cost, [(R, t)]) at f0 with the robust loss `loss`."""
     from scipy.optimize import least_squares
 
     bases = []
@@ -205,7 +209,7 @@ def _refine(
 
     if fixed:  # (R, t) only, at f0: the profile of the cost over f
         res = least_squares(
-            lambda q: residuals(np.r_[math.log(f0), q]), np.zeros(5 * len(poses)), loss="soft_l1",
+            lambda q: residuals(np.r_[math.log(f0), q]), np.zeros(5 * len(poses)), loss=loss,
             f_scale=INLIER_PX, method="trf", x_scale=1e-2, max_nfev=100,
         )  # fmt: skip
         return float(res.cost), unpack(np.r_[math.log(f0), res.x])[1]
@@ -292,6 +296,7 @@ def _refine_rotation(
 class _Rotation:
     focal_px: float
     inliers: int  # matches within ROTATION_INLIER_PX of the rotation-only model at focal_px (all pairs)
+    homography_inliers: int  # ... of COLMAP's homography of each pair (any plane, or a rotation)
     rise: float  # relative rise of its cost at f / PROFILE_RATIO or f x PROFILE_RATIO
     at_bound: bool
 
@@ -326,7 +331,9 @@ def _rotation_focal(pairs: list[Matches], grid: np.ndarray, centre) -> _Rotation
     side = min(_refine_rotation(f * r, rotations, sets, centre, 0, 0, fixed=True)[0]
                for r in (1 / PROFILE_RATIO, PROFILE_RATIO))  # fmt: skip
     at_bound = f <= grid[0] * 1.001 or f >= grid[-1] / 1.001
-    return _Rotation(f, inliers, (side - cost) / max(cost, 1e-9), at_bound)
+    return _Rotation(
+        f, inliers, int(sum(k.sum() for k in support)), (side - cost) / max(cost, 1e-9), at_bound
+    )
 
 
 def _strided(m: Matches, n: int) -> Matches:
@@ -341,19 +348,35 @@ def focal_grid(long_side: float) -> np.ndarray:
     return long_side * np.geomspace(MIN_FOCAL_FACTOR, MAX_FOCAL_FACTOR, GRID_STEPS)
 
 
-def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tuple[float, float]
-                   ) -> FocalEstimate:  # fmt: skip
+def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tuple[float, float],
+                   prior_focal: float | None = None) -> FocalEstimate:  # fmt: skip
     """The shared focal length (pixels) of views of `size` (W, H) and principal point `centre`, from the
-    matches of one or more pairs among them (pixel coordinates of the images as used)."""
+    matches of one or more pairs among them (pixel coordinates of the images as used); `prior_focal` (pixels;
+    None: `inputs.photo.PRIOR_FOCAL_FACTOR` x the long side) is what the views have without it."""
+    if prior_focal is None:
+        from plana3r_core.inputs.photo import PRIOR_FOCAL_FACTOR
+
+        prior_focal = PRIOR_FOCAL_FACTOR * max(size)
+    est, seed = _direct(matches, size, centre)
+    if est.reliable or seed is None:  # determined by the matches, or nothing to combine the prior with
+        return est
+    return _with_prior(est, seed, max(size), centre, float(prior_focal))
+
+
+def _direct(matches: Sequence[Matches], size: tuple[int, int], centre: tuple[float, float]):
+    """Steps 1-3 of the module docstring: (estimate, seed) where seed = (pairs, f, [(R, t)]) at the best grid
+    focal length for the profile of step 4, or None (too few matches / inliers, or the rotation-only model
+    explains the pairs: step 4 does not apply)."""
     import cv2
 
     cv2.setRNGSeed(0)
+    seed = None
     pairs = [m for m in matches if len(m) >= 8]
     total = sum(len(m) for m in matches)
     est = FocalEstimate(False, "", matches=total, pairs=len(pairs))
     if total < MIN_MATCHES or not pairs:
         est.reason = f"too few matches ({total} < {MIN_MATCHES})"
-        return est
+        return est, seed
     grid = focal_grid(max(size))
     search = [_strided(m, MAX_SEARCH_MATCHES) for m in pairs]
     counts = np.zeros(len(grid))
@@ -369,26 +392,39 @@ def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tu
     found = [_inliers(m, float(grid[j]), centre) for m in pairs]
     masks = [mask for mask, _ in found]
     est.inliers = int(sum(mask.sum() for mask in masks))
+    if est.inliers < MIN_PROFILE_INLIERS:
+        est.reason = f"too few inliers at the best focal length ({est.inliers} < {MIN_PROFILE_INLIERS})"
+        return est, seed
+    fj = float(grid[j])
+    seeded = [(m, _pose(E, m, mask, fj, centre)) for m, (mask, E) in zip(pairs, found, strict=True)
+              if E is not None and mask.sum() >= 8]  # fmt: skip
+    if seeded:
+        seed = ([m for m, _ in seeded], fj, [rt for _, rt in seeded])
     if est.inliers < MIN_INLIERS:
-        est.reason = f"too few inliers at the best focal length ({est.inliers} < {MIN_INLIERS})"
-        return est
+        est.reason = f"too few inliers for the matches alone ({est.inliers} < {MIN_INLIERS})"
+        return est, seed
     rot = _rotation_focal(pairs, grid, centre)
     if rot is not None and rot.inliers >= ROTATION_SHARE * est.inliers:
-        return _from_rotation(est, rot)
+        return _from_rotation(est, rot), None
+    if rot is not None and rot.homography_inliers >= ROTATION_SHARE * est.inliers:
+        est.reason = (
+            f"one plane: a homography explains {rot.homography_inliers} matches, the essential matrix "
+            f"{est.inliers}; the views of a plane do not determine the focal length"
+        )
+        return est, None
     if best in (0, len(grid) - 1):
         est.reason = (
             f"the inliers peak at the bound of the search ({f_grid:.0f} px; searched "
             f"{grid[0]:.0f}-{grid[-1]:.0f} px)"
         )
-        return est
+        return est, seed
     side = np.interp(np.log([f_grid / FLAT_RATIO, f_grid * FLAT_RATIO]), np.log(grid), smooth)
     if side.min() > FLAT_FRACTION * smooth[best]:
         est.reason = (
             f"flat inlier curve: {side.min():.0f} inliers at f/{FLAT_RATIO} or f x {FLAT_RATIO} against "
             f"{smooth[best]:.0f} at {f_grid:.0f} px (the focal length is not determined)"
         )
-        return est
-    fj = float(grid[j])
+        return est, seed
     poses, sets, parallax, used = [], [], [], []
     for m, (mask, E) in zip(pairs, found, strict=True):
         if E is None or mask.sum() < 8:
@@ -403,7 +439,7 @@ def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tu
             f"too little parallax ({max(parallax, default=0.0):.1f} px < {MIN_PARALLAX_PX}: the camera only "
             "turned, the focal length is not determined by the matches)"
         )
-        return est
+        return est, seed
     lo = max(grid[0], f_grid / REFINE_RANGE)
     hi = min(grid[-1], f_grid * REFINE_RANGE)
     f = fj
@@ -424,24 +460,24 @@ def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tu
     est.profile_rise = (side - cost) / max(cost, 1e-9)
     if f <= lo * 1.001 or f >= hi / 1.001:
         est.reason = f"the refinement went to its bound ({f:.0f} px from {fj:.0f} px)"
-        return est
+        return est, seed
     if not est.profile_rise >= MIN_PROFILE_RISE:
         est.reason = (
             f"flat cost profile ({f:.0f} px): the robust Sampson cost at f/{PROFILE_RATIO} or f x "
             f"{PROFILE_RATIO} is only {100 * est.profile_rise:.0f} % above (< {100 * MIN_PROFILE_RISE:.0f} %)"
         )
-        return est
+        return est, seed
     if not sd <= MAX_LOG_SD:
         est.reason = (
             f"focal length poorly determined ({f:.0f} px, standard error {100 * sd:.0f} % > "
             f"{100 * MAX_LOG_SD:.0f} %)"
         )
-        return est
+        return est, seed
     est.reliable = True
     est.reason = (
         f"{est.inliers} inliers at {f_grid:.0f} px, refined to {f:.0f} px (standard error {100 * sd:.1f} %)"
     )
-    return est
+    return est, seed
 
 
 def _from_rotation(est: FocalEstimate, rot: _Rotation) -> FocalEstimate:
@@ -463,4 +499,35 @@ def _from_rotation(est: FocalEstimate, rot: _Rotation) -> FocalEstimate:
     else:
         est.reliable = True
         est.reason = f"{what}; cost {100 * rot.rise:.0f} % higher at f/{PROFILE_RATIO} or f x {PROFILE_RATIO}"
+    return est
+
+
+def _with_prior(est: FocalEstimate, seed, long_side: float, centre, prior_focal: float) -> FocalEstimate:
+    """Step 4: the matches' cost profile over ln f combined with the prior (MAP), where steps 1-3 found the
+    focal length not determined by the matches alone."""
+    pairs, f0, poses = seed
+    sets = [(m.p1, m.p2) for m in (_strided(m, MAX_SEARCH_MATCHES) for m in pairs)]
+    grid = long_side * np.geomspace(MIN_FOCAL_FACTOR, MAX_FOCAL_FACTOR, PROFILE_STEPS)
+    start = int(np.argmin(np.abs(np.log(grid / f0))))
+    cost = np.zeros(len(grid))
+    cost[start], at_start = _refine(float(grid[start]), poses, sets, centre, 0, 0, fixed=True, loss="cauchy")
+    for steps in (range(start + 1, len(grid)), range(start - 1, -1, -1)):  # continuation from the seed
+        rts = at_start
+        for i in steps:
+            cost[i], rts = _refine(float(grid[i]), rts, sets, centre, 0, 0, fixed=True, loss="cauchy")
+    nll = cost - cost.min() + np.log(grid / prior_focal) ** 2 / (2 * PRIOR_LOG_SD**2)
+    i = int(np.argmin(nll))
+    step = math.log(grid[1] / grid[0])
+    shift = 0.0
+    if 0 < i < len(grid) - 1:  # the parabola through the three values around the minimum
+        curv = nll[i - 1] - 2 * nll[i] + nll[i + 1]
+        shift = 0.5 * (nll[i - 1] - nll[i + 1]) / curv if curv > 0 else 0.0
+    f = float(grid[i] * math.exp(shift * step))
+    f_matches = float(grid[int(np.argmin(cost))])
+    est.reliable, est.focal_px = True, f
+    est.reason = (
+        f"{f:.0f} px: the matches' cost profile (its minimum {f_matches:.0f} px) with the prior "
+        f"{prior_focal:.0f} px x/÷ {math.exp(PRIOR_LOG_SD):.1f}; alone the matches do not determine it "
+        f"({est.reason})"
+    )
     return est

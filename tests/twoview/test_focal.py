@@ -96,20 +96,30 @@ def _wall(f: float, t: np.ndarray, seed: int = 0) -> Matches:
 
 @pytest.mark.parametrize("t", [[0.3, 0.0, 0.0], [0.2, 0.1, 0.3]])
 def test_one_plane_and_a_translation_is_refused_or_right(t) -> None:
-    """A plane's homography is not a rotation: its f must not be taken as one (refused, or right)."""
+    """The views of one plane do not determine f: refused (or right), neither taken as a rotation nor pulled
+    off the prior by the profile."""
     est = estimate_focal([_wall(500.0, np.asarray(t))], (W, H), CENTRE)
     assert not est.reliable or abs(est.focal_px / 500.0 - 1) < 0.05, est.reason
 
 
-def test_pure_translation_keeps_the_prior() -> None:
-    """No rotation: F = [e]x whatever f is (the focal length is not determined)."""
-    est = estimate_focal([_matches(500.0, np.eye(3), np.array([0.3, 0.0, 0.0]))], (W, H), CENTRE)
-    assert not est.reliable and est.reason
+@pytest.mark.parametrize("prior", [PRIOR, 480.0])
+def test_pure_translation_stays_at_the_prior(prior: float) -> None:
+    """No rotation: F = [e]x whatever f is, the profile is flat and the prior decides (step 4)."""
+    est = estimate_focal([_matches(500.0, np.eye(3), np.array([0.3, 0.0, 0.0]))], (W, H), CENTRE, prior)
+    assert "prior" in est.reason and abs(est.focal_px / prior - 1) < 0.05, est.reason
+
+
+def test_weak_evidence_moves_the_prior_toward_the_truth() -> None:
+    """Forward motion with a 2° turn: the matches alone do not determine f, but they pull the prior (54 %
+    off) toward the true 500 px."""
+    est = estimate_focal([_matches(500.0, _rot([0, 1, 0], 2), np.array([0.0, 0.0, 0.3]))], (W, H), CENTRE)
+    assert est.reliable and "prior" in est.reason, est.reason
+    assert abs(np.log(est.focal_px / 500.0)) < 0.7 * abs(np.log(PRIOR / 500.0)), est.focal_px
 
 
 def test_too_few_matches_keep_the_prior() -> None:
-    m = _matches(500.0, *GENERAL, n=40, noise=0.3)
-    assert len(m) < 40
+    m = _matches(500.0, *GENERAL, n=15, noise=0.3)
+    assert len(m) < 15
     est = estimate_focal([m], (W, H), CENTRE)
     assert not est.reliable and est.reason.startswith("too few matches")
     assert est.focal_px is None and est.summary(PRIOR)["used"] is False
