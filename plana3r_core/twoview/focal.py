@@ -1,26 +1,37 @@
 """A shared focal length from the matches, for views whose K is only a prior (docs/twoview.md, "Focal").
 
-    est = estimate_focal([matches_01, matches_12], size=(W, H), centre=(cx, cy))
-    f = est.focal_px if est.reliable else prior_focal  # est.reason says why (not)
+    est = estimate_focal([matches_01, matches_12], size=(W, H), centre=(cx, cy), prior_focal=f_prior)
+    f = est.focal_px if est.reliable else f_prior  # est.reason says why (not)
 
 Model: every view of the group has the same unknown focal length f (square pixels, no skew) and the
 principal point `centre` (the image centre).  Two views with K = diag(f, f, 1) (+ centre) and a relative
 pose (R, t) satisfy u2ᵀ K⁻ᵀ [t]x R K⁻¹ u1 = 0; a wrong f leaves residuals that no (R, t) removes, so the
 number of essential-matrix inliers peaks near the true f.
 
+0. Fewer than `MIN_MATCHES` matches over the pairs: the prior (nothing else runs).
 1. 1-D search: for `GRID_STEPS` focal lengths spaced evenly in log f between `MIN_FOCAL_FACTOR` and
    `MAX_FOCAL_FACTOR` times the long side, an essential matrix per pair (OpenCV USAC_MAGSAC on normalised
    coordinates with that f, threshold `INLIER_PX` pixels; at most `MAX_SEARCH_MATCHES` matches per pair);
    its inliers are the matches whose Sampson distance (pixels) is at most `INLIER_PX`; the counts are summed
    over the pairs.  The best f is the grid value with the most inliers, the curve smoothed over 3
-   neighbours first (RANSAC noise).
+   neighbours first (RANSAC noise).  Fewer than `MIN_PROFILE_INLIERS` inliers there: the prior.
+   Fewer than `MIN_INLIERS`: step 4.
+   A camera that turned about its centre, or one plane: COLMAP's homography of each pair (LO-RANSAC,
+   `ROTATION_INLIER_PX`).  The rotation-only model x2 ∝ K R K⁻¹ x1 (Hartley's self-calibration of a rotating
+   camera: K⁻¹ H K must be a rotation) is fitted with f free (1-D search with the rotation by Kabsch on the
+   homography's inliers, then f and every R refined on the robust transfer error).  If it explains at least
+   `ROTATION_SHARE` of the essential matrix's inliers, the essential matrix is degenerate and this model
+   decides: its f when its cost rises by `MIN_ROTATION_RISE` at f / `PROFILE_RATIO` or f x `PROFILE_RATIO`
+   and f is inside the search, else the prior (a turn about the optical axis, a camera that hardly moved).
+   (One plane does not determine f either, but a homography within `ROTATION_INLIER_PX` explains 80 % of the
+   essential matrix's inliers on 33 of 75 DeMoN pairs, whose depth is not one plane: no plane test here;
+   docs/quality.md, Run 10.)
 2. Refinement with f free: from the best grid f and its poses, f (shared) and every pair's (R, t) minimise
    the robust Sampson distance in pixels (soft-L1, scale `INLIER_PX`; `scipy.optimize.least_squares`), f
    within `REFINE_RANGE` of the grid value.  The inliers at a grid f favour that f, so the refinement runs
    `REFINE_ROUNDS` times, each on the matches within `REFINE_INLIER_PX` of the previous model.  Its
    Gauss-Newton covariance gives the standard error of ln f (`log_sd`).
-3. Reliability (any failure keeps the prior, with the reason):
-   * fewer than `MIN_MATCHES` matches over the pairs, or fewer than `MIN_INLIERS` inliers at the best f;
+3. The matches alone determine f (the refined f is used) unless:
    * the best grid value at a bound of the search (the true f is probably outside it);
    * a flat curve: the lower of the two (smoothed) inlier counts at f / `FLAT_RATIO` and f x `FLAT_RATIO`
      is more than `FLAT_FRACTION` of the best count (the matches hardly prefer a focal length: a camera that
@@ -32,6 +43,15 @@ number of essential-matrix inliers peaks near the true f.
      the cost at f.  This is the test that matters on real and rendered photos: the standard error of ln f
      from the Gauss-Newton covariance (`log_sd`) is reported but is too optimistic there (2 % on pairs 40 %
      off), so only a value above `MAX_LOG_SD` rejects.
+4. Where step 3 (or `MIN_INLIERS`) says the matches alone do not determine f, they are combined with the
+   prior instead of being dropped: the profile of the matches' cost over ln f, C(f) = ½ Σ ln(1 + r²) with r
+   the Sampson distance in pixels of every match (at most `MAX_SEARCH_MATCHES` per pair) and (R, t)
+   re-fitted at each of `PROFILE_STEPS` focal lengths over the search range (continuation from the best grid
+   f: each f starts from its neighbour's pose), is half the negative log-likelihood of Cauchy-distributed
+   errors of scale `INLIER_PX` (an outlier adds ≈ ½ ln r², nearly the same at every f, so no inlier set is
+   chosen); the prior is log-normal around `prior_focal` with standard deviation `PRIOR_LOG_SD`.  f is the
+   minimum of C(f) − min C + (ln f − ln f_prior)² / (2 PRIOR_LOG_SD²) (a parabola through the grid minimum
+   and its neighbours).  A flat profile leaves the prior; a partly informative one moves f toward its minimum.
 """
 
 from __future__ import annotations
@@ -296,7 +316,6 @@ def _refine_rotation(
 class _Rotation:
     focal_px: float
     inliers: int  # matches within ROTATION_INLIER_PX of the rotation-only model at focal_px (all pairs)
-    homography_inliers: int  # ... of COLMAP's homography of each pair (any plane, or a rotation)
     rise: float  # relative rise of its cost at f / PROFILE_RATIO or f x PROFILE_RATIO
     at_bound: bool
 
@@ -331,9 +350,7 @@ def _rotation_focal(pairs: list[Matches], grid: np.ndarray, centre) -> _Rotation
     side = min(_refine_rotation(f * r, rotations, sets, centre, 0, 0, fixed=True)[0]
                for r in (1 / PROFILE_RATIO, PROFILE_RATIO))  # fmt: skip
     at_bound = f <= grid[0] * 1.001 or f >= grid[-1] / 1.001
-    return _Rotation(
-        f, inliers, int(sum(k.sum() for k in support)), (side - cost) / max(cost, 1e-9), at_bound
-    )
+    return _Rotation(f, inliers, (side - cost) / max(cost, 1e-9), at_bound)
 
 
 def _strided(m: Matches, n: int) -> Matches:
@@ -406,12 +423,6 @@ def _direct(matches: Sequence[Matches], size: tuple[int, int], centre: tuple[flo
     rot = _rotation_focal(pairs, grid, centre)
     if rot is not None and rot.inliers >= ROTATION_SHARE * est.inliers:
         return _from_rotation(est, rot), None
-    if rot is not None and rot.homography_inliers >= ROTATION_SHARE * est.inliers:
-        est.reason = (
-            f"one plane: a homography explains {rot.homography_inliers} matches, the essential matrix "
-            f"{est.inliers}; the views of a plane do not determine the focal length"
-        )
-        return est, None
     if best in (0, len(grid) - 1):
         est.reason = (
             f"the inliers peak at the bound of the search ({f_grid:.0f} px; searched "

@@ -94,12 +94,11 @@ def _wall(f: float, t: np.ndarray, seed: int = 0) -> Matches:
                    (int(ok.sum()), int(ok.sum())))  # fmt: skip
 
 
-@pytest.mark.parametrize("t", [[0.3, 0.0, 0.0], [0.2, 0.1, 0.3]])
-def test_one_plane_and_a_translation_is_refused_or_right(t) -> None:
-    """The views of one plane do not determine f: refused (or right), neither taken as a rotation nor pulled
-    off the prior by the profile."""
-    est = estimate_focal([_wall(500.0, np.asarray(t))], (W, H), CENTRE)
-    assert not est.reliable or abs(est.focal_px / 500.0 - 1) < 0.05, est.reason
+def test_one_plane_is_not_taken_for_a_rotation() -> None:
+    """A wall seen from two places (the camera moved sideways without turning): its homography is an image
+    shift, which a rotation-only model can only fit with an infinite focal length: refused."""
+    est = estimate_focal([_wall(500.0, np.array([0.3, 0.0, 0.0]))], (W, H), CENTRE)
+    assert not est.reliable and "turned" in est.reason and "bound" in est.reason, est.reason
 
 
 @pytest.mark.parametrize("prior", [PRIOR, 480.0])
