@@ -14,8 +14,8 @@ number of essential-matrix inliers peaks near the true f.
    coordinates with that f, threshold `INLIER_PX` pixels; at most `MAX_SEARCH_MATCHES` matches per pair);
    its inliers are the matches whose Sampson distance (pixels) is at most `INLIER_PX`; the counts are summed
    over the pairs.  The best f is the grid value with the most inliers, the curve smoothed over 3
-   neighbours first (RANSAC noise).  Fewer than `MIN_PROFILE_INLIERS` inliers there: the prior.
-   Fewer than `MIN_INLIERS`: step 4.
+   neighbours first (RANSAC noise).  Fewer than `MIN_INLIERS` inliers there: the prior (step 4 from fewer
+   inliers was worse than the prior on HoloLens, docs/quality.md Run 10).
    A camera that turned about its centre, or one plane: COLMAP's homography of each pair (LO-RANSAC,
    `ROTATION_INLIER_PX`).  The rotation-only model x2 ∝ K R K⁻¹ x1 (Hartley's self-calibration of a rotating
    camera: K⁻¹ H K must be a rotation) is fitted with f free (1-D search with the rotation by Kabsch on the
@@ -43,7 +43,7 @@ number of essential-matrix inliers peaks near the true f.
      the cost at f.  This is the test that matters on real and rendered photos: the standard error of ln f
      from the Gauss-Newton covariance (`log_sd`) is reported but is too optimistic there (2 % on pairs 40 %
      off), so only a value above `MAX_LOG_SD` rejects.
-4. Where step 3 (or `MIN_INLIERS`) says the matches alone do not determine f, they are combined with the
+4. Where step 3 says the matches alone do not determine f, they are combined with the
    prior instead of being dropped: the profile of the matches' cost over ln f, C(f) = ½ Σ ln(1 + r²) with r
    the Sampson distance in pixels of every match (at most `MAX_SEARCH_MATCHES` per pair) and (R, t)
    re-fitted at each of `PROFILE_STEPS` focal lengths over the search range (continuation from the best grid
@@ -73,9 +73,8 @@ GRID_STEPS = 25  # log-spaced focal lengths of the 1-D search (≈ 8 % apart)
 INLIER_PX = 1.0  # Sampson distance of an inlier (pixels), also the MAGSAC threshold
 CONFIDENCE = 0.999
 MAX_SEARCH_MATCHES = 1000  # the 1-D search uses at most this many matches per pair (evenly strided; time)
-MIN_MATCHES = 15  # matches over the pairs needed to try (the pose step's minimum, twoview/pose.py)
-MIN_PROFILE_INLIERS = 15  # inliers at the best grid focal length for step 4 (the prior's company)
-MIN_INLIERS = 40  # ... for the matches alone (steps 2-3)
+MIN_MATCHES = 40  # matches over the pairs needed to try
+MIN_INLIERS = 40  # inliers at the best focal length (fewer: the prior; step 4 from fewer was worse, Run 10)
 FLAT_RATIO = 1.5  # the curve is tested at f / 1.5 and f x 1.5 ...
 FLAT_FRACTION = 0.97  # ... where at least one count must drop below this fraction of the best
 MIN_PARALLAX_PX = 2.0  # median rotation-compensated parallax of the inliers (angle x f) at least this
@@ -409,17 +408,14 @@ def _direct(matches: Sequence[Matches], size: tuple[int, int], centre: tuple[flo
     found = [_inliers(m, float(grid[j]), centre) for m in pairs]
     masks = [mask for mask, _ in found]
     est.inliers = int(sum(mask.sum() for mask in masks))
-    if est.inliers < MIN_PROFILE_INLIERS:
-        est.reason = f"too few inliers at the best focal length ({est.inliers} < {MIN_PROFILE_INLIERS})"
+    if est.inliers < MIN_INLIERS:
+        est.reason = f"too few inliers at the best focal length ({est.inliers} < {MIN_INLIERS})"
         return est, seed
     fj = float(grid[j])
     seeded = [(m, _pose(E, m, mask, fj, centre)) for m, (mask, E) in zip(pairs, found, strict=True)
               if E is not None and mask.sum() >= 8]  # fmt: skip
     if seeded:
         seed = ([m for m, _ in seeded], fj, [rt for _, rt in seeded])
-    if est.inliers < MIN_INLIERS:
-        est.reason = f"too few inliers for the matches alone ({est.inliers} < {MIN_INLIERS})"
-        return est, seed
     rot = _rotation_focal(pairs, grid, centre)
     if rot is not None and rot.inliers >= ROTATION_SHARE * est.inliers:
         return _from_rotation(est, rot), None

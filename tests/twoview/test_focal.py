@@ -117,8 +117,8 @@ def test_weak_evidence_moves_the_prior_toward_the_truth() -> None:
 
 
 def test_too_few_matches_keep_the_prior() -> None:
-    m = _matches(500.0, *GENERAL, n=15, noise=0.3)
-    assert len(m) < 15
+    m = _matches(500.0, *GENERAL, n=40, noise=0.3)
+    assert len(m) < 40
     est = estimate_focal([m], (W, H), CENTRE)
     assert not est.reliable and est.reason.startswith("too few matches")
     assert est.focal_px is None and est.summary(PRIOR)["used"] is False
