@@ -24,7 +24,7 @@ number of essential-matrix inliers peaks near the true f.
    decides: its f when its cost rises by `MIN_ROTATION_RISE` at f / `PROFILE_RATIO` or f x `PROFILE_RATIO`
    and f is inside the search, else the prior (a turn about the optical axis, a camera that hardly moved).
    (One plane does not determine f either, but a homography within `ROTATION_INLIER_PX` explains 80 % of the
-   essential matrix's inliers on 33 of 75 DeMoN pairs, whose depth is not one plane: no plane test here;
+   essential matrix's inliers on 23 of 80 DeMoN pairs, whose scenes are not one plane: no plane test here;
    docs/quality.md, Run 10.)
 2. Refinement with f free: from the best grid f and its poses, f (shared) and every pair's (R, t) minimise
    the robust Sampson distance in pixels (soft-L1, scale `INLIER_PX`; `scipy.optimize.least_squares`), f
