@@ -240,6 +240,23 @@ def _errors(tracks: list[Track], X: np.ndarray, T_cam_from_1: list[np.ndarray], 
     return np.split(e, np.cumsum([len(t.views) for t in tracks])[:-1])
 
 
+def adjustment_options(loss_px: float = LOSS_PX, max_iterations: int = MAX_ITERATIONS):
+    """pycolmap.BundleAdjustmentOptions of this project: intrinsics fixed, soft-L1 loss of scale `loss_px`
+    (pixels), `max_iterations` Ceres iterations, one thread, quiet."""
+    import pycolmap
+
+    options = pycolmap.BundleAdjustmentOptions()
+    options.refine_focal_length = False
+    options.refine_principal_point = False
+    options.refine_extra_params = False
+    options.print_summary = False
+    options.ceres.loss_function_type = pycolmap.LossFunctionType.SOFT_L1
+    options.ceres.loss_function_scale = loss_px
+    options.ceres.solver_options.max_num_iterations = max_iterations
+    options.ceres.solver_options.num_threads = 1
+    return options
+
+
 def _solve(tracks: list[Track], X: np.ndarray, T_cam_from_1: list[np.ndarray], Ks, sizes):
     """One pycolmap bundle adjustment; returns (T_cam_from_1, X) adjusted, or None when it failed."""
     import pycolmap
@@ -269,15 +286,7 @@ def _solve(tracks: list[Track], X: np.ndarray, T_cam_from_1: list[np.ndarray], K
         for k in t.views:
             track.add_element(int(k) + 1, point2d_idx[(ti, int(k))])
         ids.append(rec.add_point3D(np.asarray(X[ti], np.float64), track))
-    options = pycolmap.BundleAdjustmentOptions()
-    options.refine_focal_length = False
-    options.refine_principal_point = False
-    options.refine_extra_params = False
-    options.print_summary = False
-    options.ceres.loss_function_type = pycolmap.LossFunctionType.SOFT_L1
-    options.ceres.loss_function_scale = LOSS_PX
-    options.ceres.solver_options.max_num_iterations = MAX_ITERATIONS
-    options.ceres.solver_options.num_threads = 1
+    options = adjustment_options()
     config = pycolmap.BundleAdjustmentConfig()
     for k in range(n):
         config.add_image(k + 1)

@@ -55,6 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from plana3r_core.evaluation.pairs import resolve
 from plana3r_core.metrics.pose import relative_pose_error
+from plana3r_core.twoview.bundle import adjustment_options
 from plana3r_core.twoview.match import match_images
 from plana3r_core.twoview.pose import SOURCE_MATCHES, bearings, estimate_pose
 from plana3r_core.twoview.scale import MIN_POINT_ANGLE_DEG, triangulate
@@ -118,14 +119,7 @@ def prior_ba(p1, p2, K1, K2, sizes, T_dev: np.ndarray, sigma_m: float, as_is: bo
         track.add_element(1, i)
         track.add_element(2, i)
         rec.add_point3D(X, track)
-    options = pycolmap.BundleAdjustmentOptions()
-    options.refine_focal_length = False
-    options.refine_principal_point = False
-    options.refine_extra_params = False
-    options.print_summary = False
-    options.ceres.loss_function_type = pycolmap.LossFunctionType.SOFT_L1
-    options.ceres.loss_function_scale = LOSS_PX
-    options.ceres.solver_options.num_threads = 1
+    options = adjustment_options(LOSS_PX)  # the product's options (twoview/bundle.py)
     config = pycolmap.BundleAdjustmentConfig()
     priors = []
     for k, centre in enumerate(centres):

@@ -130,9 +130,25 @@ def test_corrupt_file_shows_problem_detail(
     assert page.get_attribute("body", "data-job-status") is None  # no job was created
 
 
+def _submit_known_distance(page, server: LiveServer, metres: str) -> dict:
+    """Type the distance between the two clicked points, submit, wait for the job to succeed and for the page
+    to show its scale line; returns the job's result.json from the API."""
+    import httpx
+
+    page.fill("#scale-distance", metres)
+    page.click("#submit")
+    page.wait_for_selector(
+        "body[data-job-status=succeeded], body[data-job-status=failed]", timeout=JOB_TIMEOUT_MS
+    )
+    assert page.get_attribute("body", "data-job-status") == "succeeded", server.log_tail()
+    page.wait_for_selector("#scale-line[data-source]")
+    job_id = page.evaluate("new URLSearchParams(location.hash.slice(1)).get('job')")
+    r = httpx.get(f"{server.url}/v1/jobs/{job_id}/result", headers={"Authorization": f"Bearer {KEY}"})
+    return r.json()
+
+
 def test_known_distance_on_the_real_service(page, server: LiveServer, real_pair_dir: Path) -> None:
     """Two clicks on photo 1 plus a number: the real job's result.json says scale_source known_distance."""
-    import httpx
 
     _open(page, server)
     page.set_input_files("#file-input", [str(real_pair_dir / "rgb" / n) for n in ("0000.jpg", "0001.jpg")])
@@ -145,16 +161,7 @@ def test_known_distance_on_the_real_service(page, server: LiveServer, real_pair_
     box = page.locator("#scale-canvas").bounding_box()
     page.mouse.click(box["x"] + 0.3 * box["width"], box["y"] + 0.5 * box["height"])
     page.mouse.click(box["x"] + 0.7 * box["width"], box["y"] + 0.5 * box["height"])
-    page.fill("#scale-distance", "0.8")
-    page.click("#submit")
-    page.wait_for_selector(
-        "body[data-job-status=succeeded], body[data-job-status=failed]", timeout=JOB_TIMEOUT_MS
-    )
-    assert page.get_attribute("body", "data-job-status") == "succeeded", server.log_tail()
-    page.wait_for_selector("#scale-line[data-source]")
-    job_id = page.evaluate("new URLSearchParams(location.hash.slice(1)).get('job')")
-    r = httpx.get(f"{server.url}/v1/jobs/{job_id}/result", headers={"Authorization": f"Bearer {KEY}"})
-    result = r.json()
+    result = _submit_known_distance(page, server, "0.8")
     assert result["scale_source"] == "known_distance", result.get("scale_warning")
     assert result["scale"]["hint_m"] == 0.8 and result["scale"]["ratio"] > 0
     assert page.get_attribute("#scale-line", "data-source") == "known_distance"
@@ -166,7 +173,6 @@ def test_known_distance_on_a_photo_stored_rotated(
     """A portrait phone photo stored landscape (EXIF orientation 6): the two clicks land on the upright photo
     the page draws, the job's scale comes from them, and each 3D point lies on the ray of its upright pixel
     (it projects back there through view 1's K): page, API check and worker use one orientation."""
-    import httpx
     from PIL import Image
 
     paths = []
@@ -192,17 +198,7 @@ def test_known_distance_on_a_photo_stored_rotated(
     for x, y in clicks:
         canvas.click(position={"x": x, "y": y})
     page.wait_for_selector("#scale-canvas[data-points='2']")
-    page.fill("#scale-distance", "0.8")
-    page.click("#submit")
-    page.wait_for_selector(
-        "body[data-job-status=succeeded], body[data-job-status=failed]", timeout=JOB_TIMEOUT_MS
-    )
-    assert page.get_attribute("body", "data-job-status") == "succeeded", server.log_tail()
-    page.wait_for_selector("#scale-line[data-source]")
-    job_id = page.evaluate("new URLSearchParams(location.hash.slice(1)).get('job')")
-    result = httpx.get(
-        f"{server.url}/v1/jobs/{job_id}/result", headers={"Authorization": f"Bearer {KEY}"}
-    ).json()
+    result = _submit_known_distance(page, server, "0.8")
     assert result["scale_source"] == "known_distance", result.get("scale_warning")
     assert page.get_attribute("#scale-line", "data-source") == "known_distance"
     view = result["views"][0]
