@@ -113,23 +113,11 @@ def test_photo_with_no_floor_leaves_the_scale_unchanged() -> None:
 def test_fusion_step_applies_one_factor_everywhere() -> None:
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.pipeline import _floor_scale
-    from plana3r_core.primitives import Primitives
     from plana3r_core.twoview.stage import PairGeometry
 
-    rng = np.random.default_rng(4)
-    X = _view(_room(rng, PRIOR.median_m), 10.0, rng) * 0.8
-    T = np.eye(4)
-    T[:3, 3] = [0.3, 0.0, 0.1]
-    geo = PairGeometry(T.copy(), "matches", "", scale=0.32, points_1=X.copy(), pixels_1=np.zeros((len(X), 2)))
-    prims = Primitives(
-        centers=torch.tensor([[0.0, 1.0, 3.0]], dtype=torch.float64),
-        quats=torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=torch.float64),
-        radii=torch.tensor([[0.5, 0.4]], dtype=torch.float64), view=torch.zeros(1, dtype=torch.long),
-        cell=torch.zeros(1, 2, dtype=torch.long), level=torch.zeros(1, dtype=torch.long), frame=0,
-    )  # fmt: skip
-    run = SimpleNamespace(n=2, twoview=[geo], options=ReconstructOptions(floor_prior=True), floor=None,
-                          floor_scale=None, T_1_from=[torch.eye(4, dtype=torch.float64),
-                          torch.from_numpy(T.copy())], view_prims=[prims, None])  # fmt: skip
+    run = _fusion_run(ReconstructOptions(floor_prior=True))
+    geo, prims = run.twoview[0], run.view_prims[0]
+    X, T = geo.points_1.copy(), geo.T_1_from_2.copy()
     _floor_scale(run)
     f = run.floor_scale["factor"]
     assert 1.05 < f < 1.0 / 0.8
