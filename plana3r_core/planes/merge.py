@@ -69,6 +69,7 @@ class PlaneInstance:
     centroid: np.ndarray  # [3] area-weighted centroid of the member centres, projected on the plane
     pixel_counts: dict[int, int] = field(default_factory=dict)  # view index -> labelled pixels
     floor: bool = False  # the floor found in the photos (`floor_members`)
+    kind: str = "other"  # room.frame.PlaneKind: floor | ceiling | wall | other (the room stage)
 
     def distance(self, X: np.ndarray) -> np.ndarray:
         """Signed distances of points [..., 3] to the plane."""
