@@ -5,6 +5,8 @@ All functions take and return torch tensors and broadcast over leading dimension
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from plana3r_ext.common import quat_to_rotmat as quat_to_rotmat  # the one owner of q -> R (re-exported)
 from torch import Tensor
@@ -70,6 +72,16 @@ def invert_pose(T: Tensor) -> Tensor:
     t = T[..., :3, 3]
     Rt = R.transpose(-1, -2)
     return make_pose(Rt, -(Rt @ t[..., None])[..., 0])
+
+
+def chain_poses(pair_poses: Sequence[Tensor]) -> list[Tensor]:
+    """Adjacent-pair poses [T_1_from_2, T_2_from_3, ...] ([4, 4] each) -> [I, T_1_from_2, T_1_from_3, ...]."""
+    if not pair_poses:
+        raise ValueError("chain_poses needs at least one pair pose")
+    out = [torch.eye(4, dtype=pair_poses[0].dtype, device=pair_poses[0].device)]
+    for T in pair_poses:
+        out.append(out[-1] @ T)
+    return out
 
 
 def grid_rays(K: Tensor, h: int, w: int, stride: int) -> Tensor:

@@ -4,31 +4,35 @@
     -> scale -> shape -> refine -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
-pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
-batch (per network size).  `heads` runs the network's heads per pair (its pose, both views' primitives).
-`twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches with
-the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and moves the
-pair's second view's primitives onto that pose (re-registration) before chaining.  `bundle` (N > 2,
-`options.bundle`; plana3r_core.twoview.bundle) ties the chained views together: one bundle adjustment over the
-pairs' tracks and one metric scale for the scene, every view's primitives moved onto its adjusted pose (the
-chain is kept when that is not possible, and the result says why).  `floor_scale` finds the
-floor in pair (0, 1)'s triangulated matches (the planes stage merges the primitives on it) and, with
-`options.floor_prior`, fuses the metric scale with the camera's height above it (twoview.floor).
-`refine` optimises the primitives against both photos of every pair whose pose came from the matches
-(`options.refine`).
-pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
-primitives against both photos of every pair whose pose came from the matches (`options.refine`).  `focal`
-(first, as it changes K) estimates a shared focal length from the matches for the views whose K is only the
-prior (`intrinsics_source` "prior", `options.focal_from_matches`; plana3r_core.twoview.focal); `twoview`
-reuses its matches.  `scale` applies the user's scale hint (`options.scale`, plana3r_core.scaling): one
-factor for the poses and the primitives together, or the device's poses (a hint wins over the floor fusion);
-`refine` then also runs through the device's poses.  `shape` (`options.depth_shape`,
-plana3r_core.twoview.shape) corrects each view's depth shape by its pair's triangulated inliers at the final
-scale: a log-depth remap and per-primitive factors, each primitive moved along its viewing ray.
+pair gives T_i_from_{i+1}, chained into T_1_from_k.  The steps, in the order `reconstruct` runs them:
+
+* `validate` checks the images and intrinsics.
+* `focal` (first, as it changes K) estimates a shared focal length from the matches for the views whose K is
+  only the prior (`intrinsics_source` "prior", `options.focal_from_matches`; plana3r_core.twoview.focal);
+  `twoview` reuses its matches.
+* `preprocess`, `encode`, `decode`: every image is encoded once; the pairs are decoded in one batch (per
+  network size).  `heads` runs the network's heads per pair (its pose, both views' primitives).
+* `twoview` (plana3r_core.twoview, docs/twoview.md) replaces each pair's pose by the one from image matches
+  with the network's metric scale (or keeps the network's, by `options.pose` and the degeneracy rules) and
+  moves the pair's second view's primitives onto that pose (re-registration) before chaining.
+* `bundle` (N > 2, `options.bundle`; plana3r_core.twoview.bundle) ties the chained views together: one bundle
+  adjustment over the pairs' tracks and one metric scale for the scene, every view's primitives moved onto
+  its adjusted pose (the chain is kept when that is not possible, and the result says why).
+* `floor_scale` finds the floor in pair (0, 1)'s triangulated matches (the planes stage merges the primitives
+  on it) and, with `options.floor_prior`, fuses the metric scale with the camera's height above it
+  (twoview.floor).
+* `scale` applies the user's scale hint (`options.scale`, plana3r_core.scaling): one factor for the poses and
+  the primitives together, or the device's poses (a hint wins over the floor fusion).
+* `shape` (`options.depth_shape`, plana3r_core.twoview.shape) corrects each view's depth shape by its pair's
+  triangulated inliers at the final scale: a log-depth remap and per-primitive factors, each primitive moved
+  along its viewing ray.
+* `refine` optimises the primitives against both photos of every pair whose pose came from the matches, or
+  the device's (`options.refine`).
+* `render` draws every view's own primitives into its own camera at the uploaded resolution; then `planes`
+  (plana3r_core.planes.stage): merge + segmentation.
+
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
-single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
-draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
-module is present) merge + segmentation.
+single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from plana3r_core.geometry import invert_pose
+from plana3r_core.geometry import chain_poses, invert_pose
 from plana3r_core.inputs.photo import SOURCES, prior_intrinsics
 from plana3r_core.inputs.preprocess import Geometry, check_image, check_intrinsics, prepare_image
 from plana3r_core.inputs.resolution import MAX_OUTPUT_SIDE, bound_view
@@ -184,16 +188,6 @@ def _validate(
     return Ks, sources
 
 
-def chain_poses(pair_poses: Sequence[Tensor]) -> list[Tensor]:
-    """Adjacent-pair poses [T_1_from_2, T_2_from_3, ...] ([4, 4] each) -> [I, T_1_from_2, T_1_from_3, ...]."""
-    if not pair_poses:
-        raise ValueError("chain_poses needs at least one pair pose")
-    out = [torch.eye(4, dtype=pair_poses[0].dtype, device=pair_poses[0].device)]
-    for T in pair_poses:
-        out.append(out[-1] @ T)
-    return out
-
-
 def _group_by_shape(items: Sequence[tuple[int, ...]]) -> dict[tuple[int, ...], list[int]]:
     groups: dict[tuple[int, ...], list[int]] = {}
     for i, key in enumerate(items):
@@ -316,14 +310,13 @@ def _heads(run: _Run) -> None:
 
 def _network_depth(run: _Run, prims: Primitives, k: int, T_cam_from_pair: Tensor):
     """The network's depth of view k (its own primitives, network resolution) for the metric scale."""
-    from plana3r_core.render import render_primitives
+    from plana3r_core.render import alpha_normalised_depth, render_primitives
     from plana3r_core.twoview.scale import DepthMap
 
     h, w = run.geos[k].network_size
     r = render_primitives(prims.centers, prims.quats, prims.radii, run.K_net[k].to(prims.centers),
                           T_cam_from_pair.to(prims.centers), h, w, backend=run.render_backend)  # fmt: skip
-    depth = torch.where(r.alpha > 0.5, r.depth / r.alpha.clamp_min(1e-6), torch.zeros_like(r.depth))
-    return DepthMap(depth.double().cpu().numpy(), run.geos[k].affine)
+    return DepthMap(alpha_normalised_depth(r).double().cpu().numpy(), run.geos[k].affine)
 
 
 def _twoview(run: _Run) -> None:
@@ -435,7 +428,7 @@ def _floor_scale(run: _Run) -> None:
 def _locate(run: _Run, k: int, pixels: np.ndarray):
     """3D points (camera k, current scale) under uploaded pixels of view k, on the planes drawn there, each
     corrected by the matched points around it (plana3r_core.scaling.point_on_plane, match_correction)."""
-    from plana3r_core.render import render_primitives
+    from plana3r_core.render import alpha_normalised_depth, render_primitives
     from plana3r_core.scaling import match_correction, point_on_plane
 
     prims = run.view_prims[k]
@@ -457,8 +450,8 @@ def _locate(run: _Run, k: int, pixels: np.ndarray):
         return X
     P = geo.points_1 if first else (geo.points_1 - geo.T_1_from_2[:3, 3]) @ geo.T_1_from_2[:3, :3]
     tri_px = (np.c_[geo.pixels_1 if first else geo.pixels_2, np.ones(len(P))] @ A.T)[:, :2]
-    depth = torch.where(r.alpha > 0.5, r.depth / r.alpha.clamp_min(1e-6), torch.zeros_like(r.depth))
-    return X * match_correction(px, tri_px, P[:, 2], depth.double().cpu().numpy())[:, None]
+    depth = alpha_normalised_depth(r).double().cpu().numpy()
+    return X * match_correction(px, tri_px, P[:, 2], depth)[:, None]
 
 
 def _scale(run: _Run) -> None:

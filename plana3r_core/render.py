@@ -4,6 +4,7 @@
     out.depth, out.alpha, out.median_depth   # [H, W]
     out.normal                               # [3, H, W] camera frame, sum of w * n (not renormalised)
     out.prim_id                              # [H, W] int64, max-weight contributor, -1 where none
+    alpha_normalised_depth(out)              # [H, W] depth / alpha where alpha > 0.5, else 0
     out.features                             # [C, H, W] when `features` [P, C] is given
 
 Backends: "compiled" (the native op in `plana3r_ext`, CPU/OpenMP or CUDA, built on first use) and
@@ -29,6 +30,15 @@ Backend = Literal["reference", "compiled"]
 # The output type is the kernel package's (one definition for both backends and this API):
 # depth, alpha, normal, median_depth, prim_id, features -- see plana3r_ext.common.RasterOutput.
 RenderOutput = RasterOutput
+
+MIN_ALPHA = 0.5  # a pixel with less rendered coverage has no depth (alpha_normalised_depth)
+
+
+def alpha_normalised_depth(out: RenderOutput, min_alpha: float = MIN_ALPHA) -> Tensor:
+    """The depth of the surface drawn at each pixel: out.depth (the alpha-weighted sum) / out.alpha where
+    alpha > min_alpha, 0 elsewhere.  Differentiable in out.depth and out.alpha (the mask is not)."""
+    valid = out.alpha.detach() > min_alpha
+    return torch.where(valid, out.depth / out.alpha.clamp_min(1e-6), torch.zeros_like(out.depth))
 
 
 def _check_tensor(name: str, t: object, shape: tuple[int | None, ...]) -> Tensor:

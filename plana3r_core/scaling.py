@@ -286,8 +286,7 @@ def rescale(T_pairs: list[np.ndarray], T_1_from: list[torch.Tensor], view_prims:
     """Apply `sc` to the chained poses and the primitives (frame 0).  Returns (new pair poses, new chain,
     new view primitives); view k's primitives are scaled in camera k by the factor of the pair that brought
     it in (view 0: pair 0's)."""
-    from plana3r_core.geometry import invert_pose
-    from plana3r_core.pipeline import chain_poses
+    from plana3r_core.geometry import chain_poses, invert_pose
 
     n_pairs = len(T_pairs)
     factors = sc.factors(n_pairs) or [sc.factor]  # one view: no pair, the primitives alone

@@ -154,15 +154,13 @@ def _point_loss(depth: Tensor, valid: Tensor, view: RefineView) -> Tensor:
 def _render(
     prim: tuple[Tensor, Tensor, Tensor], view: RefineView, backend: str | None
 ) -> tuple[Tensor, Tensor]:
-    from plana3r_core.render import render_primitives
+    from plana3r_core.render import alpha_normalised_depth, render_primitives
 
     centers, quats, radii = prim
     h, w = view.image.shape[-2:]
     r = render_primitives(centers, quats, radii, view.K.to(centers), view.T_cam_from_1.to(centers), h, w,
                           backend=backend)  # fmt: skip
-    valid = r.alpha.detach() > MIN_ALPHA
-    depth = torch.where(valid, r.depth / r.alpha.clamp_min(1e-6), torch.zeros_like(r.depth))
-    return depth, valid
+    return alpha_normalised_depth(r, MIN_ALPHA), r.alpha.detach() > MIN_ALPHA
 
 
 def _normal_prior(quats: Tensor, n0: Tensor) -> Tensor:

@@ -10,14 +10,14 @@ import pytest
 import torch
 from PIL import Image
 
-from plana3r_core.geometry import invert_pose, make_pose, quat_to_rotmat
+from plana3r_core.geometry import chain_poses, invert_pose, make_pose, quat_to_rotmat
 from plana3r_core.inputs.photo import load_image
 from plana3r_core.inputs.preprocess import plan_geometry, prepare_image
 from plana3r_core.model import build_model
 from plana3r_core.model.configs import TINY
 from plana3r_core.model.plana3r import Plana3R
 from plana3r_core.options import ReconstructOptions
-from plana3r_core.pipeline import chain_poses, reconstruct
+from plana3r_core.pipeline import reconstruct
 
 RENDER = None  # the compiled renderer (the production path; built on first use and cached)
 NETWORK_ONLY = ReconstructOptions(pose="network", refine=False)  # no two-view stage (tests/twoview/ has it)
