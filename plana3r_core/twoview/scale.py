@@ -38,12 +38,17 @@ class DepthMap:
     def sample(self, p: np.ndarray) -> np.ndarray:
         """Depth at uploaded pixels p [M, 2] (nearest map pixel; 0 outside or where none)."""
         q = np.c_[p, np.ones(len(p))] @ self.affine.T
-        u, v = np.rint(q[:, 0]).astype(np.int64), np.rint(q[:, 1]).astype(np.int64)
-        h, w = self.depth.shape
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        out = np.zeros(len(p))
-        out[ok] = self.depth[v[ok], u[ok]]
-        return out
+        return sample_nearest(self.depth, q[:, :2]).astype(np.float64, copy=False)
+
+
+def sample_nearest(image: np.ndarray, px: np.ndarray, fill: float = 0) -> np.ndarray:
+    """The values of image [h, w] at pixels px [M, 2] (x, y): the nearest pixel's, `fill` outside it."""
+    u, v = np.rint(px[:, 0]).astype(np.int64), np.rint(px[:, 1]).astype(np.int64)
+    h, w = image.shape[:2]
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(len(px), fill, dtype=image.dtype)
+    out[ok] = image[v[ok], u[ok]]
+    return out
 
 
 @dataclass

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from plana3r_core.primitives import Primitives
+from plana3r_core.twoview.scale import sample_nearest
 
 MIN_POINTS = 8  # points with both depths needed to correct a view
 SLOPE_PRIOR_SD = 0.5  # prior standard deviation of the log-log slope around 1
@@ -50,13 +51,12 @@ class Remap:
     points: int
     spread: float  # robust spread (normalised MAD) of the log residuals
     log_span: float  # standard deviation of the points' log network depth
-    low: float = -np.inf  # log network depth range of the points (clamp: the factor is constant outside)
+    low: float = -np.inf  # log network depth range of the points: the factor is constant outside it
     high: float = np.inf
 
-    def log_factor(self, d: np.ndarray, clamp: bool = False) -> np.ndarray:
-        x = np.log(np.maximum(d, 1e-9))
-        xc = np.clip(x, self.low, self.high) if clamp else x
-        return self.offset + self.slope * (xc - self.centre) - xc
+    def log_factor(self, d: np.ndarray) -> np.ndarray:
+        x = np.clip(np.log(np.maximum(d, 1e-9)), self.low, self.high)
+        return self.offset + self.slope * (x - self.centre) - x
 
     def summary(self) -> dict:
         return {"slope": self.slope, "factor_at_points": float(np.exp(self.offset - self.centre)),
@@ -68,9 +68,9 @@ def not_applied(reason: str) -> dict:
     return {"applied": False, "reason": reason}
 
 
-def fit_remap(d: np.ndarray, z: np.ndarray, slope: bool = True) -> Remap | None:
+def fit_remap(d: np.ndarray, z: np.ndarray) -> Remap | None:
     """The remap from network depths d and triangulated depths z of the same points (None: < MIN_POINTS
-    usable).  slope=False: one factor (slope 1), the Cauchy-weighted mean of log(z / d)."""
+    usable)."""
     ok = np.isfinite(d) & np.isfinite(z) & (d > 0) & (z > 0)
     if int(ok.sum()) < MIN_POINTS:
         return None
@@ -84,9 +84,6 @@ def fit_remap(d: np.ndarray, z: np.ndarray, slope: bool = True) -> Remap | None:
         res = y - (a + b * (x - x0))
         s = max(float(1.4826 * np.median(np.abs(res - np.median(res)))), NOISE_FLOOR)
         w = 1.0 / (1.0 + (res / (2.385 * s)) ** 2)  # Cauchy weights
-        if not slope:
-            a = float(np.sum(w * (y - (x - x0))) / np.sum(w))
-            continue
         xm = float(np.sum(w * x) / np.sum(w))
         ym = float(np.sum(w * y) / np.sum(w))
         sxx = float(np.sum(w * (x - xm) ** 2)) / s**2
@@ -100,31 +97,44 @@ def fit_remap(d: np.ndarray, z: np.ndarray, slope: bool = True) -> Remap | None:
     return Remap(a, b, x0, int(ok.sum()), s, span, float(lo), float(hi))
 
 
-def primitive_factors(
-    centre_depth: np.ndarray,
-    remap: Remap,
-    point_prim: np.ndarray,
-    point_log_ratio: np.ndarray,
-    local: bool,
-    clamp: bool = True,
-    keep_others: bool = False,
-) -> np.ndarray:
-    """Factor per primitive (its centre's depth [P]): the remap's at that depth (clamp: within the points'
-    depth range), blended with the median log ratio of the points drawn on it (point_prim [M]: primitive
-    index per point, -1 none).  keep_others: factor 1 for the primitives without points (a probe variant)."""
-    lf = np.zeros(len(centre_depth)) if keep_others else remap.log_factor(centre_depth, clamp)
-    if local:
-        for j in np.unique(point_prim[point_prim >= 0]):
-            own = point_log_ratio[point_prim == j]
-            w = len(own) / (len(own) + LOCAL_POINTS)
-            lf[j] = (1 - w) * lf[j] + w * float(np.median(own))
-    return np.exp(lf)
+def blend_points(log_factor: np.ndarray, point_prim: np.ndarray, point_log_ratio: np.ndarray) -> np.ndarray:
+    """Per primitive, its log factor [P] blended with the median log ratio log(z / d) of the points drawn on
+    it (point_prim [M]: primitive index per point, -1 none) with the weight n / (n + LOCAL_POINTS)."""
+    lf = np.array(log_factor, np.float64)
+    for j in np.unique(point_prim[point_prim >= 0]):
+        own = point_log_ratio[point_prim == j]
+        w = len(own) / (len(own) + LOCAL_POINTS)
+        lf[j] = (1 - w) * lf[j] + w * float(np.median(own))
+    return lf
 
 
 def scale_about_camera(prims: Primitives, factors: torch.Tensor) -> Primitives:
     """Primitives in their camera's frame, each scaled about the camera centre by its factor [P]."""
     f = factors.to(prims.centers)
     return replace(prims, centers=prims.centers * f[:, None], radii=prims.radii * f[:, None])
+
+
+def depth_at_points(
+    prims: Primitives, K: torch.Tensor, size: tuple[int, int], px: np.ndarray, backend: str | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The view's own rendered depth (render.alpha_normalised_depth, 0: none) and primitive id (-1: none)
+    at network pixels px [M, 2] (nearest pixel; primitives in their camera's frame, network size (h, w))."""
+    from plana3r_core.render import alpha_normalised_depth, render_primitives
+
+    h, w = size
+    r = render_primitives(prims.centers, prims.quats, prims.radii, K.to(prims.centers),
+                          torch.eye(4).to(prims.centers), h, w, backend=backend)  # fmt: skip
+    depth = alpha_normalised_depth(r, MIN_ALPHA).double().cpu().numpy()
+    return sample_nearest(depth, px), sample_nearest(r.prim_id.cpu().numpy(), px, fill=-1)
+
+
+def corrected(prims: Primitives, factors: np.ndarray, remap: Remap, point_prim: np.ndarray | None):
+    """(primitives scaled by their factors [P], summary: result.json views[k].depth_shape); point_prim: the
+    primitive of each point used per primitive (None: none used)."""
+    on = 0 if point_prim is None else int(np.unique(point_prim[point_prim >= 0]).size)
+    out = scale_about_camera(prims, torch.from_numpy(factors))
+    return out, {"applied": True, "reason": None, **remap.summary(), "primitives_with_points": on,
+                 "factor_min": float(factors.min()), "factor_max": float(factors.max())}  # fmt: skip
 
 
 def correct_view(
@@ -134,40 +144,18 @@ def correct_view(
     px: np.ndarray,
     z: np.ndarray,
     *,
-    slope: bool = True,
-    local: bool = True,
-    clamp: bool = True,
-    keep_others: bool = False,
     backend: str | None = None,
 ) -> tuple[Primitives, dict]:
     """One view's primitives (its camera's frame) corrected by points at network pixels px [M, 2] with
-    triangulated depth z [M] (same camera).  Returns (primitives, summary: result.json views[k].depth_shape);
-    unchanged with a reason when the points are too few.  The defaults are the product's method; slope=False
-    (one factor), local=False, clamp=False and keep_others=True are the variants that
-    scripts/research/depth_shape_probe.py compares."""
-    from plana3r_core.render import render_primitives
-
-    h, w = size
-    r = render_primitives(prims.centers, prims.quats, prims.radii, K.to(prims.centers),
-                          torch.eye(4).to(prims.centers), h, w, backend=backend)  # fmt: skip
-    alpha = r.alpha.double().cpu().numpy()
-    depth = np.where(alpha > MIN_ALPHA, r.depth.double().cpu().numpy() / np.maximum(alpha, 1e-6), 0.0)
-    prim_id = r.prim_id.cpu().numpy()
-    u = np.rint(px[:, 0]).astype(np.int64)
-    v = np.rint(px[:, 1]).astype(np.int64)
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    d = np.zeros(len(px))
-    pid = np.full(len(px), -1, np.int64)
-    d[inside] = depth[v[inside], u[inside]]
-    pid[inside] = prim_id[v[inside], u[inside]]
+    triangulated depth z [M] (same camera): the remap at each primitive's centre depth, blended with its own
+    points.  Returns (primitives, summary: result.json views[k].depth_shape); unchanged with a reason when
+    the points are too few.  Variants (one factor, no blend, no clamp) are compared by
+    scripts/research/depth_shape_probe.py."""
+    d, pid = depth_at_points(prims, K, size, px, backend)
     ok = (d > 0) & (z > 0) & np.isfinite(z)
-    remap = fit_remap(d[ok], z[ok], slope=slope)
+    remap = fit_remap(d[ok], z[ok])
     if remap is None:
         return prims, not_applied(f"fewer than {MIN_POINTS} matched points with a depth")
-    zc = prims.centers[:, 2].double().cpu().numpy()
-    f = primitive_factors(np.maximum(zc, 1e-6), remap, pid[ok], np.log(z[ok] / d[ok]), local, clamp,
-                          keep_others)  # fmt: skip
-    out = scale_about_camera(prims, torch.from_numpy(f))
-    on = int(np.count_nonzero(np.bincount(pid[ok][pid[ok] >= 0], minlength=len(f)))) if local else 0
-    return out, {"applied": True, "reason": None, **remap.summary(), "primitives_with_points": on,
-                 "factor_min": float(f.min()), "factor_max": float(f.max())}  # fmt: skip
+    zc = np.maximum(prims.centers[:, 2].double().cpu().numpy(), 1e-6)
+    lf = blend_points(remap.log_factor(zc), pid[ok], np.log(z[ok] / d[ok]))
+    return corrected(prims, np.exp(lf), remap, pid[ok])

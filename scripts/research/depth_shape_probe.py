@@ -9,7 +9,8 @@ primitives, renders view 1 as the product does and scores it with `metrics.depth
 Methods: `today` (no correction: the one factor of the scale step), `factor+local` (slope 1, per-primitive
 factors from the points on each primitive), `remap` (the log-depth remap only), `remap+local` (both),
 `remap+local clamped` (both, the remap's factor held constant outside the points' depth range: the product's,
-`twoview/shape.py` defaults), `local only` (per-primitive factors, the others keep the scale step's), and
+`twoview/shape.correct_view`; the variants are this probe's `correct_variant`), `local only` (per-primitive
+factors, the others keep the scale step's), and
 `oracle` (diagnostic, not a method: the log-log line fitted to the GT depth of the whole view, applied to the
 depth map: the best any global remap could do).
 """
@@ -20,6 +21,7 @@ import argparse
 import json
 import pickle
 import sys
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -46,6 +48,43 @@ METHODS = {
 HINTS_OF = {"shape first": ("known-distance",)}  # methods measured with some hints only
 
 
+def one_factor(d: np.ndarray, z: np.ndarray) -> shape.Remap | None:
+    """The one-factor variant (slope 1): the Cauchy-weighted mean of log(z / d), as shape.fit_remap's loop."""
+    ok = np.isfinite(d) & np.isfinite(z) & (d > 0) & (z > 0)
+    if int(ok.sum()) < shape.MIN_POINTS:
+        return None
+    x, y = np.log(d[ok]), np.log(z[ok])
+    x0 = float(np.median(x))
+    a = float(np.median(y - x)) + x0
+    for _ in range(shape.IRLS_STEPS):
+        res = y - (a + (x - x0))
+        s = max(float(1.4826 * np.median(np.abs(res - np.median(res)))), shape.NOISE_FLOOR)
+        w = 1.0 / (1.0 + (res / (2.385 * s)) ** 2)  # Cauchy weights
+        a = float(np.sum(w * (y - (x - x0))) / np.sum(w))
+    res = y - (a + (x - x0))
+    s = float(1.4826 * np.median(np.abs(res - np.median(res))))
+    lo, hi = np.percentile(x, [5, 95])
+    return shape.Remap(a, 1.0, x0, int(ok.sum()), s, float(np.std(x)), float(lo), float(hi))
+
+
+def correct_variant(prims, K, size, px, z, *, slope=True, local=True, clamp=True, keep_others=False):
+    """shape.correct_view with the probe's variants: slope=False (one factor), local=False (no per-primitive
+    blend), clamp=False (the remap extrapolated beyond the points' depths), keep_others=True (factor 1 for
+    the primitives without points).  The defaults are the product's."""
+    d, pid = shape.depth_at_points(prims, K, size, px)
+    ok = (d > 0) & (z > 0) & np.isfinite(z)
+    remap = shape.fit_remap(d[ok], z[ok]) if slope else one_factor(d[ok], z[ok])
+    if remap is None:
+        return prims, shape.not_applied(f"fewer than {shape.MIN_POINTS} matched points with a depth")
+    if not clamp:
+        remap = replace(remap, low=-np.inf, high=np.inf)
+    zc = np.maximum(prims.centers[:, 2].double().cpu().numpy(), 1e-6)
+    lf = np.zeros(len(zc)) if keep_others else remap.log_factor(zc)
+    if local:
+        lf = shape.blend_points(lf, pid[ok], np.log(z[ok] / d[ok]))
+    return shape.corrected(prims, np.exp(lf), remap, pid[ok] if local else None)
+
+
 def view_points(run, k: int):
     """Network pixels and triangulated depth (camera k) of pair 0's inliers in view k (0 or 1)."""
     geo = run.twoview[0]
@@ -67,7 +106,7 @@ def apply_method(run, params) -> list[dict]:
         T = run.T_1_from[k]
         prims = run.view_prims[k]
         local = prims.transformed(invert_pose(T).to(prims.centers), new_frame=k)
-        local, summ = shape.correct_view(local, run.K_net[k], run.geos[k].network_size, *pts, **params)
+        local, summ = correct_variant(local, run.K_net[k], run.geos[k].network_size, *pts, **params)
         run.view_prims[k] = local.transformed(T.to(prims.centers), new_frame=0)
         out.append(summ)
     return out

@@ -96,7 +96,6 @@ def test_points_without_a_depth_range_give_one_factor() -> None:
     assert fit.slope == pytest.approx(1.0, abs=0.1)  # the prior: nothing says the shape is wrong
     assert fit.summary()["factor_at_points"] == pytest.approx(3.0, rel=0.01)
     assert shape.fit_remap(d[: shape.MIN_POINTS - 1], 3.0 * d[: shape.MIN_POINTS - 1]) is None
-    assert shape.fit_remap(d, 3.0 * d, slope=False).slope == 1.0
 
 
 def test_correct_view_undoes_a_compressed_depth() -> None:
@@ -111,8 +110,9 @@ def test_correct_view_undoes_a_compressed_depth() -> None:
     # the columns without points, inside the points' depth range, are moved by the remap alone
     between = (1, 3, 5)
     assert _abs_rel(out, gt, between) < 0.5 * _abs_rel(prims, gt, between)
-    # one factor cannot do it: its best is the median ratio for every primitive
-    one, _ = shape.correct_view(prims, torch.from_numpy(K), (H, W), px, z, slope=False, local=False)
+    # one factor cannot do it: its best is the median ratio (true over network depth) for every primitive
+    ratio = np.median(z / _network(z))
+    one = shape.scale_about_camera(prims, torch.full((len(prims.centers),), float(ratio)))
     assert after < 0.5 * _abs_rel(one, gt)
 
 
@@ -191,3 +191,14 @@ def test_pipeline_step_with_three_views_and_device_poses(model, room) -> None:
     for k in (0, 2):  # photo 1, as view 1 (pair 1-2's view a) and as view 3 (pair 2-3's view b)
         err = [depth_metrics(runs[m].views[k].depth, room["depth"][0]).abs_rel for m in ("off", "hint")]
         assert err[1] <= err[0]
+
+
+def test_nearest_pixel_sampler_rounds_and_fills_outside() -> None:
+    from plana3r_core.twoview.scale import DepthMap, sample_nearest
+
+    image = np.arange(12, dtype=np.int64).reshape(3, 4)  # value = 4 v + u
+    px = np.array([[0.4, 0.4], [2.6, 1.2], [3.4, 2.4], [3.6, 0.0], [-0.6, 1.0], [1.0, 2.6]])
+    np.testing.assert_array_equal(sample_nearest(image, px, fill=-1), [0, 7, 11, -1, -1, -1])
+    # a depth map through its affine (uploaded pixels at twice the map's size): the same pixels
+    half = np.diag([0.5, 0.5, 1.0])
+    np.testing.assert_array_equal(DepthMap(image.astype(float), half).sample(2 * px), [0, 7, 11, 0, 0, 0])
