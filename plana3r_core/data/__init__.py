@@ -3,11 +3,19 @@
 generate_pair(seed)                  # synthetic pair with exact GT (synthetic.py)
 SyntheticPairs(length, seed_base)    # map-style dataset of generated pairs
 load_scene(dir), read_pairs_index(source_dir), RealPairs(refs)   # real data (real.py)
+
+Layers, each importing only the ones before it (tests/test_import_cycles.py):
+
+1. formats and decoding: prepare.py (network-size resize/crop, depth-map helpers), planefit.py;
+2. real scenes and splits: real.py (readers, pairs), split.py (train/eval split), realpack.py (the packed
+   training split and its JPEG frames);
+3. synthetic scenes: scene.py (rooms of rectangles, the clutter type), clutter.py, cameras.py, raycast.py,
+   phototex.py (textures from real photos: layer 2), shading.py, synthetic.py (the pair generator).
 """
 
 from __future__ import annotations
 
-from plana3r_core.data.prepare import NetworkSize, resize_crop, scale_crop_intrinsics
+from plana3r_core.data.prepare import NetworkSize, overlap_fraction, resize_crop, scale_crop_intrinsics
 from plana3r_core.data.real import (
     DataFormatError,
     PairRef,
@@ -26,7 +34,6 @@ from plana3r_core.data.synthetic import (
     SyntheticConfig,
     SyntheticPairs,
     generate_pair,
-    overlap_fraction,
 )
 
 __all__ = [

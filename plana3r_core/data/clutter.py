@@ -21,33 +21,24 @@ rooms of before; its footprints are added to the room's so that cameras are not 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 
-from plana3r_core.data.scene import SceneConfig, SceneRects, _Builder
+from plana3r_core.data.scene import (
+    KIND_CAP,
+    KIND_CYLINDER,
+    KIND_SPHERE,
+    Clutter,
+    SceneConfig,
+    SceneRects,
+    _Builder,
+)
 
-KIND_SPHERE, KIND_CYLINDER, KIND_CAP = 0, 1, 2
 SPHERE_RADIUS = (0.08, 0.35)
 CYLINDER_RADIUS = (0.05, 0.3)
 CYLINDER_HEIGHT = (0.15, 1.1)
 SPHERE_PROB = 0.4
 WALL_GAP = 0.05  # metres between an object and a wall / furniture footprint
-
-
-@dataclass(frozen=True)
-class Clutter:
-    """Q curved (or cap) surfaces.  World frame, metres."""
-
-    kind: np.ndarray  # [Q] int64: KIND_SPHERE, KIND_CYLINDER (side), KIND_CAP (top disc)
-    center: np.ndarray  # [Q, 3] sphere centre / cylinder base centre (the cap's cylinder's base)
-    radius: np.ndarray  # [Q]
-    height: np.ndarray  # [Q] cylinder height (0 for spheres)
-    plane_id: np.ndarray  # [Q] int64: 0 (non-planar) or the cap's plane id
-    material: np.ndarray  # [Q, MATERIAL_DIM]
-
-    def __len__(self) -> int:
-        return len(self.kind)
 
 
 def add_clutter(scene: SceneRects, rng: np.random.Generator, count: tuple[int, int]) -> SceneRects:

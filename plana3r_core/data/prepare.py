@@ -1,4 +1,5 @@
-"""Resize + centre-crop of images, depth maps and intrinsics to a network size (exact K transform).
+"""Resize + centre-crop of images, depth maps and intrinsics to a network size (exact K transform), and the
+depth-map helpers of real and synthetic pairs alike (normals, window normals, two views' overlap).
 
 Convention (ARCHITECTURE §3): pixel centres at integer coordinates.  Scaling an image by s maps a continuous
 coordinate x to (x + 0.5)·s − 0.5, so fx' = s·fx and cx' = (cx + 0.5)·s − 0.5; cropping by (x0, y0)
@@ -192,3 +193,29 @@ def _box_mean(x: Tensor, r: int) -> Tensor:
     p = F.pad(x, (r + 1, r, r + 1, r))  # one extra leading zero row/column for the differences
     c = p.cumsum(1).cumsum(2)
     return (c[:, k:, k:] - c[:, :-k, k:] - c[:, k:, :-k] + c[:, :-k, :-k]) / (k * k)
+
+
+def overlap_fraction(
+    depth1: torch.Tensor,
+    K1: torch.Tensor,
+    depth2: torch.Tensor,
+    K2: torch.Tensor,
+    T_2_from_1: torch.Tensor,
+    step: int = 4,
+    rel_tol: float = 0.02,
+) -> float:
+    """Fraction of view-1 pixels (grid every `step`) visible in view 2 with agreeing depth."""
+    H, W = depth1.shape
+    v, u = torch.meshgrid(torch.arange(0, H, step), torch.arange(0, W, step), indexing="ij")
+    z = depth1[v, u]
+    ok = z > 0
+    X = torch.stack([(u - K1[0, 2]) / K1[0, 0] * z, (v - K1[1, 2]) / K1[1, 1] * z, z], -1)
+    Y = X @ T_2_from_1[:3, :3].T + T_2_from_1[:3, 3]
+    zz = Y[..., 2]
+    front = zz > 1e-3
+    pu = torch.round(K2[0, 0] * Y[..., 0] / zz.clamp_min(1e-3) + K2[0, 2]).long()
+    pv = torch.round(K2[1, 1] * Y[..., 1] / zz.clamp_min(1e-3) + K2[1, 2]).long()
+    inside = front & (pu >= 0) & (pu < W) & (pv >= 0) & (pv < H)
+    d2 = depth2[pv.clamp(0, H - 1), pu.clamp(0, W - 1)]
+    agree = inside & ((d2 - zz).abs() <= rel_tol * zz)
+    return float((agree & ok).sum()) / max(int(ok.sum()), 1)

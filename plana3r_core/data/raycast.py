@@ -14,8 +14,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from plana3r_core.data.clutter import KIND_CAP, KIND_CYLINDER, KIND_SPHERE
-from plana3r_core.data.scene import SceneRects
+from plana3r_core.data.scene import KIND_CAP, KIND_CYLINDER, KIND_SPHERE, SceneRects
 
 _DECAL_BIAS = 1e-4  # metres; ordering bias only, the returned depth is exact
 _CHUNK = 12288  # pixels per chunk (bounds the [pixels x rects] temporaries)

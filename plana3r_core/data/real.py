@@ -23,8 +23,7 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-from plana3r_core.data.prepare import NetworkSize, normals_from_depth, resize_crop
-from plana3r_core.data.synthetic import overlap_fraction
+from plana3r_core.data.prepare import NetworkSize, normals_from_depth, overlap_fraction, resize_crop
 
 log = logging.getLogger(__name__)
 

@@ -14,12 +14,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from plana3r_core.data.clutter import Clutter
 
 # material pattern kinds (see textures.py)
 PATTERN_PLAIN, PATTERN_STRIPES, PATTERN_CHECKER, PATTERN_TILES, PATTERN_WOOD, PATTERN_BLOTCH, PATTERN_DOTS = (
@@ -27,6 +23,25 @@ PATTERN_PLAIN, PATTERN_STRIPES, PATTERN_CHECKER, PATTERN_TILES, PATTERN_WOOD, PA
 )
 NUM_PATTERNS = 7
 MATERIAL_DIM = 12  # pattern, scale, angle, noise_amp, noise_scale, noise_id, colour1 (3), colour2 (3)
+
+
+# curved clutter surfaces (clutter.py makes them, raycast.py intersects them)
+KIND_SPHERE, KIND_CYLINDER, KIND_CAP = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Clutter:
+    """Q curved (or cap) surfaces.  World frame, metres."""
+
+    kind: np.ndarray  # [Q] int64: KIND_SPHERE, KIND_CYLINDER (side), KIND_CAP (top disc)
+    center: np.ndarray  # [Q, 3] sphere centre / cylinder base centre (the cap's cylinder's base)
+    radius: np.ndarray  # [Q]
+    height: np.ndarray  # [Q] cylinder height (0 for spheres)
+    plane_id: np.ndarray  # [Q] int64: 0 (non-planar) or the cap's plane id
+    material: np.ndarray  # [Q, MATERIAL_DIM]
+
+    def __len__(self) -> int:
+        return len(self.kind)
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from plana3r_core.data.cameras import (
 )
 from plana3r_core.data.clutter import add_clutter, add_tabletop
 from plana3r_core.data.phototex import PhotoBank, assign_photo_textures, photo_bank
+from plana3r_core.data.prepare import overlap_fraction
 from plana3r_core.data.raycast import raycast
 from plana3r_core.data.scene import SceneConfig, generate_scene
 from plana3r_core.data.shading import albedo, photograph, shading
@@ -72,32 +73,6 @@ def real_statistics_config(width: int = 256, height: int = 192) -> SyntheticConf
     cam = dataclasses.replace(CameraConfig(), width=width, height=height, hfov_deg=(45.0, 75.0),
                               eye_height=(1.0, 1.7))  # fmt: skip
     return SyntheticConfig(scene=dataclasses.replace(SceneConfig(), room_height=(2.4, 3.0)), camera=cam)
-
-
-def overlap_fraction(
-    depth1: torch.Tensor,
-    K1: torch.Tensor,
-    depth2: torch.Tensor,
-    K2: torch.Tensor,
-    T_2_from_1: torch.Tensor,
-    step: int = 4,
-    rel_tol: float = 0.02,
-) -> float:
-    """Fraction of view-1 pixels (grid every `step`) visible in view 2 with agreeing depth."""
-    H, W = depth1.shape
-    v, u = torch.meshgrid(torch.arange(0, H, step), torch.arange(0, W, step), indexing="ij")
-    z = depth1[v, u]
-    ok = z > 0
-    X = torch.stack([(u - K1[0, 2]) / K1[0, 0] * z, (v - K1[1, 2]) / K1[1, 1] * z, z], -1)
-    Y = X @ T_2_from_1[:3, :3].T + T_2_from_1[:3, 3]
-    zz = Y[..., 2]
-    front = zz > 1e-3
-    pu = torch.round(K2[0, 0] * Y[..., 0] / zz.clamp_min(1e-3) + K2[0, 2]).long()
-    pv = torch.round(K2[1, 1] * Y[..., 1] / zz.clamp_min(1e-3) + K2[1, 2]).long()
-    inside = front & (pu >= 0) & (pu < W) & (pv >= 0) & (pv < H)
-    d2 = depth2[pv.clamp(0, H - 1), pu.clamp(0, W - 1)]
-    agree = inside & ((d2 - zz).abs() <= rel_tol * zz)
-    return float((agree & ok).sum()) / max(int(ok.sum()), 1)
 
 
 def render_view(

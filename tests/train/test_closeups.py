@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from plana3r_core.data import generate_pair
-from plana3r_core.data.clutter import KIND_CAP, KIND_SPHERE, TOP_Z, add_tabletop, furniture_tops
-from plana3r_core.data.scene import generate_scene
+from plana3r_core.data.clutter import TOP_Z, add_tabletop, furniture_tops
+from plana3r_core.data.scene import KIND_CAP, KIND_SPHERE, generate_scene
 from plana3r_core.data.synthetic import SyntheticConfig
 from plana3r_core.train.command import config_from_args, configure
 

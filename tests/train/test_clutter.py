@@ -10,9 +10,9 @@ import torch
 
 from plana3r_core.data import generate_pair
 from plana3r_core.data.cameras import look_rotation, pose
-from plana3r_core.data.clutter import KIND_CAP, KIND_CYLINDER, KIND_SPHERE, Clutter, add_clutter
+from plana3r_core.data.clutter import add_clutter
 from plana3r_core.data.raycast import pixel_rays, raycast
-from plana3r_core.data.scene import SceneConfig, generate_scene
+from plana3r_core.data.scene import KIND_CAP, KIND_CYLINDER, KIND_SPHERE, Clutter, SceneConfig, generate_scene
 from plana3r_core.data.synthetic import SyntheticConfig
 
 K = np.array([[200.0, 0, 127.5], [0, 200.0, 95.5], [0, 0, 1]])
