@@ -79,3 +79,47 @@ def test_nothing_imports_the_cli() -> None:
         f"{p}/{v}" for p in packages for v in _violations(REPO / p, ("plana3r_cli",), statements_only=True)
     ]
     assert not bad, "nothing may import plana3r_cli:\n" + "\n".join(bad)
+
+
+RESEARCH = REPO / "scripts" / "research"
+PRODUCT = ("plana3r_core", "plana3r_cli", "jobs", "service", "worker", "bench")
+
+
+def _research_uses(tree: ast.AST, stems: set[str]) -> list[tuple[int, str]]:
+    """Imports of the research probes: `scripts...` or a probe's module name (as after a sys.path insert),
+    and calls that load code from scripts/research (runpy.run_path, sys.path.insert/append, importlib)."""
+    found = [(line, m) for line, m in _imports(tree, statements_only=True) if _top(m) in {"scripts", *stems}]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") in {
+            "run_path",
+            "insert",
+            "append",
+            "spec_from_file_location",
+            "import_module",
+        }:
+            text = ast.unparse(node)
+            if "research" in text or any(f"'{s}'" in text or f'"{s}"' in text for s in stems):
+                found.append((node.lineno, text))
+    return found
+
+
+def test_scanner_sees_research_imports() -> None:
+    stems = {"depth_shape_probe"}
+    code = "import scripts.research.x\nfrom depth_shape_probe import f\nimport sys\n"
+    code += (
+        "sys.path.insert(0, str(REPO / 'scripts' / 'research'))\nrunpy.run_path('scripts/research/x.py')\n"
+    )
+    code += "import plana3r_core\nsys.path.insert(0, here)\n"
+    assert [line for line, _ in _research_uses(ast.parse(code), stems)] == [1, 2, 4, 5]
+
+
+def test_product_imports_nothing_from_scripts_research() -> None:
+    stems = {p.stem for p in RESEARCH.rglob("*.py")}
+    assert {"depth_shape_probe", "scale_probe"} <= stems, stems
+    bad = [
+        f"{path.relative_to(REPO)}:{line}: {what}"
+        for package in PRODUCT
+        for path in sorted((REPO / package).rglob("*.py"))
+        for line, what in _research_uses(ast.parse(path.read_text(), str(path)), stems)
+    ]
+    assert not bad, "the product must not use scripts/research:\n" + "\n".join(bad)

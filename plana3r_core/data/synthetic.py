@@ -56,7 +56,7 @@ class SyntheticConfig:
     # small objects on the furniture tops (clutter.add_tabletop), for close-ups ((0, 0): none)
     tabletop_count: tuple[int, int] = (0, 0)
     # a factor on every metric length of the procedural textures (1: the sizes of before); the probe
-    # `scripts/scene_scale.py --texture-scale F` asks whether the network reads distance off them
+    # `scripts/research/scene_scale.py --texture-scale F` asks whether the network reads distance off them
     texture_scale: float = 1.0
 
 

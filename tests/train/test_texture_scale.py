@@ -1,6 +1,6 @@
 """`SyntheticConfig.texture_scale`: the procedural textures' sizes scaled (issue 17), to ask whether their
-apparent size in the image is a ruler for the distance.  `scripts/scene_scale.py --texture-scale F` measures
-how much the network reads depth off it (docs/model_tiny.md, "Sixth session": not at all)."""
+apparent size in the image is a ruler for the distance.  `scripts/research/scene_scale.py --texture-scale F`
+measures how much the network reads depth off it (docs/model_tiny.md, "Sixth session": not at all)."""
 
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ only judge distance from apparent size, so its ratio falls as 1 / fx (slope −1
 (`canonical_focal`) should show slope 0. Prints, per checkpoint, the median ratio, the slope and the spread
 (std of log ratio).
 
-    .venv/bin/python scripts/focal_probe.py [--pairs 60] CHECKPOINT [CHECKPOINT ...]
+    .venv/bin/python scripts/research/focal_probe.py [--pairs 60] CHECKPOINT [CHECKPOINT ...]
 
 A checkpoint is any file `load_checkpoint` reads; a weights file records whether it was trained with a
 canonical focal length (its config), so old metric weights are probed as they run.

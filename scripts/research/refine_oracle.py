@@ -7,7 +7,7 @@ median scale of that view: it gives the shape, never the scale.  Prints view-1 A
 alignment to the GT, δ<1.25 and seconds per pair.  The oracle wraps `pipeline._refine_view`: a diagnostic,
 not a product path.
 
-    .venv/bin/python scripts/refine_oracle.py ../shared/data/real/demon_tum_rgbd [--max-pairs 30]
+    .venv/bin/python scripts/research/refine_oracle.py ../shared/data/real/demon_tum_rgbd [--max-pairs 30]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Peak RSS and wall time of one job (reconstruct + write_artifacts, tiny model, CPU) per job size.
 
-    .venv/bin/python scripts/job_cost.py                 # the table's rows, one fresh process each
-    .venv/bin/python scripts/job_cost.py N W H BOUND      # one row: N views of W x H, maps bound (0 = none)
+    .venv/bin/python scripts/research/job_cost.py               # the table's rows, one fresh process each
+    .venv/bin/python scripts/research/job_cost.py N W H BOUND   # one row: N views of W x H, bound (0: none)
 
 Prints one JSON line per row (docs/reliability.md, "Job cost")."""
 

@@ -1,7 +1,7 @@
 #!/bin/bash
 # Instruction counts (callgrind) and single-thread CPU time of the CPU rasterizer, outside torch
 # (docs/renderer.md, "CPU speed on AVX2-only machines").  Usage, from the repository root:
-#   scripts/render_profile/run.sh [CSRC_DIR] [extra g++ flags...]     e.g. ext/csrc -mavx2 -mfma -mprefer-vector-width=128
+#   scripts/research/render_profile/run.sh [CSRC_DIR] [extra g++ flags...]     e.g. ext/csrc -mavx2 -mfma -mprefer-vector-width=128
 # The driver runs the P = 1417, 512x384 room scene: inference forward, training forward, backward;
 # `driver SCENE REPS THREADS [all|fwd|bwd] [OUT]` writes the outputs to OUT for byte comparison (cmp).
 set -euo pipefail

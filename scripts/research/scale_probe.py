@@ -13,7 +13,8 @@ log(pred) against log(GT) across pairs (1 = the scale follows the scene), before
 A correction that helps on held-out scenes means the features hold the scale and the heads do not use it;
 one that does not means the features lack it.
 
-    .venv/bin/python scripts/scale_probe.py --pack /work/runs/real-train.npz --real-root ../shared/data/real \
+    .venv/bin/python scripts/research/scale_probe.py --pack /work/runs/real-train.npz \
+        --real-root ../shared/data/real \
         [--checkpoint WEIGHTS] [--synthetic 400] [--real 600] [--grid]
 """
 

@@ -7,7 +7,7 @@ truth (1 = full-size predictions, 0 = a constant).  A model whose rotation media
 still have a clearly non-zero correlation: it predicts the right direction of the motion, shrunk towards the
 mean motion (what a mean-squared-error head does while it is unsure).
 
-    .venv/bin/python scripts/pose_diagnostic.py [--checkpoint FILE] [--pairs 48]
+    .venv/bin/python scripts/research/pose_diagnostic.py [--checkpoint FILE] [--pairs 48]
 """
 
 from __future__ import annotations

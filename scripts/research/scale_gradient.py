@@ -6,7 +6,8 @@ model's focal factor) and prints, per loss term and separately for the synthetic
 mean d(weighted term) / d(log λ) at λ = 1. Positive: the term would fall if the scene shrank; negative: if
 it grew. Real samples trained up to scale (`--real-scale-free`) should show about 0 in every depth term.
 
-    .venv/bin/python scripts/scale_gradient.py RUN/config.json CHECKPOINT [--start 100000] [--steps 60]
+    .venv/bin/python scripts/research/scale_gradient.py RUN/config.json CHECKPOINT \
+        [--start 100000] [--steps 60]
 """
 
 from __future__ import annotations

@@ -3,14 +3,14 @@
 # from the shipped weights with the same seeds and schedule, then is evaluated network-only on the real
 # evaluation split and 100 held-out synthetic pairs.  Probes run one after another (one core each).
 #
-#   scripts/train_probes.sh RUNS_DIR PACK [NAME=VARS ...]
-#   e.g. scripts/train_probes.sh /work/runs /work/runs/real-train.npz \
+#   scripts/research/train_probes.sh RUNS_DIR PACK [NAME=VARS ...]
+#   e.g. scripts/research/train_probes.sh /work/runs /work/runs/real-train.npz \
 #          "6d=TRAIN_SYNTHETIC=default" "6f=TRAIN_SYNTHETIC=real-stats TRAIN_PHOTOS=PACK"
 #
 # VARS are train_tiny.sh variables separated by spaces; the word PACK is replaced by the pack path.
 # Results: RUNS_DIR/tiny<NAME>/checkpoint-250.pt, RUNS_DIR/eval-<NAME>-{split,syn}.{json,txt}.
 set -euo pipefail
-REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 RUNS="$1"
 PACK="$2"
 shift 2

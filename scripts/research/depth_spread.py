@@ -5,7 +5,7 @@ per pair, the median ratio pred / GT of view 1's depth, the spread ratio std(log
 the GT-valid pixels (1 = as much depth structure as the scene; < 1 flatter) and the plane labels of view 1,
 then the medians over the pairs.
 
-    .venv/bin/python scripts/depth_spread.py WEIGHTS [--data ../shared/data/real/demon_tum_rgbd]
+    .venv/bin/python scripts/research/depth_spread.py WEIGHTS [--data ../shared/data/real/demon_tum_rgbd]
 """
 
 from __future__ import annotations

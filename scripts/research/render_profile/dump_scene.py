@@ -1,6 +1,6 @@
 """Dump the `plana3r bench render` room scene (camera-frame inputs + upstream gradients) for driver.cpp.
 
-.venv/bin/python scripts/render_profile/dump_scene.py /tmp/scene1417.bin 1417
+.venv/bin/python scripts/research/render_profile/dump_scene.py /tmp/scene1417.bin 1417
 """
 
 import sys

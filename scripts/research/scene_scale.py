@@ -11,7 +11,7 @@ the median scale ratio, view 1's AbsRel, and its AbsRel after bringing the predi
 (per pair: the error of the shape alone).  `--sheet DIR` writes one contact sheet per set (`<set>.png`):
 view 1's photos sorted by GT median depth, each labelled with its index, GT and predicted median depth.
 
-    .venv/bin/python scripts/scene_scale.py --data split:../shared/data/real --data synthetic:100 \
+    .venv/bin/python scripts/research/scene_scale.py --data split:../shared/data/real --data synthetic:100 \
         [--checkpoint WEIGHTS] [--max-pairs 80] [--photo-textures /work/runs/real-train.npz] \
         [--texture-scale 2] [--bands] [--sheet /tmp/sheets]
 """

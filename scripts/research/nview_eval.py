@@ -19,7 +19,7 @@ Frame selection: posed frames in file order, the first `--skip` of a set dropped
 last kept one (TUM fr3's first frames are 1-2 mm apart). Windows: N consecutive kept frames, a new window
 every N frames (no overlap).
 
-    nice -n 10 python scripts/nview_eval.py --threads 1 \
+    nice -n 10 python scripts/research/nview_eval.py --threads 1 \
         --set ../shared/data/real/hololens_dvmvs/000:100 \
         --set ../shared/data/real/tum_fr3_long_office/fr3_long_office_household:0 \
         --views 4,6,8 --json nview.json

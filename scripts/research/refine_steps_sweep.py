@@ -1,6 +1,7 @@
 """How many refinement steps the two-view stage needs (issue 13: the stage must add <= 1.5 s per pair).
 
-    .venv/bin/python scripts/refine_steps_sweep.py --data ../shared/data/real/demon_tum_rgbd --steps 0,8,12,20
+    .venv/bin/python scripts/research/refine_steps_sweep.py --data ../shared/data/real/demon_tum_rgbd \
+        --steps 0,8,12,20
 
 Runs the default pipeline (pose=auto) on every pair of each --data set once per refinement step count
 (0 = no refinement) and prints view-1 AbsRel / δ<1.25, all-view AbsRel, the metric translation error median

@@ -1,6 +1,6 @@
 """Render the exported point cloud next to the GLB from one viewpoint, to see that they line up.
 
-    python scripts/render_exports.py tests/data/real/demon_tum_rgbd/pair_00001 \
+    python scripts/research/render_exports.py tests/data/real/demon_tum_rgbd/pair_00001 \
         --out docs/img/exports_pointcloud_vs_glb.png
 
 Runs the pipeline (tiny model, as `plana3r reconstruct`) on the pair, writes `pointcloud.ply` and
