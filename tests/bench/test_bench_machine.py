@@ -43,7 +43,9 @@ def test_bench_planes_json_has_machine(tmp_path: Path) -> None:
     from plana3r_cli.main import main
 
     out = tmp_path / "planes.json"
-    rc = main(["bench", "planes", "--repeat", "1", "--no-baseline", "--json", str(out)])
+    # the header is what is checked: a small scene (the default is 6000 primitives at 640x480)
+    small = ["--primitives", "300", "--width", "160", "--height", "120"]
+    rc = main(["bench", "planes", "--repeat", "1", "--no-baseline", *small, "--json", str(out)])
     assert rc == 0
     machine = json.loads(out.read_text())["machine"]
     assert machine == {**machine_info(), "load_average_1min": machine["load_average_1min"]}

@@ -81,10 +81,11 @@ def real_worker(redis_srv, data_dir, rconn, tmp_path):
 @pytest.mark.slow
 def test_largest_accepted_job_runs_with_bounded_maps_and_memory(redis_srv, data_dir, real_worker, capsys):
     """16 images of 3535x3535 (12.5 MP each, just under 200 MP together: the largest job the API accepts)
-    finish, with maps at the output bound and a bounded peak RSS. The bound is set to 512 px here to keep
-    the CPU time of a 16-view job small on a 2-core test machine; docs/reliability.md has the figures at
-    2048."""
-    bound = 512
+    finish, with maps at the output bound and a bounded peak RSS. The bound is set to 256 px here (the
+    network's own size: the check is the same, matching, refinement, render and segmentation a quarter of
+    512's pixels) to keep the CPU time of a 16-view job small on a 2-core test machine; docs/reliability.md
+    has the figures at 2048."""
+    bound = 256
     proc = real_worker(PLANA3R_MAX_OUTPUT_SIDE=str(bound))
     idle_mb = _vm_hwm_mb(proc.pid)
     side = 3535
