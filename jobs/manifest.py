@@ -23,6 +23,9 @@ ARTIFACT_LINKS: dict[str, tuple[str, str]] = {
     "nerfstudio.zip": ("nerfstudio_zip", "nerfstudio.zip"),
     "pointcloud.ply": ("pointcloud_ply", "pointcloud.ply"),
     "scene.usdz": ("scene_usdz", "scene.usdz"),
+    "layout.json": ("layout_json", "layout.json"),
+    "floorplan.svg": ("floorplan_svg", "floorplan.svg"),
+    "floorplan.dxf": ("floorplan_dxf", "floorplan.dxf"),
 }
 """How the API links each whole-job artifact: file name -> (its field in a job's `links`, its path under
 `/v1/jobs/{id}/`).  The result is served as `/result` (the JSON, validated), the others by file name."""

@@ -18,6 +18,9 @@ ARTIFACT_FILES: dict[str, str] = {
     "nerfstudio.zip": "application/zip",
     "pointcloud.ply": "application/octet-stream",
     "scene.usdz": "model/vnd.usdz+zip",
+    "layout.json": "application/json",
+    "floorplan.svg": "image/svg+xml",
+    "floorplan.dxf": "image/vnd.dxf",
 }
 """Whole-job artifacts (file name -> media type)."""
 

@@ -9,7 +9,9 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-Output = Literal["glb", "glb_textured", "ply", "views", "json", "colmap", "nerfstudio", "pointcloud", "usdz"]
+Output = Literal[
+    "glb", "glb_textured", "ply", "views", "json", "colmap", "nerfstudio", "pointcloud", "usdz", "floorplan"
+]
 PoseMode = Literal["auto", "network", "matches"]
 DepthShapeMode = Literal["hint", "always", "off"]
 

@@ -48,3 +48,5 @@ class Reconstruction:
     floor_scale: dict | None = None  # the floor fusion's numbers (options.floor_prior); None: not run
     scale: Any = None  # scaling.SceneScale: where the metric scale came from (None: the network's)
     gravity: Any = None  # room.frame.Gravity of the scene (None: the room stage did not run)
+    layout: Any = None  # room.layout.Layout (the floor plan), when the "floorplan" output was made
+    skipped_outputs: list[dict] = field(default_factory=list)  # {"output", "reason"}: asked for, not made

@@ -553,6 +553,19 @@ _EXPORTS = {
         "The planes as USDZ (AR Quick Look)",
         "USDZ package: metres, Y-up; textured from the photos when glb_textured was asked for",
     ),
+    "layout.json": (
+        "The floor plan as JSON (floorplan)",
+        "walls (segments on the floor plane with length, height, plane ids), corners, the floor polygons and "
+        "area, the cameras; gravity frame, metres; layout_warning says what is missing",
+    ),
+    "floorplan.svg": (
+        "The floor plan as SVG (floorplan)",
+        "the plan seen from above: walls with their lengths, the floor seen, cameras, a scale bar",
+    ),
+    "floorplan.dxf": (
+        "The floor plan as DXF (floorplan)",
+        "DXF R2010 (ezdxf), metres ($INSUNITS 6): walls as LWPOLYLINEs on layer WALLS, DIMENSION entities",
+    ),
 }
 
 

@@ -48,6 +48,9 @@ class JobLinks(BaseModel):
     nerfstudio_zip: str | None = None
     pointcloud_ply: str | None = None
     scene_usdz: str | None = None
+    layout_json: str | None = None
+    floorplan_svg: str | None = None
+    floorplan_dxf: str | None = None
     views: list[ViewLinks] = Field(default_factory=list)  # type: ignore[valid-type]
 
 

@@ -3,7 +3,8 @@
 Runs the whole pipeline on local images and writes the same artifacts as the service:
 DIR/result.json, DIR/scene.glb, DIR/primitives.ply, DIR/views/{k}/{segmentation,labels,depth,normal}.png,
 and with `--outputs ...,colmap,nerfstudio,pointcloud,usdz` the exports for other tools: DIR/colmap.zip,
-DIR/nerfstudio.zip, DIR/pointcloud.ply, DIR/scene.usdz (docs/api.md, "Exports").
+DIR/nerfstudio.zip, DIR/pointcloud.ply, DIR/scene.usdz (docs/api.md, "Exports"); with `floorplan` the floor
+plan DIR/layout.json, DIR/floorplan.svg, DIR/floorplan.dxf, and the wall lengths and floor area printed.
 The printed lines number views from 1 (view 1 = the first image, the reference frame); file paths and
 result.json count from 0 (view 1's files are in views/0/).
 
@@ -156,6 +157,20 @@ def _from_api_objects(path: Path, data: dict | list) -> list:
     return Ks[0] if isinstance(data, dict) else Ks
 
 
+def _say_layout(recon) -> None:
+    """The floor plan's wall lengths and floor area (`--outputs ...,floorplan`)."""
+    plan = recon.layout
+    _say(f"floor plan ({plan.scale_source} scale, gravity from {plan.gravity_source}): "
+         f"{len(plan.walls)} walls, floor {plan.floor_area_m2:.2f} m² ({plan.floor_seen_m2:.2f} m² seen)")  # fmt: skip
+    for w in plan.walls:
+        how = "end to end" if w.closed else "seen part"
+        _say(f"  wall {w.id}: {w.length_m:.3f} m ({how}), height {w.height_m:.2f} m, planes {w.plane_ids}")
+    if plan.warning:
+        _say(f"layout warning: {plan.warning}")
+    for s in recon.skipped_outputs:
+        _say(f"skipped {s['output']}: {s['reason']}")
+
+
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
@@ -235,6 +250,8 @@ def run(args: argparse.Namespace) -> int:
              f"(factor {sc.factor:.3f})")  # fmt: skip
     if sc is not None and sc.warning:
         _say(f"scale warning: {sc.warning}")
+    if recon.layout is not None:
+        _say_layout(recon)
     _say(f"wrote {len(paths)} files to {args.out}")
     stages = ", ".join(f"{k} {v:.0f}" for k, v in recon.timings_ms.items())
     _say(f"timings (ms): {stages}")

@@ -12,6 +12,9 @@ Files (k = 0-based view index), each written atomically (temporary name, then re
     nerfstudio.zip              "nerfstudio": transforms.json + images + point cloud (export/nerfstudio.py)
     pointcloud.ply              "pointcloud": every valid depth pixel, coloured (export/pointcloud.py)
     scene.usdz                  "usdz": planes for AR Quick Look (export/usdz.py), textured if "glb_textured"
+    layout.json                 "floorplan": the floor plan (room/layout.py, export/floorplan.py)
+    floorplan.svg, .dxf         "floorplan": the plan drawn (export/floorplan.py, floorplan_dxf.py); left out
+                                with a reason in result.json `skipped_outputs` when the layout is empty
     views/{k}/segmentation.png  "views": colour overlay, 0.7·colour + 0.3·image on planar pixels
     views/{k}/labels.png        uint16 plane ids (0 = non-planar)
     views/{k}/depth.png         uint16 millimetres from the refitted planes (0 = invalid)
@@ -66,6 +69,25 @@ def _write(path: Path, data: bytes) -> None:
         raise
 
 
+def _floorplan_tasks(recon: Reconstruction) -> list[tuple[str, Callable[[], bytes]]]:
+    """layout.json always; floorplan.svg and floorplan.dxf when the layout has a floor or a wall (else they
+    are listed in `recon.skipped_outputs` with the reason)."""
+    from plana3r_core.export import floorplan, floorplan_dxf
+    from plana3r_core.room.layout import room_layout
+
+    plan = recon.layout = room_layout(recon)
+    tasks: list[tuple[str, Callable[[], bytes]]] = [("layout.json", lambda: floorplan.layout_json(plan))]
+    reason = floorplan.skip_reason(plan)
+    if reason is not None:
+        recon.skipped_outputs += [
+            {"output": name, "reason": reason} for name in ("floorplan.svg", "floorplan.dxf")
+        ]
+        return tasks
+    tasks.append(("floorplan.svg", lambda: floorplan.floorplan_svg(plan)))
+    tasks.append(("floorplan.dxf", lambda: floorplan_dxf.floorplan_dxf(plan)))
+    return tasks
+
+
 def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOptions) -> dict[str, Path]:
     """Write the deliverables selected by `options.outputs` (result.json always) into out_dir."""
     from plana3r_core.export import colmap, glb, images, nerfstudio, ply, pointcloud, summary, usdz
@@ -101,6 +123,8 @@ def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOp
         tasks.append(("pointcloud.ply", lambda: pointcloud.pointcloud_ply(recon)))
     if "usdz" in outputs:
         tasks.append(("scene.usdz", lambda: usdz.export_usdz(recon, textured="glb_textured" in outputs)))
+    if "floorplan" in outputs:
+        tasks += _floorplan_tasks(recon)
     if "views" in outputs:
         for v in recon.views:
             base = f"views/{v.index}/"

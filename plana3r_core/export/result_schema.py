@@ -242,6 +242,27 @@ class ViewSummary(_Model):
         return q
 
 
+class PlaneDimensionsSummary(_Model):
+    """A plane's size in the gravity frame (room.layout.plane_dimensions)."""
+
+    width_m: float = Field(
+        ge=0, description="horizontal extent: along a wall; a horizontal plane's long side"
+    )
+    height_m: float = Field(ge=0, description="vertical extent (about 0 for a horizontal plane)")
+    depth_m: float | None = Field(None, ge=0, description="a horizontal plane's short side (null otherwise)")
+    area_m2: float = Field(ge=0, description="area of the plane (= planes[i].area_m2)")
+    kind: str = Field(description="floor | ceiling | wall | other (the room stage's label)")
+    orientation: Literal["horizontal", "vertical", "slanted"]
+    frame: Literal["gravity", "camera-upright"] = Field(
+        description="gravity: the scene's gravity frame; camera-upright: no gravity, camera 1 held upright"
+    )
+    confidence: Literal["hint", "network"] = Field(
+        description="hint: a user's baseline, distance or poses set the scale; network: the network's own "
+        "scale, so every length is only as good as it (tens of percent on real photos)"
+    )
+    scale_source: str = Field(description="as the top-level scale_source")
+
+
 class PlaneSummary(_Model):
     id: int = Field(ge=1, description="instance id = the value in labels.png")
     normal: Vec3 = Field(description="unit normal in camera-1 frame, facing the cameras")
@@ -256,6 +277,7 @@ class PlaneSummary(_Model):
     num_primitives: int = Field(ge=1)
     pixel_count: dict[str, int] = Field(description="view index (as a string) -> labelled pixels")
     floor: bool = Field(False, description="this instance is the floor found in the photos (top-level floor)")
+    dimensions: PlaneDimensionsSummary | None = Field(None, description="width, height, area in metres")
 
     @field_validator("normal")
     @classmethod
@@ -294,6 +316,34 @@ class FloorSummary(_Model):
     support: int = Field(ge=0, description="triangulated inlier matches on the floor")
 
 
+class LayoutWallSummary(_Model):
+    id: int
+    length_m: float = Field(ge=0)
+    height_m: float = Field(ge=0)
+    closed: bool = Field(description="a corner at both ends: seen end to end, the length is the wall's")
+    plane_ids: list[int]
+
+
+class LayoutSummary(_Model):
+    """The floor plan's numbers (the plan itself: layout.json; only with the `floorplan` output)."""
+
+    walls: list[LayoutWallSummary] = Field(default_factory=list)
+    floor_area_m2: float = Field(
+        ge=0, description="inside the walls' outline when they close, else floor seen"
+    )
+    floor_seen_m2: float = Field(ge=0, description="the union of the floor instances on the floor plane")
+    enclosed_area_m2: float | None = Field(None, description="area of the outline of the closed walls")
+    corners: int = Field(ge=0)
+    confidence: Literal["hint", "network"]
+    scale_source: str
+    gravity_source: str
+
+
+class SkippedOutput(_Model):
+    output: str = Field(description="the file that was asked for and not made")
+    reason: str
+
+
 class ResultSummary(_Model):
     """result.json."""
 
@@ -318,6 +368,11 @@ class ResultSummary(_Model):
         None, description="N > 2 views: the N-view bundle adjustment (null for one or two views)"
     )
     floor: FloorSummary | None = Field(None, description="the floor found in the photos, or null")
+    layout: LayoutSummary | None = Field(None, description="the floor plan's numbers (`floorplan` output)")
+    layout_warning: str | None = Field(None, description="what the floor plan lacks and why, or null")
+    skipped_outputs: list[SkippedOutput] = Field(
+        default_factory=list, description="outputs asked for that could not be made, each with its reason"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ResultSummary:

@@ -12,14 +12,19 @@ from plana3r_core.export.result_schema import (
     FloorFusionSummary,
     FloorSummary,
     FocalEstimateSummary,
+    LayoutSummary,
+    LayoutWallSummary,
+    PlaneDimensionsSummary,
     PlaneSummary,
     ResultSummary,
     ScaleSummary,
+    SkippedOutput,
     TwoViewSummary,
     ViewSummary,
 )
 from plana3r_core.geometry import rotmat_to_quat
 from plana3r_core.reconstruction import Reconstruction
+from plana3r_core.room import layout as room_layout
 
 
 def _matrix(a: np.ndarray) -> list[list[float]]:
@@ -57,6 +62,9 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
                 else None,
             )
         )
+    dims = room_layout.plane_dimensions(recon)
+    confidence, scale_source = room_layout.scale_confidence(recon)
+    frame = "gravity" if recon.gravity is not None else "camera-upright"
     planes = [
         PlaneSummary(
             id=p.id,
@@ -69,6 +77,9 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
             num_primitives=len(p.members),
             pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
             floor=bool(getattr(p, "floor", False)),
+            dimensions=PlaneDimensionsSummary(
+                **vars(dims[p.id]), frame=frame, confidence=confidence, scale_source=scale_source
+            ),
         )
         for p in recon.planes
     ]
@@ -85,8 +96,26 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
     bundle = BundleSummary(**recon.bundle) if recon.bundle is not None else None
     return ResultSummary(
         model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle,
-        floor=floor, **_scale_fields(recon),
+        floor=floor, **_scale_fields(recon), **_layout_fields(recon),
     )  # fmt: skip
+
+
+def _layout_fields(recon: Reconstruction) -> dict:
+    """`layout`, `layout_warning` (the floor plan, when it was made) and `skipped_outputs`."""
+    out: dict = {"skipped_outputs": [SkippedOutput(**s) for s in recon.skipped_outputs]}
+    plan = recon.layout
+    if plan is None:
+        return out
+    walls = [LayoutWallSummary(id=w.id, length_m=round(w.length_m, 4), height_m=round(w.height_m, 4),
+                               closed=w.closed, plane_ids=list(w.plane_ids)) for w in plan.walls]  # fmt: skip
+    area = plan.enclosed_area_m2
+    out["layout"] = LayoutSummary(
+        walls=walls, floor_area_m2=round(plan.floor_area_m2, 4), floor_seen_m2=round(plan.floor_seen_m2, 4),
+        enclosed_area_m2=None if area is None else round(area, 4), corners=len(plan.corners),
+        confidence=plan.confidence, scale_source=plan.scale_source, gravity_source=plan.gravity_source,
+    )  # fmt: skip
+    out["layout_warning"] = plan.warning
+    return out
 
 
 def _scale_fields(recon: Reconstruction) -> dict:
