@@ -161,7 +161,8 @@ def _say_layout(recon) -> None:
     """The floor plan's wall lengths and floor area (`--outputs ...,floorplan`)."""
     plan = recon.layout
     _say(f"floor plan ({plan.scale_source} scale, gravity from {plan.gravity_source}): "
-         f"{len(plan.walls)} walls, floor {plan.floor_area_m2:.2f} m² ({plan.floor_seen_m2:.2f} m² seen)")  # fmt: skip
+         f"{len(plan.walls)} walls, floor {plan.floor_area_m2:.2f} m² "
+         f"({plan.floor_seen_m2:.2f} m² seen)")  # fmt: skip
     for w in plan.walls:
         how = "end to end" if w.closed else "seen part"
         _say(f"  wall {w.id}: {w.length_m:.3f} m ({how}), height {w.height_m:.2f} m, planes {w.plane_ids}")
