@@ -131,7 +131,8 @@ def reconstruct_room(scene: SceneRects, cams: list[np.ndarray], kinds: bool = Tr
         views.append(
             ViewResult(index=k, width=W, height=H, K=K, T_1_from_k=T_1w @ T,
                        image=np.zeros((H, W, 3), np.uint8), depth=z, normal=np.zeros((H, W, 3), np.float32),
-                       alpha=z)
+                       alpha=z, labels=np.zeros((H, W), np.uint16), plane_depth=z,
+                       plane_normal=np.zeros((H, W, 3), np.float32))
         )  # fmt: skip
     prims = to_primitives(parts)
     recon = Reconstruction(model="synthetic", views=views, primitives=prims, planes=merged.planes,
@@ -146,3 +147,36 @@ def reconstruct_room(scene: SceneRects, cams: list[np.ndarray], kinds: bool = Tr
     if kinds:
         label_kinds(recon, up)
     return SyntheticRoom(scene, recon, cams, K, gravity)
+
+
+def polygon_room(corners_xy: list[tuple[float, float]], height: float = 2.6) -> SceneRects:
+    """A room whose walls follow a convex polygon (counter-clockwise corners, metres): walls at any angle."""
+    P = np.asarray(corners_xy, float)
+    lo, hi = P.min(0) - 0.5, P.max(0) + 0.5
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    ex, ey, ez = np.eye(3)
+    rows = [([mid[0], mid[1], 0.0], ex, ey, half, 1), ([mid[0], mid[1], height], ex, ey, half, 2)]
+    for k in range(len(P)):
+        a, b = P[k], P[(k + 1) % len(P)]
+        d = b - a
+        u = np.array([d[0], d[1], 0.0]) / np.linalg.norm(d)
+        c = [(a[0] + b[0]) / 2, (a[1] + b[1]) / 2, height / 2]
+        rows.append((c, u, ez, (np.linalg.norm(d) / 2, height / 2), 3 + k))
+    n = len(rows)
+    return SceneRects(
+        centers=np.array([r[0] for r in rows], float), axis_u=np.array([r[1] for r in rows], float),
+        axis_v=np.array([r[2] for r in rows], float), half=np.array([r[3] for r in rows], float),
+        plane_id=np.array([r[4] for r in rows], np.int64), material=np.zeros((n, 12)),
+        layer=np.zeros(n, np.int64), lights=np.zeros((1, 4)), ambient=0.5, noise=np.zeros((1, 4, 4), np.float32),
+        room=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), height),
+    )  # fmt: skip
+
+
+def centred_ring(centre_xy, n: int = 8, radius: float = 0.3, height: float = 1.5) -> list[np.ndarray]:
+    """n tilted cameras around a point looking out all round."""
+    out = []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        pos = [centre_xy[0] - radius * math.cos(a), centre_xy[1] - radius * math.sin(a), height]
+        out.append(tilted(pos, math.degrees(a), pitch_deg=-18.0 - 4 * (k % 2), roll_deg=3.0 * (-1) ** k))
+    return out
