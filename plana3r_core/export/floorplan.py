@@ -4,7 +4,8 @@
     svg = floorplan_svg(plan)       # bytes, or None when there is nothing to draw (no floor, no walls)
 
 Both are in the gravity frame (x, y on the floor plane, metres).  The SVG draws the floor seen (grey), the
-room outline, the walls (black, their lengths as text beside them), the corners' angles where they are not
+room outline, the walls (black; their lengths as text beside them, except open pieces under
+`LABEL_MIN_M`), the corners' angles where they are not
 90 ± 1 degrees, the cameras (dots with their viewing direction) and a scale bar; its y axis points up the
 page (the plan seen from above: +x right, +y up).
 """
@@ -22,6 +23,7 @@ from plana3r_core.room.layout import Layout
 LAYOUT_VERSION = 1
 _PX_PER_M = 100.0  # SVG user units per metre
 _MARGIN_PX = 60.0
+LABEL_MIN_M = 0.5  # walls not seen end to end and shorter than this get no length label
 
 
 def _r(x: float, nd: int = 4) -> float:
@@ -35,7 +37,7 @@ def _pt(p) -> list[float]:
 def skip_reason(plan: Layout) -> str | None:
     """Why floorplan.svg / floorplan.dxf cannot be drawn (None: they can)."""
     if plan.empty:
-        return plan.warning or "the layout is empty"
+        return f"the layout has no floor and no walls to draw ({plan.warning or 'no planes'})"
     return None
 
 
@@ -153,9 +155,12 @@ def floorplan_svg(plan: Layout) -> bytes | None:
         if ang > 90 or ang < -90:
             ang += 180
         m = xy(mid).split(",")
+        if not w.closed and w.length_m < LABEL_MIN_M:
+            continue  # a short open piece (a recess's face): drawn, not labelled
         label = f"{w.length_m:.2f} m" + ("" if w.closed else " (seen)")
+        style = "" if w.closed else ' fill="#666" font-size="11"'
         out.append(
-            f'<text class="length" data-wall="{w.id}" x="{m[0]}" y="{m[1]}" text-anchor="middle" '
+            f'<text class="length" data-wall="{w.id}" x="{m[0]}" y="{m[1]}" text-anchor="middle"{style} '
             f'dominant-baseline="middle" transform="rotate({ang:.1f} {m[0]} {m[1]})">{label}</text>'
         )
     for c in plan.corners:

@@ -3,6 +3,7 @@ import * as api from './api.js';
 import { exifK, readPhotoSize, typicalK } from './photos.js';
 import { artifactLinks, findLink, renderResult, viewsOf } from './result.js';
 import { collectScale, initKnownScale, renderScale, updateScalePhoto } from './scale.js'; // Known scale
+import { attach3D, renderMeasure } from './measure.js'; // Measure the room
 
 const $ = (id) => document.getElementById(id);
 const TERMINAL = new Set(['succeeded', 'failed', 'canceled']);
@@ -440,6 +441,7 @@ async function showResult(job) {
   $('result-panel').hidden = false;
   renderResult({ jobUrl: base, result: state.result, links, photos: state.jobFiles, onError: showError });
   renderScale(state.result); // Known scale
+  renderMeasure({ jobUrl: base, result: state.result, links, photos: state.jobFiles, findLink }); // Measure
   const texturedUrl = findLink(links, /textured[^/]*\.glb$/);
   $('textured-toggle').hidden = !texturedUrl;
   state.sceneUrls = {
@@ -464,6 +466,7 @@ async function showScene() {
     if (!state.glbCache.has(url)) state.glbCache.set(url, await api.getArrayBuffer(url));
     const info = await state.viewer.show(state.glbCache.get(url).slice(0), viewsOf(state.result));
     state.viewer.setCamerasVisible($('show-cameras').checked);
+    attach3D(state.viewer); // Measure the room: two clicks in the 3D view
     canvas.dataset.meshes = String(info.meshes);
     canvas.dataset.state = 'ready';
     canvas.dataset.colours = mode;

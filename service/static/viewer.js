@@ -140,6 +140,50 @@ export class SceneViewer {
     this.controls.saveState();
   }
 
+  /** The nearest plane mesh under a client point: {x, y, z} (world, glTF axes) and its plane id, or null. */
+  pick(clientX, clientY) {
+    if (!this.model) return null;
+    const rect = this.canvas.getBoundingClientRect();
+    const ndc = new THREE.Vector2(((clientX - rect.left) / rect.width) * 2 - 1, -((clientY - rect.top) / rect.height) * 2 + 1);
+    const ray = new THREE.Raycaster();
+    ray.setFromCamera(ndc, this.camera);
+    const meshes = [];
+    this.model.traverse((o) => {
+      if (o.isMesh && !CAMERA_NODE.test(o.name || '') && !CAMERA_NODE.test(o.parent?.name || '')) meshes.push(o);
+    });
+    const hit = ray.intersectObjects(meshes, false)[0];
+    if (!hit) return null;
+    let node = hit.object;
+    let id = null;
+    while (node && id === null) {
+      const match = /plane_(\d+)/.exec(node.name || '');
+      if (match) id = Number(match[1]);
+      node = node.parent;
+    }
+    return { x: hit.point.x, y: hit.point.y, z: hit.point.z, plane: id };
+  }
+
+  /** Draw the measure tool's points (world, glTF axes) and the line between two. */
+  markPoints(points) {
+    if (this.marks) {
+      this.scene.remove(this.marks);
+      disposeTree(this.marks);
+    }
+    this.marks = new THREE.Group();
+    const size = 0.03;
+    for (const p of points) {
+      const dot = new THREE.Mesh(new THREE.SphereGeometry(size, 12, 8), new THREE.MeshBasicMaterial({ color: 0xffd400 }));
+      dot.position.set(p.x, p.y, p.z);
+      this.marks.add(dot);
+    }
+    if (points.length === 2) {
+      const g = new THREE.BufferGeometry().setFromPoints(points.map((p) => new THREE.Vector3(p.x, p.y, p.z)));
+      this.marks.add(new THREE.Line(g, new THREE.LineBasicMaterial({ color: 0xffd400 })));
+    }
+    this.scene.add(this.marks);
+    this.render();
+  }
+
   resetView() {
     this.controls.reset();
     this.render();

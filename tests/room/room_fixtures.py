@@ -167,7 +167,8 @@ def polygon_room(corners_xy: list[tuple[float, float]], height: float = 2.6) -> 
         centers=np.array([r[0] for r in rows], float), axis_u=np.array([r[1] for r in rows], float),
         axis_v=np.array([r[2] for r in rows], float), half=np.array([r[3] for r in rows], float),
         plane_id=np.array([r[4] for r in rows], np.int64), material=np.zeros((n, 12)),
-        layer=np.zeros(n, np.int64), lights=np.zeros((1, 4)), ambient=0.5, noise=np.zeros((1, 4, 4), np.float32),
+        layer=np.zeros(n, np.int64), lights=np.zeros((1, 4)), ambient=0.5,
+        noise=np.zeros((1, 4, 4), np.float32),
         room=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), height),
     )  # fmt: skip
 

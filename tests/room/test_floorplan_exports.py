@@ -86,7 +86,8 @@ def test_svg_has_the_wall_lengths_as_text_and_a_scale_bar(written):
     layout = json.loads((out / "layout.json").read_text())
     svg = (out / "floorplan.svg").read_text()
     for w in layout["walls"]:
-        assert f"{w['length_m']:.2f} m" in svg
+        if w["closed"] or w["length_m"] >= 0.5:
+            assert f"{w['length_m']:.2f} m" in svg
     assert 'class="scale-bar"' in svg and svg.count('class="camera"') == 8
 
 
@@ -117,7 +118,10 @@ def test_no_floor_or_no_walls_still_succeeds_with_a_warning(tmp_path, missing):
         assert "floorplan.svg" not in paths and "floorplan.dxf" not in paths
         skipped = {s["output"]: s["reason"] for s in result["skipped_outputs"]}
         assert set(skipped) == {"floorplan.svg", "floorplan.dxf"}
-        assert "no floor plane" in skipped["floorplan.svg"]
+        assert (
+            "no floor and no walls" in skipped["floorplan.svg"]
+            and "no wall planes" in skipped["floorplan.svg"]
+        )
     else:
         assert {"floorplan.svg", "floorplan.dxf"} <= set(paths)
         assert not ezdxf.readfile(tmp_path / "floorplan.dxf").audit().has_errors
