@@ -333,10 +333,14 @@ function renderPlan(result, links, findLink) {
     });
     downloads.append(a, ' ');
   }
-  for (const s of result.skipped_outputs || []) {
+  const skipped = result.skipped_outputs || [];
+  for (const reason of new Set(skipped.map((s) => s.reason))) {
+    const names = skipped.filter((s) => s.reason === reason).map((s) => `${s.output} not made`);
     const span = document.createElement('span');
     span.className = 'hint';
-    span.textContent = `${s.output} not made: ${s.reason}. `;
+    span.title = reason;
+    // the reason repeats the layout's warning (shown above) in brackets: keep its first part here
+    span.textContent = `${names.join(', ')}: ${reason.split(' (')[0]}. `;
     downloads.append(span);
   }
   img.hidden = !svgUrl;
