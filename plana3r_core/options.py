@@ -246,6 +246,11 @@ class ReconstructOptions(BaseModel):
         description="views whose intrinsics are only the prior (intrinsics_source 'prior') get a shared "
         "focal length estimated from the image matches, when the matches determine it (docs/twoview.md)",
     )
+    gravity: bool = Field(
+        True,
+        description="gravity and the room's horizontal axes from the photos' line segments (result.json "
+        "'gravity', docs/api.md); false: no gravity step (gravity null)",
+    )
     depth_shape: DepthShapeMode = Field(
         "hint",
         description="correct each view's depth shape (not only its scale) by its pair's triangulated "

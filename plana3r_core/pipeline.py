@@ -1,7 +1,7 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
     validate -> focal -> preprocess -> encode -> decode -> heads -> twoview -> bundle -> floor_scale
-    -> scale -> shape -> refine -> render -> planes
+    -> scale -> shape -> refine -> gravity -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
@@ -26,9 +26,12 @@ factor for the poses and the primitives together, or the device's poses (a hint 
 plana3r_core.twoview.shape) corrects each view's depth shape by its pair's triangulated inliers at the final
 scale: a log-depth remap and per-primitive factors, each primitive moved along its viewing ray.
 Primitives: pair (0, 1) contributes both views' primitives, every later pair only its second view's.  A
-single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).  `render`
-draws every view's own primitives into its own camera at the uploaded resolution; then (when the planes
-module is present) merge + segmentation.
+single image is run as the pair (image, image) and keeps view 1's primitives (no two-view stage).
+`gravity` (`options.gravity`; plana3r_core.room.gravity) finds the vertical and the room's horizontal axes
+in view 1's frame from every view's LSD line segments, fused through the rotations of T_1_from_k (the floor
+in the matches and the network's primitives as checks and fall-backs).  `render` draws every view's own
+primitives into its own camera at the uploaded resolution; then (when the planes module is present) merge +
+segmentation.
 """
 
 from __future__ import annotations
@@ -123,6 +126,7 @@ class _Run:
     scale: SceneScale = field(default_factory=SceneScale)  # the scene's metric scale (_scale)
     shape: dict = field(default_factory=dict)  # view -> twoview.shape summary (_shape, result.json)
     uploaded_hw: list[tuple[int, int]] = field(default_factory=list)  # (H, W) as uploaded, before bounding
+    gravity: object | None = None  # room.frame.Gravity of the scene (_gravity; None: step off)
 
     @property
     def n(self) -> int:
@@ -573,6 +577,28 @@ def _refine(run: _Run) -> None:
             run.stages.report("twoview", 0.5 + 0.5 * (n + 1) / len(run.pairs))
 
 
+def _gravity(run: _Run) -> None:
+    """Gravity and the room's axes from the photos' lines (options.gravity; plana3r_core.room.gravity): each
+    view's LSD segments through its uploaded K, rotated into view 1 by T_1_from_k; the floor in the matches
+    (pair (0, 1)) and the network's primitives (all views, view 1's frame) are checks and fall-backs."""
+    if not run.options.gravity:
+        return
+    from plana3r_core.room.gravity import GravityInputs, estimate_gravity
+    from plana3r_core.room.lines import detect_segments
+
+    with run.stages.timed("gravity"):
+        segments = [detect_segments(im, run.k_uploaded(k)) for k, im in enumerate(run.images)]
+        prims = Primitives.cat([p for p in run.view_prims if p is not None])
+        fl = run.floor
+        run.gravity = estimate_gravity(GravityInputs(
+            segments, [T[:3, :3].double().cpu().numpy() for T in run.T_1_from],
+            floor_normal=None if fl is None else np.asarray(fl.normal, np.float64),
+            floor_height_m=None if fl is None else float(fl.height_m),
+            network_normals=prims.normals.double().cpu().numpy(),
+            network_areas=(4 * prims.radii[:, 0] * prims.radii[:, 1]).double().cpu().numpy(),
+        ))  # fmt: skip
+
+
 def _render(run: _Run) -> list[ViewResult]:
     """Each view's own primitives into its own camera, at the uploaded resolution."""
     from plana3r_core.render import render_primitives
@@ -665,7 +691,7 @@ def reconstruct(
     run = _Run(images, Ks, sources, model, options, _Stages(progress, param.device), render_backend,
                param.device, param.dtype, uploaded_hw=uploaded_hw)  # fmt: skip
     steps = (_focal, _preprocess, _encode, _decode, _heads, _twoview, _bundle, _floor_scale, _scale, _shape,
-             _refine)  # fmt: skip
+             _refine, _gravity)  # fmt: skip
     for step in steps:
         step(run)
     recon = Reconstruction(
@@ -676,6 +702,7 @@ def reconstruct(
         floor=run.floor,
         floor_scale=run.floor_scale,
         scale=run.scale,
+        gravity=run.gravity,
     )
     recon.bundle = run.bundle.summary() if run.bundle is not None else None
     return build_planes(recon, options, progress, backend=render_backend)

@@ -256,6 +256,9 @@ class PlaneSummary(_Model):
     num_primitives: int = Field(ge=1)
     pixel_count: dict[str, int] = Field(description="view index (as a string) -> labelled pixels")
     floor: bool = Field(False, description="this instance is the floor found in the photos (top-level floor)")
+    kind: Literal["floor", "ceiling", "wall", "other"] = Field(
+        "other", description="what the plane is in the room (along gravity): floor, ceiling, wall or other"
+    )
 
     @field_validator("normal")
     @classmethod
@@ -294,6 +297,44 @@ class FloorSummary(_Model):
     support: int = Field(ge=0, description="triangulated inlier matches on the floor")
 
 
+class GravitySummary(_Model):
+    """Gravity and the room's horizontal axes (docs/api.md "Gravity"; plana3r_core.room.gravity)."""
+
+    up: Vec3 = Field(description="unit vector against gravity, in view 1's camera frame")
+    axes: list[Vec3] = Field(
+        default_factory=list,
+        description="0-2 unit horizontal room axes in view 1's camera frame (walls along them), the better "
+        "supported first",
+    )
+    source: Literal["lines", "floor", "network", "none"] = Field(
+        description="lines: the photos' vertical vanishing point; floor: the floor found in the matches; "
+        "network: the network's upward primitives; none: the camera taken as held upright"
+    )
+    confidence: float = Field(ge=0, le=1, description="0..1 (0 for none)")
+    n_segments: int = Field(ge=0, description="line segments supporting the vertical")
+    reason: str = Field(description="why this source (and why not the lines, when they did not decide)")
+    floor_height_m: float | None = Field(
+        None, description="camera 1's height above the floor along up (null: no floor known)"
+    )
+    T_world_from_1: Annotated[list[Row4], Field(min_length=4, max_length=4)] = Field(
+        description="4x4 rigid map camera-1 -> the z-up world: z = up, x = the first axis (else camera 1's x "
+        "made horizontal), the floor at z = 0 where its height is known (else camera 1 at the origin)"
+    )
+
+    @field_validator("up", "T_world_from_1")
+    @classmethod
+    def _check_finite(cls, v: list) -> list:
+        _finite(v)
+        return v
+
+    @field_validator("up")
+    @classmethod
+    def _check_unit(cls, v: list[float]) -> list[float]:
+        if abs(math.sqrt(sum(x * x for x in v)) - 1) > 1e-5:
+            raise ValueError("up must be unit")
+        return v
+
+
 class ResultSummary(_Model):
     """result.json."""
 
@@ -318,6 +359,9 @@ class ResultSummary(_Model):
         None, description="N > 2 views: the N-view bundle adjustment (null for one or two views)"
     )
     floor: FloorSummary | None = Field(None, description="the floor found in the photos, or null")
+    gravity: GravitySummary | None = Field(
+        None, description="gravity and the room's axes in view 1's frame (null: options.gravity false)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ResultSummary:

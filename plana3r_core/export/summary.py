@@ -12,6 +12,7 @@ from plana3r_core.export.result_schema import (
     FloorFusionSummary,
     FloorSummary,
     FocalEstimateSummary,
+    GravitySummary,
     PlaneSummary,
     ResultSummary,
     ScaleSummary,
@@ -69,6 +70,7 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
             num_primitives=len(p.members),
             pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
             floor=bool(getattr(p, "floor", False)),
+            kind=getattr(p, "kind", "other"),
         )
         for p in recon.planes
     ]
@@ -85,7 +87,19 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
     bundle = BundleSummary(**recon.bundle) if recon.bundle is not None else None
     return ResultSummary(
         model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle,
-        floor=floor, **_scale_fields(recon),
+        floor=floor, gravity=_gravity(recon), **_scale_fields(recon),
+    )  # fmt: skip
+
+
+def _gravity(recon: Reconstruction) -> GravitySummary | None:
+    g = recon.gravity
+    if g is None:
+        return None
+    return GravitySummary(
+        up=[float(x) for x in g.up], axes=[[float(x) for x in a] for a in g.axes], source=g.source,
+        confidence=float(g.confidence), n_segments=int(g.n_segments), reason=g.reason,
+        floor_height_m=None if g.floor_height_m is None else float(g.floor_height_m),
+        T_world_from_1=_matrix(g.T_world_from_1),
     )  # fmt: skip
 
 
