@@ -590,13 +590,15 @@ def _gravity(run: _Run) -> None:
         segments = [detect_segments(im, run.k_uploaded(k)) for k, im in enumerate(run.images)]
         prims = Primitives.cat([p for p in run.view_prims if p is not None])
         fl = run.floor
-        run.gravity = estimate_gravity(GravityInputs(
+        inputs = GravityInputs(
             segments, [T[:3, :3].double().cpu().numpy() for T in run.T_1_from],
             floor_normal=None if fl is None else np.asarray(fl.normal, np.float64),
             floor_height_m=None if fl is None else float(fl.height_m),
             network_normals=prims.normals.double().cpu().numpy(),
             network_areas=(4 * prims.radii[:, 0] * prims.radii[:, 1]).double().cpu().numpy(),
-        ))  # fmt: skip
+        )  # fmt: skip
+        run.gravity = estimate_gravity(inputs)
+        run.gravity.extras["inputs"] = inputs  # what it was computed from (evaluation, research probes)
 
 
 def _render(run: _Run) -> list[ViewResult]:

@@ -7,6 +7,8 @@ Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mo
 several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
 `--floor-prior`: every row with the floor prior off and on, plus the floor table (floors found and real,
 floor instances before / after the floor merge; docs/quality.md, "Run 9, 2026-12-21: the floor").
+`--gravity`: the gravity table (the angle of the up from the lines, its variants, the floor in the matches,
+the network and the camera held upright to view 1's true floor normal; plana3r_core.evaluation.gravity).
 `--intrinsics true,prior,matches`: rows per mode with the true K, the prior instead of it, and the prior with
 the focal length from the matches (focal-length error and pose error).
 
@@ -53,6 +55,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="every row twice, floor prior off and on, plus the floor table (found / real floors, floor "
         "instances before and after the floor merge; docs/quality.md)",
+    )
+    a(
+        "--gravity",
+        action="store_true",
+        help="the gravity table: angle to view 1's true floor normal of the lines' up and its variants, "
+        "the floor in the matches, the network and the camera held upright (evaluation/gravity.py)",
     )
     a(
         "--intrinsics",
@@ -120,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         format_pose_table,
         format_table,
     )
+    from plana3r_core.evaluation.gravity import format_gravity_table
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.evaluation.scale_hints import parse_hints
     from plana3r_core.model import get_config, load_model
@@ -153,11 +162,11 @@ def run(args: argparse.Namespace) -> int:
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
                          options=options, floor_rows=args.floor_prior, intrinsics=intrinsics,
                          scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None,
-                         partial=_partial_writer(args.json))  # fmt: skip
+                         gravity_rows=args.gravity, partial=_partial_writer(args.json))  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         for wanted, table in ((args.floor_prior, format_floor_table), (intrinsics, format_focal_table),
-                              (hints, format_hint_table)):  # fmt: skip
+                              (hints, format_hint_table), (args.gravity, format_gravity_table)):  # fmt: skip
             if wanted:
                 sys.stdout.write(table(r) + "\n\n")
         sys.stdout.flush()

@@ -54,6 +54,7 @@ class _Acc:
     hint_missing: int = 0  # pairs the hint could not be formed for (run without one)
     scale_warnings: int = 0  # pairs whose result.json has a scale_warning
     pose_flags: int = 0  # poses hint: pairs whose device pose the photos contradicted
+    gravity: list[dict] | None = None  # --gravity: per pair with a true floor (evaluation.gravity)
 
     def summary(self) -> dict:
         out: dict = {"failures": self.failures, "seconds_per_pair": self.seconds / max(len(self.pose), 1)}
@@ -99,6 +100,10 @@ class _Acc:
                 "within_10pct": float(np.mean(fe <= 0.1)), "from_matches": self.focal_from_matches,
                 "pairs": len(fe),
             }  # fmt: skip
+        if self.gravity is not None:
+            from plana3r_core.evaluation.gravity import gravity_summary
+
+            out["gravity"] = gravity_summary(self.gravity)
         if self.seg:
             out["segmentation"] = {k: float(np.mean([d[k] for d in self.seg])) for k in ("RI", "VOI", "SC")}
             out["segmentation"]["views"] = len(self.seg)
@@ -176,6 +181,7 @@ def evaluate_set(
     intrinsics: list[str] | None = None,
     scale_hints: list[str] | None = None,
     depth_shapes: list[str] | None = None,
+    gravity_rows: bool = False,
     partial=None,
 ) -> dict:
     """Evaluate `model` (in each (pose, refine) mode of `modes`, or with each GT scale hint of `scale_hints`
@@ -184,6 +190,7 @@ def evaluate_set(
     the pair's true K, with the prior instead (`inputs.photo.prior_intrinsics`, intrinsics_source "prior",
     no focal step) and with the prior and the focal length from the matches (docs/twoview.md); None: the
     true K only.  depth_shapes: every row once per options.depth_shape mode (None: `options`' own).
+    gravity_rows: the gravity rows of every row's reconstructions (evaluation.gravity).
     partial(summary) is called every 10 pairs with the summary so far (the baselines'
     constant depth excepted)."""
     from plana3r_core.options import ReconstructOptions
@@ -213,6 +220,8 @@ def evaluate_set(
         variants = {n: o for n, o, _ in rows_}
         kinds = {n: k for n, _, k in rows_}
     acc = {name: _Acc(scale_hint=hint_of.get(name)) for name in variants}
+    for a in acc.values() if gravity_rows else ():
+        a.gravity = []
     acc |= {TRIVIAL: _Acc(translation_angle=False), CLASSICAL: _Acc(metric_translation=False)}
     gt_sub: list[np.ndarray] = []  # every 2nd GT pixel, for the constant-depth baseline
     gt_first: list[bool] = []  # gt_sub[i] is of view 1
@@ -416,6 +425,12 @@ def _model_pair(
             if labels is None:
                 raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
             acc.seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
+    if acc.gravity is not None and recon is not None:
+        from plana3r_core.evaluation.gravity import gravity_row
+
+        if (g := gravity_row(recon, p)) is not None:
+            row["gravity"] = g
+            acc.gravity.append(g)
     if gt_fl is not False and recon is not None and p.depth[0] is not None:  # last: it re-merges the planes
         row["floor"] = _floor_row(recon, p, gt_fl, options, render_backend)
         acc.floor.append(row["floor"])
