@@ -23,12 +23,35 @@ class MergeOptions(BaseModel):
     distance_m: float = Field(0.1, gt=0, le=2.0, description="coarse pass: max point-to-plane distance")
     fine_normal_angle_deg: float = Field(15.0, gt=0, le=90, description="fine pass: max normal angle")
     fine_distance_m: float = Field(0.05, gt=0, le=2.0, description="fine pass: max point-to-plane distance")
+    distance_rel: float = Field(
+        0.0,
+        ge=0,
+        le=1.0,
+        description="coarse pass: with > 0, the distance threshold is max(distance_m, distance_rel x the "
+        "centres' distance from camera 1) (depth errors grow with depth); 0: distance_m alone",
+    )
+    fine_distance_rel: float = Field(
+        0.0, ge=0, le=1.0, description="fine pass: the same relative threshold beside fine_distance_m"
+    )
     min_area_m2: float = Field(0.01, ge=0, description="instances smaller than this are dropped")
     floor: bool = Field(
         True,
         description="the primitives on the floor found in the photos merge into one instance "
         "(docs/planes.md)",
     )
+
+
+class SnapOptions(BaseModel):
+    """Primitives snapped to the room's axes from gravity (plana3r_core.room.snap, docs/planes.md)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = Field(
+        False,
+        description="a primitive whose normal lies within angle_deg of a room axis (up, or a horizontal "
+        "axis) takes that axis, turned about its centre; the others keep their normals",
+    )
+    angle_deg: float = Field(20.0, gt=0, le=40, description="the snapping tolerance (degrees)")
 
 
 # Bounds of a scale hint (docs/api.md "Known scale"): values outside are refused with a 422 naming the field.
@@ -218,6 +241,7 @@ class ReconstructOptions(BaseModel):
     model: str = Field("tiny", description="registered model name")
     g_th: float = Field(0.5, gt=0, le=100, description="HPPA normal-gradient threshold")
     merge: MergeOptions = Field(default_factory=MergeOptions)
+    snap: SnapOptions = Field(default_factory=SnapOptions)
     min_mask_px: int = Field(
         2500,
         ge=0,

@@ -1,7 +1,7 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
     validate -> focal -> preprocess -> encode -> decode -> heads -> twoview -> bundle -> floor_scale
-    -> scale -> shape -> refine -> render -> planes
+    -> scale -> shape -> refine -> gravity -> snap -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  Every image is encoded once; the pairs are decoded in one
@@ -15,7 +15,8 @@ chain is kept when that is not possible, and the result says why).  `floor_scale
 floor in pair (0, 1)'s triangulated matches (the planes stage merges the primitives on it) and, with
 `options.floor_prior`, fuses the metric scale with the camera's height above it (twoview.floor).
 `refine` optimises the primitives against both photos of every pair whose pose came from the matches
-(`options.refine`).
+(`options.refine`).  `snap` (`options.snap`, plana3r_core.room.snap) turns the primitives whose normals lie
+near a room axis of the scene's gravity onto it, before `render` draws every view's depth from them.
 pair's second view's primitives onto that pose (re-registration) before chaining.  `refine` optimises the
 primitives against both photos of every pair whose pose came from the matches (`options.refine`).  `focal`
 (first, as it changes K) estimates a shared focal length from the matches for the views whose K is only the
@@ -573,6 +574,28 @@ def _refine(run: _Run) -> None:
             run.stages.report("twoview", 0.5 + 0.5 * (n + 1) / len(run.pairs))
 
 
+def _snap(run: _Run) -> None:
+    """Primitives snapped to the room's axes (options.snap; plana3r_core.room.snap, docs/planes.md): every
+    view's primitive whose normal lies within the angle of up or a horizontal room axis of the scene's gravity
+    takes it, turned about its centre (its depth along its ray kept); `_render` then draws the snapped ones.
+    Nothing is snapped without a gravity the photos decided (source "none")."""
+    if not run.options.snap.enabled:
+        return
+    from plana3r_core.room.snap import snap_primitives
+
+    gravity = getattr(run, "gravity", None)
+    with run.stages.timed("snap"):
+        total: dict = {}
+        for k, prims in enumerate(run.view_prims):
+            if prims is None:
+                continue
+            run.view_prims[k], report = snap_primitives(prims, gravity, run.options.snap.angle_deg)
+            for key, v in report.summary().items():
+                total[key] = total.get(key, 0) + v if isinstance(v, int) and not isinstance(v, bool) else v
+    if gravity is not None:
+        gravity.extras["snap"] = total
+
+
 def _render(run: _Run) -> list[ViewResult]:
     """Each view's own primitives into its own camera, at the uploaded resolution."""
     from plana3r_core.render import render_primitives
@@ -665,7 +688,7 @@ def reconstruct(
     run = _Run(images, Ks, sources, model, options, _Stages(progress, param.device), render_backend,
                param.device, param.dtype, uploaded_hw=uploaded_hw)  # fmt: skip
     steps = (_focal, _preprocess, _encode, _decode, _heads, _twoview, _bundle, _floor_scale, _scale, _shape,
-             _refine)  # fmt: skip
+             _refine, _snap)  # fmt: skip
     for step in steps:
         step(run)
     recon = Reconstruction(

@@ -13,7 +13,9 @@ the focal length from the matches (focal-length error and pose error).
 `--scale-hint none,baseline,known-distance,poses`: one row per metric scale hint taken from the ground truth
 (evaluation/scale_hints.py; docs/quality.md "known scale"), with the view-1 median-aligned AbsRel beside the
 raw one; `--json PATH` also gets PATH.partial every 10 pairs.  `--depth-shape hint|always|off`: the
-depth-shape step from the matches (options.depth_shape; docs/quality.md "Run 10, 2026-12-22").
+depth-shape step from the matches (options.depth_shape; docs/quality.md "Run 10, 2026-12-22").  `--snap
+off,on`: every row with snapping to the room's axes off and on, and the room table (view 1's planes against
+true planes fitted to the depth, the floor; docs/runs/2026-12-25-room-planes.md).
 
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
@@ -47,6 +49,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="hint",
         help="options.depth_shape (the depth shape from the matches, docs/twoview.md): hint (default), "
         "always or off; several, comma-separated (e.g. off,always), give every row once per mode",
+    )
+    a(
+        "--snap",
+        default=None,
+        help="rows with snapping to the room's axes off and on (options.snap.enabled), comma-separated: "
+        "off,on; with the room table (view 1's planes against the true planes: RI, VOI, SC, plane recall; "
+        "the floor)",
     )
     a(
         "--floor-prior",
@@ -118,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
         format_focal_table,
         format_hint_table,
         format_pose_table,
+        format_room_table,
         format_table,
     )
     from plana3r_core.evaluation.pairs import resolve
@@ -134,6 +144,9 @@ def run(args: argparse.Namespace) -> int:
         if hints and modes:
             raise ValueError("--scale-hint and --modes: give one of them (the hints use --pose/--refine)")
         shapes = [t.strip() for t in args.depth_shape.split(",") if t.strip()]
+        snaps = [t.strip() for t in args.snap.split(",") if t.strip()] if args.snap else None
+        if snaps and any(m not in ("off", "on") for m in snaps):
+            raise ValueError(f"--snap: {args.snap!r} is not a comma-separated list of off, on")
         options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine,
                                      depth_shape=shapes[0])  # fmt: skip
         cfg = get_config(args.model)
@@ -152,12 +165,12 @@ def run(args: argparse.Namespace) -> int:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
                          options=options, floor_rows=args.floor_prior, intrinsics=intrinsics,
-                         scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None,
+                         scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None, snaps=snaps,
                          partial=_partial_writer(args.json))  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         for wanted, table in ((args.floor_prior, format_floor_table), (intrinsics, format_focal_table),
-                              (hints, format_hint_table)):  # fmt: skip
+                              (hints, format_hint_table), (snaps, format_room_table)):  # fmt: skip
             if wanted:
                 sys.stdout.write(table(r) + "\n\n")
         sys.stdout.flush()

@@ -48,6 +48,7 @@ class _Acc:
     constant_depth_m: float | None = None
     scale_ratio: list[float] = field(default_factory=list)  # per pair: median of pred / GT depth
     floor: list[dict] = field(default_factory=list)  # per pair with GT depth of view 1 (floor rows)
+    room: list[dict] = field(default_factory=list)  # per pair with GT depth of view 1 (snap rows)
     focal_error: list[float] = field(default_factory=list)  # per pair: |f used / f true - 1| of view 1
     focal_from_matches: int = 0  # pairs whose focal length came from the matches
     scale_hint: str | None = None  # `--scale-hint` kind of this row (None: no hint column)
@@ -92,6 +93,10 @@ class _Acc:
             out["scale_within_15"] = float(np.mean(np.abs(r - 1) <= 0.15)) if r.size else float("nan")
         if self.floor:
             out["floor"] = _floor_summary(self.floor)
+        if self.room:
+            from plana3r_core.evaluation.room import summarise
+
+            out["room"] = summarise(self.room)
         if self.focal_error:
             fe = np.asarray(self.focal_error)
             out["focal"] = {
@@ -176,6 +181,7 @@ def evaluate_set(
     intrinsics: list[str] | None = None,
     scale_hints: list[str] | None = None,
     depth_shapes: list[str] | None = None,
+    snaps: list[str] | None = None,
     partial=None,
 ) -> dict:
     """Evaluate `model` (in each (pose, refine) mode of `modes`, or with each GT scale hint of `scale_hints`
@@ -184,6 +190,8 @@ def evaluate_set(
     the pair's true K, with the prior instead (`inputs.photo.prior_intrinsics`, intrinsics_source "prior",
     no focal step) and with the prior and the focal length from the matches (docs/twoview.md); None: the
     true K only.  depth_shapes: every row once per options.depth_shape mode (None: `options`' own).
+    snaps: every row once per snapping mode, "off" / "on" (options.snap.enabled), with the room numbers of
+    view 1 (evaluation.room: planes against the true planes, the floor; None: no room rows).
     partial(summary) is called every 10 pairs with the summary so far (the baselines'
     constant depth excepted)."""
     from plana3r_core.options import ReconstructOptions
@@ -203,6 +211,10 @@ def evaluate_set(
         hint_of = {f"{n}, depth shape {m}": h for n, h in hint_of.items() for m in depth_shapes}
         variants = {f"{n}, depth shape {m}": o.model_copy(update={"depth_shape": m})
                     for n, o in variants.items() for m in depth_shapes}  # fmt: skip
+    if snaps:  # every row once per snapping mode (plana3r eval --snap off,on)
+        hint_of = {f"{n}, snap {m}": h for n, h in hint_of.items() for m in snaps}
+        variants = {f"{n}, snap {m}": o.model_copy(update={"snap": o.snap.model_copy(
+                    update={"enabled": m == "on"})}) for n, o in variants.items() for m in snaps}  # fmt: skip
     if floor_rows:  # every mode off and on (plana3r eval --floor-prior)
         variants = {k: v for name, o in variants.items() for k, v in (
             (name, o.model_copy(update={"floor_prior": False})),
@@ -220,7 +232,8 @@ def evaluate_set(
     rows = []
     t_start = time.perf_counter()
     for i, p in enumerate(pairs):
-        gt_fl = _gt_floor(p) if floor_rows else None
+        gt_fl = _gt_floor(p) if floor_rows or snaps else None
+        gt_room = _gt_room(p, gt_fl) if snaps else None
         row: dict = {"pair": p.name, "overlap": p.overlap, "gt_rot_deg": _rot_angle_deg(p.T_1_from_2),
                      "gt_baseline_m": float(np.linalg.norm(p.T_1_from_2[:3, 3]))}  # fmt: skip
         for name, opts in variants.items():
@@ -228,7 +241,7 @@ def evaluate_set(
             if name in hint_of:
                 opts = _with_gt_hint(opts, hint_of[name], p, i, acc[name], sub)
             _model_pair(model, p, opts, render_backend, acc[name], sub, kinds[name],
-                        gt_fl if floor_rows else False)  # fmt: skip
+                        gt_fl if floor_rows else False, gt_room)  # fmt: skip
             if "error" in sub:  # also at the pair's level: one place to look for broken pairs
                 row.setdefault("error", sub["error"])
         for v in range(2):
@@ -282,6 +295,15 @@ def _scale_ratio(preds: list[np.ndarray], gts: list[np.ndarray | None]) -> float
             r.append(pred[ok] / gt[ok])
     r = np.concatenate(r) if r else np.empty(0)
     return float(np.median(r)) if r.size else float("nan")
+
+
+def _gt_room(p: EvalPair, gt_fl):
+    """(GT floor, GT plane labels) of view 1 for the room rows; None without GT depth."""
+    from plana3r_core.evaluation.room import gt_plane_labels
+
+    if p.depth[0] is None:
+        return None
+    return gt_fl, gt_plane_labels(p.depth[0], p.K[0])
 
 
 def _gt_floor(p: EvalPair):
@@ -353,10 +375,12 @@ def _floor_row(recon, p: EvalPair, gt, options, render_backend) -> dict:
 
 
 def _model_pair(
-    model, p: EvalPair, options, render_backend, acc: _Acc, row: dict, kind: str = "true", gt_fl=False
-) -> None:
+    model, p: EvalPair, options, render_backend, acc: _Acc, row: dict, kind: str = "true", gt_fl=False,
+    gt_room=None,
+) -> None:  # fmt: skip
     """One pair through the product pipeline in one mode: pose, depth (both views) and segmentation.
-    kind: the intrinsics given (INTRINSICS); gt_fl: view 1's GT floor for the floor rows (False: none)."""
+    kind: the intrinsics given (INTRINSICS); gt_fl: view 1's GT floor for the floor rows (False: none);
+    gt_room: (GT floor, GT plane labels) of view 1 for the room rows (None: none)."""
     import torch
 
     from plana3r_core.pipeline import reconstruct
@@ -416,6 +440,12 @@ def _model_pair(
             if labels is None:
                 raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
             acc.seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
+    if gt_room is not None and recon is not None:
+        from plana3r_core.evaluation.room import floor_numbers, plane_numbers
+
+        row["room"] = {"floor": floor_numbers(recon, gt_room[0]),
+                       "planes": plane_numbers(recon, gt_room[1], p.depth[0])}  # fmt: skip
+        acc.room.append(row["room"])
     if gt_fl is not False and recon is not None and p.depth[0] is not None:  # last: it re-merges the planes
         row["floor"] = _floor_row(recon, p, gt_fl, options, render_backend)
         acc.floor.append(row["floor"])
@@ -549,6 +579,33 @@ def format_floor_table(result: dict) -> str:
             ]
         )
     return _markdown(f"**{result['name']}** ({result['pairs']} pairs)", columns, rows)
+
+
+def format_room_table(result: dict) -> str:
+    """The room table (plana3r eval --snap): view 1's planes against the true planes, the floor, depth."""
+    f = _fmt
+    columns = [
+        "method", "view-1 AbsRel", "view-1 AbsRel median-scaled", "RI", "VOI", "SC",
+        "plane recall @0.1 / 0.3 / 0.6 m", "same, median-scaled", "floor found", "real", "GT floor",
+        "instances on the GT floor (median)", "floor normal error median (°)", "gravity error median (°)",
+    ]  # fmt: skip
+    rows = []
+    for name, m in result["methods"].items():
+        r = m.get("room")
+        if r is None:
+            continue
+        d = m.get("depth_view1", {})
+
+        def rec(key: str, r=r) -> str:
+            v = r.get(key)
+            return " / ".join(f(v[i], 2) for i in (2, 6, 12)) if v else "—"
+
+        rows.append([
+            name, f(d.get("abs_rel")), f(d.get("abs_rel_aligned")), f(r["RI"]), f(r["VOI"]), f(r["SC"]),
+            rec("plane_recall"), rec("plane_recall_scaled"), r["floor_found"], r["floor_real"], r["gt_floor"],
+            f(r["instances"], 1), f(r["normal_deg"], 1), f(r["gravity_deg"], 1),
+        ])  # fmt: skip
+    return _markdown(f"**{result['name']}** room ({result['pairs']} pairs)", columns, rows)
 
 
 def format_focal_table(result: dict) -> str:

@@ -246,7 +246,7 @@ def _adjacent(
     rest = np.flatnonzero(~adj)
     for s0 in range(0, len(rest), _PAIR_CHUNK):  # bounded temporaries on very large scenes
         k = rest[s0 : s0 + _PAIR_CHUNK]
-        adj[k] = _touches(g, i[k], j[k], gap, off_plane)
+        adj[k] = _touches(g, i[k], j[k], gap, off_plane if np.isscalar(off_plane) else off_plane[k])
     return adj
 
 
@@ -328,9 +328,11 @@ def merge_primitives(
         raise ValueError("primitives contain non-finite centres, rotations or radii")
     cos1 = np.cos(np.deg2rad(opt.normal_angle_deg))
     cos2 = np.cos(np.deg2rad(opt.fine_normal_angle_deg))
-    i, j, ncos = _adjacent_pairs(g, min(cos1, cos2), opt.distance_m)
-    labels, G = _coarse_groups(g, i, j, ncos, cos1, opt.distance_m)
-    labels, G = _fine_groups(g, i, j, labels, G, cos2, opt.fine_distance_m)
+    coarse = _Tolerance(g, opt.distance_m, opt.distance_rel)
+    i, j, ncos = _adjacent_pairs(g, min(cos1, cos2), coarse)
+    labels, G = _coarse_groups(g, i, j, ncos, cos1, coarse)
+    fine = _Tolerance(g, opt.fine_distance_m, opt.fine_distance_rel)
+    labels, G = _fine_groups(g, i, j, labels, G, cos2, fine)
     if floor is not None and floor.any():  # groups mostly on the floor (by area) and floor singletons join it
         on = np.bincount(labels, g.area * floor, G) / np.maximum(np.bincount(labels, g.area, G), 1e-12)
         joins = on[labels] >= FLOOR_GROUP_SHARE
@@ -344,8 +346,35 @@ def merge_primitives(
     return out
 
 
+class _Tolerance:
+    """A merge distance threshold: `abs_m`, or, with `rel` > 0, max(abs_m, rel x the distance of the centres
+    from camera 1) (depth errors grow with depth).  Per primitive, per pair (mean of the two ranges) and per
+    pair of groups (mean of the groups' area-weighted mean ranges)."""
+
+    def __init__(self, g: _Geometry, abs_m: float, rel: float = 0.0) -> None:
+        self.abs_m, self.rel = float(abs_m), float(rel)
+        self.range = np.linalg.norm(g.C, axis=1) if self.rel > 0 else None
+        self.w = g.area
+
+    def of(self, idx: np.ndarray) -> np.ndarray | float:
+        return self.abs_m if self.range is None else np.maximum(self.abs_m, self.rel * self.range[idx])
+
+    def pair(self, i: np.ndarray, j: np.ndarray) -> np.ndarray | float:
+        if self.range is None:
+            return self.abs_m
+        r = 0.5 * (self.range[i] + self.range[j])
+        return np.maximum(self.abs_m, self.rel * r).astype(np.float32)
+
+    def groups(self, labels: np.ndarray, G: int, s: np.ndarray, t: np.ndarray) -> np.ndarray | float:
+        if self.range is None:
+            return self.abs_m
+        w = np.maximum(self.w, 1e-12)
+        mean = np.bincount(labels, w * self.range, G) / np.maximum(np.bincount(labels, w, G), 1e-12)
+        return np.maximum(self.abs_m, self.rel * 0.5 * (mean[s] + mean[t]))
+
+
 def _adjacent_pairs(
-    g: _Geometry, min_cos: float, off_plane: float
+    g: _Geometry, min_cos: float, tol: _Tolerance
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The adjacent pairs (i, j) with normal cosines above `min_cos` (shared by both passes), and the
     cosines."""
@@ -353,12 +382,12 @@ def _adjacent_pairs(
     ncos = _dot3(_take(g.f32.n, i), _take(g.f32.n, j))
     keep = ncos > min_cos
     i, j, ncos, d2 = i[keep], j[keep], ncos[keep], d2[keep]
-    adj = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, off_plane)
+    adj = _adjacent(g, i, j, ncos, d2, ADJACENCY_GAP_M, tol.pair(i, j))
     return i[adj], j[adj], ncos[adj]
 
 
 def _coarse_groups(
-    g: _Geometry, i: np.ndarray, j: np.ndarray, ncos: np.ndarray, cos1: float, distance_m: float
+    g: _Geometry, i: np.ndarray, j: np.ndarray, ncos: np.ndarray, cos1: float, tol: _Tolerance
 ) -> tuple[np.ndarray, int]:
     """Coarse pass: components of the adjacent pairs with close normals and each centre near the other's
     plane, then the anti-chaining split (members far from their group's refit plane leave it)."""
@@ -366,13 +395,13 @@ def _coarse_groups(
     ni, nj = _take(S.n, i), _take(S.n, j)
     ci, cj = _take(S.c, i), _take(S.c, j)
     pd = np.maximum(np.abs(_dot3(nj, ci) + S.d[j]), np.abs(_dot3(ni, cj) + S.d[i]))
-    linked = (ncos > cos1) & (pd < distance_m)
+    linked = (ncos > cos1) & (pd < tol.pair(i, j))
     ca, cb = i[linked], j[linked]
     labels, G = _relabel(_components(P, ca, cb))
 
     n_g, d_g, _ = _refit(g, labels, G)
     dist = np.abs((n_g[labels] * g.C).sum(1) + d_g[labels])
-    outlier = ((g.N * n_g[labels]).sum(1) <= cos1) | (dist >= distance_m)
+    outlier = ((g.N * n_g[labels]).sum(1) <= cos1) | (dist >= tol.of(np.arange(P)))
     if outlier.any():
         keep = (labels[ca] == labels[cb]) & (outlier[ca] == outlier[cb])
         ca, cb = ca[keep], cb[keep]
@@ -387,7 +416,7 @@ def _fine_groups(
     labels: np.ndarray,
     G: int,
     cos2: float,
-    fine_distance_m: float,
+    tol: _Tolerance,
 ) -> tuple[np.ndarray, int]:
     """Fine pass: groups linked by an adjacent member pair, close refit normals and a small area-weighted
     mean distance of one group's centres to the other's plane (either direction) are joined."""
@@ -407,7 +436,7 @@ def _fine_groups(
         mean_dist = _MeanDistance(g, labels, G, n_g, d_g)
         dist_st[ok] = mean_dist(s[ok], t[ok])
         dist_ts[ok] = mean_dist(t[ok], s[ok])
-    fine = ok & (np.minimum(dist_st, dist_ts) < fine_distance_m)
+    fine = ok & (np.minimum(dist_st, dist_ts) < tol.groups(labels, G, s, t))
     glabels = _components(G, s[fine], t[fine])
     return _relabel(glabels[labels])
 
@@ -618,7 +647,7 @@ def _boundary(grids: _Grids, k: int) -> np.ndarray:
     return grids.cen[k] + b[:, :1] * grids.u[k] + b[:, 1:2] * grids.v[k]
 
 
-def _rotate_min(a: np.ndarray, b: np.ndarray, R: np.ndarray) -> np.ndarray:
+def rotate_onto(a: np.ndarray, b: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Left-multiply rotations R [P, 3, 3] by the minimal rotation taking unit a -> unit b (per row).
 
     Rodrigues with w = a × b, c = a·b: x' = c x + w × x + w (w·x) / (1 + c), applied to R's columns.
@@ -646,7 +675,7 @@ def _finish(prims: Primitives, g: _Geometry, labels: np.ndarray, G: int, opt: Me
     # (groups are never merged across opposite normals, so 1 + n_i·n_g > 0)
     nl = n_g[labels]
     C_flat = g.C - ((nl * g.C).sum(1) + d_g[labels])[:, None] * nl
-    R_flat = _rotate_min(g.N, nl, g.R)
+    R_flat = rotate_onto(g.N, nl, g.R)
     cen_g = cen_g - ((n_g * cen_g).sum(1) + d_g)[:, None] * n_g
 
     grids = _rasterise_groups(g, labels, G, R_flat, C_flat, n_g, cen_g)

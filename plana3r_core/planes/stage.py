@@ -13,6 +13,8 @@ import logging
 import time
 from collections.abc import Callable
 
+import numpy as np
+
 from plana3r_core.options import ReconstructOptions
 from plana3r_core.planes.merge import floor_members, merge_primitives
 from plana3r_core.planes.segment import segment_view
@@ -21,6 +23,24 @@ from plana3r_core.reconstruction import Reconstruction
 log = logging.getLogger(__name__)
 
 Progress = Callable[[str, float], None]
+
+
+def _room_kinds(recon: Reconstruction, options: ReconstructOptions, merged):
+    """Plane kinds along the scene's gravity (room.kinds): the floor (the lowest large horizontal plane) and,
+    with `merge.floor`, every primitive on it merged into that one instance (the primitives re-merged with the
+    floor found along gravity in place of the photos'); sets `recon.gravity.floor_height_m`."""
+    from plana3r_core.room.kinds import assign_kinds, find_floor
+
+    g = recon.gravity
+    if g is None or g.source == "none":
+        assign_kinds(merged.planes, None)
+        return merged
+    fl = find_floor(merged.planes, g)
+    if fl is not None and options.merge.floor:
+        on = floor_members(recon.primitives, np.asarray(fl.normal, np.float64), float(fl.offset))
+        merged = merge_primitives(recon.primitives, options.merge, on)
+    assign_kinds(merged.planes, g)
+    return merged
 
 
 def build_planes(
@@ -43,6 +63,7 @@ def build_planes(
     if recon.floor is not None and options.merge.floor:  # the floor found in the photos: one instance
         floor = floor_members(recon.primitives, recon.floor.normal, recon.floor.height_m)
     merged = merge_primitives(recon.primitives, options.merge, floor)
+    merged = _room_kinds(recon, options, merged)
     if recon.floor is not None:
         recon.floor.plane_id = next((p.id for p in merged.planes if p.floor), None)
     recon.planes = merged.planes
