@@ -64,13 +64,21 @@ def cache(args) -> None:
                     recon = reconstruct(p.images, p.K, model, ReconstructOptions(model="tiny"))
                 views = [{"K": v.K, "T": v.T_1_from_k, "H": v.height, "W": v.width} for v in recon.views]
                 doc = {
-                    "set": s.name, "pair": p.name, "primitives": recon.primitives, "views": views,
-                    "image0": p.images[0], "gravity": recon.gravity, "floor": recon.floor,
-                    "gt_depth": p.depth[0], "gt_K": p.K[0], "gt_T": p.T_1_from_2,
-                    "gt_floor": gt_floor(p.depth[0], p.K[0]), "gt_planes": gt_planes(p.depth[0], p.K[0]),
+                    "set": s.name,
+                    "pair": p.name,
+                    "primitives": recon.primitives,
+                    "views": views,
+                    "image0": p.images[0],
+                    "gravity": recon.gravity,
+                    "floor": recon.floor,
+                    "gt_depth": p.depth[0],
+                    "gt_K": p.K[0],
+                    "gt_T": p.T_1_from_2,
+                    "gt_floor": gt_floor(p.depth[0], p.K[0]),
+                    "gt_planes": gt_planes(p.depth[0], p.K[0]),
                     "baseline_m": float(np.linalg.norm(recon.views[1].T_1_from_k[:3, 3])),
                     "points_1": None,
-                }  # fmt: skip
+                }
                 path.write_bytes(pickle.dumps(doc))
                 log.info("%s %s %.1f s", s.name, p.name, time.perf_counter() - t0)
 
@@ -83,13 +91,29 @@ def _recon(doc, prims, gravity):
     for k, v in enumerate(doc["views"]):
         own = prims.select(prims.view == k)
         T_cam_from_1 = torch.from_numpy(np.linalg.inv(v["T"])).to(own.centers)
-        r = render_primitives(own.centers, own.quats, own.radii, torch.from_numpy(v["K"]).to(own.centers),
-                              T_cam_from_1, v["H"], v["W"])  # fmt: skip
+        r = render_primitives(
+            own.centers,
+            own.quats,
+            own.radii,
+            torch.from_numpy(v["K"]).to(own.centers),
+            T_cam_from_1,
+            v["H"],
+            v["W"],
+        )
         z = np.zeros((v["H"], v["W"]), np.float32)
-        views.append(ViewResult(index=k, width=v["W"], height=v["H"], K=v["K"], T_1_from_k=v["T"],
-                                image=doc["image0"] if k == 0 else np.zeros((v["H"], v["W"], 3), np.uint8),
-                                depth=r.depth.float().cpu().numpy(), normal=np.zeros((v["H"], v["W"], 3)),
-                                alpha=z))  # fmt: skip
+        views.append(
+            ViewResult(
+                index=k,
+                width=v["W"],
+                height=v["H"],
+                K=v["K"],
+                T_1_from_k=v["T"],
+                image=doc["image0"] if k == 0 else np.zeros((v["H"], v["W"], 3), np.uint8),
+                depth=r.depth.float().cpu().numpy(),
+                normal=np.zeros((v["H"], v["W"], 3)),
+                alpha=z,
+            )
+        )
     rec = Reconstruction(model="tiny", views=views, primitives=prims, floor=copy.deepcopy(doc["floor"]))
     rec.gravity = copy.deepcopy(gravity)
     return rec
@@ -114,9 +138,66 @@ VARIANTS = {
     "snap 25": (25.0, 0.0, 0.0),
     "snap 30": (30.0, 0.0, 0.0),
     "rel 0.05/0.025": (None, 0.05, 0.025),
+    "rel 0.1/0.05": (None, 0.1, 0.05),
     "snap 20 + rel 0.05/0.025": (20.0, 0.05, 0.025),
     "snap 20 + rel 0.1/0.05": (20.0, 0.1, 0.05),
+    "snap 30 + rel 0.1/0.05": (30.0, 0.1, 0.05),
 }
+
+
+def _scale_rows(doc, rec, pred: np.ndarray, snapped: bool) -> dict:
+    """The floor prior's fusion (twoview.floor.fuse_scale, its rule) with each floor detector: the photos'
+    cue along the camera axis (the pipeline's today), the planes detector along the camera axis, and the
+    floor of the room stage (kinds: the lowest large horizontal plane along gravity).  Per detector: found,
+    real, the scale ratio (view 1, median predicted / true depth) after the fusion's factor, view-1 AbsRel."""
+    from plana3r_core.metrics import depth_metrics
+    from plana3r_core.twoview.floor import FloorCue, floor_from_planes, fuse_scale
+
+    gt = doc["gt_floor"]
+    gd = doc["gt_depth"]
+    ok = (gd > 1e-3) & (gd <= 10) & (pred > 0)
+    ratio = float(np.median(pred[ok] / gd[ok])) if ok.any() else float("nan")
+    labels = rec.views[0].labels
+    out = {}
+    cues = {}
+    if not snapped:
+        cues["photos, camera axis"] = doc["floor"]
+        cues["planes, camera axis"] = floor_from_planes(rec.planes)
+    fl = next((p for p in rec.planes if p.kind == "floor"), None)
+    if fl is not None and rec.gravity is not None and rec.gravity.floor_height_m:
+        cues["room floor, gravity"] = FloorCue(
+            np.asarray(fl.normal),
+            float(rec.gravity.floor_height_m),
+            "planes",
+            len(fl.members),
+            1.0,
+            0.0,
+            0.0,
+            1.0,
+            plane_id=fl.id,
+        )
+    else:
+        cues["room floor, gravity"] = None
+    for name, cue in cues.items():
+        real = False
+        if cue is not None and gt is not None:
+            if cue.source == "photos" and cue.pixels is not None and len(cue.pixels):
+                u = np.clip(np.rint(cue.pixels[:, 0]).astype(int), 0, gt.mask.shape[1] - 1)
+                v = np.clip(np.rint(cue.pixels[:, 1]).astype(int), 0, gt.mask.shape[0] - 1)
+                real = bool(gt.mask[v, u].mean() >= 0.5)
+            elif cue.plane_id is not None and labels is not None:
+                on = labels == cue.plane_id
+                real = bool(on.any() and gt.mask[on].mean() >= 0.5)
+        f = fuse_scale(cue).factor
+        out[name] = {
+            "found": cue is not None,
+            "real": real,
+            "fused": f != 1.0,
+            "ratio": ratio * f,
+            "abs_rel": depth_metrics(pred * f, gd).abs_rel,
+            "ratio_before": ratio,
+        }
+    return out
 
 
 def variants(args) -> None:
@@ -141,8 +222,13 @@ def variants(args) -> None:
             rec = build_planes(_recon(doc, prims, g), opts)
             gt_d = doc["gt_depth"]
             pred = rec.views[0].depth
+            v0 = rec.views[0]
+            planes_depth = np.where(v0.labels > 0, v0.plane_depth, pred)
             row = {
                 "abs_rel": depth_metrics(pred, gt_d).abs_rel,
+                "abs_rel_planes": depth_metrics(planes_depth, gt_d).abs_rel,
+                "abs_rel_planes_aligned": depth_metrics(planes_depth, gt_d, median_scale=True).abs_rel,
+                "scale": _scale_rows(doc, rec, pred, angle is not None),
                 "abs_rel_aligned": depth_metrics(pred, gt_d, median_scale=True).abs_rel,
                 "floor": floor_numbers(rec, doc["gt_floor"]),
                 "planes": plane_numbers(rec, doc["gt_planes"], gt_d),
@@ -155,31 +241,86 @@ def variants(args) -> None:
         for name, rs in by.items():
             sm = summarise(rs)
             sm["abs_rel"] = float(np.nanmean([r["abs_rel"] for r in rs]))
-            sm["abs_rel_aligned"] = float(np.nanmean([r["abs_rel_aligned"] for r in rs]))
+            for key in ("abs_rel_aligned", "abs_rel_planes", "abs_rel_planes_aligned"):
+                sm[key] = float(np.nanmean([r[key] for r in rs]))
+            sm["scale"] = {}
+            for det in rs[0]["scale"]:
+                xs = [r["scale"][det] for r in rs]
+                rat = np.array([x["ratio"] for x in xs])
+                sm["scale"][det] = {
+                    "found": sum(x["found"] for x in xs),
+                    "real": sum(x["real"] for x in xs),
+                    "fused": sum(x["fused"] for x in xs),
+                    "within_15": float(np.mean(np.abs(rat - 1) <= 0.15)),
+                    "within_15_before": float(
+                        np.mean(np.abs(np.array([x["ratio_before"] for x in xs]) - 1) <= 0.15)
+                    ),
+                    "abs_rel": float(np.nanmean([x["abs_rel"] for x in xs])),
+                }
             out[s][name] = sm
     if args.json:
-        Path(args.json).write_text(json.dumps({"gravity": args.gravity, "sets": out, "rows": rows},
-                                              default=float, indent=1))  # fmt: skip
+        Path(args.json).write_text(
+            json.dumps({"gravity": args.gravity, "sets": out, "rows": rows}, default=float, indent=1)
+        )
     _print(out)
 
 
 def _print(out: dict) -> None:
     import sys
 
-    cols = ["variant", "AbsRel", "AbsRel scaled", "RI", "VOI", "SC", "recall@0.1/0.3/0.6", "scaled",
-            "floor found/real/GT", "floor inst.", "floor normal (°)", "gravity (°)"]  # fmt: skip
+    cols = [
+        "variant",
+        "AbsRel",
+        "AbsRel scaled",
+        "AbsRel planes",
+        "planes scaled",
+        "RI",
+        "VOI",
+        "SC",
+        "recall@0.1/0.3/0.6",
+        "scaled",
+        "floor found/real/GT",
+        "floor inst.",
+        "floor normal (°)",
+        "gravity (°)",
+    ]
     lines = []
     for s, by in out.items():
         lines += [f"\n**{s}**\n", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
         for name, m in by.items():
             pr = m.get("plane_recall", [float("nan")] * 13)
             ps = m.get("plane_recall_scaled", [float("nan")] * 13)
-            cells = [name, *(f"{m[k]:.3f}" for k in ("abs_rel", "abs_rel_aligned", "RI", "VOI", "SC")),
-                     "/".join(f"{pr[i]:.2f}" for i in (2, 6, 12)),
-                     "/".join(f"{ps[i]:.2f}" for i in (2, 6, 12)),
-                     f"{m['floor_found']}/{m['floor_real']}/{m['gt_floor']}", f"{m['instances']:.1f}",
-                     f"{m['normal_deg']:.1f}", f"{m['gravity_deg']:.1f}"]  # fmt: skip
+            keys = (
+                "abs_rel",
+                "abs_rel_aligned",
+                "abs_rel_planes",
+                "abs_rel_planes_aligned",
+                "RI",
+                "VOI",
+                "SC",
+            )
+            cells = [
+                name,
+                *(f"{m[k]:.3f}" for k in keys),
+                "/".join(f"{pr[i]:.2f}" for i in (2, 6, 12)),
+                "/".join(f"{ps[i]:.2f}" for i in (2, 6, 12)),
+                f"{m['floor_found']}/{m['floor_real']}/{m['gt_floor']}",
+                f"{m['instances']:.1f}",
+                f"{m['normal_deg']:.1f}",
+                f"{m['gravity_deg']:.1f}",
+            ]
             lines.append("| " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            "| variant | floor detector | found | real | fused | scale within 15 % (before) | AbsRel |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, m in by.items():
+            for det, x in m["scale"].items():
+                lines.append(
+                    f"| {name} | {det} | {x['found']} | {x['real']} | {x['fused']} | "
+                    f"{x['within_15']:.2f} ({x['within_15_before']:.2f}) | {x['abs_rel']:.3f} |"
+                )
     sys.stdout.write("\n".join(lines) + "\n")
 
 
