@@ -32,7 +32,7 @@ def test_a_perfect_prediction_scores_perfectly_and_a_merged_one_does_not() -> No
     np.testing.assert_allclose(good["plane_recall"][1:], 1.0)  # from 0.05 m on (float32 depth at 0 m)
     merged = np.where(gt == 2, 1, gt)  # the two walls as one plane
     bad = plane_numbers(SimpleNamespace(views=[_view(merged, depth + 0.2)]), gt, depth)
-    assert bad["VOI"] > 0.5 and bad["SC"] < 0.9
+    assert bad["VOI"] == pytest.approx(0.5) and bad["SC"] < 0.9  # 1 bit over half the pixels
     assert bad["plane_recall"][2] == 0.0  # 0.2 m off: nothing within 0.1 m
     assert bad["plane_recall"][-1] == pytest.approx(1 / 3)  # at 0.6 m the floor; the walls' IoU is 0.5
 
