@@ -345,6 +345,8 @@ class LayoutSummary(_Model):
 class SkippedOutput(_Model):
     output: str = Field(description="the file that was asked for and not made")
     reason: str
+
+
 class GravitySummary(_Model):
     """Gravity and the room's horizontal axes (docs/api.md "Gravity"; plana3r_core.room.gravity)."""
 

@@ -1,183 +1,149 @@
-"""A synthetic room of known size seen by tilted cameras, reconstructed from the generator's truth.
+"""A synthetic room seen by a tilted camera, as noisy primitives with a known truth (tests/room).
 
-The room is the project's generator's (`plana3r_core.data.scene.generate_scene`: floor, ceiling, four walls,
-doors and windows as recesses).  Each view is ray cast (`data.raycast`) at a small resolution and every pixel
-becomes one primitive on the surface it sees: centred at the hit, turned with the surface's normal, and as
-large as the pixel's footprint there (its four neighbouring half-pixel rays cut with the hit plane).  The
-primitives go through the product's plane merge; the test then labels kinds with its own rule (the room
-stage's kinds are built elsewhere) and gives the true gravity.  What the layout measures is compared with the
-room's known size.
+World frame: z up, the floor at z = 0 (as `data.scene`).  Each world rectangle is tiled into cells of about
+`cell` metres, moved into the camera frame (OpenCV) and perturbed as a network's primitives would be (normal
+tilts, offsets along the normal); every primitive keeps the index of the rectangle it came from, so a test
+knows each primitive's true plane.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from bench.scenes import to_primitives
-from plana3r_core.data.cameras import look_rotation, pose
-from plana3r_core.data.raycast import pixel_rays, raycast
-from plana3r_core.data.scene import SceneConfig, SceneRects, generate_scene
-from plana3r_core.planes.merge import merge_primitives
+from bench.scenes import perturb
+from plana3r_core.geometry import rotmat_to_quat
+from plana3r_core.primitives import Primitives
 from plana3r_core.reconstruction import Reconstruction, ViewResult
 from plana3r_core.room.frame import Gravity
 
+EX, EY, EZ = np.eye(3)
 H, W = 48, 64
-HFOV_DEG = 75.0
-EMPTY_ROOM = SceneConfig(furniture_count=(0, 0), slanted_prob=0.0, decal_count=(0, 0), opening_prob=1.0)
+K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+
+
+@dataclass(frozen=True)
+class Rect:
+    """A world rectangle: centre, unit in-plane axes u, v, half-extents; `kind` is the truth."""
+
+    center: tuple[float, float, float]
+    u: tuple[float, float, float]
+    v: tuple[float, float, float]
+    hu: float
+    hv: float
+    kind: str  # floor | ceiling | wall | other
+
+
+def camera(pitch_deg: float, roll_deg: float, yaw_deg: float = 0.0) -> np.ndarray:
+    """R_cam_from_world of a camera looking along world +y (yawed), pitched down by `pitch_deg` and rolled."""
+    # camera axes in the world: x right, y down, z forward (an upright camera looking along +y)
+    R = np.stack([EX, -EZ, EY])  # rows: camera axes in world coordinates
+    p, r, y = np.radians([pitch_deg, roll_deg, yaw_deg])
+    pitch = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])  # about camera x
+    roll = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])  # about camera z
+    yaw = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])  # about world z
+    return roll @ pitch @ R @ yaw.T
+
+
+def room(table: bool = True, slanted: bool = True) -> list[Rect]:
+    """A 4 x 5 m room, 2.6 m high, seen from (0, 0, 1.5): floor, ceiling, three walls, a table top 0.75 m
+    high, a board leaning 45° on the back wall."""
+    rects = [
+        Rect((0, 2.5, 0), EX, EY, 2.0, 2.5, "floor"),
+        Rect((0, 2.5, 2.6), EX, EY, 2.0, 2.5, "ceiling"),
+        Rect((-2.0, 2.5, 1.3), EY, EZ, 2.5, 1.3, "wall"),
+        Rect((2.0, 2.5, 1.3), EY, EZ, 2.5, 1.3, "wall"),
+        Rect((0, 5.0, 1.3), EX, EZ, 2.0, 1.3, "wall"),
+    ]
+    if table:
+        rects.append(Rect((0.6, 2.2, 0.75), EX, EY, 0.6, 0.45, "other"))
+    if slanted:
+        t = np.radians(45)
+        v = np.array([0.0, np.sin(t), np.cos(t)])  # leaning back onto the wall at y = 5
+        rects.append(Rect(tuple(np.array([-1.0, 4.6, 0.6])), EX, tuple(v), 0.4, 0.6, "other"))
+    return rects
 
 
 @dataclass
-class SyntheticRoom:
-    scene: SceneRects
-    recon: Reconstruction
-    T_world_from_cam: list[np.ndarray]  # the generator's world (z up, floor z = 0, room centred)
-    K: np.ndarray
-    gravity: Gravity  # the truth, in camera 1's frame
+class Scene:
+    prims: Primitives  # camera frame
+    source: np.ndarray  # [P] index of each primitive's rectangle
+    rects: list[Rect]
+    R: np.ndarray  # R_cam_from_world
+    C: np.ndarray  # camera centre (world)
+
+    def to_camera(self, d: np.ndarray) -> np.ndarray:
+        return self.R @ np.asarray(d, np.float64)
+
+    @property
+    def up(self) -> np.ndarray:
+        return self.to_camera(EZ)
+
+    def gravity(self, axes: bool = True) -> Gravity:
+        ax = np.stack([self.to_camera(EX), self.to_camera(EY)]) if axes else np.zeros((0, 3))
+        return Gravity(up=self.up, axes=ax, source="lines", confidence=1.0, n_segments=100, reason="truth")
+
+    def true_normal(self, r: int) -> np.ndarray:
+        """Rectangle r's normal in the camera frame, facing the camera."""
+        rc = self.rects[r]
+        n = np.cross(rc.u, rc.v)
+        n = n if n @ (self.C - np.asarray(rc.center)) > 0 else -n
+        return self.to_camera(n)
 
 
-def room(seed: int = 3) -> SceneRects:
-    return generate_scene(np.random.default_rng(seed), EMPTY_ROOM)
+def scene(pitch_deg=25.0, roll_deg=8.0, yaw_deg=10.0, *, rects=None, cell=0.25, tilt_deg=6.0, offset_m=0.01,
+          bias_deg=8.0, seed=0) -> Scene:  # fmt: skip
+    """The room's rectangles as primitives of the camera: random normal tilts (`tilt_deg`, std) and offsets,
+    and one systematic turn of every normal by `bias_deg` about a fixed axis (a network's normals on real
+    photos are off together, not only at random); centres on the true planes up to the offsets."""
+    rects = room() if rects is None else rects
+    R = camera(pitch_deg, roll_deg, yaw_deg)
+    C = np.array([0.0, 0.0, 1.5])
+    rng = np.random.default_rng(seed)
+    axis = np.array([1.0, 1.0, 0.3]) / np.linalg.norm([1.0, 1.0, 0.3])
+    Kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    b_ = np.radians(bias_deg)
+    bias = np.eye(3) + np.sin(b_) * Kx + (1 - np.cos(b_)) * Kx @ Kx
+    parts, source = [], []
+    for k, rc in enumerate(rects):
+        u, v = np.asarray(rc.u, float), np.asarray(rc.v, float)
+        n = np.cross(u, v)
+        if n @ (C - np.asarray(rc.center)) < 0:  # face the camera
+            v = -v
+        nu, nv = max(1, round(2 * rc.hu / cell)), max(1, round(2 * rc.hv / cell))
+        gu = (np.arange(nu) + 0.5) / nu * 2 * rc.hu - rc.hu
+        gv = (np.arange(nv) + 0.5) / nv * 2 * rc.hv - rc.hv
+        a, b = np.meshgrid(gu, gv)
+        X = np.asarray(rc.center) + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+        m = len(X)
+        Rw = np.stack([u, v, np.cross(u, v)], 1)
+        part = {
+            "centers": (X - C) @ R.T, "R": np.repeat((bias @ R @ Rw)[None], m, 0),
+            "radii": np.tile([rc.hu / nu, rc.hv / nv], (m, 1)), "view": np.zeros(m, np.int64),
+            "cell": np.stack([np.full(m, k), np.arange(m)], 1), "level": np.zeros(m, np.int64),
+        }  # fmt: skip
+        perturb(part, rng, offset_m, tilt_deg)
+        parts.append(part)
+        source.append(np.full(m, k))
+    cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    prims = Primitives(
+        centers=torch.as_tensor(cat["centers"], dtype=torch.float32),
+        quats=rotmat_to_quat(torch.as_tensor(cat["R"], dtype=torch.float64)).float(),
+        radii=torch.as_tensor(cat["radii"], dtype=torch.float32),
+        view=torch.as_tensor(cat["view"]),
+        cell=torch.as_tensor(cat["cell"]),
+        level=torch.as_tensor(cat["level"]),
+    )
+    return Scene(prims, np.concatenate(source), rects, R, C)
 
 
-def intrinsics(h: int = H, w: int = W) -> np.ndarray:
-    f = (w / 2) / math.tan(math.radians(HFOV_DEG) / 2)
-    return np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
-
-
-def tilted(position, yaw_deg: float, pitch_deg: float = -20.0, roll_deg: float = 4.0) -> np.ndarray:
-    """A camera at `position` looking along yaw, pitched down and rolled (no camera is held upright)."""
-    y, p = math.radians(yaw_deg), math.radians(pitch_deg)
-    fwd = np.array([math.cos(p) * math.cos(y), math.cos(p) * math.sin(y), math.sin(p)])
-    return pose(look_rotation(fwd, math.radians(roll_deg)), np.asarray(position, float))
-
-
-def ring_cameras(scene: SceneRects, n: int = 8, height: float = 1.5) -> list[np.ndarray]:
-    """n cameras near the room's centre looking out all round (every wall and corner seen)."""
-    Lx, Ly, _ = scene.room
-    out = []
-    for k in range(n):
-        a = 2 * math.pi * k / n
-        pos = [0.15 * Lx * math.cos(a + math.pi), 0.15 * Ly * math.sin(a + math.pi), height]
-        out.append(tilted(pos, math.degrees(a), pitch_deg=-18.0 - 4 * (k % 2), roll_deg=3.0 * (-1) ** k))
-    return out
-
-
-def pair_cameras(scene: SceneRects, baseline_m: float = 0.5) -> list[np.ndarray]:
-    """Two cameras at the back of the room looking across it at the far wall (seen end to end)."""
-    Lx, Ly, _ = scene.room
-    c1 = tilted([-0.25 * baseline_m, -Ly / 2 + 0.4, 1.45], 90.0, pitch_deg=-22.0, roll_deg=3.0)
-    c2 = tilted([0.75 * baseline_m, -Ly / 2 + 0.4, 1.45], 86.0, pitch_deg=-19.0, roll_deg=-2.0)
-    return [c1, c2]
-
-
-def _view_primitives(scene: SceneRects, K: np.ndarray, T_wc: np.ndarray, T_1w: np.ndarray, view: int):
-    hits = raycast(scene, K, T_wc, H, W)
-    ok = (hits.rect >= 0).reshape(-1).numpy()
-    z = hits.depth.reshape(-1).numpy().astype(np.float64)
-    n_c = hits.normal_cam.reshape(-1, 3).numpy().astype(np.float64)
-    rays = pixel_rays(K, H, W).numpy()
-    P_c = rays * z[:, None]
-    Kinv = np.linalg.inv(K)
-
-    def hit(du: float, dv: float) -> np.ndarray:  # the ray of the pixel offset (du, dv), cut with the plane
-        r = rays + (Kinv[:, :2] @ np.array([du, dv]))[None]
-        t = (P_c * n_c).sum(1) / (r * n_c).sum(1)
-        return r * t[:, None]
-
-    ex = (hit(0.5, 0) - hit(-0.5, 0)) / 2  # half footprint along the pixel's x and y on the plane
-    ey = (hit(0, 0.5) - hit(0, -0.5)) / 2
-    u = ex / np.linalg.norm(ex, axis=1, keepdims=True)
-    v = np.cross(n_c, u)
-    # the footprint parallelogram as a rectangle of the same area, along u (edges as long as the footprint)
-    rx = np.linalg.norm(ex, axis=1)
-    ry = np.abs((np.cross(ex, ey) * n_c).sum(1)) / np.maximum(rx, 1e-12)
-    R_c = np.stack([u, v, n_c], 2)  # columns u, v, n
-    T_1c = T_1w @ T_wc
-    C1 = P_c @ T_1c[:3, :3].T + T_1c[:3, 3]
-    R1 = T_1c[:3, :3][None] @ R_c
-    rows, cols = np.divmod(np.arange(H * W), W)
-    return {
-        "centers": C1[ok], "R": R1[ok], "radii": np.stack([rx, ry], 1)[ok], "view": np.full(ok.sum(), view),
-        "cell": np.stack([rows, cols], 1)[ok], "level": np.zeros(ok.sum(), np.int64),
-    }  # fmt: skip
-
-
-def label_kinds(recon: Reconstruction, up_cam1: np.ndarray, min_wall_m2: float = 0.3) -> None:
-    """The test's own kind rule (the room stage's `kinds` is built elsewhere): against the true up, a plane
-    facing up below camera 1 is the floor, facing down the ceiling, a vertical one of some size a wall."""
-    for p in recon.planes:
-        c = float(np.asarray(p.normal) @ up_cam1)
-        below = float(np.asarray(p.centroid) @ up_cam1) < 0
-        if c > math.cos(math.radians(15)) and below:
-            p.kind = "floor"
-        elif c < -math.cos(math.radians(15)) and not below:
-            p.kind = "ceiling"
-        elif abs(c) < math.sin(math.radians(15)) and p.area_m2 >= min_wall_m2:
-            p.kind = "wall"
-
-
-def reconstruct_room(scene: SceneRects, cams: list[np.ndarray], kinds: bool = True) -> SyntheticRoom:
-    K = intrinsics()
-    T_1w = np.linalg.inv(cams[0])
-    parts = [_view_primitives(scene, K, T, T_1w, k) for k, T in enumerate(cams)]
-    merged = merge_primitives(to_primitives(parts, dtype=torch.float64))
-    views = []
-    for k, T in enumerate(cams):
-        z = np.zeros((H, W), np.float32)
-        views.append(
-            ViewResult(index=k, width=W, height=H, K=K, T_1_from_k=T_1w @ T,
-                       image=np.zeros((H, W, 3), np.uint8), depth=z, normal=np.zeros((H, W, 3), np.float32),
-                       alpha=z, labels=np.zeros((H, W), np.uint16), plane_depth=z,
-                       plane_normal=np.zeros((H, W, 3), np.float32))
-        )  # fmt: skip
-    prims = to_primitives(parts)
-    recon = Reconstruction(model="synthetic", views=views, primitives=prims, planes=merged.planes,
-                           primitive_plane=merged.primitive_plane,
-                           plane_primitives=merged.flattened)  # fmt: skip
-    R_1w = T_1w[:3, :3]
-    up = R_1w @ np.array([0.0, 0.0, 1.0])
-    wall_x = R_1w @ np.array([1.0, 0.0, 0.0])
-    gravity = Gravity(up=up, axes=wall_x[None], source="lines", confidence=1.0, n_segments=99,
-                      reason="the generator's truth", floor_height_m=float(cams[0][2, 3]))  # fmt: skip
-    recon.gravity = gravity
-    if kinds:
-        label_kinds(recon, up)
-    return SyntheticRoom(scene, recon, cams, K, gravity)
-
-
-def polygon_room(corners_xy: list[tuple[float, float]], height: float = 2.6) -> SceneRects:
-    """A room whose walls follow a convex polygon (counter-clockwise corners, metres): walls at any angle."""
-    P = np.asarray(corners_xy, float)
-    lo, hi = P.min(0) - 0.5, P.max(0) + 0.5
-    mid, half = (lo + hi) / 2, (hi - lo) / 2
-    ex, ey, ez = np.eye(3)
-    rows = [([mid[0], mid[1], 0.0], ex, ey, half, 1), ([mid[0], mid[1], height], ex, ey, half, 2)]
-    for k in range(len(P)):
-        a, b = P[k], P[(k + 1) % len(P)]
-        d = b - a
-        u = np.array([d[0], d[1], 0.0]) / np.linalg.norm(d)
-        c = [(a[0] + b[0]) / 2, (a[1] + b[1]) / 2, height / 2]
-        rows.append((c, u, ez, (np.linalg.norm(d) / 2, height / 2), 3 + k))
-    n = len(rows)
-    return SceneRects(
-        centers=np.array([r[0] for r in rows], float), axis_u=np.array([r[1] for r in rows], float),
-        axis_v=np.array([r[2] for r in rows], float), half=np.array([r[3] for r in rows], float),
-        plane_id=np.array([r[4] for r in rows], np.int64), material=np.zeros((n, 12)),
-        layer=np.zeros(n, np.int64), lights=np.zeros((1, 4)), ambient=0.5,
-        noise=np.zeros((1, 4, 4), np.float32),
-        room=(float(hi[0] - lo[0]), float(hi[1] - lo[1]), height),
-    )  # fmt: skip
-
-
-def centred_ring(centre_xy, n: int = 8, radius: float = 0.3, height: float = 1.5) -> list[np.ndarray]:
-    """n tilted cameras around a point looking out all round."""
-    out = []
-    for k in range(n):
-        a = 2 * math.pi * k / n
-        pos = [centre_xy[0] - radius * math.cos(a), centre_xy[1] - radius * math.sin(a), height]
-        out.append(tilted(pos, math.degrees(a), pitch_deg=-18.0 - 4 * (k % 2), roll_deg=3.0 * (-1) ** k))
-    return out
+def reconstruction(prims: Primitives, gravity: Gravity | None) -> Reconstruction:
+    z = np.zeros((H, W), np.float32)
+    image = np.zeros((H, W, 3), np.uint8)
+    view = ViewResult(index=0, width=W, height=H, K=K, T_1_from_k=np.eye(4), image=image, depth=z,
+                      normal=np.zeros((H, W, 3), np.float32), alpha=z)  # fmt: skip
+    rec = Reconstruction(model="synthetic", views=[view], primitives=prims)
+    rec.gravity = gravity
+    return rec

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from room_fixtures import reconstruct_room, ring_cameras, room
+from layout_rooms import reconstruct_room, ring_cameras, room
 
 from plana3r_cli.main import main
 from plana3r_core.commands.reconstruct import _say_layout

@@ -9,7 +9,7 @@ import json
 import ezdxf
 import numpy as np
 import pytest
-from room_fixtures import reconstruct_room, ring_cameras, room
+from layout_rooms import reconstruct_room, ring_cameras, room
 
 from plana3r_core.export import write_artifacts
 from plana3r_core.export.result_schema import ResultSummary

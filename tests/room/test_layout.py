@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from room_fixtures import (
+from layout_rooms import (
     centred_ring,
     pair_cameras,
     polygon_room,
