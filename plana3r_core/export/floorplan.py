@@ -149,7 +149,8 @@ def floorplan_svg(plan: Layout) -> bytes | None:
             f'<line class="wall" data-wall="{w.id}" x1="{a[0]}" y1="{a[1]}" x2="{b[0]}" y2="{b[1]}" '
             f'stroke="#111" {look} stroke-linecap="round"/>'
         )
-        mid = (w.start + w.end) / 2 + w.normal * 0.22  # inside the room: the normal faces the cameras
+        # a closed wall's label inside the room (its normal faces the cameras), an open piece's behind it
+        mid = (w.start + w.end) / 2 + w.normal * (0.22 if w.closed else -0.22)
         d = w.end - w.start
         ang = -math.degrees(math.atan2(d[1], d[0]))
         if ang > 90 or ang < -90:

@@ -387,7 +387,8 @@ def room_layout(recon: Reconstruction) -> Layout:
     if not recon.planes:
         warnings.append("no planes were found")
     elif not any(p.kind != "other" for p in recon.planes):
-        warnings.append("no plane is labelled floor, wall or ceiling (the room stage did not label kinds)")
+        why = " (the room stage did not run)" if recon.gravity is None else ""
+        warnings.append(f"no plane is labelled floor, wall or ceiling{why}")
     if not polys:
         warnings.append("no floor plane: the floor polygon and its area are empty")
     if not walls:
