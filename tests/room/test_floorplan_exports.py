@@ -125,3 +125,14 @@ def test_no_floor_or_no_walls_still_succeeds_with_a_warning(tmp_path, missing):
     else:
         assert {"floorplan.svg", "floorplan.dxf"} <= set(paths)
         assert not ezdxf.readfile(tmp_path / "floorplan.dxf").audit().has_errors
+
+
+def test_without_gravity_the_plan_says_so_and_the_dimensions_name_their_frame(tmp_path):
+    scene = room(3)
+    run = reconstruct_room(scene, ring_cameras(scene, n=2))
+    run.recon.gravity = None  # the room stage did not run: camera 1 taken as upright
+    write_artifacts(run.recon, tmp_path, OPTIONS)
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert "the room stage did not run" in result["layout_warning"]
+    assert result["layout"]["gravity_source"] == "none"
+    assert {p["dimensions"]["frame"] for p in result["planes"]} == {"camera-upright"}
