@@ -126,5 +126,21 @@ def test_two_clicks_give_the_distance_of_result_json_geometry(
     for name in ("floorplan.svg", "floorplan.dxf"):
         assert (f"{name} not made" in text) == (name in skipped)
     page.locator("#result-panel").screenshot(path=str(artifacts_dir / "measure_tool.png"))
+    # in the 3D view: two clicks on the drawn planes give a distance too (its points marked in the scene)
+    page.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+    page.check("#measure-3d")
+    viewer = page.locator("#viewer")
+    viewer.scroll_into_view_if_needed()
+    vb = viewer.bounding_box()
+    hits = 0
+    for fx, fy in ((0.5, 0.45), (0.45, 0.6), (0.55, 0.35), (0.4, 0.5), (0.6, 0.55)):
+        viewer.click(position={"x": fx * vb["width"], "y": fy * vb["height"]})
+        pts = page.get_attribute("#measure-result", "data-points")
+        if pts and json.loads(pts)[0]["view"] == -1:
+            hits = 2
+            break
+    assert hits == 2, "two clicks on the 3D view gave no distance"
+    d3 = float(page.get_attribute("#measure-result", "data-distance-m"))
+    assert 0 < d3 < 20
     assert outside == [], outside
     assert page.log.unexpected(allowed=("status of 401",)) == []
