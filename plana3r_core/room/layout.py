@@ -12,9 +12,10 @@ The floor plan, on the floor plane (x, y of the gravity frame):
 1. Floor: each floor instance (within `FLOOR_SAME_M` of the largest one's height) has its boundary polygon
    projected to (x, y); their union is rasterised at
    `FLOOR_RASTER_M` and traced back into polygons (`floor_polygons`); its area is the floor seen.
-2. Walls: each wall instance's horizontal normal h and line h·p = c on the floor plane; the instances of one
-   physical wall (a wall split by a door or a cabinet in front of it) are one wall when their lines lie
-   within `WALL_SAME_DEG` and `WALL_SAME_M`.  A wall's seen extent is the span of its boundary points along
+2. Walls: each wall instance's horizontal normal h and line h·p = c on the floor plane (c: the area-weighted
+   median of its member primitives' centres along h, so a recess's back face joined to it does not move it);
+   the instances of one physical wall (a wall split by a door or a cabinet in front of it) are one wall when
+   their lines lie within `WALL_SAME_DEG` and `WALL_SAME_M`.  A wall's seen extent is the span of its boundary points along
    the line, its height the span of their z.
 3. Corners: two walls whose lines cross at more than `CORNER_MIN_DEG` meet at the crossing when it lies
    within `CORNER_GAP_M` of an end of each wall's seen extent (the measured gap, the larger of the two, is
@@ -240,6 +241,37 @@ class _WallLine:
     weight: float
     plane_ids: list[int]
     points: list[np.ndarray]  # world boundary points of its instances
+    offsets: list[float] = field(default_factory=list)  # each instance's own line offset along h
+    areas: list[float] = field(default_factory=list)
+
+    def add(self, h: np.ndarray, B: np.ndarray, area: float, plane_id: int, offset: float) -> None:
+        hh = self.h * self.weight + h * area
+        self.h = hh / np.linalg.norm(hh)
+        self.weight += area
+        self.points.append(B)
+        self.plane_ids.append(plane_id)
+        self.areas.append(area)
+        self.offsets.append(offset)
+        self.c = _weighted_median(np.asarray(self.offsets), np.asarray(self.areas))
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    cum = np.cumsum(w[order])
+    return float(x[order[min(int(np.searchsorted(cum, cum[-1] / 2)), len(x) - 1)]])
+
+
+def _instance_offset(recon: Reconstruction, p, T: np.ndarray, h: np.ndarray, B: np.ndarray) -> float:
+    """Where a wall instance's line lies along h: the area-weighted median of its member primitives' centres
+    (a window recess's back face the merge joined to the wall does not pull the line off it, as the
+    instance's refit plane and its boundary do), else the median of its boundary."""
+    prims = recon.primitives
+    if prims is None or not len(p.members) or len(prims) <= int(np.max(p.members)):
+        return float(np.median(B[:, :2] @ h))
+    idx = np.asarray(p.members)
+    C = _to_world(T, prims.centers[idx].detach().cpu().numpy())
+    r = prims.radii[idx].detach().cpu().numpy().astype(np.float64)
+    return _weighted_median(C[:, :2] @ h, np.maximum(4 * r[:, 0] * r[:, 1], 1e-12))
 
 
 def _wall_lines(recon: Reconstruction, T: np.ndarray) -> list[_WallLine]:
@@ -254,20 +286,15 @@ def _wall_lines(recon: Reconstruction, T: np.ndarray) -> list[_WallLine]:
             continue
         B = _to_world(T, p.boundary)
         h = n[:2] / np.linalg.norm(n[:2])
-        c = float(np.median(B[:, :2] @ h))
+        off = _instance_offset(recon, p, T, h, B)
         for ln in lines:
-            if float(ln.h @ h) > cos_same and abs(float(ln.h @ B[:, :2].mean(0)) - ln.c) < WALL_SAME_M:
-                w = ln.weight + p.area_m2
-                hh = ln.h * ln.weight + h * p.area_m2
-                ln.h = hh / np.linalg.norm(hh)
-                ln.points.append(B)
-                allp = np.concatenate(ln.points)[:, :2]
-                ln.c = float(np.median(allp @ ln.h))
-                ln.weight = w
-                ln.plane_ids.append(p.id)
+            if float(ln.h @ h) > cos_same and abs(off - ln.c) < WALL_SAME_M:
+                ln.add(h, B, p.area_m2, p.id, off)
                 break
         else:
-            lines.append(_WallLine(h, c, p.area_m2, [p.id], [B]))
+            ln = _WallLine(h, 0.0, 0.0, [], [])
+            ln.add(h, B, p.area_m2, p.id, off)
+            lines.append(ln)
     return lines
 
 

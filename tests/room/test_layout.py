@@ -46,6 +46,7 @@ def test_eight_views_every_wall_end_to_end_within_2_percent_and_corners_within_2
     for w in closed[:4]:  # the four room walls are the largest
         truth = _true_length(w, ring.scene)
         assert abs(w.length_m - truth) <= 0.02 * truth, (w.id, w.length_m, truth)
+        assert abs(w.length_m - truth) <= 0.01, (w.id, w.length_m, truth)  # a recess does not move a wall
     outline = [c for c in plan.corners if any(tuple(c.point) == tuple(p) for p in plan.enclosed)]
     assert len(outline) == 4
     for c in outline:
