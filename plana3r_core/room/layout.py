@@ -15,8 +15,8 @@ The floor plan, on the floor plane (x, y of the gravity frame):
 2. Walls: each wall instance's horizontal normal h and line h·p = c on the floor plane (c: the area-weighted
    median of its member primitives' centres along h, so a recess's back face joined to it does not move it);
    the instances of one physical wall (a wall split by a door or a cabinet in front of it) are one wall when
-   their lines lie within `WALL_SAME_DEG` and `WALL_SAME_M`.  A wall's seen extent is the span of its boundary points along
-   the line, its height the span of their z.
+   their lines lie within `WALL_SAME_DEG` and `WALL_SAME_M`.  A wall's seen extent is the span of its
+   boundary points along the line, its height the span of their z.
 3. Corners: two walls whose lines cross at more than `CORNER_MIN_DEG` meet at the crossing when it lies
    within `CORNER_GAP_M` of an end of each wall's seen extent (the measured gap, the larger of the two, is
    kept in the corner); each wall end takes its nearest such corner, and both walls must agree.  The walls'
