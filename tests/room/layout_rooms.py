@@ -120,16 +120,24 @@ def label_kinds(recon: Reconstruction, up_cam1: np.ndarray, min_wall_m2: float =
             p.kind = "wall"
 
 
-def reconstruct_room(scene: SceneRects, cams: list[np.ndarray], kinds: bool = True) -> SyntheticRoom:
+def reconstruct_room(
+    scene: SceneRects, cams: list[np.ndarray], kinds: bool = True, scale: float = 1.0
+) -> SyntheticRoom:
+    """scale: every length of the reconstruction multiplied by it (a scale error, as the network's)."""
     K = intrinsics()
     T_1w = np.linalg.inv(cams[0])
     parts = [_view_primitives(scene, K, T, T_1w, k) for k, T in enumerate(cams)]
+    for part in parts:
+        part["centers"] = part["centers"] * scale
+        part["radii"] = part["radii"] * scale
     merged = merge_primitives(to_primitives(parts, dtype=torch.float64))
     views = []
     for k, T in enumerate(cams):
         z = np.zeros((H, W), np.float32)
+        T_1k = T_1w @ T
+        T_1k[:3, 3] *= scale
         views.append(
-            ViewResult(index=k, width=W, height=H, K=K, T_1_from_k=T_1w @ T,
+            ViewResult(index=k, width=W, height=H, K=K, T_1_from_k=T_1k,
                        image=np.zeros((H, W, 3), np.uint8), depth=z, normal=np.zeros((H, W, 3), np.float32),
                        alpha=z, labels=np.zeros((H, W), np.uint16), plane_depth=z,
                        plane_normal=np.zeros((H, W, 3), np.float32))
@@ -142,7 +150,8 @@ def reconstruct_room(scene: SceneRects, cams: list[np.ndarray], kinds: bool = Tr
     up = R_1w @ np.array([0.0, 0.0, 1.0])
     wall_x = R_1w @ np.array([1.0, 0.0, 0.0])
     gravity = Gravity(up=up, axes=wall_x[None], source="lines", confidence=1.0, n_segments=99,
-                      reason="the generator's truth", floor_height_m=float(cams[0][2, 3]))  # fmt: skip
+                      reason="the generator's truth",
+                      floor_height_m=float(cams[0][2, 3]) * scale)  # fmt: skip
     recon.gravity = gravity
     if kinds:
         label_kinds(recon, up)
@@ -181,3 +190,32 @@ def centred_ring(centre_xy, n: int = 8, radius: float = 0.3, height: float = 1.5
         pos = [centre_xy[0] - radius * math.cos(a), centre_xy[1] - radius * math.sin(a), height]
         out.append(tilted(pos, math.degrees(a), pitch_deg=-18.0 - 4 * (k % 2), roll_deg=3.0 * (-1) ** k))
     return out
+
+
+def door_jambs(scene: SceneRects, T_wc: np.ndarray, K: np.ndarray, h: int = H, w: int = W):
+    """A door seen by the camera: its two jambs' edges on the wall face at 1 m height (world), their pixels
+    and the door's true width; None when the camera sees no whole door."""
+    U, V, C, half = scene.axis_u, scene.axis_v, scene.centers, scene.half
+    jambs = [i for i in range(len(C)) if abs(V[i][2]) > 0.99 and abs(U[i][2]) < 0.01
+             and abs(C[i][2] - half[i][1]) < 1e-6 and half[i][0] < 0.2]  # fmt: skip
+    T_cw = np.linalg.inv(T_wc)
+    for a in jambs:
+        for b in jambs:
+            if b <= a or abs(U[a] @ U[b]) < 0.99 or abs(half[a][0] - half[b][0]) > 1e-9:
+                continue
+            ea, eb = C[a] + U[a] * half[a][0], C[b] + U[b] * half[b][0]
+            if abs((ea - eb) @ U[a]) > 0.02:
+                ea, eb = C[a] - U[a] * half[a][0], C[b] - U[b] * half[b][0]
+            width = float(np.linalg.norm((ea - eb)[:2]))
+            if not 0.7 < width < 1.1:
+                continue
+            pts = [np.array([e[0], e[1], 1.0]) for e in (ea, eb)]
+            px = []
+            for X in pts:
+                Xc = T_cw[:3, :3] @ X + T_cw[:3, 3]
+                u = K @ Xc
+                if Xc[2] > 0.3 and 1 <= u[0] / u[2] < w - 1 and 1 <= u[1] / u[2] < h - 1:
+                    px.append(u[:2] / u[2])
+            if len(px) == 2:
+                return pts, px, width
+    return None

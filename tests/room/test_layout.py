@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from layout_rooms import (
     centred_ring,
+    door_jambs,
+    intrinsics,
     pair_cameras,
     polygon_room,
     reconstruct_room,
@@ -119,3 +121,45 @@ def test_cameras_on_the_plan_at_their_true_heights(ring):
         np.testing.assert_allclose(cam.position[:2], T[:2, 3] - T1[:2, 3], atol=0.01)
         fwd = T[:3, 2]
         assert cam.heading_deg == pytest.approx(math.degrees(math.atan2(fwd[1], fwd[0])), abs=0.5)
+
+
+def _plane_point(run, px: np.ndarray, outward: np.ndarray) -> np.ndarray:
+    """What the page's measure tool does at a pixel of view 1: the plane drawn there (here: the primitive of
+    the pixel one step away from the door, on the wall), the pixel's ray cut with it (camera 1, metres)."""
+    prims = run.recon.primitives
+    u, v = np.round(px + outward).astype(int)
+    sel = np.flatnonzero(
+        (prims.view.numpy() == 0) & (prims.cell[:, 0].numpy() == v) & (prims.cell[:, 1].numpy() == u)
+    )
+    plane_id = int(run.recon.primitive_plane[sel[0]])
+    plane = next(p for p in run.recon.planes if p.id == plane_id)
+    assert plane.kind == "wall"
+    d = np.linalg.solve(run.K, [px[0], px[1], 1.0])
+    return d * (-plane.offset / float(plane.normal @ d))
+
+
+def test_known_distance_across_a_door_scales_the_plan_as_the_true_baseline_does():
+    """A reconstruction 25 % too large (as the network's scale can be): the door's width measured across its
+    jambs on view 1 (the measure tool's ray-plane cut) and the pair's baseline each give the scale factor;
+    either way the far wall's length and the floor seen come out within 2 % of the truth."""
+    scene = room(6)
+    cams = pair_cameras(scene)
+    jambs = door_jambs(scene, cams[0], intrinsics())
+    assert jambs is not None
+    _, (p, q), width = jambs
+    run = reconstruct_room(scene, cams, scale=1.25)
+    plan = room_layout(run.recon)
+    away = (p - q) / np.linalg.norm(p - q)
+    measured = float(np.linalg.norm(_plane_point(run, p, away) - _plane_point(run, q, -away)))
+    by_door = width / measured
+    by_baseline = float(np.linalg.norm(cams[1][:3, 3] - cams[0][:3, 3])) / float(
+        np.linalg.norm(run.recon.views[1].T_1_from_k[:3, 3])
+    )
+    assert by_baseline == pytest.approx(1 / 1.25, rel=1e-6)
+    assert by_door == pytest.approx(by_baseline, rel=0.02)
+    Lx, _, _ = scene.room
+    far = [w for w in plan.walls if w.closed and abs(w.normal[1]) > 0.9 and w.length_m > 1.0]
+    assert len(far) == 1
+    for factor in (by_door, by_baseline):
+        assert far[0].length_m * factor == pytest.approx(Lx, rel=0.02)
+    assert far[0].length_m == pytest.approx(1.25 * Lx, rel=0.02)  # unscaled, the plan is 25 % too large
