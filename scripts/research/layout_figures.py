@@ -3,6 +3,7 @@ generator's room seen by 8 tilted views, and a room whose walls meet at 77-107°
 Chromium (Debian's, through Playwright) into docs/img/floorplan_room.png and docs/img/floorplan_angles.png.
 
     python scripts/research/layout_figures.py
+    python scripts/research/layout_figures.py --render PLAN.svg OUT.png     # any floorplan.svg
 """
 
 from __future__ import annotations
@@ -25,6 +26,25 @@ ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-
 def main() -> None:
     from playwright.sync_api import sync_playwright
 
+    if sys.argv[1:2] == ["--render"]:
+        svgs = {Path(sys.argv[3]): Path(sys.argv[2]).read_bytes()}
+    else:
+        svgs = {
+            ROOT / "docs" / "img" / name: floorplan_svg(room_layout(run.recon))
+            for name, run in _rooms().items()
+        }
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS, headless=True)
+        page = browser.new_page(viewport={"width": 900, "height": 900})
+        for out, svg in svgs.items():
+            data = base64.b64encode(svg).decode()
+            page.set_content(f'<body style="margin:0"><img id="plan" src="data:image/svg+xml;base64,{data}">')
+            page.wait_for_function("document.getElementById('plan').naturalWidth > 0")
+            page.locator("#plan").screenshot(path=str(out))
+        browser.close()
+
+
+def _rooms() -> dict:
     scene = room(3)
     rooms = {
         "floorplan_room.png": reconstruct_room(scene, ring_cameras(scene)),
@@ -32,15 +52,7 @@ def main() -> None:
             polygon_room([(0, 0), (4.2, 0), (3.4, 3.6), (0.3, 3.0)]), centred_ring((2.0, 1.6))
         ),
     }
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS, headless=True)
-        page = browser.new_page(viewport={"width": 900, "height": 900})
-        for name, run in rooms.items():
-            data = base64.b64encode(floorplan_svg(room_layout(run.recon))).decode()
-            page.set_content(f'<body style="margin:0"><img id="plan" src="data:image/svg+xml;base64,{data}">')
-            page.wait_for_function("document.getElementById('plan').naturalWidth > 0")
-            page.locator("#plan").screenshot(path=str(ROOT / "docs" / "img" / name))
-        browser.close()
+    return rooms
 
 
 if __name__ == "__main__":

@@ -37,12 +37,16 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=2)
     ap.add_argument("--min-step-m", type=float, default=0.05)
     ap.add_argument("--hint", choices=["baseline", "none"], default="baseline")
+    ap.add_argument(
+        "--svg", type=Path, default=None, help="write each window's floorplan.svg into this folder"
+    )
     args = ap.parse_args()
 
     import torch
 
     from plana3r_core.data.real import load_scene
     from plana3r_core.evaluation.gt_planes import gt_planes, true_floor_normal
+    from plana3r_core.export.floorplan import floorplan_svg
     from plana3r_core.model import load_model
     from plana3r_core.options import ReconstructOptions, ScaleHint
     from plana3r_core.pipeline import reconstruct
@@ -67,6 +71,9 @@ def main() -> None:
                 images, Ks, model, ReconstructOptions(outputs=["json", "floorplan"], scale=scale)
             )
             plan = room_layout(recon)
+            if args.svg is not None and (svg := floorplan_svg(plan)) is not None:
+                args.svg.mkdir(parents=True, exist_ok=True)
+                (args.svg / f"{name}_{win[0]}_{args.hint}.svg").write_bytes(svg)
             # true vertical planes of view 1 (camera 1's frame): up is the true floor normal of view 1
             gt = gt_planes(depth1, Ks[0]) if depth1 is not None else None
             up_1 = true_floor_normal(depth1, Ks[0]) if depth1 is not None else None
