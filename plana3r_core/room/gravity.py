@@ -3,6 +3,11 @@
 `estimate_gravity(inputs)` works in view 1's camera frame (OpenCV axes).  Every view's segment normals
 (`room.lines`) are rotated into it by the rotation of T_1_from_k, so one RANSAC sees the lines of all views:
 
+0. **Which views are fused.** Each view alone gives its top `AGREE_TOP` vertical candidates (steps 1-2 on
+   its own segments, through its rotation); view k joins the fused vote when one of them lies within
+   `AGREE_DEG` of one of view 1's (a wrong relative rotation would put its lines' vertical elsewhere and
+   split the vote); a view without a candidate of its own joins.  This is also a check of the pose step:
+   `Gravity.extras["view_vertical_deg"]` (docs/runs/2026-12-25-gravity.md).
 1. **Vertical vanishing direction.** `RANSAC_DRAWS` draws of two segments that are steep in their own image
    (more than `STEEP_DEG` from the image's horizontal); the direction `d = n_i × n_j`, kept when within
    `VERTICAL_GATE_DEG` of camera 1's up axis (−y); its support is the summed relative length of all the
@@ -22,17 +27,17 @@
    `h = n × up`; a 1-D RANSAC on its azimuth modulo 90° (tolerance `AXIS_TOL_DEG`), refitted by the
    circular mean of 4 × azimuth, gives the two orthogonal room axes; an axis is reported when its own family
    has at least `MIN_AXIS_SEGMENTS` segments (the better supported first).
-5. **Confidence and fall-back.** confidence = (1 − exp(−inliers / `SUPPORT_REF`)) × the margin over the
-   runner-up (1 − its score / the winner's), raised by agreement with the floor.  Fewer than
-   `MIN_SEGMENTS` supporting segments, or a confidence under `MIN_CONFIDENCE`: the lines do not decide,
-   and the fall-back is, in order, the floor in the matches (`floor`), the network's upward primitives
-   (`network`, at least `MIN_NETWORK_AREA` of their area), else the camera held upright (`none`), each with
-   its reason.
+5. **Confidence and fall-back.** confidence = (1 − exp(−inliers / `SUPPORT_REF`)) × (1 + margin) / 2,
+   margin = 1 − the runner-up's score / the winner's; agreement with the floor halves the rest to 1.
+   Fewer than `MIN_SEGMENTS` supporting segments, or a confidence under `MIN_CONFIDENCE`: the lines do not
+   decide, and the fall-back is, in order, the floor in the matches (`floor`), the network's upward
+   primitives (`network`, at least `MIN_NETWORK_AREA` of their area), else the camera held upright (`none`),
+   each with its reason.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -55,9 +60,11 @@ MIN_NETWORK_AREA = 0.1  # ... at least this share of the primitives' area
 FLOOR_AGREE_DEG = 5.0
 W_TRIPLE = 1.0
 W_VIEWS = 0.0
-W_NETWORK = 0.0
+W_NETWORK = 1.0
 W_FLOOR = 1.0
 MIN_SEGMENTS = 8  # supporting segments for the lines to decide
+AGREE_DEG = 5.0  # view k is fused when one of its own top-2 verticals lies this close to one of view 1's
+AGREE_TOP = 2
 MIN_CONFIDENCE = 0.2
 SUPPORT_REF = 15.0  # the probe's "fewer than about 15 supporting segments are risky"
 
@@ -83,6 +90,7 @@ class Candidate:
     inliers: int
     views: float = 0.0
     triple: float = 0.0
+    horizontal: float = 0.0  # summed relative length of the segments on its two horizontal axes
     network: float | None = None
     floor_deg: float | None = None
     score: float = 0.0
@@ -139,7 +147,7 @@ def _horizontal_axes(N: np.ndarray, w: np.ndarray, up: np.ndarray, vertical: np.
     hn = np.linalg.norm(h, axis=1)
     use = ~vertical & (hn > np.sin(np.radians(5.0)))  # an interpretation plane that is not horizontal
     if use.sum() < MIN_AXIS_SEGMENTS:
-        return np.zeros((0, 3)), [], 0.0
+        return np.zeros((0, 3)), [], 0.0, 0.0
     phi = np.arctan2(h[use] @ e2, h[use] @ e1)
     ww = w[use]
     q = np.pi / 2
@@ -155,10 +163,11 @@ def _horizontal_axes(N: np.ndarray, w: np.ndarray, up: np.ndarray, vertical: np.
         fam = np.abs((phi - a + np.pi / 2) % np.pi - np.pi / 2) < tol
         out.append((int(fam.sum()), np.cos(a) * e1 + np.sin(a) * e2))
     share = float(ww[inl].sum() / max(ww.sum(), 1e-12))
+    on_axes = float(ww[inl].sum())
     out.sort(key=lambda t: -t[0])
     axes = [v for c, v in out if c >= MIN_AXIS_SEGMENTS]
     support = [c for c, _ in out if c >= MIN_AXIS_SEGMENTS]
-    return (np.array(axes) if axes else np.zeros((0, 3))), support, share
+    return (np.array(axes) if axes else np.zeros((0, 3))), support, share, on_axes
 
 
 def network_up(normals: np.ndarray | None, areas: np.ndarray | None) -> tuple[np.ndarray | None, float]:
@@ -229,7 +238,7 @@ def vertical_candidates(inputs: GravityInputs, seed: int = 0) -> list[Candidate]
         good = [s[c_i] >= 0.5 * s.max() for s in per_view.values() if s.max() > 0]
         c.views = float(np.mean(good)) if good else 0.0
         vertical = np.abs(N @ c.up) < sin_tol
-        c.axes, c.axis_support, c.triple = _horizontal_axes(N, w, c.up, vertical)
+        c.axes, c.axis_support, c.triple, c.horizontal = _horizontal_axes(N, w, c.up, vertical)
         c.network = _network_vote(inputs, c.up)
         if inputs.floor_normal is not None:
             c.floor_deg = _angle_deg(c.up, np.asarray(inputs.floor_normal, np.float64))
@@ -261,10 +270,34 @@ def _fallback(inputs: GravityInputs, why: str) -> Gravity:
                            "camera is taken as held upright")  # fmt: skip
 
 
+def _view_inputs(inputs: GravityInputs, k: int) -> GravityInputs:
+    return GravityInputs([inputs.segments[k]], [inputs.R_1_from[k]])
+
+
+def consistent_views(inputs: GravityInputs, seed: int = 0) -> tuple[list[int], dict[int, float | None]]:
+    """The views whose own lines agree with view 1's through their rotation (module doc, 0), and per view
+    k > 0 the smallest angle between its own top verticals and view 1's (None: one of them has none)."""
+    n = len(inputs.segments)
+    first = vertical_candidates(_view_inputs(inputs, 0), seed)[:AGREE_TOP] if n > 1 else []
+    keep, angles = [0], {}
+    for k in range(1, n):
+        own = vertical_candidates(_view_inputs(inputs, k), seed)[:AGREE_TOP]
+        angles[k] = min((_angle_deg(a.up, b.up) for a in first for b in own), default=None)
+        if angles[k] is None or angles[k] <= AGREE_DEG:
+            keep.append(k)
+    return keep, angles
+
+
 def estimate_gravity(inputs: GravityInputs, seed: int = 0, **weights) -> Gravity:
     """Gravity of the scene in view 1's frame (module doc); `weights` override W_* of `choose`."""
+    keep, angles = consistent_views(inputs, seed)
+    dropped = [k for k in range(len(inputs.segments)) if k not in keep]
+    full = inputs
+    if dropped:
+        inputs = replace(inputs, segments=[inputs.segments[k] for k in keep],
+                         R_1_from=[inputs.R_1_from[k] for k in keep])  # fmt: skip
     cands = vertical_candidates(inputs, seed)
-    n_total = int(sum(len(s) for s in inputs.segments))
+    n_total = int(sum(len(s) for s in full.segments))
     if not cands:
         return _fallback(inputs, f"no vertical vanishing point among {n_total} line segments")
     best = choose(cands, **weights)
@@ -274,7 +307,8 @@ def estimate_gravity(inputs: GravityInputs, seed: int = 0, **weights) -> Gravity
     conf = (1.0 - np.exp(-c.inliers / SUPPORT_REF)) * (0.5 + 0.5 * margin)
     if c.floor_deg is not None and c.floor_deg <= FLOOR_AGREE_DEG:
         conf = 1.0 - (1.0 - conf) * 0.5
-    extras = {"candidates": [x.summary() for x in cands], "chosen": best, "segments_total": n_total}
+    extras = {"candidates": [x.summary() for x in cands], "chosen": best, "segments_total": n_total,
+              "views_fused": keep, "view_vertical_deg": angles}  # fmt: skip
     if c.inliers < MIN_SEGMENTS or conf < MIN_CONFIDENCE:
         why = (f"the lines do not decide: {c.inliers} segments support the best vertical (at least "
                f"{MIN_SEGMENTS}), confidence {conf:.2f} (at least {MIN_CONFIDENCE})")  # fmt: skip
@@ -288,5 +322,9 @@ def estimate_gravity(inputs: GravityInputs, seed: int = 0, **weights) -> Gravity
               f"({len(cands)} candidate(s); margin {margin:.2f})")  # fmt: skip
     if c.floor_deg is not None:
         reason += f"; the floor in the matches is {c.floor_deg:.1f} deg from it"
+    if dropped:
+        views = ", ".join(str(k + 1) for k in dropped)
+        reason += (f"; view(s) {views} not fused: their own vertical is more than {AGREE_DEG:g} deg from "
+                   "view 1's through the relative rotation")  # fmt: skip
     return Gravity(up=c.up, axes=c.axes, source="lines", confidence=float(np.clip(conf, 0.0, 1.0)),
                    n_segments=c.inliers, reason=reason, floor_height_m=height, extras=extras)  # fmt: skip
