@@ -24,9 +24,10 @@
    (1 + W_VIEWS · views) · (1 + W_NETWORK · network) · (1 + W_FLOOR · [floor within FLOOR_AGREE_DEG])`.
    The weights are the ones measured best (docs/runs/2026-12-25-gravity.md).
 4. **Horizontal axes.** Every other segment gives the one horizontal direction in its interpretation plane,
-   `h = n × up`; a 1-D RANSAC on its azimuth modulo 90° (tolerance `AXIS_TOL_DEG`), refitted by the
-   circular mean of 4 × azimuth, gives the two orthogonal room axes; an axis is reported when its own family
-   has at least `MIN_AXIS_SEGMENTS` segments (the better supported first).
+   `h = n × up`; a 1-D RANSAC on its azimuth modulo 90° (the `MAX_AXIS_HYPOTHESES` longest segments
+   propose, all vote; tolerance `AXIS_TOL_DEG`), refitted by the circular mean of 4 × azimuth, gives the
+   two orthogonal room axes; an axis is reported when its own family has at least `MIN_AXIS_SEGMENTS`
+   segments (the better supported first).
 5. **Confidence and fall-back.** confidence = (1 − exp(−inliers / `SUPPORT_REF`)) × (1 + margin) / 2,
    margin = 1 − the runner-up's score / the winner's; agreement with the floor halves the rest to 1.
    Fewer than `MIN_SEGMENTS` supporting segments, or a confidence under `MIN_CONFIDENCE`: the lines do not
@@ -54,6 +55,7 @@ DISTINCT_DEG = 10.0  # candidates at least this far apart
 MAX_CANDIDATES = 4
 AXIS_TOL_DEG = 2.0  # horizontal axes: azimuth tolerance
 MIN_AXIS_SEGMENTS = 4
+MAX_AXIS_HYPOTHESES = 300
 NETWORK_TOL_DEG = 20.0  # a primitive votes for a vertical candidate when its normal is within this of it
 NETWORK_UPRIGHT_DEG = 35.0  # the network fall-back: upward primitives within this of camera 1's up axis
 MIN_NETWORK_AREA = 0.1  # ... at least this share of the primitives' area
@@ -152,10 +154,10 @@ def _horizontal_axes(N: np.ndarray, w: np.ndarray, up: np.ndarray, vertical: np.
     ww = w[use]
     q = np.pi / 2
     tol = np.radians(AXIS_TOL_DEG)
-    diff = np.abs((phi[:, None] - phi[None, :] + q / 2) % q - q / 2)  # [S, S] azimuth difference mod 90°
-    score = (ww[None, :] * (diff < tol)).sum(1)
-    best = int(score.argmax())
-    inl = diff[best] < tol
+    hyp = np.argsort(-ww)[:MAX_AXIS_HYPOTHESES]  # the longest segments propose, all of them vote
+    diff = np.abs((phi[hyp, None] - phi[None, :] + q / 2) % q - q / 2)  # [H, S] azimuth difference mod 90°
+    score = (diff < tol) @ ww
+    inl = diff[int(score.argmax())] < tol
     z = np.sum(ww[inl] * np.exp(4j * phi[inl]))
     phi0 = float(np.angle(z) / 4)
     out = []
@@ -200,8 +202,9 @@ def _network_vote(inputs: GravityInputs, d: np.ndarray) -> float | None:
     return float(a[np.abs(n @ d) > np.cos(np.radians(NETWORK_TOL_DEG))].sum() / max(a.sum(), 1e-12))
 
 
-def vertical_candidates(inputs: GravityInputs, seed: int = 0) -> list[Candidate]:
-    """The distinct vertical hypotheses of the fused segments, with their checks (module doc, 1-2)."""
+def vertical_candidates(inputs: GravityInputs, seed: int = 0, checks: bool = True) -> list[Candidate]:
+    """The distinct vertical hypotheses of the fused segments, with their checks (module doc, 1-2; checks
+    False: the refitted candidates only)."""
     N, w, steep, view = _stack(inputs)
     cand = np.flatnonzero(steep)
     if len(cand) < 2:
@@ -222,15 +225,18 @@ def vertical_candidates(inputs: GravityInputs, seed: int = 0) -> list[Candidate]
     inl = np.abs(N @ D.T) < sin_tol  # [S, M]
     score = w @ inl
     picked: list[Candidate] = []
-    for m in np.argsort(-score):
-        if len(picked) >= MAX_CANDIDATES or score[m] <= 0:
-            break
-        if any(_angle_deg(D[m], c.up) < DISTINCT_DEG for c in picked):
-            continue
+    alive = score > 0
+    cos_distinct = np.cos(np.radians(DISTINCT_DEG))
+    while len(picked) < MAX_CANDIDATES and alive.any():
+        m = int(np.argmax(np.where(alive, score, -1.0)))
+        alive[m] = False
         d, mask = _refit(N, w, D[m], sin_tol)
         if any(_angle_deg(d, c.up) < DISTINCT_DEG for c in picked):
             continue
         picked.append(Candidate(d, float(w[mask].sum()), int(mask.sum())))
+        alive &= np.abs(D @ d) < cos_distinct  # hypotheses near a candidate are that candidate
+    if not checks:
+        return picked
     # agreement between the views: each view's support of a candidate against its best one's
     per_view = {k: np.array([float(w[(view == k) & (np.abs(N @ c.up) < sin_tol)].sum()) for c in picked])
                 for k in views}  # fmt: skip
@@ -278,10 +284,10 @@ def consistent_views(inputs: GravityInputs, seed: int = 0) -> tuple[list[int], d
     """The views whose own lines agree with view 1's through their rotation (module doc, 0), and per view
     k > 0 the smallest angle between its own top verticals and view 1's (None: one of them has none)."""
     n = len(inputs.segments)
-    first = vertical_candidates(_view_inputs(inputs, 0), seed)[:AGREE_TOP] if n > 1 else []
+    first = vertical_candidates(_view_inputs(inputs, 0), seed, checks=False)[:AGREE_TOP] if n > 1 else []
     keep, angles = [0], {}
     for k in range(1, n):
-        own = vertical_candidates(_view_inputs(inputs, k), seed)[:AGREE_TOP]
+        own = vertical_candidates(_view_inputs(inputs, k), seed, checks=False)[:AGREE_TOP]
         angles[k] = min((_angle_deg(a.up, b.up) for a in first for b in own), default=None)
         if angles[k] is None or angles[k] <= AGREE_DEG:
             keep.append(k)
