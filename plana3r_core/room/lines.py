@@ -1,12 +1,13 @@
 """Straight line segments of a photo and their interpretation planes (the input of `room.gravity`).
 
-`detect_segments(image, K)`: OpenCV's LSD (`cv2.createLineSegmentDetector`, default refinement) on the
-grey image; segments shorter than `MIN_LENGTH_FRACTION` of the image diagonal (20 px at 640×480) are dropped
-(short segments are mostly texture and noise).  Each kept segment gets the unit normal of its
-interpretation plane, the plane through the camera centre and the segment:
-`n = normalise((K⁻¹ p1) × (K⁻¹ p2))` in the view's camera frame (OpenCV axes), with K the intrinsics in the
-pixels of `image` (the uploaded K of the view).  A 3D line of direction d images onto a segment whose
-normal satisfies n·d = 0, so a vanishing direction is the common null direction of its segments' normals.
+`detect_segments(image, K)`: OpenCV's LSD (`cv2.createLineSegmentDetector`, standard refinement, its
+Gaussian pre-scaling at `LSD_SCALE`) on the grey image; segments shorter than `MIN_LENGTH_FRACTION` of the
+image diagonal (20 px at 640×480) are dropped (short segments are mostly texture and noise).  Each kept
+segment gets the unit normal of its interpretation plane, the plane through the camera centre and the
+segment: `n = normalise((K⁻¹ p1) × (K⁻¹ p2))` in the view's camera frame (OpenCV axes), with K the
+intrinsics in the pixels of `image` (the uploaded K of the view).  A 3D line of direction d images onto a
+segment whose normal satisfies n·d = 0, so a vanishing direction is the common null direction of its
+segments' normals.
 """
 
 from __future__ import annotations
@@ -18,6 +19,9 @@ import numpy as np
 
 MIN_LENGTH_FRACTION = 20.0 / 800.0  # of the image diagonal: 20 px at 640×480 (the probe of room_axes.md)
 MIN_LENGTH_PX = 8.0  # never shorter than this (tiny images)
+# LSD's own image scale (OpenCV's default 0.8): 0.5 measured as good or better for gravity on the real sets
+# and 2.3x cheaper (docs/runs/2026-12-25-gravity.md: 0.4, 0.5, 0.6, 0.8)
+LSD_SCALE = 0.5
 
 
 @dataclass
@@ -72,7 +76,7 @@ def detect_segments(image: np.ndarray, K: np.ndarray, min_length_px: float | Non
     H, W = grey.shape
     diagonal = float(np.hypot(H, W))
     gate = max(MIN_LENGTH_PX, MIN_LENGTH_FRACTION * diagonal) if min_length_px is None else min_length_px
-    found = cv2.createLineSegmentDetector().detect(grey)[0]
+    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, LSD_SCALE).detect(grey)[0]
     seg = np.zeros((0, 4)) if found is None else found.reshape(-1, 4).astype(np.float64)
     p1, p2 = seg[:, :2], seg[:, 2:]
     length = np.linalg.norm(p2 - p1, axis=1)
