@@ -13,8 +13,9 @@ the variants of the estimator see exactly the product's segments, rotations, flo
   up where they give none, as a product would);
 * `camera upright` — the camera's own −y axis.
 
-Summary per row: median, p90, share within 2° and 5°; for the product also the sources and the gravity
-step's time per pair.
+Summary per row: median, p90, share within 2° and 5°; for the product also the sources, the gravity
+step's time per pair and the vanishing points as a check of the pose step: the relative rotation's error
+where view 2's own vertical agrees with view 1's through it (within `room.gravity.AGREE_DEG`) and where not.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from plana3r_core.room.frame import CAMERA_UP
+from plana3r_core.room.gravity import AGREE_DEG
 
 PRODUCT = "lines (product)"
 ROWS = (
@@ -89,6 +91,10 @@ def gravity_row(recon, pair) -> dict | None:
     row["found"] = {name: up is not None for name, up in found.items()}
     row["source"], row["confidence"], row["n_segments"] = g.source, float(g.confidence), int(g.n_segments)
     row["ms"] = float(recon.timings_ms.get("gravity", float("nan")))
+    if len(recon.views) == 2:  # the vanishing points as a check of the relative rotation
+        R = recon.views[1].T_1_from_k[:3, :3].T @ pair.T_1_from_2[:3, :3]
+        row["rotation_error_deg"] = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+        row["view_vertical_deg"] = g.extras.get("view_vertical_deg", {}).get(1)
     return row
 
 
@@ -103,6 +109,15 @@ def gravity_summary(rows: list[dict]) -> dict:
     out["sources"] = {s: sum(r["source"] == s for r in rows) for s in ("lines", "floor", "network", "none")}
     out["found"] = {k: sum(r["found"][k] for r in rows) for k in rows[0]["found"]} if rows else {}
     out["gravity_ms_median"] = float(np.median([r["ms"] for r in rows])) if rows else float("nan")
+    check = [
+        (r["view_vertical_deg"], r["rotation_error_deg"])
+        for r in rows
+        if r.get("view_vertical_deg") is not None
+    ]
+    for name, sel in (("agree", lambda a: a <= AGREE_DEG), ("disagree", lambda a: a > AGREE_DEG)):
+        e = np.array([err for a, err in check if sel(a)] or [np.nan], float)
+        out[f"rotation_{name}"] = {"n": int(np.isfinite(e).sum()), "median": float(np.median(e)),
+                                   "p90": float(np.percentile(e, 90))}  # fmt: skip
     return out
 
 
@@ -125,9 +140,16 @@ def format_gravity_table(result: dict) -> str:
             lines.append([name, s["n"], _fmt(s["median"], 1), _fmt(s["p90"], 1), f"{s['within_2']:.0%}",
                           f"{s['within_5']:.0%}", found])  # fmt: skip
         src = ", ".join(f"{k} {v}" for k, v in gs["sources"].items())
+        rot = "; ".join(
+            f"pose rotation error where view 2's own vertical {k}s with view 1's: median "
+            f"{_fmt(gs[f'rotation_{k}']['median'], 2)}°, p90 {_fmt(gs[f'rotation_{k}']['p90'], 1)}° "
+            f"({gs[f'rotation_{k}']['n']} pairs)"
+            for k in ("agree", "disagree")
+            if f"rotation_{k}" in gs
+        )
         title = (f"**{result['name']}** gravity, {method}: {gs['pairs']} pairs with a true horizontal "
                  f"surface; product sources: {src}; gravity step {gs['gravity_ms_median']:.0f} ms/pair "
-                 "(median)")  # fmt: skip
+                 f"(median); {rot}")  # fmt: skip
         cols = ["up from", "pairs", "median (°)", "p90 (°)", "within 2°", "within 5°", "found"]
         blocks.append(_markdown(title, cols, lines))
     return "\n\n".join(blocks)
