@@ -5,7 +5,8 @@ Per pair (view 1), from the reconstruction and the pair's true depth:
 * **planes**: RI, VOI, SC over the pixels of the ground-truth planes (`metrics.segmentation`), and plane
   recall by depth at 0–0.6 m (`metrics.plane_recall.plane_recall_depth`: IoU > 0.5 and the mean depth error
   of the plane's pixels under the threshold; predicted depth = the plane depth of each labelled pixel, the
-  rendered depth elsewhere).  Ground-truth planes: `gt_planes` (a multi-plane RANSAC on the true depth);
+  rendered depth elsewhere; also with the prediction median-scaled to the truth).  Ground-truth planes:
+  `evaluation.gt_planes` (a multi-plane RANSAC on the true depth);
 * **floor**: the true floor (`evaluation.floor.gt_floor`), the plane instances covering >= 5 % of it, the
   floor instance's normal error (the instance of kind floor, else the largest one on the true floor), and
   whether the floor the room stage found (kind floor) is the real one (>= half of its view-1 pixels on it).
@@ -92,17 +93,11 @@ def plane_numbers(recon, gt_labels: np.ndarray, gt_depth: np.ndarray) -> dict:
 
 
 def gt_plane_labels(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """True plane labels of a view (0 = none), full resolution: `data.planefit.fit_planes` (sequential
-    RANSAC with region growing, its documented thresholds) on every 2nd pixel, labels repeated back."""
-    from plana3r_core.data.planefit import fit_planes
+    """True plane labels of a view (0 = none), full resolution: `evaluation.gt_planes.gt_planes` (multi-plane
+    RANSAC with region growing on the true depth, its named parameters)."""
+    from plana3r_core.evaluation.gt_planes import gt_planes
 
-    step = 2
-    d = np.nan_to_num(np.asarray(depth, np.float64)[::step, ::step], nan=0.0)
-    Ks = np.asarray(K, np.float64).copy()
-    Ks[:2] /= step
-    lab = fit_planes(d, Ks).labels
-    H, W = depth.shape
-    return np.repeat(np.repeat(lab, step, 0), step, 1)[:H, :W]
+    return gt_planes(depth, K).labels.astype(np.int64)
 
 
 def summarise(rows: list[dict]) -> dict:
