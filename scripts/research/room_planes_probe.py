@@ -83,6 +83,41 @@ def cache(args) -> None:
                 log.info("%s %s %.1f s", s.name, p.name, time.perf_counter() - t0)
 
 
+def add_gravity(args) -> None:
+    """The pipeline's gravity step (`pipeline._gravity`: room.lines + room.gravity) on each cached pair, for
+    caches written before that step existed: both photos' segments through their K, the views' rotations,
+    the cached floor cue and primitives."""
+    from plana3r_core.evaluation.pairs import resolve
+    from plana3r_core.room.gravity import GravityInputs, estimate_gravity
+    from plana3r_core.room.lines import detect_segments
+
+    docs = {}
+    for path in sorted(Path(args.cache).glob("*.pkl")):
+        doc = pickle.loads(path.read_bytes())
+        if args.force or doc.get("gravity") is None:
+            docs[(doc["set"], doc["pair"])] = (path, doc)
+    for spec, n in SPECS:
+        for s in resolve(spec, None, n, 0):
+            for p in s:
+                if (s.name, p.name) not in docs:
+                    continue
+                path, doc = docs[(s.name, p.name)]
+                Ks = [v["K"] for v in doc["views"]]
+                segments = [detect_segments(im, K) for im, K in zip(p.images, Ks, strict=True)]
+                prims, fl = doc["primitives"], doc["floor"]
+                inputs = GravityInputs(
+                    segments,
+                    [np.asarray(v["T"])[:3, :3] for v in doc["views"]],
+                    floor_normal=None if fl is None else np.asarray(fl.normal, np.float64),
+                    floor_height_m=None if fl is None else float(fl.height_m),
+                    network_normals=prims.normals.double().numpy(),
+                    network_areas=(4 * prims.radii[:, 0] * prims.radii[:, 1]).double().numpy(),
+                )
+                doc["gravity"] = estimate_gravity(inputs)
+                path.write_bytes(pickle.dumps(doc))
+                log.info("%s %s gravity %s", s.name, p.name, doc["gravity"].source)
+
+
 def _recon(doc, prims, gravity):
     from plana3r_core.reconstruction import Reconstruction, ViewResult
     from plana3r_core.render import render_primitives
@@ -331,6 +366,9 @@ def main() -> None:
     c = sub.add_parser("cache")
     c.add_argument("--out", required=True)
     c.add_argument("--limit", type=int, default=0, help="pairs per set (0: all)")
+    gr = sub.add_parser("gravity")
+    gr.add_argument("--cache", required=True)
+    gr.add_argument("--force", action="store_true")
     v = sub.add_parser("variants")
     v.add_argument("--cache", required=True)
     v.add_argument("--gravity", default="product", choices=["product", "truth"])
@@ -338,7 +376,7 @@ def main() -> None:
     v.add_argument("--json", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    (cache if args.cmd == "cache" else variants)(args)
+    {"cache": cache, "gravity": add_gravity, "variants": variants}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -135,3 +135,30 @@ def test_no_gravity_snaps_nothing_and_names_no_floor() -> None:
     rec = build_planes(reconstruction(sc.prims, g), OPTS, backend="reference")
     assert {p.kind for p in rec.planes} == {"other"}
     assert g.floor_height_m is None
+
+
+def test_the_pipeline_step_snaps_every_view_with_the_scene_gravity() -> None:
+    from types import SimpleNamespace
+
+    import torch
+
+    from plana3r_core.pipeline import _snap, _Stages
+
+    sc = scene(pitch_deg=25, roll_deg=8, yaw_deg=10)
+    g = sc.gravity()
+    half = len(sc.prims) // 2
+    views = [sc.prims.select(torch.arange(half)), sc.prims.select(torch.arange(half, len(sc.prims)))]
+    on = ReconstructOptions(snap={"enabled": True, "angle_deg": 20.0})
+    run = SimpleNamespace(
+        options=on, gravity=g, view_prims=list(views), stages=_Stages(None, torch.device("cpu"))
+    )
+    _snap(run)
+    floor = np.isin(sc.source, [k for k, r in enumerate(sc.rects) if r.kind == "floor"])
+    N = torch.cat([p.normals for p in run.view_prims]).double().numpy()
+    near = np.abs(sc.prims.normals.double().numpy() @ sc.up) >= np.cos(np.radians(20))
+    assert (near & floor).sum() > 0.8 * floor.sum()
+    np.testing.assert_allclose(N[near & floor] @ sc.up, 1.0, atol=1e-5)
+    assert g.extras["snap"]["horizontal"] == near.sum() and "snap" in run.stages.timings_ms
+    run_off = SimpleNamespace(options=OPTS, gravity=g, view_prims=list(views), stages=run.stages)
+    _snap(run_off)  # off by default: the primitives are the network's
+    assert run_off.view_prims[0] is views[0]
