@@ -38,7 +38,12 @@ def _room_kinds(recon: Reconstruction, options: ReconstructOptions, merged):
     fl = find_floor(merged.planes, g)
     if fl is not None and options.merge.floor:
         on = floor_members(recon.primitives, np.asarray(fl.normal, np.float64), float(fl.offset))
-        merged = merge_primitives(recon.primitives, options.merge, on)
+        ids = np.unique(merged.primitive_plane[on])
+        if len(ids) > 1 or (ids == 0).any():  # the floor in pieces (or pieces left out): merge them into one
+            merged = merge_primitives(recon.primitives, options.merge, on)
+        else:
+            for p in merged.planes:
+                p.floor = p.id == fl.id
     assign_kinds(merged.planes, g)
     return merged
 

@@ -122,8 +122,8 @@ def _recon(doc, prims, gravity):
     from plana3r_core.reconstruction import Reconstruction, ViewResult
     from plana3r_core.render import render_primitives
 
-    views = []
-    for k, v in enumerate(doc["views"]):
+    views = []  # view 1 only: every metric is of view 1 (the merge sees every view's primitives)
+    for k, v in enumerate(doc["views"][:1]):
         own = prims.select(prims.view == k)
         T_cam_from_1 = torch.from_numpy(np.linalg.inv(v["T"])).to(own.centers)
         r = render_primitives(
