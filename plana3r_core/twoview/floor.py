@@ -60,7 +60,6 @@ MIN_AREA_RATIO = 0.3  # planes detector: plane area >= this * height^2
 FRACTION_REF = 0.3  # confidence 1 from this inlier fraction on
 RESIDUAL_REF = 0.03  # relative residual at which the confidence drops to 1/e
 UP = np.array([0.0, -1.0, 0.0])  # camera 1's up axis (OpenCV, y down)
-GRAVITY_TOL_DEG = 10.0  # floor normal within this of gravity's up (the lines'), when gravity is known
 
 
 @dataclass
@@ -91,8 +90,8 @@ class FloorCue:
         return out
 
 
-def _upright(n: np.ndarray, up: np.ndarray = UP, tol_deg: float = UPRIGHT_TOL_DEG) -> np.ndarray:
-    return n @ up >= np.cos(np.radians(tol_deg))
+def _upright(n: np.ndarray) -> np.ndarray:
+    return n @ UP >= np.cos(np.radians(UPRIGHT_TOL_DEG))
 
 
 def _fit(P: np.ndarray) -> tuple[np.ndarray, float]:
@@ -118,16 +117,10 @@ def _extent(P: np.ndarray, n: np.ndarray) -> float:
     return float(hi - lo)
 
 
-def floor_from_points(
-    X: np.ndarray | None, seed: int = 0, up: np.ndarray | None = None, tol_deg: float = UPRIGHT_TOL_DEG
-) -> FloorCue | None:
-    """The floor among triangulated points X [M, 3] (camera 1, current scale); None when there is none.
-
-    up: the up direction the floor's normal must lie within `tol_deg` of (camera 1 frame; default the camera's
-    own -y, `UP`); the pipeline passes gravity's up (the lines') with `GRAVITY_TOL_DEG`."""
+def floor_from_points(X: np.ndarray | None, seed: int = 0) -> FloorCue | None:
+    """The floor among triangulated points X [M, 3] (camera 1, current scale); None when there is none."""
     if X is None or len(X) < MIN_INLIERS:
         return None
-    up = UP if up is None else np.asarray(up, np.float64) / np.linalg.norm(up)
     X = np.asarray(X, np.float64)
     M = len(X)
     tol = DIST_ABS + DIST_REL * np.abs(X[:, 2])
@@ -145,8 +138,8 @@ def floor_from_points(
         ok = norm > 1e-12
         N = N[ok] / norm[ok, None]
         A = A[ok]
-        N *= np.sign(N @ up + 1e-12)[:, None]  # up-facing
-        keep = _upright(N, up, tol_deg)
+        N *= np.sign(N @ UP + 1e-12)[:, None]  # up-facing
+        keep = _upright(N)
         if not keep.any():
             break
         N, A = N[keep], A[keep]
@@ -169,7 +162,7 @@ def floor_from_points(
             if len(sel) >= MIN_INLIERS:
                 n, h = _fit(X[sel])
         free[inl] = False
-        if len(inl) < MIN_INLIERS or not _upright(n[None], up, tol_deg)[0] or h <= 0 or n @ up <= 0:
+        if len(inl) < MIN_INLIERS or not _upright(n[None])[0] or h <= 0 or n @ UP <= 0:
             continue
         frac = len(inl) / M
         beyond = float(np.mean(X @ n + h < -tol))  # points seen through the plane: not the lowest surface
@@ -190,16 +183,12 @@ def floor_from_points(
     return best_cue
 
 
-def floor_from_planes(
-    planes, up: np.ndarray | None = None, tol_deg: float = UPRIGHT_TOL_DEG
-) -> FloorCue | None:
-    """The floor among merged plane instances (`planes.merge.PlaneInstance`, camera-1 frame); `up`,
-    `tol_deg` as `floor_from_points`."""
-    up = UP if up is None else np.asarray(up, np.float64) / np.linalg.norm(up)
+def floor_from_planes(planes) -> FloorCue | None:
+    """The floor among merged plane instances (`planes.merge.PlaneInstance`, camera-1 frame)."""
     found = []
     for p in planes:
         n, h = np.asarray(p.normal, np.float64), float(p.offset)
-        if h <= 0 or not _upright(n[None], up, tol_deg)[0] or p.area_m2 < MIN_AREA_RATIO * h * h:
+        if h <= 0 or not _upright(n[None])[0] or p.area_m2 < MIN_AREA_RATIO * h * h:
             continue
         ext = _extent(np.asarray(p.boundary, np.float64), n) if len(p.boundary) >= 3 else 0.0
         if ext < MIN_EXTENT_RATIO * h:
