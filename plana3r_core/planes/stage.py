@@ -25,39 +25,55 @@ log = logging.getLogger(__name__)
 Progress = Callable[[str, float], None]
 
 
-def _room_kinds(recon: Reconstruction, options: ReconstructOptions, merged):
-    """Plane kinds along the scene's gravity (room.kinds): the floor (the lowest large horizontal plane) and,
-    with `merge.floor`, every primitive on it merged into that one instance (the primitives re-merged with the
-    floor found along gravity in place of the photos'); sets `recon.gravity.floor_height_m`."""
-    from plana3r_core.room.kinds import assign_kinds, find_floor
-
+def _decided(recon: Reconstruction):
+    """The scene's gravity when the photos decided it (None: no gravity step, or source "none")."""
     g = recon.gravity
-    if g is None or g.source == "none":
-        assign_kinds(merged.planes, None)
-        return merged
-    fl = find_floor(merged.planes, g)
-    if fl is not None and options.merge.floor:
-        on = floor_members(recon.primitives, np.asarray(fl.normal, np.float64), float(fl.offset))
-        ids = np.unique(merged.primitive_plane[on])
-        if len(ids) > 1 or (ids == 0).any():  # the floor in pieces (or pieces left out): merge them into one
-            merged = merge_primitives(recon.primitives, options.merge, on)
-        else:
-            for p in merged.planes:
-                p.floor = p.id == fl.id
-    assign_kinds(merged.planes, g)
-    return merged
+    return None if g is None or g.source == "none" else g
+
+
+def _floor_along_gravity(recon: Reconstruction, options: ReconstructOptions, merged):
+    """One floor instance along gravity (room.kinds.find_floor: the lowest large horizontal plane that some
+    view shows): with `merge.floor`, when the primitives on its plane are spread over several instances (or
+    some are in none), the primitives merged again with that floor in place of the photos'; returns the new
+    merge, or None when nothing changes (the floor instance, if any, is marked `floor`)."""
+    from plana3r_core.room.kinds import find_floor
+
+    fl = find_floor(merged.planes, recon.gravity)
+    if fl is None or not options.merge.floor:
+        return None
+    on = floor_members(recon.primitives, np.asarray(fl.normal, np.float64), float(fl.offset))
+    ids = np.unique(merged.primitive_plane[on])
+    if len(ids) > 1 or (ids == 0).any():  # the floor in pieces (or pieces left out): merge them into one
+        return merge_primitives(recon.primitives, options.merge, on)
+    for p in merged.planes:
+        p.floor = p.id == fl.id
+    return None
+
+
+def _segment(recon: Reconstruction, merged, options: ReconstructOptions, backend, report) -> None:
+    n = len(recon.views)
+    for k, view in enumerate(recon.views):
+        seg = segment_view(view, merged, options.min_mask_px, backend=backend)
+        view.labels, view.plane_depth, view.plane_normal = seg.labels, seg.depth, seg.normal
+        for plane in merged.planes:
+            plane.pixel_counts[view.index] = seg.pixel_counts.get(plane.id, 0)
+        report("segment", (k + 1) / max(n, 1))
 
 
 def build_planes(
     recon: Reconstruction, options: ReconstructOptions, progress: Progress | None = None, *,
     backend: str | None = None,
 ) -> Reconstruction:  # fmt: skip
-    """Merge `recon.primitives` (frame 0) into plane instances and segment every view (in place; returned).
+    """Merge `recon.primitives` (frame 0) into plane instances, segment every view and give each plane its
+    kind along the scene's gravity (room.kinds; in place; returned).  With a decided gravity, a floor in
+    pieces is merged into one instance and the views are segmented again.
 
     `backend` is the renderer backend of the id renders, as `plana3r_core.pipeline.reconstruct`'s
     `render_backend`: None = the compiled op (a loud error if it cannot be built, never a silent slow
     fallback), "reference" = the PyTorch reference.
     """
+    from plana3r_core.room.kinds import assign_kinds
+
     report = progress or (lambda stage, fraction: None)
     if recon.primitives.frame != 0:
         raise ValueError(f"primitives must be in camera 1's frame (frame 0), not {recon.primitives.frame}")
@@ -68,24 +84,25 @@ def build_planes(
     if recon.floor is not None and options.merge.floor:  # the floor found in the photos: one instance
         floor = floor_members(recon.primitives, recon.floor.normal, recon.floor.height_m)
     merged = merge_primitives(recon.primitives, options.merge, floor)
-    merged = _room_kinds(recon, options, merged)
+    report("merge", 1.0)
+    t1 = time.perf_counter()
+    report("segment", 0.0)
+    _segment(recon, merged, options, backend, report)
+    t2 = time.perf_counter()
+    gravity = _decided(recon)
+    if gravity is not None:
+        again = _floor_along_gravity(recon, options, merged)
+        if again is not None:  # the floor's pieces as one instance: segment again
+            merged = again
+            t3 = time.perf_counter()
+            _segment(recon, merged, options, backend, report)
+            t1, t2 = t1 + (t3 - t2), time.perf_counter()
+    assign_kinds(merged.planes, gravity)
     if recon.floor is not None:
         recon.floor.plane_id = next((p.id for p in merged.planes if p.floor), None)
     recon.planes = merged.planes
     recon.primitive_plane = merged.primitive_plane
     recon.plane_primitives = merged.flattened
-    report("merge", 1.0)
-    t1 = time.perf_counter()
-
-    report("segment", 0.0)
-    n = len(recon.views)
-    for k, view in enumerate(recon.views):
-        seg = segment_view(view, merged, options.min_mask_px, backend=backend)
-        view.labels, view.plane_depth, view.plane_normal = seg.labels, seg.depth, seg.normal
-        for plane in merged.planes:
-            plane.pixel_counts[view.index] = seg.pixel_counts.get(plane.id, 0)
-        report("segment", (k + 1) / max(n, 1))
-    t2 = time.perf_counter()
     recon.timings_ms["merge"] = (t1 - t0) * 1e3
     recon.timings_ms["segment"] = (t2 - t1) * 1e3
     log.info(

@@ -7,11 +7,12 @@ camera 1 `offset / (n·up)` is camera 1's height above it.
 * **horizontal**: the normal within `HORIZONTAL_DEG` of ±up; **vertical**: within `VERTICAL_DEG` of
   horizontal (|n·up| <= sin).  With snapping on (room.snap) the normals of the room's planes are exactly on
   the axes; without it these tolerances decide.
-* **floor**: the *lowest* large up-facing horizontal plane below camera 1: its area at least
+* **floor**: the *lowest* large up-facing horizontal plane below camera 1 that some view shows (pixels in
+  the segmentation: a plane hidden behind others in every view is not the floor): its area at least
   `FLOOR_AREA_RATIO` × height² (the planes detector's rule of twoview.floor), the largest height wins, so a
   desk or a table top seen together with the floor is not the floor (it is higher).  One instance: the plane
-  stage merges the primitives on that plane into it (`planes.merge.floor_members`) before the kinds are
-  given.
+  stage merges the primitives on that plane into it (`planes.merge.floor_members`) and segments the views
+  again before the kinds are given.
   A close-up of a desk with no floor in view makes the desk the floor: nothing in one plane says otherwise.
 * **ceiling**: a down-facing horizontal plane above camera 1 of at least `FLOOR_AREA_RATIO` × height².
 * **wall**: a vertical plane whose extent along up is at least `WALL_EXTENT_RATIO` × the camera height (the
@@ -61,13 +62,15 @@ def _orientation(planes, up: np.ndarray) -> Orientation:
 
 def find_floor(planes, gravity: Gravity):
     """The floor instance among `planes` (merge.PlaneInstance): the lowest large up-facing horizontal plane
-    below camera 1; None when there is none."""
+    below camera 1 that some view shows (once the views are segmented, `pixel_counts`); None when none."""
     if not planes:
         return None
     o = _orientation(planes, _up(gravity))
     best, best_h = None, -np.inf
     for p, c, h in zip(planes, o.cos_up, o.height, strict=True):
         if c < np.cos(np.radians(HORIZONTAL_DEG)) or not h > 0 or p.area_m2 < FLOOR_AREA_RATIO * h * h:
+            continue
+        if p.pixel_counts and not any(p.pixel_counts.values()):  # segmented, and no view shows it
             continue
         if h > best_h:
             best, best_h = p, h
