@@ -174,9 +174,8 @@ def run(args: argparse.Namespace) -> int:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
                          options=options, floor_rows=args.floor_prior, intrinsics=intrinsics,
-                         scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None,
-                         gravity_rows=args.gravity, snaps=snaps,
-                         partial=_partial_writer(args.json))  # fmt: skip
+                         scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None, snaps=snaps,
+                         gravity_rows=args.gravity, partial=_partial_writer(args.json))  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         for wanted, table in ((args.floor_prior, format_floor_table), (intrinsics, format_focal_table),

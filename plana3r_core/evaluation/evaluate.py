@@ -186,8 +186,8 @@ def evaluate_set(
     intrinsics: list[str] | None = None,
     scale_hints: list[str] | None = None,
     depth_shapes: list[str] | None = None,
-    gravity_rows: bool = False,
     snaps: list[str] | None = None,
+    gravity_rows: bool = False,
     partial=None,
 ) -> dict:
     """Evaluate `model` (in each (pose, refine) mode of `modes`, or with each GT scale hint of `scale_hints`
@@ -196,9 +196,9 @@ def evaluate_set(
     the pair's true K, with the prior instead (`inputs.photo.prior_intrinsics`, intrinsics_source "prior",
     no focal step) and with the prior and the focal length from the matches (docs/twoview.md); None: the
     true K only.  depth_shapes: every row once per options.depth_shape mode (None: `options`' own).
-    gravity_rows: the gravity rows of every row's reconstructions (evaluation.gravity).
     snaps: every row once per snapping mode, "off" / "on" (options.snap.enabled), with the room numbers of
     view 1 (evaluation.room: planes against the true planes, the floor; None: no room rows).
+    gravity_rows: the gravity rows of every row's reconstructions (evaluation.gravity).
     partial(summary) is called every 10 pairs with the summary so far (the baselines'
     constant depth excepted)."""
     from plana3r_core.options import ReconstructOptions
@@ -449,18 +449,18 @@ def _model_pair(
             if labels is None:
                 raise RuntimeError("the pipeline returned no plane labels (planes module missing?)")
             acc.seg.append(segmentation_metrics(labels.astype(np.int64), p.labels[v]))
-    if acc.gravity is not None and recon is not None:
-        from plana3r_core.evaluation.gravity import gravity_row
-
-        if (g := gravity_row(recon, p)) is not None:
-            row["gravity"] = g
-            acc.gravity.append(g)
     if gt_room is not None and recon is not None:
         from plana3r_core.evaluation.room import floor_numbers, plane_numbers
 
         row["room"] = {"floor": floor_numbers(recon, gt_room[0]),
                        "planes": plane_numbers(recon, gt_room[1], p.depth[0])}  # fmt: skip
         acc.room.append(row["room"])
+    if acc.gravity is not None and recon is not None:
+        from plana3r_core.evaluation.gravity import gravity_row
+
+        if (g := gravity_row(recon, p)) is not None:
+            row["gravity"] = g
+            acc.gravity.append(g)
     if gt_fl is not False and recon is not None and p.depth[0] is not None:  # last: it re-merges the planes
         row["floor"] = _floor_row(recon, p, gt_fl, options, render_backend)
         acc.floor.append(row["floor"])
