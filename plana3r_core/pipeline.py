@@ -1,7 +1,7 @@
 """Images in, `Reconstruction` out, as a list of named steps (`reconstruct`):
 
     validate -> focal -> preprocess -> encode -> decode -> heads -> twoview -> bundle -> floor_scale
-    -> scale -> shape -> refine -> render -> planes
+    -> scale -> shape -> refine -> gravity -> snap -> render -> planes
 
 N views are processed as the pairs (0, 1), (1, 2), ..., (N-2, N-1) ("pairwise chaining", as published): each
 pair gives T_i_from_{i+1}, chained into T_1_from_k.  The steps, in the order `reconstruct` runs them:
@@ -28,6 +28,11 @@ pair gives T_i_from_{i+1}, chained into T_1_from_k.  The steps, in the order `re
   along its viewing ray.
 * `refine` optimises the primitives against both photos of every pair whose pose came from the matches, or
   the device's (`options.refine`).
+* `gravity` (`options.gravity`; plana3r_core.room.gravity) finds the vertical and the room's horizontal axes
+  in view 1's frame from every view's LSD line segments, fused through the rotations of T_1_from_k (the floor
+  in the matches and the network's primitives as checks and fall-backs).
+* `snap` (`options.snap`, plana3r_core.room.snap) turns the primitives whose normals lie near a room axis of
+  the scene's gravity onto it, before `render` draws every view's depth from them.
 * `render` draws every view's own primitives into its own camera at the uploaded resolution; then `planes`
   (plana3r_core.planes.stage): merge + segmentation.
 
@@ -127,6 +132,7 @@ class _Run:
     scale: SceneScale = field(default_factory=SceneScale)  # the scene's metric scale (_scale)
     shape: dict = field(default_factory=dict)  # view -> twoview.shape summary (_shape, result.json)
     uploaded_hw: list[tuple[int, int]] = field(default_factory=list)  # (H, W) as uploaded, before bounding
+    gravity: object | None = None  # room.frame.Gravity of the scene (_gravity; None: step off)
 
     @property
     def n(self) -> int:
@@ -566,6 +572,52 @@ def _refine(run: _Run) -> None:
             run.stages.report("twoview", 0.5 + 0.5 * (n + 1) / len(run.pairs))
 
 
+def _gravity(run: _Run) -> None:
+    """Gravity and the room's axes from the photos' lines (options.gravity; plana3r_core.room.gravity): each
+    view's LSD segments through its uploaded K, rotated into view 1 by T_1_from_k; the floor in the matches
+    (pair (0, 1)) and the network's primitives (all views, view 1's frame) are checks and fall-backs."""
+    if not run.options.gravity:
+        return
+    from plana3r_core.room.gravity import GravityInputs, estimate_gravity
+    from plana3r_core.room.lines import detect_segments
+
+    with run.stages.timed("gravity"):
+        segments = [detect_segments(im, run.k_uploaded(k)) for k, im in enumerate(run.images)]
+        prims = Primitives.cat([p for p in run.view_prims if p is not None])
+        fl = run.floor
+        inputs = GravityInputs(
+            segments, [T[:3, :3].double().cpu().numpy() for T in run.T_1_from],
+            floor_normal=None if fl is None else np.asarray(fl.normal, np.float64),
+            floor_height_m=None if fl is None else float(fl.height_m),
+            network_normals=prims.normals.double().cpu().numpy(),
+            network_areas=(4 * prims.radii[:, 0] * prims.radii[:, 1]).double().cpu().numpy(),
+        )  # fmt: skip
+        run.gravity = estimate_gravity(inputs)
+        run.gravity.extras["inputs"] = inputs  # what it was computed from (evaluation, research probes)
+
+
+def _snap(run: _Run) -> None:
+    """Primitives snapped to the room's axes (options.snap; plana3r_core.room.snap, docs/planes.md): every
+    view's primitive whose normal lies within the angle of up or a horizontal room axis of the scene's gravity
+    takes it, turned about its centre (its depth along its ray kept); `_render` then draws the snapped ones.
+    Nothing is snapped without a gravity the photos decided (source "none")."""
+    if not run.options.snap.enabled:
+        return
+    from plana3r_core.room.snap import snap_primitives
+
+    gravity = getattr(run, "gravity", None)
+    with run.stages.timed("snap"):
+        total: dict = {}
+        for k, prims in enumerate(run.view_prims):
+            if prims is None:
+                continue
+            run.view_prims[k], report = snap_primitives(prims, gravity, run.options.snap.angle_deg)
+            for key, v in report.summary().items():
+                total[key] = total.get(key, 0) + v if isinstance(v, int) and not isinstance(v, bool) else v
+    if gravity is not None:
+        gravity.extras["snap"] = total
+
+
 def _render(run: _Run) -> list[ViewResult]:
     """Each view's own primitives into its own camera, at the uploaded resolution."""
     from plana3r_core.render import render_primitives
@@ -658,7 +710,7 @@ def reconstruct(
     run = _Run(images, Ks, sources, model, options, _Stages(progress, param.device), render_backend,
                param.device, param.dtype, uploaded_hw=uploaded_hw)  # fmt: skip
     steps = (_focal, _preprocess, _encode, _decode, _heads, _twoview, _bundle, _floor_scale, _scale, _shape,
-             _refine)  # fmt: skip
+             _refine, _gravity, _snap)  # fmt: skip
     for step in steps:
         step(run)
     recon = Reconstruction(
@@ -669,6 +721,7 @@ def reconstruct(
         floor=run.floor,
         floor_scale=run.floor_scale,
         scale=run.scale,
+        gravity=run.gravity,
     )
     recon.bundle = run.bundle.summary() if run.bundle is not None else None
     return build_planes(recon, options, progress, backend=render_backend)

@@ -7,13 +7,17 @@ Pipeline modes: `--pose auto|network|matches` and `--refine/--no-refine` (one mo
 several rows of one run, e.g. `--modes network,matches,auto,auto+refine` (docs/twoview.md, docs/quality.md).
 `--floor-prior`: every row with the floor prior off and on, plus the floor table (floors found and real,
 floor instances before / after the floor merge; docs/quality.md, "Run 9, 2026-12-21: the floor").
+`--gravity`: the gravity table (the angle of the up from the lines, its variants, the floor in the matches,
+the network and the camera held upright to view 1's true floor normal; plana3r_core.evaluation.gravity).
 `--intrinsics true,prior,matches`: rows per mode with the true K, the prior instead of it, and the prior with
 the focal length from the matches (focal-length error and pose error).
 
 `--scale-hint none,baseline,known-distance,poses`: one row per metric scale hint taken from the ground truth
 (evaluation/scale_hints.py; docs/quality.md "known scale"), with the view-1 median-aligned AbsRel beside the
 raw one; `--json PATH` also gets PATH.partial every 10 pairs.  `--depth-shape hint|always|off`: the
-depth-shape step from the matches (options.depth_shape; docs/quality.md "Run 10, 2026-12-22").
+depth-shape step from the matches (options.depth_shape; docs/quality.md "Run 10, 2026-12-22").  `--snap
+off,on`: every row with snapping to the room's axes off and on, and the room table (view 1's planes against
+true planes fitted to the depth, the floor; docs/runs/2026-12-25-room-planes.md).
 
 --data may be given several times: `synthetic[:N]` (held-out synthetic pairs), a source folder with
 pairs_index.json, the real-data root (its demon_tum_rgbd, hololens_dvmvs, tum_fr3_long_office sources), or one
@@ -49,10 +53,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "always or off; several, comma-separated (e.g. off,always), give every row once per mode",
     )
     a(
+        "--snap",
+        default=None,
+        help="rows with snapping to the room's axes off and on (options.snap.enabled), comma-separated: "
+        "off,on; with the room table (view 1's planes against the true planes: RI, VOI, SC, plane recall; "
+        "the floor)",
+    )
+    a(
         "--floor-prior",
         action="store_true",
         help="every row twice, floor prior off and on, plus the floor table (found / real floors, floor "
         "instances before and after the floor merge; docs/quality.md)",
+    )
+    a(
+        "--gravity",
+        action="store_true",
+        help="the gravity table: angle to view 1's true floor normal of the lines' up and its variants, "
+        "the floor in the matches, the network and the camera held upright (evaluation/gravity.py)",
     )
     a(
         "--intrinsics",
@@ -118,8 +135,10 @@ def run(args: argparse.Namespace) -> int:
         format_focal_table,
         format_hint_table,
         format_pose_table,
+        format_room_table,
         format_table,
     )
+    from plana3r_core.evaluation.gravity import format_gravity_table
     from plana3r_core.evaluation.pairs import resolve
     from plana3r_core.evaluation.scale_hints import parse_hints
     from plana3r_core.model import get_config, load_model
@@ -134,6 +153,9 @@ def run(args: argparse.Namespace) -> int:
         if hints and modes:
             raise ValueError("--scale-hint and --modes: give one of them (the hints use --pose/--refine)")
         shapes = [t.strip() for t in args.depth_shape.split(",") if t.strip()]
+        snaps = [t.strip() for t in args.snap.split(",") if t.strip()] if args.snap else None
+        if snaps and any(m not in ("off", "on") for m in snaps):
+            raise ValueError(f"--snap: {args.snap!r} is not a comma-separated list of off, on")
         options = ReconstructOptions(model=args.model, pose=args.pose, refine=args.refine,
                                      depth_shape=shapes[0])  # fmt: skip
         cfg = get_config(args.model)
@@ -152,12 +174,13 @@ def run(args: argparse.Namespace) -> int:
         log.info("evaluating %s on %s", args.model, s.description)
         r = evaluate_set(model, s, render_backend=backend, with_baselines=not args.no_baselines, modes=modes,
                          options=options, floor_rows=args.floor_prior, intrinsics=intrinsics,
-                         scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None,
-                         partial=_partial_writer(args.json))  # fmt: skip
+                         scale_hints=hints, depth_shapes=shapes if len(shapes) > 1 else None, snaps=snaps,
+                         gravity_rows=args.gravity, partial=_partial_writer(args.json))  # fmt: skip
         results.append(r)
         sys.stdout.write(format_table(r) + "\n\n" + format_pose_table(r) + "\n\n")
         for wanted, table in ((args.floor_prior, format_floor_table), (intrinsics, format_focal_table),
-                              (hints, format_hint_table)):  # fmt: skip
+                              (hints, format_hint_table), (args.gravity, format_gravity_table),
+                              (snaps, format_room_table)):  # fmt: skip
             if wanted:
                 sys.stdout.write(table(r) + "\n\n")
         sys.stdout.flush()

@@ -242,6 +242,27 @@ class ViewSummary(_Model):
         return q
 
 
+class PlaneDimensionsSummary(_Model):
+    """A plane's size in the gravity frame (room.layout.plane_dimensions)."""
+
+    width_m: float = Field(
+        ge=0, description="horizontal extent: along a wall; a horizontal plane's long side"
+    )
+    height_m: float = Field(ge=0, description="vertical extent (about 0 for a horizontal plane)")
+    depth_m: float | None = Field(None, ge=0, description="a horizontal plane's short side (null otherwise)")
+    area_m2: float = Field(ge=0, description="area of the plane (= planes[i].area_m2)")
+    kind: str = Field(description="floor | ceiling | wall | other (the room stage's label)")
+    orientation: Literal["horizontal", "vertical", "slanted"]
+    frame: Literal["gravity", "camera-upright"] = Field(
+        description="gravity: the scene's gravity frame; camera-upright: no gravity, camera 1 held upright"
+    )
+    confidence: Literal["hint", "network"] = Field(
+        description="hint: a user's baseline, distance or poses set the scale; network: the network's own "
+        "scale, so every length is only as good as it (tens of percent on real photos)"
+    )
+    scale_source: str = Field(description="as the top-level scale_source")
+
+
 class PlaneSummary(_Model):
     id: int = Field(ge=1, description="instance id = the value in labels.png")
     normal: Vec3 = Field(description="unit normal in camera-1 frame, facing the cameras")
@@ -256,6 +277,10 @@ class PlaneSummary(_Model):
     num_primitives: int = Field(ge=1)
     pixel_count: dict[str, int] = Field(description="view index (as a string) -> labelled pixels")
     floor: bool = Field(False, description="this instance is the floor found in the photos (top-level floor)")
+    dimensions: PlaneDimensionsSummary | None = Field(None, description="width, height, area in metres")
+    kind: Literal["floor", "ceiling", "wall", "other"] = Field(
+        "other", description="what the plane is in the room (along gravity): floor, ceiling, wall or other"
+    )
 
     @field_validator("normal")
     @classmethod
@@ -294,6 +319,72 @@ class FloorSummary(_Model):
     support: int = Field(ge=0, description="triangulated inlier matches on the floor")
 
 
+class LayoutWallSummary(_Model):
+    id: int
+    length_m: float = Field(ge=0)
+    height_m: float = Field(ge=0)
+    closed: bool = Field(description="a corner at both ends: seen end to end, the length is the wall's")
+    plane_ids: list[int]
+
+
+class LayoutSummary(_Model):
+    """The floor plan's numbers (the plan itself: layout.json; only with the `floorplan` output)."""
+
+    walls: list[LayoutWallSummary] = Field(default_factory=list)
+    floor_area_m2: float = Field(
+        ge=0, description="inside the walls' outline when they close, else floor seen"
+    )
+    floor_seen_m2: float = Field(ge=0, description="the union of the floor instances on the floor plane")
+    enclosed_area_m2: float | None = Field(None, description="area of the outline of the closed walls")
+    corners: int = Field(ge=0)
+    confidence: Literal["hint", "network"]
+    scale_source: str
+    gravity_source: str
+
+
+class SkippedOutput(_Model):
+    output: str = Field(description="the file that was asked for and not made")
+    reason: str
+
+
+class GravitySummary(_Model):
+    """Gravity and the room's horizontal axes (docs/api.md "Gravity"; plana3r_core.room.gravity)."""
+
+    up: Vec3 = Field(description="unit vector against gravity, in view 1's camera frame")
+    axes: list[Vec3] = Field(
+        default_factory=list,
+        description="0-2 unit horizontal room axes in view 1's camera frame (walls along them), the better "
+        "supported first",
+    )
+    source: Literal["lines", "floor", "network", "none"] = Field(
+        description="lines: the photos' vertical vanishing point; floor: the floor found in the matches; "
+        "network: the network's upward primitives; none: the camera taken as held upright"
+    )
+    confidence: float = Field(ge=0, le=1, description="0..1 (0 for none)")
+    n_segments: int = Field(ge=0, description="line segments supporting the vertical")
+    reason: str = Field(description="why this source (and why not the lines, when they did not decide)")
+    floor_height_m: float | None = Field(
+        None, description="camera 1's height above the floor along up (null: no floor known)"
+    )
+    T_world_from_1: Annotated[list[Row4], Field(min_length=4, max_length=4)] = Field(
+        description="4x4 rigid map camera-1 -> the z-up world: z = up, x = the first axis (else camera 1's x "
+        "made horizontal), the floor at z = 0 where its height is known (else camera 1 at the origin)"
+    )
+
+    @field_validator("up", "T_world_from_1")
+    @classmethod
+    def _check_finite(cls, v: list) -> list:
+        _finite(v)
+        return v
+
+    @field_validator("up")
+    @classmethod
+    def _check_unit(cls, v: list[float]) -> list[float]:
+        if abs(math.sqrt(sum(x * x for x in v)) - 1) > 1e-5:
+            raise ValueError("up must be unit")
+        return v
+
+
 class ResultSummary(_Model):
     """result.json."""
 
@@ -318,6 +409,14 @@ class ResultSummary(_Model):
         None, description="N > 2 views: the N-view bundle adjustment (null for one or two views)"
     )
     floor: FloorSummary | None = Field(None, description="the floor found in the photos, or null")
+    layout: LayoutSummary | None = Field(None, description="the floor plan's numbers (`floorplan` output)")
+    layout_warning: str | None = Field(None, description="what the floor plan lacks and why, or null")
+    skipped_outputs: list[SkippedOutput] = Field(
+        default_factory=list, description="outputs asked for that could not be made, each with its reason"
+    )
+    gravity: GravitySummary | None = Field(
+        None, description="gravity and the room's axes in view 1's frame (null: options.gravity false)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ResultSummary:
