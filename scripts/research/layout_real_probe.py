@@ -9,7 +9,7 @@ Per window: the gravity source, the planes' kinds, the plan's walls and how many
 and the angle of each plan wall's normal to the nearest vertical true plane of view 1 (a true plane whose
 normal is within 20° of horizontal, against view 1's true floor normal), median per window; gravity's up
 against that floor normal; and the same with no hint
-(`--hint none`: the network's scale). Frame selection as scripts/nview_eval.py (`frames`).
+(`--hint none`: the network's scale). Frame selection as scripts/research/nview_eval.py (`frames`).
 """
 
 from __future__ import annotations
