@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 Output = Literal["glb", "glb_textured", "ply", "views", "json", "colmap", "nerfstudio", "pointcloud", "usdz"]
 PoseMode = Literal["auto", "network", "matches"]
 DepthShapeMode = Literal["hint", "always", "off"]
+Frame = Literal["camera", "gravity"]
 
 
 class MergeOptions(BaseModel):
@@ -251,6 +252,13 @@ class ReconstructOptions(BaseModel):
         description="correct each view's depth shape (not only its scale) by its pair's triangulated "
         "matches, a log-depth remap and per-primitive factors: 'hint' (default) when a scale hint made the "
         "matches metric, 'always', or 'off' (docs/twoview.md, 'Depth shape from the matches')",
+    )
+    frame: Frame = Field(
+        "camera",
+        description="the world frame of every export (GLB, USDZ, PLY, COLMAP, nerfstudio): 'camera' (camera "
+        "1's OpenCV frame, default) or 'gravity' (z up, the floor at z = 0 where it is known: the scene's "
+        "gravity T_world_from_1 applied); result.json's poses stay camera 1's (docs/api.md, 'The export "
+        "frame')",
     )
     scale: ScaleHint | None = Field(
         None,

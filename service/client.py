@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from plana3r_core.commands.frame_args import add_frame_argument
 from plana3r_core.commands.scale_args import add_scale_arguments, scale_from_args
 
 MIME = {
@@ -52,6 +53,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--timeout", type=float, default=1800.0, help="give up waiting after this many seconds"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_frame_argument(parser, default=None)  # --frame -> options.frame
     add_scale_arguments(parser)  # --baseline, --known-distance, --poses -> options.scale
 
 
@@ -174,6 +176,8 @@ def _form(args: argparse.Namespace) -> dict[str, str]:
         raise _SubmitError(2, f"plana3r submit: {exc}") from exc
     if args.model:
         options["model"] = args.model
+    if args.frame:
+        options["frame"] = args.frame
     try:
         scale = scale_from_args(args)
     except ValueError as exc:

@@ -9,6 +9,8 @@ result.json count from 0 (view 1's files are in views/0/).
 
 One image is run as the pair (image, image): it gives that view's planes and depth, and no pose.
 
+--frame camera|gravity: the world frame of every export (options.frame; docs/api.md "The export frame").
+
 --baseline METRES, --known-distance X1,Y1,X2,Y2,METRES, --poses FILE: a metric scale hint (options.scale,
 docs/api.md "Known scale"; plana3r_core.commands.scale_args).
 
@@ -32,6 +34,7 @@ from typing import get_args
 
 import numpy as np
 
+from plana3r_core.commands.frame_args import add_frame_argument
 from plana3r_core.commands.scale_args import add_scale_arguments, scale_from_args
 from plana3r_core.inputs.intrinsics import FIELDS, Intrinsics, IntrinsicsError
 from plana3r_core.options import Output
@@ -108,6 +111,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="fuse the network's metric scale with the camera's height above the floor seen in the photos "
         "(off by default: docs/quality.md, 'Run 9, 2026-12-21: the floor')",
     )
+    add_frame_argument(parser)
     add_scale_arguments(parser)
 
 
@@ -180,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
             "refine": args.refine,
             "bundle": args.bundle,
             "floor_prior": args.floor_prior,
+            "frame": args.frame,
         }
         if args.g_th is not None:
             opts["g_th"] = args.g_th

@@ -17,7 +17,9 @@ Files (k = 0-based view index), each written atomically (temporary name, then re
     views/{k}/depth.png         uint16 millimetres from the refitted planes (0 = invalid)
     views/{k}/normal.png        RGB (n + 1)/2·255 of camera-k normals (0 = invalid)
 
-`recon` must have gone through `plana3r_core.planes.stage.build_planes`.
+`recon` must have gone through `plana3r_core.planes.stage.build_planes`.  The 3D files are written in
+the world of `options.frame` (export/frame.py: camera 1's frame, or the z-up gravity frame), each saying
+which; result.json keeps camera 1's frame and records the export frame in `export_frame`.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ def _write(path: Path, data: bytes) -> None:
 def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOptions) -> dict[str, Path]:
     """Write the deliverables selected by `options.outputs` (result.json always) into out_dir."""
     from plana3r_core.export import colmap, glb, images, nerfstudio, ply, pointcloud, summary, usdz
+    from plana3r_core.export.frame import export_frame
 
     out_dir = Path(out_dir)
     missing = [v.index for v in recon.views if v.labels is None or v.plane_depth is None]
@@ -85,22 +88,24 @@ def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOp
         written[name] = path
 
     outputs = set(options.outputs)
+    ef = export_frame(recon, options.frame)  # the world of every 3D export (options.frame)
     tasks: list[tuple[str, Callable[[], bytes]]] = []
     if "glb" in outputs:
-        tasks.append(("scene.glb", lambda: glb.export_glb(recon)))
+        tasks.append(("scene.glb", lambda: glb.export_glb(recon, frame=ef)))
     if "glb_textured" in outputs:
-        tasks.append(("scene_textured.glb", lambda: glb.export_glb(recon, textured=True)))
+        tasks.append(("scene_textured.glb", lambda: glb.export_glb(recon, textured=True, frame=ef)))
     if "ply" in outputs:
-        tasks.append(("primitives.ply", lambda: ply.ply_bytes(recon.primitives, recon.primitive_plane)))
+        tasks.append(("primitives.ply", lambda: ply.ply_bytes(recon.primitives, recon.primitive_plane, ef)))
     # the exports for other tools (docs/api.md, "Exports")
     if "colmap" in outputs:
-        tasks.append(("colmap.zip", lambda: colmap.colmap_zip(recon)))
+        tasks.append(("colmap.zip", lambda: colmap.colmap_zip(recon, ef)))
     if "nerfstudio" in outputs:
-        tasks.append(("nerfstudio.zip", lambda: nerfstudio.nerfstudio_zip(recon)))
+        tasks.append(("nerfstudio.zip", lambda: nerfstudio.nerfstudio_zip(recon, ef)))
     if "pointcloud" in outputs:
-        tasks.append(("pointcloud.ply", lambda: pointcloud.pointcloud_ply(recon)))
+        tasks.append(("pointcloud.ply", lambda: pointcloud.pointcloud_ply(recon, ef)))
     if "usdz" in outputs:
-        tasks.append(("scene.usdz", lambda: usdz.export_usdz(recon, textured="glb_textured" in outputs)))
+        usdz_textured = "glb_textured" in outputs
+        tasks.append(("scene.usdz", lambda: usdz.export_usdz(recon, textured=usdz_textured, frame=ef)))
     if "views" in outputs:
         for v in recon.views:
             base = f"views/{v.index}/"
@@ -118,6 +123,6 @@ def write_artifacts(recon: Reconstruction, out_dir: Path, options: ReconstructOp
             fut.result()
     written = {name: written[name] for name, _ in tasks}  # stable order
     recon.timings_ms["export"] = (time.perf_counter() - t0) * 1e3
-    put("result.json", summary.summary_json(recon))
+    put("result.json", summary.summary_json(recon, ef))
     log.info("wrote %d artifacts to %s in %.0f ms", len(written), out_dir, recon.timings_ms["export"])
     return written

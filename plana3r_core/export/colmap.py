@@ -7,13 +7,17 @@ Layout (opens as it is in `colmap gui` / `colmap model_converter` and nerfstudio
     images/view_01.jpg ...      the photos as reconstructed (the K below is for these pixels), view 1 first
     sparse/0/cameras.bin ...    COLMAP binary model (cameras, images, points3D, rigs, frames)
     sparse/0/cameras.txt ...    the same model in COLMAP's text format, beside it
+    README.txt                  the world frame of this model in words, and world_from_camera1
+    plana3r_frame.json          the same, machine-readable (export/frame.py's `metadata`)
 
 Conventions (docs/api.md, "Exports"):
 - one PINHOLE camera per view, `camera_id = image_id = k + 1`, params fx, fy, cx + 0.5, cy + 0.5: COLMAP puts
   the origin of pixel coordinates at the top-left corner of the image (the centre of the first pixel is
   (0.5, 0.5)); our K has it at the centre of the first pixel;
-- world = camera 1's OpenCV frame (metres); each image's `cam_from_world` = inv(T_1_from_k), stored by COLMAP
-  as the quaternion (qw, qx, qy, qz) and translation of world -> camera;
+- world = camera 1's OpenCV frame (metres), or with options.frame `gravity` the z-up gravity world
+  (T_world_from_1 applied, export/frame.py); each image's `cam_from_world` = inv(T_world_from_k) (camera 1's
+  frame: inv(T_1_from_k)), stored by COLMAP as the quaternion (qw, qx, qy, qz) and translation of
+  world -> camera;
 - points3D: the two-view stage's inlier matches of every adjacent pair
   (`ViewResult.extras["twoview_matches"]`), joined into tracks where a keypoint of view k is matched both to
   view k-1 and to view k+1, re-triangulated (linear, all observations) with the final poses, kept when in
@@ -25,6 +29,7 @@ Conventions (docs/api.md, "Exports"):
 from __future__ import annotations
 
 import io
+import json
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -32,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from plana3r_core.export.frame import ExportFrame, camera_frame
 from plana3r_core.export.images import image_name, write_images
 from plana3r_core.reconstruction import Reconstruction, ViewResult
 
@@ -46,7 +52,7 @@ class Tracks:
     """Matched points across the views, in our conventions (pixel centres at integers, camera 1 frame)."""
 
     keypoints: list[np.ndarray]  # per view [n_k, 2] pixels of its matched keypoints
-    xyz: np.ndarray  # [P, 3] metres, camera 1's OpenCV frame
+    xyz: np.ndarray  # [P, 3] metres, the frame of the views' poses (camera 1's, or the export world)
     rgb: np.ndarray  # [P, 3] uint8
     observations: list[list[tuple[int, int]]]  # per point: (view index, keypoint index in that view)
 
@@ -189,8 +195,24 @@ def build_reconstruction(recon: Reconstruction, tracks: Tracks | None = None):
     return rec
 
 
-def colmap_zip(recon: Reconstruction) -> bytes:
-    """colmap.zip (see the module docstring)."""
+def readme(frame: ExportFrame) -> str:
+    """README.txt of colmap.zip: the world frame of the model (COLMAP's files have no place for it)."""
+    return "\n".join(
+        [
+            "Plana3R COLMAP export (sparse/0: binary and text; images/: the photos the cameras are for).",
+            f"World frame: {frame.label} (options.frame = {frame.name}): {frame.describe()}.",
+            "Each image's cam_from_world maps this world to that camera (COLMAP's OpenCV camera axes).",
+            frame.matrix_comment(),
+            "Machine-readable: plana3r_frame.json. Conventions: docs/api.md, 'Exports for other tools'.",
+            "",
+        ]
+    )
+
+
+def colmap_zip(recon: Reconstruction, frame: ExportFrame | None = None) -> bytes:
+    """colmap.zip (see the module docstring); `recon` in camera 1's frame, written in `frame`'s world."""
+    frame = frame or camera_frame(recon)
+    recon = frame.apply(recon)
     rec = build_reconstruction(recon)
     buf = io.BytesIO()
     with tempfile.TemporaryDirectory(prefix="plana3r-colmap-") as d, zipfile.ZipFile(buf, "w") as zf:
@@ -201,4 +223,7 @@ def colmap_zip(recon: Reconstruction) -> bytes:
             for path in sorted(out.iterdir()):
                 zf.write(path, f"sparse/0/{path.name}", compress_type=zipfile.ZIP_DEFLATED)
         write_images(zf, recon)
+        zf.writestr("README.txt", readme(frame), compress_type=zipfile.ZIP_DEFLATED)
+        meta = json.dumps(frame.metadata(), indent=2, allow_nan=False)
+        zf.writestr("plana3r_frame.json", meta, compress_type=zipfile.ZIP_DEFLATED)
     return buf.getvalue()

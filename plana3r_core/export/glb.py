@@ -8,9 +8,15 @@ Node tree:
     │                         the side the normal faces; COLOR_0 = palette colour; extras = plane params
     └── camera_0 ...          matrix T_1_from_k; child mesh = frustum lines in camera k's frame
 
-Vertices are never re-centred or re-scaled.  `scenes[0].extras` records the frame and pose conventions and
-the per-plane parameters; materials are double-sided (planes are thin).  The textured variant maps each
-plane onto the view where it covers the most pixels (UV = projection into that view, image as texture).
+With `frame` gravity (options.frame, export/frame.py) the vertices and camera matrices are in the z-up
+gravity world instead (T_world_from_1 applied) and the root is `zup_to_gltf` (-90° about x: world z ->
+glTF +y), so the floor is glTF y = 0 where its height is known.
+
+Vertices are never re-centred or re-scaled.  `scenes[0].extras` records the frame (export/frame.py's
+`metadata`: the frame, world_from_camera1, the gravity and its T_world_from_1, which the page's "upright"
+toggle uses), the pose conventions and the per-plane parameters; materials are double-sided (planes are
+thin).  The textured variant maps each plane onto the view where it covers the most pixels (UV =
+projection into that view, image as texture).
 
 The GLB is assembled here (`_GltfBuilder`): the vertices of all planes are computed in one go with numpy
 and written into one binary buffer through a few buffer views (indices, positions, colours, UVs, images);
@@ -29,6 +35,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from plana3r_core.export.frame import ExportFrame, camera_frame
 from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
 from plana3r_core.planes.merge import PlaneInstance
 from plana3r_core.primitives import Primitives
@@ -38,6 +45,7 @@ log = logging.getLogger(__name__)
 
 GLTF_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 ROOT = "opencv_to_gltf"
+ROOTS = {"camera": ROOT, "gravity": "zup_to_gltf"}  # the root node's name per export frame
 FRUSTUM_DEPTH_M = 0.25
 FRUSTUM_RGBA = [0.9, 0.1, 0.1, 1.0]
 TEXTURE_MAX_SIDE = 1024
@@ -96,19 +104,35 @@ def frustum_segments(K: np.ndarray, width: int, height: int, depth: float) -> np
     return np.array(rays + rect)
 
 
-def _scene_extras(recon: Reconstruction) -> dict[str, Any]:
+def _scene_extras(recon: Reconstruction, frame: ExportFrame | None = None) -> dict[str, Any]:
+    """The scene's extras; `recon` in `frame`'s world (ExportFrame.apply)."""
+    frame = frame or camera_frame(recon)
+    meta = frame.metadata()
+    if frame.name == "camera":
+        where = "camera 1's OpenCV frame (x right, y down, z forward)"
+        pose = "camera_k node matrix = T_1_from_k (camera-k -> camera-1, metres)"
+    else:
+        where = "the z-up gravity world (X_world = world_from_camera1 X_camera1)"
+        pose = "camera_k node matrix = T_world_from_k = world_from_camera1 T_1_from_k (camera-k -> world, m)"
     return {
         "generator": "plana3r",
         "model": recon.model,
         "units": "meters",
-        "frame": "camera1_opencv",
-        "frame_note": "vertices are in camera 1's OpenCV frame (x right, y down, z forward); the root node "
-        "opencv_to_gltf rotates them into glTF axes (+y up, -z forward)",
+        **meta,
+        "frame_note": f"vertices are in {where}; the root node {ROOTS[frame.name]} rotates them into glTF "
+        "axes (+y up)" + ("" if frame.name == "camera" else "; " + frame.describe()),
         "gltf_from_opencv": GLTF_FROM_OPENCV.tolist(),
-        "pose_convention": "camera_k node matrix = T_1_from_k (camera-k -> camera-1, metres)",
-        "plane_convention": "normal . X + offset_m = 0 in camera 1's OpenCV frame, normal facing the cameras",
+        "gltf_from_world": _4x4(frame.yup_from_world).tolist(),
+        "pose_convention": pose,
+        "plane_convention": f"normal . X + offset_m = 0 in {where}, normal facing the cameras",
         "planes": [plane_extras(p) for p in recon.planes],
     }
+
+
+def _4x4(R: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
 
 
 class _GltfBuilder:
@@ -205,11 +229,16 @@ def _vec_bounds(a: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return np.minimum.reduceat(a, starts, 0), np.maximum.reduceat(a, starts, 0)
 
 
-def export_glb(recon: Reconstruction, textured: bool = False) -> bytes:
-    """The GLB bytes of a reconstruction (planes must have been built)."""
+def export_glb(recon: Reconstruction, textured: bool = False, frame: ExportFrame | None = None) -> bytes:
+    """The GLB bytes of a reconstruction (planes must have been built), in `frame`'s world (default: camera
+    1's frame)."""
+    frame = frame or camera_frame(recon)
+    recon = frame.apply(recon)
     prims = recon.plane_primitives if recon.plane_primitives is not None else recon.primitives
     b = _GltfBuilder()
-    root = b.node({"name": ROOT, "children": [], "matrix": _column_major(GLTF_FROM_OPENCV)})
+    root = b.node(
+        {"name": ROOTS[frame.name], "children": [], "matrix": _column_major(_4x4(frame.yup_from_world))}
+    )
     nonempty = [p for p in recon.planes if len(p.members)]
     if nonempty:
         _add_plane_meshes(b, root, recon, _plane_vertices(prims, nonempty), textured)
@@ -217,9 +246,9 @@ def export_glb(recon: Reconstruction, textured: bool = False) -> bytes:
         if not len(p.members):  # an instance without members has no geometry: a node with its extras only
             b.child(root, {"name": f"plane_{p.id:03d}", "extras": plane_extras(p)})
     if recon.views:
-        _add_cameras(b, root, recon.views)
+        _add_cameras(b, root, recon.views, "T_1_from_k" if frame.name == "camera" else "T_world_from_k")
     b.tree["scene"] = 0
-    b.tree["scenes"] = [{"nodes": [root], "extras": _scene_extras(recon)}]
+    b.tree["scenes"] = [{"nodes": [root], "extras": _scene_extras(recon, frame)}]
     if not b.tree["nodes"][root]["children"]:
         del b.tree["nodes"][root]["children"]
     data = b.glb()
@@ -342,8 +371,9 @@ def _view_material(b: _GltfBuilder, view: int, image_index: dict[int, int]) -> i
     )
 
 
-def _add_cameras(b: _GltfBuilder, root: int, views: list[ViewResult]) -> None:
-    """One node per camera (matrix T_1_from_k) with its frustum lines as a child mesh node."""
+def _add_cameras(b: _GltfBuilder, root: int, views: list[ViewResult], pose_name: str = "T_1_from_k") -> None:
+    """One node per camera (matrix: its pose in the world, `ViewResult.T_1_from_k` of the scene as moved by
+    ExportFrame.apply) with its frustum lines as a child mesh node."""
     segs = [
         frustum_segments(np.asarray(v.K, float), v.width, v.height, FRUSTUM_DEPTH_M).reshape(-1, 3)
         for v in views
@@ -371,7 +401,7 @@ def _add_cameras(b: _GltfBuilder, root: int, views: list[ViewResult]) -> None:
             "width": view.width,
             "height": view.height,
             "K": np.asarray(view.K, float).tolist(),
-            "T_1_from_k": T.tolist(),
+            pose_name: T.tolist(),
         }
         cam = b.child(root, camera)
         b.child(cam, {"name": f"{name}_frustum", "mesh": mesh})
@@ -398,7 +428,7 @@ def _png(rgb: np.ndarray) -> bytes:
 
 
 def _texture_uv(recon: Reconstruction, k: int, V: np.ndarray) -> np.ndarray:
-    """[N, 2] glTF texture coordinates of vertices V (camera 1 frame) in view k."""
+    """[N, 2] glTF texture coordinates of vertices V (the frame of the views' poses) in view k."""
     view = recon.views[k]
     T_k_from_1 = np.linalg.inv(np.asarray(view.T_1_from_k, float))
     Xk = V @ T_k_from_1[:3, :3].T + T_k_from_1[:3, 3]

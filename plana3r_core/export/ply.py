@@ -1,14 +1,16 @@
 """primitives.ply: every primitive as a rectangle (4 vertices, 2 triangles), binary little-endian.
 
-Coordinates are camera 1's OpenCV frame in metres (no axis flip).  Vertex colour = the palette colour of
-(primitive index + 1), so neighbouring primitives are told apart; faces carry the primitive index, its
-plane instance id (0 = none) and its source view.
+Coordinates are camera 1's OpenCV frame in metres (no axis flip), or with options.frame `gravity` the z-up
+gravity world (export/frame.py); the header's first comment names the frame.  Vertex colour = the palette
+colour of (primitive index + 1), so neighbouring primitives are told apart; faces carry the primitive
+index, its plane instance id (0 = none) and its source view.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from plana3r_core.export.frame import ExportFrame
 from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
 from plana3r_core.planes import palette
 from plana3r_core.primitives import Primitives
@@ -17,7 +19,14 @@ VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("gr
 FACE = np.dtype([("n", "u1"), ("v", "<i4", (3,)), ("primitive", "<i4"), ("plane_id", "<i4"), ("view", "<i4")])
 
 
-def ply_bytes(prims: Primitives, primitive_plane: np.ndarray | None = None) -> bytes:
+def ply_bytes(
+    prims: Primitives, primitive_plane: np.ndarray | None = None, frame: ExportFrame | None = None
+) -> bytes:
+    """`prims` are in camera 1's frame; `frame` (default: that frame) moves them into its world."""
+    comments = ["Plana3R primitives: camera 1 OpenCV frame (x right, y down, z forward), metres"]
+    if frame is not None and frame.name != "camera":
+        prims = frame.move_primitives(prims)
+        comments = [f"Plana3R primitives: {frame.describe()}", frame.matrix_comment()]
     P = len(prims)
     V = rectangle_corners(*rectangle_arrays(prims)).reshape(-1, 3)
     verts = np.zeros(4 * P, VERTEX)
@@ -38,7 +47,7 @@ def ply_bytes(prims: Primitives, primitive_plane: np.ndarray | None = None) -> b
         [
             "ply",
             "format binary_little_endian 1.0",
-            "comment Plana3R primitives: camera 1 OpenCV frame (x right, y down, z forward), metres",
+            *(f"comment {c}" for c in comments),
             "comment each rectangle = 4 vertices (CCW seen from its normal side) + 2 triangles",
             f"element vertex {4 * P}",
             "property float x",

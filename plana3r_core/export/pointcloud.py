@@ -1,7 +1,8 @@
 """pointcloud.ply: every valid depth pixel of every view as a coloured point, binary little-endian.
 
     data = pointcloud_ply(recon)                      # camera 1's OpenCV frame (x right, y down, z forward)
-    data = pointcloud_ply(recon, world_from_1=R)      # another world frame (nerfstudio.zip: +Z up)
+    data = pointcloud_ply(recon, frame)               # the export frame's world (options.frame)
+    data = pointcloud_ply(recon, frame, axes=A)       # then rotated by A (nerfstudio.zip: its +Z-up axes)
 
 The depth is the per-view depth map we deliver (`ViewResult.plane_depth`, `views/{k}/depth.png`: z-depth
 from the refitted planes, 0 = none). A pixel (u, v) of view k with depth z > 0 becomes X_k = z · K_k⁻¹ (u,
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from plana3r_core.export.frame import ExportFrame
 from plana3r_core.reconstruction import Reconstruction, ViewResult
 
 MAX_POINTS = 1_000_000
@@ -77,16 +79,27 @@ def ply_bytes(verts: np.ndarray, comment: str) -> bytes:
 
 
 def pointcloud_ply(
-    recon: Reconstruction, world_from_1: np.ndarray | None = None, max_points: int = MAX_POINTS
+    recon: Reconstruction,
+    frame: ExportFrame | None = None,
+    max_points: int = MAX_POINTS,
+    axes: np.ndarray | None = None,
 ) -> bytes:
-    """pointcloud.ply (see the module docstring); `world_from_1` ([4, 4]) moves the points into another
-    world frame (the comment line names it)."""
+    """pointcloud.ply (see the module docstring): the points in `frame`'s world (default camera 1's frame),
+    then rotated by `axes` ([3, 3], e.g. nerfstudio's +Z-up axes); the comment line names the frame."""
     verts = points(recon, max_points)
-    frame = "camera 1 OpenCV frame (x right, y down, z forward)"
-    if world_from_1 is not None:
-        W = np.asarray(world_from_1, np.float64)
+    where = "camera 1 OpenCV frame (x right, y down, z forward)"
+    W = np.eye(4) if frame is None else np.asarray(frame.world_from_1, np.float64).copy()
+    if axes is not None:
+        W[:3] = np.asarray(axes, np.float64) @ W[:3]
+    if not np.array_equal(W, np.eye(4)):
         X = [verts[c].astype(np.float64) for c in ("x", "y", "z")]
         for i, c in enumerate(("x", "y", "z")):  # elementwise (see view_points)
             verts[c] = W[i, 0] * X[0] + W[i, 1] * X[1] + W[i, 2] * X[2] + W[i, 3]
-        frame = "world = world_from_1 @ camera 1 OpenCV frame, world_from_1 = " + str(W[:3].round(6).tolist())
-    return ply_bytes(verts, f"Plana3R point cloud: {frame}, metres; u v = source pixel of view")
+        where = "world = world_from_1 @ camera 1 OpenCV frame, world_from_1 = " + str(W[:3].round(6).tolist())
+    if frame is not None and frame.name != "camera":
+        where += (
+            f" ({frame.describe().removesuffix(', metres')}"
+            + (", then rotated by axes" if axes is not None else "")
+            + ")"
+        )
+    return ply_bytes(verts, f"Plana3R point cloud: {where}, metres; u v = source pixel of view")

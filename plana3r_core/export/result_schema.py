@@ -294,6 +294,21 @@ class FloorSummary(_Model):
     support: int = Field(ge=0, description="triangulated inlier matches on the floor")
 
 
+class ExportFrameSummary(_Model):
+    """The world of the 3D files of this result (options.frame; export/frame.py, docs/api.md)."""
+
+    frame: Literal["camera", "gravity"] = Field(description="options.frame of the job")
+    label: str = Field(description="camera1_opencv or gravity_z_up: the `frame` every 3D file records")
+    world_from_camera1: list[list[float]] = Field(
+        description="4x4: the files' world from camera 1's OpenCV frame (identity for camera); a pose of "
+        "this result.json in the files' world is world_from_camera1 @ T_1_from_k"
+    )
+    gravity_source: Literal["lines", "floor", "network", "none"] = Field(
+        description="where the upright came from; none: not decided, the camera taken as held upright"
+    )
+    note: str = Field(description="the frame in words")
+
+
 class ResultSummary(_Model):
     """result.json."""
 
@@ -318,6 +333,10 @@ class ResultSummary(_Model):
         None, description="N > 2 views: the N-view bundle adjustment (null for one or two views)"
     )
     floor: FloorSummary | None = Field(None, description="the floor found in the photos, or null")
+    export_frame: ExportFrameSummary | None = Field(
+        None, description="the world of the 3D files (GLB, USDZ, PLY, COLMAP, nerfstudio); this file stays "
+        "in camera 1's frame"
+    )  # fmt: skip
 
     @model_validator(mode="after")
     def _check(self) -> ResultSummary:

@@ -9,6 +9,7 @@ from plana3r_core.export.result_schema import (
     BundleSummary,
     Counts,
     DepthShapeSummary,
+    ExportFrameSummary,
     FloorFusionSummary,
     FloorSummary,
     FocalEstimateSummary,
@@ -26,7 +27,9 @@ def _matrix(a: np.ndarray) -> list[list[float]]:
     return [[float(x) for x in row] for row in np.asarray(a, np.float64)]
 
 
-def build_summary(recon: Reconstruction) -> ResultSummary:
+def build_summary(recon: Reconstruction, frame=None) -> ResultSummary:
+    """result.json of `recon` (camera 1's frame); `frame` (export/frame.py's ExportFrame): the world the 3D
+    files were written in, recorded as `export_frame`."""
     views = []
     for v in recon.views:
         T = np.asarray(v.T_1_from_k, np.float64)
@@ -85,7 +88,14 @@ def build_summary(recon: Reconstruction) -> ResultSummary:
     bundle = BundleSummary(**recon.bundle) if recon.bundle is not None else None
     return ResultSummary(
         model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle,
-        floor=floor, **_scale_fields(recon),
+        floor=floor, export_frame=None if frame is None else _export_frame(frame), **_scale_fields(recon),
+    )  # fmt: skip
+
+
+def _export_frame(frame) -> ExportFrameSummary:
+    return ExportFrameSummary(
+        frame=frame.name, label=frame.label, world_from_camera1=_matrix(frame.world_from_1),
+        gravity_source=frame.gravity.source, note=frame.describe(),
     )  # fmt: skip
 
 
@@ -105,5 +115,5 @@ def _scale_fields(recon: Reconstruction) -> dict:
             "scale_warning": sc.warning if sc is not None else None}  # fmt: skip
 
 
-def summary_json(recon: Reconstruction) -> bytes:
-    return build_summary(recon).model_dump_json(indent=2).encode()
+def summary_json(recon: Reconstruction, frame=None) -> bytes:
+    return build_summary(recon, frame).model_dump_json(indent=2).encode()

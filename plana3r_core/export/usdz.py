@@ -6,8 +6,11 @@
 Written with usd-core (Pixar's `pxr`).  Stage metadata: metersPerUnit = 1 (metres), upAxis = "Y",
 defaultPrim = /Scene (kind "component").  The geometry is scene.glb's (`export/glb.py`: the member
 rectangles snapped onto each instance plane, two triangles each, the same texture view and texture
-coordinates), with the vertices rotated from camera 1's OpenCV frame into Y-up axes by the same proper
-rotation as the GLB's root node (`glb.GLTF_FROM_OPENCV`, 180° about x: x right, y up, z towards camera 1).
+coordinates), with the vertices rotated from the export frame's world into Y-up axes by the same proper
+rotation as the GLB's root node (`ExportFrame.yup_from_world`): for options.frame `camera` 180° about x
+(x right, y up, z towards camera 1), for `gravity` -90° about x from the z-up gravity world (the floor is
+y = 0 where its height is known). The frame is recorded in the layer's customLayerData and /Scene's
+customData (export/frame.py's `metadata`).
 
     /Scene                       Xform; customData: frame and plane conventions
       /Scene/Planes/plane_001    Mesh (doubleSided, displayColor); customData: plane_id, normal, offset_m ...
@@ -26,11 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from plana3r_core.export import glb
+from plana3r_core.export.frame import ExportFrame, camera_frame
 from plana3r_core.export.images import image_name, jpeg_bytes
 from plana3r_core.reconstruction import Reconstruction
-
-USD_FROM_OPENCV = glb.GLTF_FROM_OPENCV
-"""camera 1's OpenCV frame -> the USD stage's Y-up axes (the GLB's root rotation)."""
 
 
 def _material(stage, path: str, colour: tuple[float, float, float] | None, texture: str | None):
@@ -65,10 +66,15 @@ def _material(stage, path: str, colour: tuple[float, float, float] | None, textu
     return mat
 
 
-def build_stage(recon: Reconstruction, folder: Path, textured: bool = False) -> Path:
+def build_stage(
+    recon: Reconstruction, folder: Path, textured: bool = False, frame: ExportFrame | None = None
+) -> Path:
     """Write scene.usdc (and its textures under folder/textures/) into `folder`; the layer's path."""
     from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, Vt
 
+    frame = frame or camera_frame(recon)
+    recon = frame.apply(recon)
+    usd_from_world = frame.yup_from_world
     path = Path(folder) / "scene.usdc"
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -76,15 +82,23 @@ def build_stage(recon: Reconstruction, folder: Path, textured: bool = False) -> 
     root = UsdGeom.Xform.Define(stage, "/Scene")
     stage.SetDefaultPrim(root.GetPrim())
     Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
-    extras = glb._scene_extras(recon)
+    extras = glb._scene_extras(recon, frame)
+    if frame.name == "camera":
+        where = "Y-up: usd = diag(1, -1, -1) @ camera 1 OpenCV (x right, y down, z forward), metres"
+        before = " (camera 1 OpenCV frame, before the rotation)"
+    else:
+        where = "Y-up: usd = [[1,0,0],[0,0,1],[0,-1,0]] @ world, " + frame.describe()
+        before = " (the z-up world, before the rotation)"
     root.GetPrim().SetCustomData(
         {
             "generator": "plana3r",
             "model": recon.model,
-            "frame": "Y-up: usd = diag(1, -1, -1) @ camera 1 OpenCV (x right, y down, z forward), metres",
-            "plane_convention": extras["plane_convention"] + " (camera 1 OpenCV frame, before the rotation)",
+            "frame": where,
+            "frame_option": frame.name,
+            "plane_convention": extras["plane_convention"] + before,
         }
     )
+    stage.GetRootLayer().customLayerData = _layer_data(frame)
     UsdGeom.Scope.Define(stage, "/Scene/Planes")
     UsdGeom.Scope.Define(stage, "/Scene/Looks")
     prims = recon.plane_primitives if recon.plane_primitives is not None else recon.primitives
@@ -96,7 +110,7 @@ def build_stage(recon: Reconstruction, folder: Path, textured: bool = False) -> 
         for k, plane in enumerate(planes):
             V = pv.V[pv.vstart[k] : pv.vstart[k] + 4 * pv.m[k]]
             mesh = UsdGeom.Mesh.Define(stage, f"/Scene/Planes/plane_{plane.id:03d}")
-            P = V @ USD_FROM_OPENCV[:3, :3].T
+            P = V @ usd_from_world.T
             mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(P.astype(np.float32)))
             faces = glb._faces(int(pv.m[k])).astype(np.int32)
             mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
@@ -107,7 +121,7 @@ def build_stage(recon: Reconstruction, folder: Path, textured: bool = False) -> 
             mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
             colour = tuple(c / 255.0 for c in plane.colour)
             mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*colour)]))
-            mesh.GetPrim().SetCustomData(_plane_data(plane))
+            mesh.GetPrim().SetCustomData(_plane_data(plane, frame))
             view = glb.texture_view(plane) if textured else None
             if view is None:
                 key = ("colour", plane.colour)
@@ -133,23 +147,38 @@ def build_stage(recon: Reconstruction, folder: Path, textured: bool = False) -> 
     return path
 
 
-def _plane_data(plane) -> dict:
+def _layer_data(frame: ExportFrame) -> dict:
+    """The frame as the layer's customLayerData (USD dictionaries: no None, matrices as flat lists)."""
+    meta = frame.metadata()
+    out = {}
+    for k, v in meta.items():
+        if v is None:
+            continue
+        if isinstance(v, list) and v and isinstance(v[0], list):
+            v = [float(x) for row in v for x in row]  # row-major 4x4
+            k += "_row_major"
+        out[k] = v
+    return out
+
+
+def _plane_data(plane, frame: ExportFrame) -> dict:
     d = glb.plane_extras(plane)
+    key = "normal_camera1_opencv" if frame.name == "camera" else "normal_world_z_up"
     return {
         "plane_id": int(d["plane_id"]),
-        "normal_camera1_opencv": [float(x) for x in d["normal"]],
+        key: [float(x) for x in d["normal"]],
         "offset_m": float(d["offset_m"]),
         "area_m2": float(d["area_m2"]),
         "num_primitives": int(d["num_primitives"]),
     }
 
 
-def export_usdz(recon: Reconstruction, textured: bool = False) -> bytes:
-    """The USDZ bytes of a reconstruction (planes must have been built)."""
+def export_usdz(recon: Reconstruction, textured: bool = False, frame: ExportFrame | None = None) -> bytes:
+    """The USDZ bytes of a reconstruction (planes must have been built), in `frame`'s world."""
     from pxr import UsdUtils
 
     with tempfile.TemporaryDirectory(prefix="plana3r-usdz-") as d:
-        layer = build_stage(recon, Path(d), textured)
+        layer = build_stage(recon, Path(d), textured, frame)
         out = Path(d) / "scene.usdz"
         if not UsdUtils.CreateNewARKitUsdzPackage(str(layer), str(out)):
             raise RuntimeError("usd-core could not package scene.usdz")
