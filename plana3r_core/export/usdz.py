@@ -148,15 +148,18 @@ def build_stage(
 
 
 def _layer_data(frame: ExportFrame) -> dict:
-    """The frame as the layer's customLayerData (USD dictionaries: no None, matrices as flat lists)."""
-    meta = frame.metadata()
+    """The frame as the layer's customLayerData (USD dictionaries: no None; vectors as double arrays,
+    4x4 matrices flattened row-major under `<name>_row_major`)."""
+    from pxr import Vt
+
     out = {}
-    for k, v in meta.items():
+    for k, v in frame.metadata().items():
         if v is None:
             continue
-        if isinstance(v, list) and v and isinstance(v[0], list):
-            v = [float(x) for row in v for x in row]  # row-major 4x4
-            k += "_row_major"
+        if isinstance(v, list):
+            if v and isinstance(v[0], list):
+                v, k = [x for row in v for x in row], k + "_row_major"
+            v = Vt.DoubleArray([float(x) for x in v])
         out[k] = v
     return out
 
