@@ -7,6 +7,9 @@ import { collectScale, initKnownScale, renderScale, updateScalePhoto } from './s
 const $ = (id) => document.getElementById(id);
 const TERMINAL = new Set(['succeeded', 'failed', 'canceled']);
 const POLL_MS = 700;
+// The 3D view's "upright" toggle starts off: gravity from the photos' lines is not yet proven on every real
+// set (docs/runs/2026-12-25-frames.md). A scene written with options.frame "gravity" opens upright anyway.
+const UPRIGHT_DEFAULT = false;
 const DEFAULT_MODELS = ['tiny'];
 const DEFAULT_FOV_MODELS = ['plana3r-v2'];
 const STAGE_WORDS = {
@@ -31,6 +34,7 @@ const state = {
   result: null,
   pollTimer: null,
   viewer: null, // created on first result (three.js loads lazily)
+  uprightChosen: null, // the upright toggle for this job (null: not chosen yet, the default applies)
   glbCache: new Map(),
 };
 
@@ -54,6 +58,10 @@ async function init() {
   }
   $('show-cameras').addEventListener('change', () => state.viewer?.setCamerasVisible($('show-cameras').checked));
   $('reset-view').addEventListener('click', () => state.viewer?.resetView());
+  $('upright').addEventListener('change', () => {
+    state.uprightChosen = $('upright').checked;
+    showUpright();
+  });
 
   await loadModels();
   $('model').addEventListener('change', onModelChange);
@@ -447,6 +455,7 @@ async function showResult(job) {
     textured: texturedUrl,
   };
   document.querySelector('input[name="colours"][value="segmentation"]').checked = true;
+  state.uprightChosen = null;
   await showScene();
 }
 
@@ -464,6 +473,8 @@ async function showScene() {
     if (!state.glbCache.has(url)) state.glbCache.set(url, await api.getArrayBuffer(url));
     const info = await state.viewer.show(state.glbCache.get(url).slice(0), viewsOf(state.result));
     state.viewer.setCamerasVisible($('show-cameras').checked);
+    if (state.uprightChosen === null) state.uprightChosen = UPRIGHT_DEFAULT || info.frame?.frame === 'gravity';
+    showUpright();
     canvas.dataset.meshes = String(info.meshes);
     canvas.dataset.state = 'ready';
     canvas.dataset.colours = mode;
@@ -471,6 +482,27 @@ async function showScene() {
     canvas.dataset.state = 'error';
     showError(err instanceof api.ApiError ? err : new api.ApiError(`The 3D scene could not be shown: ${err.message}`));
   }
+}
+
+/** Apply the upright toggle to the 3D view (disabled when the GLB does not say its gravity). */
+function showUpright() {
+  const viewer = state.viewer;
+  const box = $('upright');
+  if (!viewer) return;
+  const possible = viewer.canShowUpright();
+  box.disabled = !possible;
+  box.checked = possible && Boolean(state.uprightChosen);
+  const on = viewer.setUpright(box.checked);
+  $('viewer').dataset.upright = String(on);
+  $('frame-note').textContent = frameNote(viewer.frameInfo, on);
+}
+
+function frameNote(info, upright) {
+  if (!info) return 'View 1 is the origin.';
+  if (!upright) return "Camera 1's frame: view 1 is the origin.";
+  const floor = info.floorKnown ? 'the floor at height 0' : 'camera 1 at the origin';
+  if (info.source === 'none') return `Upright (${floor}): gravity not decided, the camera taken as held upright.`;
+  return `Upright (${floor}): gravity from ${info.source} (confidence ${info.confidence.toFixed(2)}).`;
 }
 
 // ---------------------------------------------------------------- recent jobs

@@ -1,8 +1,11 @@
-// The 3D view of a job's scene.glb: orbit controls, plane colours, camera frusta.
+// The 3D view of a job's scene.glb: orbit controls, plane colours, camera frusta, the "upright" toggle.
 //
-// The GLB is metric and in glTF axes (+Y up, -Z forward; camera 1 at the origin), converted from the
-// OpenCV frame of the result JSON by diag(1, -1, -1). The viewer frames the scene for the eye but never
-// moves or scales its vertices.
+// The GLB is metric and in glTF axes (+Y up). Its scene extras say its world (export/frame.py:
+// `world_from_camera1`, the root's `gltf_from_world`) and the scene's gravity (`gravity_T_world_from_1`).
+// The viewer shows it either in camera 1's frame (glTF = diag(1, -1, -1) · camera 1 OpenCV, camera 1 at
+// the origin) or upright (glTF = the z-up gravity world, z -> +Y: the floor level, at y = 0 where its
+// height is known), whichever frame the file was written in: one rigid matrix on a group around the
+// model. It frames the scene for the eye but never scales it.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
@@ -10,6 +13,15 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 const BACKGROUND = 0x1d232a;
 const FRUSTUM_COLOURS = [0xffffff, 0xffc940, 0x4fd1c5, 0xf687b3, 0x90cdf4, 0xc6f68d];
 const CAMERA_NODE = /(^|[_\-\s])(cam|camera|frustum)/i;
+const GLTF_FROM_OPENCV = new THREE.Matrix4().makeScale(1, -1, -1);
+const GLTF_FROM_ZUP = new THREE.Matrix4().set(1, 0, 0, 0, 0, 0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 1);
+
+/** A row-major 4x4 list (the GLB extras' matrices) as a THREE.Matrix4 (null when absent or malformed). */
+function matrix4(rows) {
+  if (!Array.isArray(rows) || rows.length !== 4 || rows.some((r) => !Array.isArray(r) || r.length !== 4)) return null;
+  const flat = rows.flat();
+  return flat.every(Number.isFinite) ? new THREE.Matrix4().set(...flat) : null;
+}
 
 export class SceneViewer {
   constructor(canvas) {
@@ -26,8 +38,15 @@ export class SceneViewer {
     sun.position.set(1, 2, 1.5);
     this.scene.add(sun);
     this.model = null; // the loaded glTF scene
+    this.pivot = new THREE.Group(); // the model, under the matrix of the chosen view (camera or upright)
+    this.pivot.matrixAutoUpdate = false;
+    this.scene.add(this.pivot);
     this.frusta = new THREE.Group(); // camera frusta (from the GLB if it has them, else drawn here)
+    this.frusta.matrixAutoUpdate = false;
     this.scene.add(this.frusta);
+    this.upright = false;
+    this.frameInfo = null; // the GLB's frame and gravity (`frameOf`), null when it says nothing
+    canvas.sceneViewer = this; // for the page's tests (a property, not an attribute)
     this.framed = false;
     new ResizeObserver(() => this.resize()).observe(canvas);
     this.resize();
@@ -50,11 +69,12 @@ export class SceneViewer {
   async show(glbBytes, views) {
     const gltf = await new GLTFLoader().parseAsync(glbBytes, '');
     if (this.model) {
-      this.scene.remove(this.model);
+      this.pivot.remove(this.model);
       disposeTree(this.model);
     }
     this.frusta.clear();
     this.model = gltf.scene;
+    this.frameInfo = frameOf(gltf.scene.userData || {});
     const cameraNodes = [];
     this.model.traverse((node) => {
       if (node !== this.model && CAMERA_NODE.test(node.name || '')) cameraNodes.push(node);
@@ -67,7 +87,8 @@ export class SceneViewer {
         }
       }
     });
-    this.scene.add(this.model);
+    this.pivot.add(this.model);
+    this.applyView();
     if (cameraNodes.length) {
       this.cameraNodes = cameraNodes;
     } else {
@@ -79,7 +100,48 @@ export class SceneViewer {
       this.framed = true;
     }
     this.render();
-    return { meshes: countMeshes(this.model), cameraNodes: cameraNodes.length };
+    return { meshes: countMeshes(this.model), cameraNodes: cameraNodes.length, frame: this.frameInfo };
+  }
+
+  /** Whether the upright view can be shown (the GLB says its frame and the scene's gravity). */
+  canShowUpright() {
+    return Boolean(this.frameInfo);
+  }
+
+  /** Show the scene upright (z-up gravity world as glTF +Y) or in camera 1's frame; re-frames the eye. */
+  setUpright(on) {
+    this.upright = Boolean(on) && this.canShowUpright();
+    this.applyView();
+    if (this.model) this.frame();
+    this.render();
+    return this.upright;
+  }
+
+  /** The pivot's matrix: display = D · inv(world_from_camera1) · inv(gltf_from_world) · (the file's glTF),
+   * D = GLTF_FROM_OPENCV (camera view) or GLTF_FROM_ZUP · T_world_from_1 (upright); the frusta drawn from
+   * result.json (in camera view coordinates) get D · inv(GLTF_FROM_OPENCV). */
+  applyView() {
+    const info = this.frameInfo;
+    if (!info) {
+      this.pivot.matrix.identity();
+      this.frusta.matrix.identity();
+    } else {
+      const D = this.upright ? GLTF_FROM_ZUP.clone().multiply(info.gravity) : GLTF_FROM_OPENCV.clone();
+      const fileToCamera1 = info.gltfFromWorld.clone().multiply(info.worldFromCamera1).invert();
+      this.pivot.matrix.copy(D.clone().multiply(fileToCamera1));
+      this.frusta.matrix.copy(D.clone().multiply(GLTF_FROM_OPENCV.clone().invert()));
+    }
+    this.pivot.matrixWorldNeedsUpdate = true;
+    this.frusta.matrixWorldNeedsUpdate = true;
+  }
+
+  /** World-space bounds [[minx, miny, minz], [maxx, maxy, maxz]] of the node named `name` (tests). */
+  nodeBounds(name) {
+    const node = this.model?.getObjectByName(name);
+    if (!node) return null;
+    this.scene.updateMatrixWorld(true);
+    const box = new THREE.Box3().setFromObject(node, true); // precise: from the vertices, not the local box
+    return [box.min.toArray(), box.max.toArray()];
   }
 
   setCamerasVisible(visible) {
@@ -122,6 +184,7 @@ export class SceneViewer {
 
   /** Put the eye a little behind and above camera 1, far enough back that the whole scene fits the view. */
   frame() {
+    this.scene.updateMatrixWorld(true);
     const box = new THREE.Box3().setFromObject(this.model);
     box.union(new THREE.Box3().setFromObject(this.frusta));
     if (box.isEmpty()) box.setFromCenterAndSize(new THREE.Vector3(0, 0, -2), new THREE.Vector3(2, 2, 2));
@@ -147,7 +210,7 @@ export class SceneViewer {
 
   clear() {
     if (this.model) {
-      this.scene.remove(this.model);
+      this.pivot.remove(this.model);
       disposeTree(this.model);
       this.model = null;
     }
@@ -155,6 +218,24 @@ export class SceneViewer {
     this.framed = false;
     this.render();
   }
+}
+
+/** The GLB scene extras' frame (export/frame.py `metadata`): matrices as THREE.Matrix4, or null. */
+function frameOf(extras) {
+  const worldFromCamera1 = matrix4(extras.world_from_camera1);
+  const gltfFromWorld = matrix4(extras.gltf_from_world);
+  const gravity = matrix4(extras.gravity_T_world_from_1);
+  if (!worldFromCamera1 || !gltfFromWorld || !gravity) return null;
+  return {
+    frame: extras.frame_option || 'camera',
+    worldFromCamera1,
+    gltfFromWorld,
+    gravity,
+    source: extras.gravity_source || 'none',
+    confidence: Number(extras.gravity_confidence) || 0,
+    reason: extras.gravity_reason || '',
+    floorKnown: extras.floor_height_m !== null && extras.floor_height_m !== undefined,
+  };
 }
 
 function countMeshes(root) {

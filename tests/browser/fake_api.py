@@ -69,6 +69,48 @@ def scene_glb(textured: bool = False) -> bytes:
     return scene.export(file_type="glb")
 
 
+ROOM_PITCH_DEG, ROOM_ROLL_DEG = 20.0, 6.0  # room_glb's camera 1: pitched down and rolled
+
+
+def room_t_level_from_1() -> np.ndarray:
+    """room_glb's camera 1 in the level frame (OpenCV axes, y straight down): pitched down, then rolled."""
+    p, r = math.radians(-ROOM_PITCH_DEG), math.radians(ROOM_ROLL_DEG)
+    Rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    Rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = Rx @ Rz
+    return T
+
+
+def room_glb(frame: str = "camera") -> bytes:
+    """The product's own GLB (export/glb.py, options.frame `frame`) of the synthetic room corner of
+    bench/scenes.py (floor 1.2 m below camera 1, two walls) seen by a tilted camera 1, with the truth as
+    its gravity: the page's "upright" toggle must level its floor."""
+    import torch
+
+    from bench import scenes
+    from plana3r_core.export import glb
+    from plana3r_core.export.frame import export_frame
+    from plana3r_core.planes.merge import merge_primitives
+    from plana3r_core.reconstruction import Reconstruction, ViewResult
+    from plana3r_core.room.frame import Gravity
+
+    T_1_from_L = np.linalg.inv(room_t_level_from_1())
+    prims = scenes.room_scene((8, 6), views=1).transformed(torch.as_tensor(T_1_from_L), 0)
+    merged = merge_primitives(prims)
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    z = np.zeros((480, 640), np.float32)
+    view = ViewResult(0, 640, 480, K, np.eye(4), np.zeros((480, 640, 3), np.uint8), z, z[..., None], z)
+    recon = Reconstruction(
+        "synthetic", [view], prims, merged.planes, merged.primitive_plane, merged.flattened
+    )
+    R = T_1_from_L[:3, :3]
+    axes = (R @ np.eye(3)[[0, 2]].T).T  # the room's x and z axes
+    truth = {"source": "lines", "confidence": 0.9, "n_segments": 80, "reason": "the fixture's truth"}
+    recon.gravity = Gravity(up=R @ [0, -1.0, 0], axes=axes, floor_height_m=1.2, **truth)
+    return glb.export_glb(recon, frame=export_frame(recon, frame))
+
+
 def overlay_png(width: int, height: int, k: int) -> bytes:
     img = np.zeros((height, width, 3), np.uint8)
     img[: height // 2] = PLANE_COLOURS[(k + 1) % 4]
@@ -148,9 +190,13 @@ class FakeApi:
         api_key: str | None = None,
         fov_models: tuple[str, ...] = ("plana3r-v2",),
         fail_stage: str | None = None,
+        room: bool = False,
+        glb: bytes | None = None,
     ):
         self.api_key = api_key
         self.fail_stage = fail_stage  # a job fails (with a problem body) when it reaches this stage
+        self.room = room  # scene.glb: the product's GLB of a tilted synthetic room (`room_glb`)
+        self.glb = glb  # scene.glb: these bytes (a real reconstruction's GLB, for the docs' screenshots)
         self.fov_models = list(fov_models)
         self.jobs: dict[str, FakeJob] = {}
         self.requests: list[tuple[str, str, dict[str, str]]] = []
@@ -302,7 +348,13 @@ class FakeApi:
         options = json.loads(fields["options"][0].get_content()) if "options" in fields else {}
         intrinsics = json.loads(fields["intrinsics"][0].get_content()) if "intrinsics" in fields else None
         job = FakeJob(secrets.token_urlsafe(18), time.time(), len(images), sizes, intrinsics, options)
-        job.artifacts["scene.glb"] = scene_glb()
+        job.artifacts["scene.glb"] = (
+            self.glb
+            if self.glb is not None
+            else room_glb(options.get("frame", "camera"))
+            if self.room
+            else scene_glb()
+        )
         if "glb_textured" in options.get("outputs", []):
             job.artifacts["scene_textured.glb"] = scene_glb(textured=True)
         job.artifacts["primitives.ply"] = b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"
