@@ -72,8 +72,19 @@ def test_job_with_every_export_links_and_serves_them(redis_srv, data_dir, rconn,
                 assert c.get(links[field], headers={"Authorization": f"Bearer {KEY_B}"}).status_code == 404
                 got[name] = resp.content
             result = c.get(links["result"], headers=AUTH_A).json()
+            # options.frame reaches the worker: the same pair in the z-up gravity world
+            upright = {"outputs": ["json", "glb"], "frame": "gravity"}
+            r = c.post(
+                "/v1/jobs", files=files, headers=AUTH_A,
+                data={"intrinsics": json.dumps(intr), "options": json.dumps(upright)},
+            )  # fmt: skip
+            body = _wait(c, r.headers["location"], log)
+            assert body["status"] == "succeeded", (body, log.read_text()[-4000:])
+            upright_result = c.get(body["links"]["result"], headers=AUTH_A).json()
+            upright_glb = c.get(body["links"]["scene_glb"], headers=AUTH_A).content
     finally:
         stop_procs([worker])
+    _check_gravity_frame(upright_result, upright_glb, result)
     # each download opens in its tool
     zipfile.ZipFile(io.BytesIO(got["colmap.zip"])).extractall(tmp_path / "colmap")
     rec = pycolmap.Reconstruction(str(tmp_path / "colmap" / "sparse" / "0"))
@@ -90,3 +101,30 @@ def test_job_with_every_export_links_and_serves_them(redis_srv, data_dir, rconn,
     stage = Usd.Stage.Open(str(tmp_path / "scene.usdz"))
     assert stage.GetDefaultPrim().GetPath() == "/Scene"
     assert any(n.startswith("textures/") for n in zipfile.ZipFile(tmp_path / "scene.usdz").namelist())
+
+
+def _check_gravity_frame(result: dict, glb_bytes: bytes, camera_result: dict) -> None:
+    """A `frame: gravity` job: result.json stays in camera 1's frame and records the export frame; the GLB is
+    in the z-up world it names (camera 1 where world_from_camera1 puts it, camera 1's up or the gravity's
+    up along world +z, i.e. glTF +y)."""
+    import trimesh
+
+    from plana3r_core.export.glb import read_glb_json
+
+    ef = result["export_frame"]
+    assert ef["frame"] == "gravity" and ef["label"] == "gravity_z_up"
+    np.testing.assert_allclose(
+        result["views"][1]["T_1_from_k"], camera_result["views"][1]["T_1_from_k"], atol=1e-9
+    )
+    W = np.array(ef["world_from_camera1"])
+    extras = read_glb_json(glb_bytes)["scenes"][0]["extras"]
+    assert extras["frame"] == "gravity_z_up" and extras["gravity_source"] == ef["gravity_source"]
+    up_1 = np.array(extras["gravity_up_camera1"])
+    if ef["gravity_source"] == "none":
+        np.testing.assert_allclose(up_1, [0, -1, 0])  # not decided: the camera held upright
+    np.testing.assert_allclose(W[:3, :3] @ up_1, [0, 0, 1], atol=1e-9)
+    scene = trimesh.load(io.BytesIO(glb_bytes), file_type="glb", force="scene")
+    T_gl_from_cam2, _ = scene.graph.get("camera_1")
+    gltf_from_zup = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    T2 = np.array(result["views"][1]["T_1_from_k"])
+    np.testing.assert_allclose(np.asarray(T_gl_from_cam2)[:3, 3], gltf_from_zup @ (W @ T2)[:3, 3], atol=1e-5)
