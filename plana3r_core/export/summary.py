@@ -13,6 +13,7 @@ from plana3r_core.export.result_schema import (
     FloorFusionSummary,
     FloorSummary,
     FocalEstimateSummary,
+    GravitySummary,
     PlaneSummary,
     ResultSummary,
     ScaleSummary,
@@ -72,6 +73,7 @@ def build_summary(recon: Reconstruction, frame=None) -> ResultSummary:
             num_primitives=len(p.members),
             pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
             floor=bool(getattr(p, "floor", False)),
+            kind=getattr(p, "kind", "other"),
         )
         for p in recon.planes
     ]
@@ -88,7 +90,8 @@ def build_summary(recon: Reconstruction, frame=None) -> ResultSummary:
     bundle = BundleSummary(**recon.bundle) if recon.bundle is not None else None
     return ResultSummary(
         model=recon.model, views=views, planes=planes, counts=counts, timings_ms=timings, bundle=bundle,
-        floor=floor, export_frame=None if frame is None else _export_frame(frame), **_scale_fields(recon),
+        floor=floor, gravity=_gravity(recon), export_frame=None if frame is None else _export_frame(frame),
+        **_scale_fields(recon),
     )  # fmt: skip
 
 
@@ -96,6 +99,18 @@ def _export_frame(frame) -> ExportFrameSummary:
     return ExportFrameSummary(
         frame=frame.name, label=frame.label, world_from_camera1=_matrix(frame.world_from_1),
         gravity_source=frame.gravity.source, note=frame.describe(),
+    )  # fmt: skip
+
+
+def _gravity(recon: Reconstruction) -> GravitySummary | None:
+    g = recon.gravity
+    if g is None:
+        return None
+    return GravitySummary(
+        up=[float(x) for x in g.up], axes=[[float(x) for x in a] for a in g.axes], source=g.source,
+        confidence=float(g.confidence), n_segments=int(g.n_segments), reason=g.reason,
+        floor_height_m=None if g.floor_height_m is None else float(g.floor_height_m),
+        T_world_from_1=_matrix(g.T_world_from_1),
     )  # fmt: skip
 
 
