@@ -7,8 +7,10 @@ Runs the pipeline (tiny model, as `plana3r reconstruct`) on two frames of a scen
 the first two frames without --frames), writes scene.glb with the exporter (camera frame: the page's toggle
 turns it upright from the GLB's own gravity extras), serves it through the browser tests' fake API
 (tests/browser/fake_api.py: the page as the service serves it) and takes the viewer's picture in headless
-Chromium with the "upright" toggle off and on, side by side. Prints the scene's gravity and, for every plane
-marked floor (or of kind floor), its normal's angle to world up and its height in the upright frame.
+Chromium with the "upright" toggle off (top row) and on (bottom row), from behind camera 1 (the page's own
+framing, left) and from camera 1's left at about eye height (right: a level floor is a horizontal line).
+Prints the scene's gravity and, for every plane marked floor (or of kind floor), its normal's angle to
+world up and its height in the upright frame.
 """
 
 from __future__ import annotations
@@ -67,7 +69,19 @@ def report(recon) -> None:
             say(f"floor plane {p.id}: normal {tilt:.1f} deg from world up, z = {height:+.3f} m at the origin")
 
 
-def screenshots(glb_bytes: bytes, photos: list[Path]) -> tuple[bytes, bytes]:
+SIDE_VIEW = """() => {
+  const v = document.getElementById('viewer').sceneViewer;  // the page's viewer (a test hook)
+  const t = v.controls.target.clone();
+  const d = v.camera.position.distanceTo(t);
+  const behind = v.eyeDirection().setY(0).normalize();
+  v.camera.position.set(t.x - behind.z * d, t.y + 0.03 * d, t.z + behind.x * d);  // from camera 1's left
+  v.controls.update();
+  v.render();
+}"""
+
+
+def screenshots(glb_bytes: bytes, photos: list[Path]) -> list[bytes]:
+    """The viewer: from behind camera 1, then from its side at eye height; toggle off, then on."""
     import httpx
     from playwright.sync_api import sync_playwright
 
@@ -82,12 +96,16 @@ def screenshots(glb_bytes: bytes, photos: list[Path]) -> tuple[bytes, bytes]:
         page = browser.new_page(viewport={"width": 1100, "height": 900})
         page.goto(api.url + f"/#job={job['id']}")
         page.wait_for_selector("#viewer[data-state=ready]")
-        off = page.locator("#viewer").screenshot()
-        page.check("#upright")
-        page.wait_for_selector("#viewer[data-upright=true]")
-        on = page.locator("#viewer").screenshot()
+        shots = []
+        for upright in (False, True):
+            page.set_checked("#upright", upright)
+            page.wait_for_selector(f"#viewer[data-upright={str(upright).lower()}]")
+            shots.append(page.locator("#viewer").screenshot())
+            page.evaluate(SIDE_VIEW)
+            shots.append(page.locator("#viewer").screenshot())
+            page.click("#reset-view")
         browser.close()
-    return off, on
+    return shots
 
 
 def main() -> None:
@@ -101,16 +119,16 @@ def main() -> None:
 
     recon, photos = reconstruct_pair(args.scene, args.frames.split(",") if args.frames else None)
     report(recon)
-    off, on = screenshots(glb.export_glb(recon), photos)
-    a, b = (Image.open(io.BytesIO(x)).convert("RGB") for x in (off, on))
-    out = Image.new("RGB", (a.width + b.width + 8, max(a.height, b.height)), (255, 255, 255))
-    out.paste(a, (0, 0))
-    out.paste(b, (a.width + 8, 0))
+    shots = [Image.open(io.BytesIO(x)).convert("RGB") for x in screenshots(glb.export_glb(recon), photos)]
+    w, h = shots[0].size
+    out = Image.new("RGB", (2 * w + 8, 2 * h + 8), (255, 255, 255))
+    for i, shot in enumerate(shots):  # rows: off, upright; columns: from behind, from the side
+        out.paste(shot, ((i % 2) * (w + 8), (i // 2) * (h + 8)))
     scale = min(1.0, 1200 / out.width)
     out = out.resize((round(out.width * scale), round(out.height * scale)), Image.LANCZOS)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     out.save(args.out, optimize=True)
-    say(f"wrote {args.out} (left: camera 1's frame, right: upright)")
+    say(f"wrote {args.out} (top: camera 1's frame, bottom: upright; left: from behind camera 1, right: side)")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,8 @@ The exporters then only label the frame and rotate into their own axis conventio
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import threading
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -50,6 +51,8 @@ class ExportFrame:
     yup_from_world: np.ndarray  # [3, 3] world -> glTF / USD axes (+Y up)
     zup_from_world: np.ndarray  # [3, 3] world -> a +Z-up frame (nerfstudio)
     gravity: Gravity  # the gravity used (or that would be used, for `camera`: the upright toggle's)
+    _moved: list = field(default_factory=list, compare=False, repr=False)  # [(recon, moved)]: the last apply
+    _lock: threading.Lock = field(default_factory=threading.Lock, compare=False, repr=False)
 
     @property
     def label(self) -> str:
@@ -103,9 +106,18 @@ class ExportFrame:
         return prims.transformed(torch.as_tensor(self.world_from_1), prims.frame)
 
     def apply(self, recon: Reconstruction) -> Reconstruction:
-        """`recon` expressed in this world (camera: `recon` itself, untouched)."""
+        """`recon` expressed in this world (camera: `recon` itself, untouched). The exporters of one
+        write_artifacts call share one ExportFrame: the moved scene is computed once per reconstruction."""
         if self.name == "camera":
             return recon
+        with self._lock:
+            if self._moved and self._moved[0][0] is recon:
+                return self._moved[0][1]
+            moved = self._move(recon)
+            self._moved[:] = [(recon, moved)]
+            return moved
+
+    def _move(self, recon: Reconstruction) -> Reconstruction:
         T = self.world_from_1
         R, t = T[:3, :3], T[:3, 3]
         move = self.move_primitives

@@ -193,7 +193,7 @@ export class SceneViewer {
     const vfov = THREE.MathUtils.degToRad(this.camera.fov);
     const hfov = 2 * Math.atan(Math.tan(vfov / 2) * this.camera.aspect);
     const distance = (radius / Math.tan(Math.min(vfov, hfov) / 2)) * 0.8; // the sphere over-covers a room
-    const direction = new THREE.Vector3(0.3, 0.35, 1.0).normalize(); // behind (+Z) and above (+Y) camera 1
+    const direction = this.eyeDirection(); // behind camera 1 (against its view), a little right and above
     this.camera.position.copy(sphere.center).addScaledVector(direction, distance);
     this.camera.near = Math.max(distance / 1000, 0.001);
     this.camera.far = distance + radius * 4;
@@ -201,6 +201,18 @@ export class SceneViewer {
     this.controls.target.copy(sphere.center);
     this.controls.update();
     this.controls.saveState();
+  }
+
+  /** Unit direction from the scene's centre to the eye: against camera 1's viewing direction made
+   * horizontal, plus 0.3 of its right and 0.35 up (+Y): (0.3, 0.35, 1) in camera 1's frame. */
+  eyeDirection() {
+    const m = this.frameInfo ? this.pivot.matrix.clone().multiply(this.frameInfo.gltfFromWorld).multiply(this.frameInfo.worldFromCamera1) : GLTF_FROM_OPENCV;
+    const forward = new THREE.Vector3(0, 0, 1).transformDirection(m).setY(0);
+    const right = new THREE.Vector3(1, 0, 0).transformDirection(m).setY(0);
+    if (forward.lengthSq() < 1e-6 || right.lengthSq() < 1e-6) return new THREE.Vector3(0.3, 0.35, 1.0).normalize();
+    forward.normalize();
+    right.normalize();
+    return forward.negate().addScaledVector(right, 0.3).add(new THREE.Vector3(0, 0.35, 0)).normalize();
   }
 
   resetView() {
