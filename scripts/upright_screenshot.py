@@ -9,8 +9,8 @@ turns it upright from the GLB's own gravity extras), serves it through the brows
 (tests/browser/fake_api.py: the page as the service serves it) and takes the viewer's picture in headless
 Chromium with the "upright" toggle off (top row) and on (bottom row), from behind camera 1 (the page's own
 framing, left) and from camera 1's left at about eye height (right: a level floor is a horizontal line).
-Prints the scene's gravity and, for every plane marked floor (or of kind floor), its normal's angle to
-world up and its height in the upright frame.
+Prints the scene's gravity and, for every plane marked floor (or of kind floor, or the floor the planes
+show: `twoview.floor.floor_from_planes`), its normal's angle to world up and its height in the upright frame.
 """
 
 from __future__ import annotations
@@ -61,8 +61,11 @@ def report(recon) -> None:
     say(f"gravity: source {g.source}, confidence {g.confidence:.2f}, up (camera 1) {up}, floor height "
         f"{g.floor_height_m}; reason: {g.reason}")  # fmt: skip
     R, t = ef.world_from_1[:3, :3], ef.world_from_1[:3, 3]
+    from plana3r_core.twoview.floor import floor_from_planes
+
+    cue = floor_from_planes(recon.planes)  # the floor the planes show, beside any plane marked floor
     for p in recon.planes:
-        if getattr(p, "floor", False) or getattr(p, "kind", "other") == "floor":
+        if p.floor or p.kind == "floor" or (cue is not None and p.id == cue.plane_id):
             n = R @ p.normal
             height = -(p.offset - n @ t) / max(abs(n[2]), 1e-9) * np.sign(n[2])  # plane z where x = y = 0
             tilt = np.degrees(np.arccos(min(1.0, abs(n[2]))))
