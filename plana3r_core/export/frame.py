@@ -143,6 +143,12 @@ class ExportFrame:
         )
 
 
+def ascii_line(text: str) -> str:
+    """`text` as one ASCII line (a PLY header comment: a reason with a newline or a degree sign would break
+    or refuse the header)."""
+    return " ".join(text.replace("°", " deg").split()).encode("ascii", "replace").decode("ascii")
+
+
 def scene_gravity(recon: Reconstruction) -> Gravity:
     """The scene's gravity, or the honest fall-back when the room stage did not run."""
     return recon.gravity if recon.gravity is not None else Gravity.upright(NO_GRAVITY)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plana3r_core.export.frame import ExportFrame
+from plana3r_core.export.frame import ExportFrame, ascii_line
 from plana3r_core.export.rectangles import rectangle_arrays, rectangle_corners
 from plana3r_core.planes import palette
 from plana3r_core.primitives import Primitives
@@ -26,7 +26,7 @@ def ply_bytes(
     comments = ["Plana3R primitives: camera 1 OpenCV frame (x right, y down, z forward), metres"]
     if frame is not None and frame.name != "camera":
         prims = frame.move_primitives(prims)
-        comments = [f"Plana3R primitives: {frame.describe()}", frame.matrix_comment()]
+        comments = [ascii_line(f"Plana3R primitives: {frame.describe()}"), frame.matrix_comment()]
     P = len(prims)
     V = rectangle_corners(*rectangle_arrays(prims)).reshape(-1, 3)
     verts = np.zeros(4 * P, VERTEX)

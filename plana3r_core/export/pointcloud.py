@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plana3r_core.export.frame import ExportFrame
+from plana3r_core.export.frame import ExportFrame, ascii_line
 from plana3r_core.reconstruction import Reconstruction, ViewResult
 
 MAX_POINTS = 1_000_000
@@ -102,4 +102,4 @@ def pointcloud_ply(
             + (", then rotated by axes" if axes is not None else "")
             + ")"
         )
-    return ply_bytes(verts, f"Plana3R point cloud: {where}, metres; u v = source pixel of view")
+    return ply_bytes(verts, ascii_line(f"Plana3R point cloud: {where}, metres; u v = source pixel of view"))

@@ -330,6 +330,20 @@ def test_gravity_frame_without_a_decision_is_camera_upright_and_says_so(tmp_path
     assert result["views"][0]["T_1_from_k"] == np.eye(4).tolist()
 
 
+def test_a_reason_with_a_newline_and_a_degree_sign_keeps_the_ply_headers_valid(tilted):
+    from dataclasses import replace
+
+    _, recon, _ = tilted
+    reason = "lines 1.2° from the floor\nsecond line"  # an undecided gravity's reason goes into the comment
+    odd = replace(recon, gravity=replace(recon.gravity, source="none", reason=reason))
+    ef = export_frame(odd, "gravity")
+    for data in (ply.ply_bytes(odd.primitives, odd.primitive_plane, ef), pointcloud.pointcloud_ply(odd, ef)):
+        lines = data.split(b"end_header\n")[0].decode("ascii").splitlines()
+        assert all(h.split()[0] in ("ply", "format", "comment", "element", "property") for h in lines)
+        assert any("1.2 deg from the floor second line" in h for h in lines)
+        assert len(trimesh.load(io.BytesIO(data), file_type="ply", process=False).vertices) > 0
+
+
 def test_write_artifacts_follows_options_frame(tilted, tmp_path):
     truth, recon, _ = tilted
     paths = write_artifacts(recon, tmp_path, ReconstructOptions(frame="gravity", outputs=["glb", "json"]))
