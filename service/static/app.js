@@ -325,6 +325,7 @@ async function onSubmit(event) {
       pose: $('pose-mode').value,
       refine: $('want-refine').checked,
     };
+    if ($('want-zup').checked) options.frame = 'gravity'; // the downloads' world (docs/api.md "The export frame")
     const knownScale = collectScale(); // Known scale
     if (knownScale) options.scale = knownScale;
     $('submit').disabled = true;

@@ -98,6 +98,29 @@ def test_a_gravity_frame_scene_opens_upright(page) -> None:
         assert page.log.unexpected() == []
 
 
+def test_the_form_asks_for_upright_files(page, real_pair_dir: Path) -> None:
+    """ "3D files upright" in More options sends options.frame "gravity"; left alone, no frame is sent."""
+    floor = _floor_node()
+    with FakeApi(room=True) as api:
+        for want in (False, True):
+            page.goto(api.url + "/")
+            page.wait_for_selector("body[data-ready=true]")
+            page.set_input_files("#file-input", [str(real_pair_dir / "rgb" / f"000{k}.jpg") for k in (0, 1)])
+            page.wait_for_selector("#k-table tbody tr")
+            page.click("details > summary")
+            page.set_checked("#want-zup", want)
+            page.click("#submit")
+            page.wait_for_selector("body[data-job-status=succeeded]")
+            page.wait_for_selector("#viewer[data-state=ready]")
+            job = list(api.jobs.values())[-1]
+            assert job.options.get("frame") == ("gravity" if want else None)
+            assert page.is_checked("#upright") == want  # a gravity-frame scene opens upright
+            if want:
+                lo, hi = _bounds(page, floor)
+                assert abs(lo[1]) < TOL and abs(hi[1]) < TOL
+        assert page.log.unexpected() == []
+
+
 def test_a_glb_without_a_frame_disables_the_toggle(page) -> None:
     with FakeApi() as api:  # the fake's trimesh GLB: no frame extras
         _open_job(page, api, "camera")
