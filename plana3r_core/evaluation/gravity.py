@@ -7,7 +7,8 @@ the variants of the estimator see exactly the product's segments, rotations, flo
 * `lines (product)` — `Reconstruction.gravity` as shipped (its fall-backs included);
 * `lines, view 1 only` — the same estimator on view 1's segments alone;
 * `lines, support only` — no checks: the candidate with the most line support;
-* `lines + network vote`, `lines + views vote` — the network's and the views' checks switched on;
+* `lines, no network vote`, `lines, no triple check` — the product with one check off;
+* `lines + views vote` — the views' agreement check switched on (off in the product);
 * `lines, true rotation` — the views fused through the true relative rotation instead of the pipeline's;
 * `floor in the matches`, `network's primitives`, `network's floor instance` — those alone (the camera's
   up where they give none, as a product would);
@@ -30,7 +31,8 @@ ROWS = (
     PRODUCT,
     "lines, view 1 only",
     "lines, support only",
-    "lines + network vote",
+    "lines, no network vote",
+    "lines, no triple check",
     "lines + views vote",
     "lines, true rotation",
     "floor in the matches",
@@ -73,8 +75,9 @@ def gravity_row(recon, pair) -> dict | None:
     ups = {PRODUCT: g.up}
     ups["lines, view 1 only"] = estimate_gravity(replace(inp, segments=inp.segments[:1],
                                                          R_1_from=inp.R_1_from[:1])).up  # fmt: skip
-    ups["lines, support only"] = estimate_gravity(inp, w_triple=0.0, w_floor=0.0).up
-    ups["lines + network vote"] = estimate_gravity(inp, w_network=1.0).up
+    ups["lines, support only"] = estimate_gravity(inp, w_triple=0.0, w_floor=0.0, w_network=0.0).up
+    ups["lines, no network vote"] = estimate_gravity(inp, w_network=0.0).up
+    ups["lines, no triple check"] = estimate_gravity(inp, w_triple=0.0).up
     ups["lines + views vote"] = estimate_gravity(inp, w_views=1.0).up
     if len(inp.R_1_from) == 2:
         ups["lines, true rotation"] = estimate_gravity(replace(inp, R_1_from=[np.eye(3),

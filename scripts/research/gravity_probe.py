@@ -2,6 +2,7 @@
 
     python scripts/research/gravity_probe.py cache --data ../shared/data/real/demon_tum_rgbd --out /tmp/g.pkl
     python scripts/research/gravity_probe.py score /tmp/g.pkl [/tmp/h.pkl ...]
+    python scripts/research/gravity_probe.py cost --pair ../shared/data/real/demon_tum_rgbd/pair_00001
 
 `cache` runs the product pipeline (tiny, default options) once per pair and keeps what the gravity step saw
 (`Gravity.extras["inputs"]`: every view's LSD segments, T_1_from_k's rotations, the floor in the matches,
@@ -9,7 +10,7 @@ the network's primitives), view 1's true floor normal (evaluation.gt_planes) and
 rotation; `score` re-runs `room.gravity.estimate_gravity` with each variant on those inputs (seconds) and
 prints median / p90 / within 2° / within 5° per set.  Also: the VPs matched across views as a check of the
 relative rotation (`rotation` rows: the pipeline's rotation error before / after aligning view 2's own
-vertical and axes to view 1's).
+vertical and axes to view 1's).  `cost`: the tiny pipeline's time per pair with the gravity step on / off.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import pickle
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -160,6 +162,39 @@ def score(args) -> None:
         _table(f"{s}: relative rotation error (°)", rot)
 
 
+def cost(args) -> None:
+    """The full tiny pipeline on one 640x480 pair with the gravity step on and off, alternating in one
+    process (medians of `--repeats` runs each), and the gravity step's own time."""
+    import torch
+
+    from bench.machine import header_line
+    from plana3r_core.inputs.photo import load_image
+    from plana3r_core.model import load_model
+    from plana3r_core.options import ReconstructOptions
+    from plana3r_core.pipeline import reconstruct
+
+    torch.set_num_threads(1)
+    files = sorted(p for p in (args.pair / "rgb").iterdir() if p.suffix in (".png", ".jpg"))[:2]
+    images, K = [load_image(f) for f in files], np.loadtxt(args.pair / "intrinsics.txt")
+    model = load_model("tiny")
+    runs: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    for i in range(2 * args.repeats + 2):
+        on = bool(i % 2)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            r = reconstruct(images, [K, K], model, ReconstructOptions(gravity=on))
+        if i >= 2:  # the first of each: warm-up
+            runs[on].append((time.perf_counter() - t0, r.timings_ms.get("gravity", 0.0)))
+    sys.stdout.write(f"{header_line()}\npair {args.pair} ({images[0].shape[1]}x{images[0].shape[0]}), "
+                     f"{args.repeats} runs each, alternating\n\n| gravity step | pipeline s/pair (median) | "
+                     "gravity ms (median) |\n|---|---|---|\n")  # fmt: skip
+    for on in (False, True):
+        t = np.array(runs[on])
+        sys.stdout.write(
+            f"| {'on' if on else 'off'} | {np.median(t[:, 0]):.3f} | {np.median(t[:, 1]):.0f} |\n"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -169,9 +204,12 @@ def main() -> None:
     c.add_argument("--out", required=True)
     s = sub.add_parser("score")
     s.add_argument("caches", nargs="+")
+    c2 = sub.add_parser("cost")
+    c2.add_argument("--pair", type=Path, required=True)
+    c2.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    cache(args) if args.cmd == "cache" else score(args)
+    {"cache": cache, "score": score, "cost": cost}[args.cmd](args)
 
 
 if __name__ == "__main__":
