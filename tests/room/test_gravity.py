@@ -85,6 +85,10 @@ def test_a_wrong_relative_rotation_is_not_fused_blindly(room):
     off = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
     g = estimate_gravity(GravityInputs(segs, [np.eye(3), off @ truth["R_1_from_2"]]))
     assert _angle_deg(g.up, truth["up"]) < 1.0
+    assert g.extras["views_fused"] == [0] and "view(s) 2 not fused" in g.reason
+    assert g.extras["view_vertical_deg"][1] > 20.0  # the check of the pose: view 2's vertical is elsewhere
+    ok = estimate_gravity(GravityInputs(segs, [np.eye(3), truth["R_1_from_2"]]))
+    assert ok.extras["views_fused"] == [0, 1] and ok.extras["view_vertical_deg"][1] < 1.0
 
 
 def _blank_wall() -> np.ndarray:
@@ -99,6 +103,11 @@ def test_blank_wall_falls_back_to_upright_or_network_with_the_reason():
     assert g.source == "none" and g.confidence == 0.0
     np.testing.assert_array_equal(g.up, CAMERA_UP)
     assert "segment" in g.reason and "upright" in g.reason
+    floor_up = np.array([0.05, -0.9, -0.43]) / np.linalg.norm([0.05, -0.9, -0.43])
+    g = estimate_gravity(GravityInputs(segs, [np.eye(3)], floor_normal=floor_up, floor_height_m=1.4))
+    assert g.source == "floor" and "floor" in g.reason and "segment" in g.reason and g.floor_height_m == 1.4
+    np.testing.assert_allclose(g.up, floor_up, atol=1e-12)
+    np.testing.assert_allclose(g.T_world_from_1[:3, :3] @ floor_up, [0.0, 0.0, 1.0], atol=1e-9)
     floor_like = np.array([[0.0, -0.98, -0.2]]) / np.linalg.norm([0.0, -0.98, -0.2])
     g = estimate_gravity(GravityInputs(segs, [np.eye(3)], network_normals=floor_like, network_areas=[1.0]))
     assert g.source == "network" and "network" in g.reason and "segment" in g.reason
