@@ -162,3 +162,19 @@ def test_the_pipeline_step_snaps_every_view_with_the_scene_gravity() -> None:
     run_off = SimpleNamespace(options=OPTS, gravity=g, view_prims=list(views), stages=run.stages)
     _snap(run_off)  # off by default: the primitives are the network's
     assert run_off.view_prims[0] is views[0]
+
+
+def test_a_plane_no_view_shows_is_not_the_floor() -> None:
+    """A horizontal plane 0.3 m under the floor (hidden by it in the view) is lower, but not the floor."""
+    rects = room(table=False, slanted=False)
+    rects.append(Rect((0.0, 2.5, -0.3), (1, 0, 0), (0, 1, 0), 1.0, 1.0, "other"))
+    sc = scene(pitch_deg=30, roll_deg=0, yaw_deg=0, rects=rects)
+    g = sc.gravity()
+    prims = snap_primitives(sc.prims, g, 20.0)[
+        0
+    ]  # the product's segment size (a few edge pixels are no view)
+    rec = build_planes(reconstruction(prims, g), ReconstructOptions(), backend="reference")
+    hidden = {int(i) for i in rec.primitive_plane[sc.source == len(rects) - 1]}
+    floor = next(p for p in rec.planes if p.kind == "floor")
+    assert floor.id not in hidden and sum(floor.pixel_counts.values()) > 0
+    assert rec.gravity.floor_height_m == pytest.approx(1.5, abs=0.02)  # not 1.8
