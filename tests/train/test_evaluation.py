@@ -176,3 +176,26 @@ def test_depth_shape_rows_per_hint() -> None:
 
 def test_eval_rejects_an_unknown_depth_shape_mode() -> None:
     assert main(["eval", "--data", "synthetic:1", "--depth-shape", "sometimes"]) == 2
+
+
+def test_snap_rows_carry_the_room_numbers() -> None:
+    """--snap off,on: one row per snapping mode, each with the room numbers of view 1 (planes against the true
+    planes of the synthetic pair's depth, the floor)."""
+    from plana3r_core.evaluation.evaluate import evaluate_set, format_room_table
+    from plana3r_core.model import build_model
+    from plana3r_core.options import ReconstructOptions
+
+    (s,) = resolve("synthetic:1")
+    r = evaluate_set(build_model("tiny"), s, with_baselines=False, options=ReconstructOptions(refine=False),
+                     snaps=["off", "on"])  # fmt: skip
+    names = [f"{MODEL}, snap off", f"{MODEL}, snap on"]
+    assert list(r["methods"]) == names
+    for n in names:
+        room = r["methods"][n]["room"]
+        assert room["pairs"] == 1 and room["planes_views"] == 1
+        assert 0.0 <= room["RI"] <= 1.0 and room["VOI"] >= 0.0 and len(room["plane_recall"]) == 13
+    assert "snap on" in format_room_table(r)
+
+
+def test_eval_rejects_an_unknown_snap_mode() -> None:
+    assert main(["eval", "--data", "synthetic:1", "--snap", "off,maybe"]) == 2
