@@ -405,7 +405,7 @@ def _floor_scale(run: _Run) -> None:
     it) and, with `options.floor_prior`, the fusion of the network's scale with the camera height above it:
     one factor on every length (poses, primitives, triangulated points).  A user's scale (options.scale,
     when present) wins: no fusion.  docs/twoview.md, "The floor"."""
-    from plana3r_core.scaling import rescale_uniform  # the one mechanism that scales a scene (the hint's too)
+    from plana3r_core.scaling import SceneScale, rescale_run  # the one rescale (the hint's too)
     from plana3r_core.twoview import SOURCE_MATCHES
     from plana3r_core.twoview.floor import floor_from_points, fuse_scale
 
@@ -426,15 +426,15 @@ def _floor_scale(run: _Run) -> None:
     f = fusion.factor
     if f == 1.0:
         return
-    run.T_1_from, run.view_prims = rescale_uniform(f, run.T_1_from, run.view_prims, run.twoview)
+    rescale_run(run, SceneScale(factor=f))
     for geo in run.twoview:  # the fused scale is the pairs' metric scale now (a hint leaves it the photos')
         geo.scale = None if geo.scale is None else geo.scale * f
-    run.floor = run.floor.scaled(f)
 
 
 def _locate(run: _Run, k: int, pixels: np.ndarray):
     """3D points (camera k, current scale) under uploaded pixels of view k, on the planes drawn there, each
-    corrected by the matched points around it (plana3r_core.scaling.point_on_plane, match_correction)."""
+    corrected by the matched points around it (plana3r_core.scaling.point_on_plane, match_correction), and
+    per point None or why its surface is uncertain; or why there is no point."""
     from plana3r_core.render import render_primitives
     from plana3r_core.scaling import match_correction, point_on_plane
 
@@ -449,20 +449,23 @@ def _locate(run: _Run, k: int, pixels: np.ndarray):
     px = (np.c_[pixels, np.ones(len(pixels))] @ A.T)[:, :2]
     X = point_on_plane(px, run.K_net[k].double().cpu().numpy(), prims_k, r.prim_id.cpu().numpy(),
                        r.alpha.float().cpu().numpy())  # fmt: skip
-    if isinstance(X, str) or not run.twoview:
+    if isinstance(X, str):
         return X
+    if not run.twoview:
+        return X, ["one view: no matched points to check its depth, which is the network's alone"] * len(X)
     first = k < len(run.twoview)  # view k is view a of pair k, else view b of pair k - 1
     geo = run.twoview[k if first else k - 1]
     if geo.points_1 is None:
-        return X
+        return X, ["no triangulated matches in this view: its depth is the network's alone"] * len(X)
     P = geo.points_1 if first else (geo.points_1 - geo.T_1_from_2[:3, 3]) @ geo.T_1_from_2[:3, :3]
     tri_px = (np.c_[geo.pixels_1 if first else geo.pixels_2, np.ones(len(P))] @ A.T)[:, :2]
     depth = torch.where(r.alpha > 0.5, r.depth / r.alpha.clamp_min(1e-6), torch.zeros_like(r.depth))
-    return X * match_correction(px, tri_px, P[:, 2], depth.double().cpu().numpy())[:, None]
+    factors, notes = match_correction(px, X[:, 2], tri_px, P[:, 2], depth.double().cpu().numpy())
+    return X * factors[:, None], notes
 
 
 def _scale(run: _Run) -> None:
-    """The user's scale hint (options.scale) on the poses and primitives at once (plana3r_core.scaling)."""
+    """The user's scale hint (options.scale) on every length of the run at once (scaling.rescale_run)."""
     from plana3r_core import scaling
 
     if run.options.scale is None:
@@ -472,15 +475,8 @@ def _scale(run: _Run) -> None:
         pair_T = [g.T_1_from_2 for g in run.twoview]
         run.scale = sc = scaling.scene_scale(run.options.scale, pair_T, run.twoview,
                                              lambda k, px: _locate(run, k, px))  # fmt: skip
-        if sc.source == scaling.NETWORK:
-            return
-        new_pairs, run.T_1_from, run.view_prims = scaling.rescale(pair_T, run.T_1_from, run.view_prims, sc)
-        checks = {tuple(c["pair"]): c["contradicted"] for c in sc.pose_checks}
-        factors = sc.factors(len(pair_T))
-        for a, geo in enumerate(run.twoview):  # pair (a, a + 1): its refinement targets follow
-            Ka, Kb = run.k_uploaded(a), run.k_uploaded(a + 1)
-            scaling.rescale_pair_targets(geo, new_pairs[a], factors[a], Ka, Kb, sc.given_poses,
-                                         checks.get((a, a + 1), False))  # fmt: skip
+        if sc.source != scaling.NETWORK:
+            scaling.rescale_run(run, sc)  # the one rescale: poses, primitives, pair points, floor
 
 
 def _refinable(run: _Run, n: int) -> bool:

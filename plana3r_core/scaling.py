@@ -22,8 +22,16 @@ Hints (each gives `factor` = hint / the network's value of the same quantity):
   pair (`pose_checks`, `warning`); the device pose is used either way.
 
 A later cue (e.g. the floor height) is one more input to `scene_scale`; a user hint always wins over it.
-The floor fusion (`pipeline._floor_scale`, the step before) applies its one factor with `rescale_uniform`,
-i.e. this module's `rescale` and `rescale_pair_targets`: one mechanism multiplies a scene.
+
+One rescale: `rescale_run` is the only code that multiplies a scene (the floor fusion,
+`pipeline._floor_scale`, and the hint, `pipeline._scale`, both call it).  Every metric field of
+result.json either is drawn after `_scale` from what it scales (poses, primitives, pair points, the floor
+cue), or is scaled there.  The rule for a new metric field (e.g. `gravity.floor_height_m`,
+`T_world_from_1`, a wall's width): compute it after `_scale` from the run's state (a step after `_refine`
+does that by construction), or add it to `rescale_run`; and mark its schema field with `METRES`,
+`SQUARE_METRES`, `POSE` or `NETWORK_METRES` (export/result_schema.py).
+tests/twoview/test_scale_lengths.py walks the schema: an unmarked length-named field, or a marked one that
+does not follow the hint (x2 hint: x2 length), fails.
 """
 
 from __future__ import annotations
@@ -39,7 +47,12 @@ from plana3r_core.options import ScaleHint
 WINDOW_PX = 5  # known distance: primitives within this square (network pixels) around each pixel
 MIN_ALPHA = 0.5  # a pixel with less rendered coverage shows no plane
 MATCH_NEIGHBOURS = 12  # known distance: matched points nearest to each pixel that correct its depth
-MIN_MATCH_NEIGHBOURS = 5  # fewer matched points with a depth in the view: no correction
+MATCH_RADIUS_PX = 16.0  # ... within this distance (network pixels) of it: farther ones lie on other surfaces
+MIN_MATCH_NEIGHBOURS = 5  # fewer such points: no correction, the point's surface is uncertain (warning)
+MAX_MATCH_SPREAD = 0.05  # robust spread of their log depth about one surface above this: uncertain too
+MAX_SURFACE_STEP = (
+    0.1  # |log| of the network's depth at the pixel over its depth of that surface: another one
+)
 POSE_ROTATION_FLAG_DEG = 5.0  # device vs matched relative rotation: above this the photos contradict it
 POSE_DIRECTION_FLAG_DEG = 30.0  # device vs matched translation direction (matched pairs only)
 MIN_DIRECTION_BASELINE_M = 0.02  # device pair baselines below this: the direction is not compared
@@ -142,8 +155,8 @@ def scene_scale(
     """The scale of a run from the user's hint (None: the network's).
 
     pair_poses: the pipeline's T_a_from_b per adjacent pair (network scale); twoview: the pairs'
-    PairGeometry; locate(view, pixels [2, 2]) -> [2, 3] points (camera of the view, network scale) or a
-    reason string, for a known distance."""
+    PairGeometry; locate(view, pixels [2, 2]) -> ([2, 3] points (camera of the view, network scale), per
+    point None or why its surface is uncertain) or a reason string, for a known distance."""
     lengths = [float(np.linalg.norm(T[:3, 3])) for T in pair_poses]
     if hint is None:
         return SceneScale(network_scale=lengths[0], quantity=BASELINE_12) if lengths else SceneScale()
@@ -165,13 +178,21 @@ def scene_scale(
         if isinstance(got, str):
             return SceneScale(source=NETWORK, quantity=quantity, hint=kd.distance_m,
                               warning=f"known distance not used, network scale kept: {got}")  # fmt: skip
+        got, notes = got
+        uncertain = [f"point {name} {list(xy)}: {note}" for name, xy, note in zip("pq", (kd.p, kd.q), notes,
+                     strict=True) if note]  # fmt: skip
+        warning = None
+        if uncertain:
+            warning = ("known distance used, but the surface under " + "; ".join(uncertain) + ", so the "
+                       "scale may be off (the network's depth is often wrong there: pick points on textured "
+                       "surfaces both photos see)")  # fmt: skip
         d = float(np.linalg.norm(got[0] - got[1]))
         if not math.isfinite(d) or d < 1e-6:
             return SceneScale(source=NETWORK, quantity=quantity, hint=kd.distance_m,
                               warning="known distance not used, the network's scale kept: the two pixels "
                               "land on the same 3D point")  # fmt: skip
         f = kd.distance_m / d
-        return SceneScale(f, KNOWN_DISTANCE, d, kd.distance_m, quantity,
+        return SceneScale(f, KNOWN_DISTANCE, d, kd.distance_m, quantity, warning,
                           points_m=[[float(x) * f for x in X] for X in got])  # fmt: skip
     # poses
     C = device_poses_opencv(hint)
@@ -262,24 +283,59 @@ def point_on_plane(
     return np.stack(out)
 
 
-def match_correction(px: np.ndarray, tri_px: np.ndarray, tri_z: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """Per query pixel [M, 2] (network pixels): the median of triangulated depth / rendered depth over the
-    MATCH_NEIGHBOURS matched points nearest to it (1 where fewer than MIN_MATCH_NEIGHBOURS have a depth).
-    The matches' structure has the photos' true depth ratios; the network's depth is often compressed in
-    depth, so two points at different depths would be measured too close without it."""
+def match_correction(
+    px: np.ndarray, z_at: np.ndarray, tri_px: np.ndarray, tri_z: np.ndarray, depth: np.ndarray
+) -> tuple[np.ndarray, list[str | None]]:
+    """Per query pixel [M, 2] (network pixels): (the depth factor, why the point's surface is uncertain or
+    None).  The factor is the median of triangulated depth / rendered depth over the matched points within
+    MATCH_RADIUS_PX of the pixel (at most the MATCH_NEIGHBOURS nearest): the matches' structure has the
+    photos' depth ratios and the pose's scale, which the network's depth often lacks.  With fewer than
+    MIN_MATCH_NEIGHBOURS such points, or points whose ratios disagree (robust spread of the log ratios above
+    MAX_MATCH_SPREAD), the factor is 1 (the network's depth) and the surface is uncertain: farther matches
+    lie on other surfaces (a wall behind a table top), whose ratio would move the point off its own."""
     h, w = depth.shape
     u = np.clip(np.rint(tri_px[:, 0]).astype(int), 0, w - 1)
     v = np.clip(np.rint(tri_px[:, 1]).astype(int), 0, h - 1)
     z_net = depth[v, u]
     ok = (z_net > 0) & (tri_z > 0)
-    out = np.ones(len(px))
-    if int(ok.sum()) < MIN_MATCH_NEIGHBOURS:
-        return out
-    ratios, where = tri_z[ok] / z_net[ok], tri_px[ok]
+    out, notes = np.ones(len(px)), []
+    where, z_tri = tri_px[ok], tri_z[ok]
     for i, x in enumerate(px):
-        near = np.argsort(np.linalg.norm(where - x, axis=1))[:MATCH_NEIGHBOURS]
-        out[i] = float(np.median(ratios[near]))
-    return out
+        dist = np.linalg.norm(where - x, axis=1)
+        near = np.argsort(dist)[:MATCH_NEIGHBOURS]
+        near = near[dist[near] <= MATCH_RADIUS_PX]
+        if len(near) < MIN_MATCH_NEIGHBOURS:
+            notes.append(f"{len(near)} matched points within {MATCH_RADIUS_PX:g} network pixels "
+                         f"(< {MIN_MATCH_NEIGHBOURS}): its depth is the network's alone")  # fmt: skip
+            continue
+        z_fit, spread = _local_surface(where[near], z_tri[near], x)
+        if spread > MAX_MATCH_SPREAD or not z_fit > 0:
+            notes.append(f"the {len(near)} matched points around it do not lie on one surface (spread "
+                         f"{spread:.2f} > {MAX_MATCH_SPREAD:g}): its depth is the network's")  # fmt: skip
+            continue
+        z_net_fit, _ = _local_surface(where[near], z_net[ok][near], x)
+        step = abs(math.log(z_at[i] / z_net_fit)) if z_net_fit > 0 else math.inf
+        if step > MAX_SURFACE_STEP:
+            notes.append(f"the network draws it {math.exp(step):.2f}x off the surface of the {len(near)} "
+                         f"matched points around it (another object in front or behind?): its depth is the "
+                         f"network's alone")  # fmt: skip
+            continue
+        out[i] = z_fit / z_at[i]
+        notes.append(None)
+    return out, notes
+
+
+def _local_surface(px: np.ndarray, z: np.ndarray, x: np.ndarray) -> tuple[float, float]:
+    """The depth at pixel x of the surface through matched points (pixels px [M, 2], depth z [M]): on a
+    plane the inverse depth is affine in the pixel, so 1/z = a u + b v + c is fitted (a constant 1/z where
+    the points do not span two directions), and the robust spread of the points' log depth residuals."""
+    A = np.c_[px - x, np.ones(len(px))]
+    if np.linalg.svd(A[:, :2] - A[:, :2].mean(0), compute_uv=False)[-1] < 0.25 * math.sqrt(len(px)):
+        A = A[:, 2:]
+    coef = np.linalg.lstsq(A, 1.0 / z, rcond=None)[0]
+    fit = A @ coef
+    res = np.log(np.clip(fit, 1e-9, None) * z)
+    return 1.0 / coef[-1] if coef[-1] > 0 else -1.0, 1.4826 * float(np.median(np.abs(res)))
 
 
 def rescale(T_pairs: list[np.ndarray], T_1_from: list[torch.Tensor], view_prims: list, sc: SceneScale):
@@ -349,13 +405,20 @@ def rescale_pair_targets(
     geo.points_1, geo.pixels_1, geo.pixels_2 = X1[keep], geo.pixels_1[keep], geo.pixels_2[keep]
 
 
-def rescale_uniform(factor: float, T_1_from: list[torch.Tensor], view_prims: list, twoview: list):
-    """One factor on every length of the scene, through the hint's own mechanism (`rescale` with a
-    SceneScale of that factor, then `rescale_pair_targets` per pair): the chained poses, the primitives and
-    each pair's pose and triangulated points.  For a scale decided before the hint step (the floor fusion,
-    `pipeline._floor_scale`).  Returns (new chain, new view primitives); `twoview` is updated in place."""
-    new_pairs, chain, prims = rescale([g.T_1_from_2 for g in twoview], T_1_from, view_prims,
-                                      SceneScale(factor=factor))  # fmt: skip
-    for geo, T in zip(twoview, new_pairs, strict=True):
-        rescale_pair_targets(geo, T, factor)
-    return chain, prims
+def rescale_run(run, sc: SceneScale) -> None:
+    """THE one rescale of a run (pipeline._Run, in place): every metric quantity it holds before the planes
+    stage follows `sc`.  The chained poses and the primitives (`rescale`), each pair's pose and
+    triangulated points (`rescale_pair_targets`), and the floor cue (pair 1-2's depth factor).  Used by the
+    floor fusion (`pipeline._floor_scale`) and the hint (`pipeline._scale`); the planes (offset, centroid,
+    boundary, area), the depth maps, `points_m` and everything later (gravity, layout) are drawn from these
+    afterwards.  A new metric quantity computed before `_scale` must be scaled here (or be computed after
+    it), and its result.json field marked in export/result_schema.py (module docstring, "Lengths")."""
+    pair_T = [g.T_1_from_2 for g in run.twoview]
+    new_pairs, run.T_1_from, run.view_prims = rescale(pair_T, run.T_1_from, run.view_prims, sc)
+    checks = {tuple(c["pair"]): c["contradicted"] for c in sc.pose_checks}
+    factors, depths = sc.factors(len(pair_T)), sc.depths(len(pair_T))
+    for a, geo in enumerate(run.twoview):  # pair (a, a + 1): its refinement targets follow
+        rescale_pair_targets(geo, new_pairs[a], factors[a], run.k_uploaded(a), run.k_uploaded(a + 1),
+                             sc.given_poses, checks.get((a, a + 1), False))  # fmt: skip
+    if run.floor is not None:  # found in pair 1-2's points, camera 1: the depth factor of that pair
+        run.floor = run.floor.scaled(depths[0] if depths else sc.factor)

@@ -5,6 +5,16 @@ metres.  `T_1_from_k` maps camera-k coordinates into camera-1 coordinates; `quat
 are its rotation (unit, w >= 0) and translation.  A plane is {X : normal·X + offset = 0}; normals face the
 cameras, so offset > 0 is camera 1's distance to the plane.  Pixel counts are per view, at the uploaded
 resolution, counting the pixels labelled with the plane in that view's segmentation.
+
+Lengths: every field that holds metres carries a mark in its `json_schema_extra`: `METRES` (a length at the
+result's final scale), `SQUARE_METRES`, `POSE` (a 4x4 rigid transform whose translation is in metres) or
+`NETWORK_METRES` (by design the network's value before any hint, e.g. `scale.network_m`); `PIXELS` marks a
+field named like a length that counts pixels.  `length_fields()`
+lists them by path.  The marked fields at the final scale follow the one rescale (`scaling.rescale_run`):
+tests/twoview/test_scale_lengths.py runs each hint on a synthetic room and checks every marked field, and
+fails on a field whose name says metres (`*_m`, `*_m2`, `T_*`, `offset`, `centroid`, `boundary`) without a
+mark.  A new metric field: mark it here, and draw it from the run after `_scale` (or scale it in
+`rescale_run`).
 """
 
 from __future__ import annotations
@@ -17,6 +27,13 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from plana3r_core.inputs.photo import IntrinsicsSource
 
 SCHEMA_VERSION = 1
+
+METRES = {"unit": "m"}  # a length at the result's final scale
+SQUARE_METRES = {"unit": "m2"}
+POSE = {"unit": "pose"}  # 4x4 rigid transform, translation in metres
+NETWORK_METRES = {"unit": "m", "scale": "network"}  # the network's value, before any hint (never rescaled)
+PIXELS = {"unit": "px"}  # a field whose name could be a length (width, height) but counts pixels
+LENGTH_UNITS = ("m", "m2", "pose")
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Row3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -54,7 +71,8 @@ class TwoViewSummary(_Model):
     )
     homography_ratio: float | None = Field(None, description="pose inliers within 1 px of the homography")
     scale_m: float | None = Field(
-        None, description="metric scale from the network's depth (metres per unit baseline; the translation "
+        None, json_schema_extra=NETWORK_METRES,
+        description="metric scale from the network's depth (metres per unit baseline; the translation "
         "length when pose_source is matches); null when none was computed"
     )  # fmt: skip
     scale_confidence: float | None = Field(
@@ -146,8 +164,13 @@ class PoseCheck(_Model):
 class FloorFusionSummary(_Model):
     """The metric scale before and after the floor fusion (options.floor_prior; docs/twoview.md)."""
 
-    network_baseline_m: float = Field(description="pair (0, 1) baseline from the network's scale")
-    fused_baseline_m: float = Field(description="the same after the floor fusion (= network when not fused)")
+    network_baseline_m: float = Field(
+        json_schema_extra=NETWORK_METRES, description="pair (0, 1) baseline from the network's scale"
+    )
+    fused_baseline_m: float = Field(
+        json_schema_extra=NETWORK_METRES,
+        description="the same after the floor fusion (= network when not fused)",
+    )
     factor: float = Field(gt=0, description="fused / network: the factor applied to every length")
     floor_factor: float | None = Field(None, description="prior camera height / measured height")
     floor_weight: float = Field(ge=0, le=1, description="the floor's share of the weighted geometric mean")
@@ -159,8 +182,14 @@ class ScaleSummary(_Model):
 
     factor: float = Field(description="factor applied to the network-scale reconstruction (1: none)")
     quantity: str | None = Field(None, description="what network_m and hint_m measure")
-    network_m: float | None = Field(None, description="the network's own value of that quantity (metres)")
-    hint_m: float | None = Field(None, description="the user's value (metres; null without a hint)")
+    network_m: float | None = Field(
+        None,
+        json_schema_extra=NETWORK_METRES,
+        description="the network's own value of that quantity (metres)",
+    )
+    hint_m: float | None = Field(
+        None, json_schema_extra=METRES, description="the user's value (metres; null without a hint)"
+    )
     ratio: float | None = Field(None, description="hint_m / network_m: how far the network's scale was")
     pair_factors: list[float] | None = Field(
         None, description="one factor per adjacent pair (several baselines, poses)"
@@ -172,6 +201,7 @@ class ScaleSummary(_Model):
     pose_checks: list[PoseCheck] | None = Field(None, description="poses hint: device vs photos, per pair")
     points_m: list[Vec3] | None = Field(
         None,
+        json_schema_extra=METRES,
         description="known distance: the two 3D points used (camera of that view, metres, after scaling)",
     )
     floor_fusion: FloorFusionSummary | None = Field(
@@ -181,8 +211,8 @@ class ScaleSummary(_Model):
 
 class ViewSummary(_Model):
     index: int = Field(ge=0, description="0-based view index (view 1 of the API is index 0)")
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
+    width: int = Field(gt=0, json_schema_extra=PIXELS)
+    height: int = Field(gt=0, json_schema_extra=PIXELS)
     K: Annotated[list[Row3], Field(min_length=3, max_length=3)] = Field(
         description="3x3 intrinsics used, in pixels of the upright image (EXIF orientation applied; pixel "
         "centres at integer coordinates)"
@@ -193,10 +223,10 @@ class ViewSummary(_Model):
         "(1.2 x the long side), matches (focal estimated from the matches), network (the predicted FoV)",
     )
     T_1_from_k: Annotated[list[Row4], Field(min_length=4, max_length=4)] = Field(
-        description="4x4 rigid transform camera-k -> camera-1, metres"
+        json_schema_extra=POSE, description="4x4 rigid transform camera-k -> camera-1, metres"
     )
     quaternion_wxyz: Annotated[list[float], Field(min_length=4, max_length=4)]
-    translation_m: Vec3
+    translation_m: Vec3 = Field(json_schema_extra=METRES)
     num_primitives: int = Field(ge=0, description="primitives predicted from this view")
     num_planes: int = Field(0, ge=0, description="plane instances labelled in this view's segmentation")
     twoview: TwoViewSummary | None = Field(
@@ -245,12 +275,17 @@ class ViewSummary(_Model):
 class PlaneSummary(_Model):
     id: int = Field(ge=1, description="instance id = the value in labels.png")
     normal: Vec3 = Field(description="unit normal in camera-1 frame, facing the cameras")
-    offset: float = Field(description="metres: normal·X + offset = 0")
-    area_m2: float = Field(ge=0, description="area of the union of the member rectangles")
+    offset: float = Field(json_schema_extra=METRES, description="metres: normal·X + offset = 0")
+    area_m2: float = Field(
+        ge=0, json_schema_extra=SQUARE_METRES, description="area of the union of the member rectangles"
+    )
     colour: RGB = Field(description="palette colour (also used in the overlays and the GLB)")
-    centroid: Vec3 = Field(description="area-weighted centroid of the member rectangles, on the plane")
+    centroid: Vec3 = Field(
+        json_schema_extra=METRES, description="area-weighted centroid of the member rectangles, on the plane"
+    )
     boundary: list[Vec3] = Field(
         default_factory=list,
+        json_schema_extra=METRES,
         description="outer boundary polygon of the plane's union (largest part), on the plane",
     )
     num_primitives: int = Field(ge=1)
@@ -288,7 +323,9 @@ class FloorSummary(_Model):
     """The floor found in pair (0, 1)'s triangulated matches (docs/twoview.md, "The floor")."""
 
     plane: int | None = Field(description="id of the plane instance marked floor (null: no instance kept)")
-    camera_height_m: float = Field(gt=0, description="camera 1's height above the floor, final scale")
+    camera_height_m: float = Field(
+        gt=0, json_schema_extra=METRES, description="camera 1's height above the floor, final scale"
+    )
     normal: Vec3 = Field(description="unit floor normal in camera-1 frame, facing up (the camera)")
     confidence: float = Field(ge=0, le=1, description="area and fit-residual confidence of the cue")
     support: int = Field(ge=0, description="triangulated inlier matches on the floor")
@@ -329,3 +366,30 @@ class ResultSummary(_Model):
         if self.counts.views != len(self.views) or self.counts.planes != len(self.planes):
             raise ValueError("counts disagree with the lists")
         return self
+
+
+def _models_in(annotation) -> list[type[BaseModel]]:
+    """The schema models inside a field's annotation (through Optional, list, dict, Annotated)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for a in getattr(annotation, "__args__", ()) for m in _models_in(a)]
+
+
+def schema_fields(model: type[BaseModel] | None = None, prefix: str = "") -> dict[str, object]:
+    """Every field of result.json by path (`views[].translation_m`, `scale.floor_fusion.factor`; a list or
+    dict level is `[]`): path -> its pydantic FieldInfo."""
+    out: dict[str, object] = {}
+    for name, info in (model or ResultSummary).model_fields.items():
+        path = f"{prefix}{name}"
+        out[path] = info
+        many = "list[" in str(info.annotation) or "dict[" in str(info.annotation)
+        for sub in _models_in(info.annotation):
+            out.update(schema_fields(sub, f"{path}[]." if many else f"{path}."))
+    return out
+
+
+def length_fields() -> dict[str, dict]:
+    """Every marked length field of result.json by path -> its mark (METRES, SQUARE_METRES, POSE,
+    NETWORK_METRES)."""
+    fields = {p: f.json_schema_extra for p, f in schema_fields().items()}
+    return {p: dict(x) for p, x in fields.items() if isinstance(x, dict) and x.get("unit") in LENGTH_UNITS}
