@@ -397,6 +397,8 @@ def _model_pair(
                         "hint_m": sc.hint, "warning": sc.warning}  # fmt: skip
         acc.scale_warnings += sc.warning is not None
         acc.pose_flags += sum(c["contradicted"] for c in sc.pose_checks)
+    if recon is not None:  # per view: whether the depth-shape step moved it (null: the step did not run)
+        row["depth_shape_applied"] = [(v.extras.get("depth_shape") or {}).get("applied") for v in recon.views]
     if recon is not None and "twoview" in recon.views[1].extras:
         tv = recon.views[1].extras["twoview"]
         row["twoview"] = {

@@ -225,7 +225,7 @@ def test_heic_is_decoded_and_damage_is_invalid_image():
             check_image(data, "image/heic", 0, SETTINGS)
             accepted = True
         except ProblemError as exc:
-            assert exc.kind.slug in ("invalid-image", "unsupported-media-type"), (how, exc.detail)
+            assert exc.kind.slug == "invalid-image", (how, exc.detail)  # a damaged HEIC is still a HEIC
             accepted = False
             rejected += 1
         assert accepted == _full_decode_ok(data), how  # as strict as a full decode, never stricter

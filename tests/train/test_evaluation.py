@@ -160,6 +160,7 @@ def test_depth_shape_rows_per_hint() -> None:
     from plana3r_core.options import ReconstructOptions
 
     (s,) = resolve("synthetic:1")
+    s.seeds = [s.seeds[0] + 5]  # 204 matched inliers: enough triangulated points in both views
     r = evaluate_set(build_model("tiny"), s, with_baselines=False, options=ReconstructOptions(refine=False),
                      scale_hints=["none", "baseline"], depth_shapes=["off", "always"])  # fmt: skip
     names = [
@@ -172,6 +173,10 @@ def test_depth_shape_rows_per_hint() -> None:
     )
     row = r["per_pair"][0]
     assert row[names[2]]["scale"]["source"] == "baseline" and row[names[0]]["scale"]["source"] == "network"
+    for n, m in zip(names, ["off", "always"] * 2, strict=True):  # 'always' moved both views, 'off' none
+        assert row[n]["depth_shape_applied"] == ([True, True] if m == "always" else [None, None]), n
+    for off, on in ((names[0], names[1]), (names[2], names[3])):  # and so their depth against the truth
+        assert row[off]["abs_rel"] != row[on]["abs_rel"]
 
 
 def test_eval_rejects_an_unknown_depth_shape_mode() -> None:

@@ -98,8 +98,13 @@ def test_tracks_link_the_same_keypoint_across_pairs() -> None:
     assert lengths[4] == int(full.sum())
     for t in tracks:  # views in order; the start point is the mean of its pairs' points (exact here)
         assert np.all(np.diff(t.views) > 0)
-    starts = np.array([t.start for t in tracks if len(t.views) == 4])
-    np.testing.assert_allclose(np.sort(starts[:, 0]), np.sort(X[full, 0]), atol=1e-9)
+    first = {tuple(px[0][i]): i for i in np.nonzero(vis[0])[0]}  # each point by its view-0 pixel
+    for t in (t for t in tracks if t.views[0] == 0):
+        i = first[tuple(t.pixels[0])]
+        np.testing.assert_allclose(t.start, X[i], atol=1e-9)  # its own point, not another one
+        for v, uv in zip(t.views, t.pixels, strict=True):
+            np.testing.assert_array_equal(uv, px[v][i])  # the same keypoint in every view
+    assert sum(t.views[0] == 0 and len(t.views) == 4 for t in tracks) == int(full.sum())
 
 
 def test_bundle_adjustment_removes_an_injected_scale_drift_and_keeps_true_poses() -> None:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from plana3r_core.data import synthetic
 from plana3r_core.data.cameras import CameraConfig
 from plana3r_core.data.synthetic import HELDOUT_SEED_BASE, SyntheticConfig, generate_pair
 from plana3r_core.export.summary import build_summary
@@ -16,6 +17,7 @@ from plana3r_core.options import ReconstructOptions
 from plana3r_core.pipeline import reconstruct
 from plana3r_core.primitives import Primitives
 from plana3r_core.render import render_primitives
+from plana3r_core.scaling import rotation_angle_deg
 from plana3r_core.twoview import shape
 
 W, H, CELL = 128, 96, 16
@@ -175,19 +177,52 @@ def test_pipeline_step_with_a_baseline_hint(model, room) -> None:
     assert not plain.views[0].depth_shape.applied and "no scale hint" in plain.views[0].depth_shape.reason
 
 
-def test_pipeline_step_with_three_views_and_device_poses(model, room) -> None:
-    """N = 3 (photos 1, 2, 1) with the true poses: every view is corrected by the pair that brought it in
-    (the points triangulated again through the device's poses); view 3 is photo 1 again."""
-    images, Ks = (
-        [room["images"][0], room["images"][1], room["images"][0]],
-        [room["K"][0], room["K"][1], room["K"][0]],
+@pytest.fixture(scope="module")
+def room3() -> dict:
+    """The room of `room` with a third photo at a pose of its own: half-way between cameras 1 and 2, turned
+    as camera 2 (rendered by the generator from the same scene)."""
+    seen = {}
+    real = synthetic.render_view
+
+    def keep(scene, *a, **kw):
+        seen.setdefault("scene", scene)
+        return real(scene, *a, **kw)
+
+    synthetic.render_view = keep
+    try:
+        p = generate_pair(
+            HELDOUT_SEED_BASE + 104, SyntheticConfig(camera=CameraConfig(width=320, height=240))
+        )
+    finally:
+        synthetic.render_view = real
+    Tw = [p["T_world_from_cam"][v].double().numpy() for v in range(2)]
+    T3 = Tw[1].copy()
+    T3[:3, 3] = (Tw[0][:3, 3] + Tw[1][:3, 3]) / 2
+    K = [p["K"][v].double().numpy() for v in range(2)]
+    v3 = synthetic.render_view(seen["scene"], K[1], T3, 240, 320, np.random.default_rng(3))
+    rgb = [p["rgb"][0], p["rgb"][1], v3["rgb"]]
+    return {
+        "images": [(im.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for im in rgb],
+        "K": [K[0], K[1], K[1]],
+        "depth": [p["depth"][0].numpy(), p["depth"][1].numpy(), v3["depth"].numpy()],
+        "T_world_from_cam": [Tw[0], Tw[1], T3],
+    }
+
+
+def test_pipeline_step_with_three_views_and_device_poses(model, room3) -> None:
+    """N = 3 photos at three distinct true poses: every view (1, 2 and 3) is corrected by the pair that
+    brought it in (the points triangulated again through the device's poses), and each view's depth error
+    against the room drops to below 0.95 x the uncorrected one."""
+    Tw = room3["T_world_from_cam"]
+    assert (
+        rotation_angle_deg(Tw[2][:3, :3].T @ Tw[0][:3, :3]) > 1
+        and np.linalg.norm(Tw[2][:3, 3] - Tw[0][:3, 3]) > 0.1
     )
-    Tw = [np.eye(4), room["T_1_from_2"], np.eye(4)]
     hint = {"poses": [T.tolist() for T in Tw]}
-    runs = {m: reconstruct(images, Ks, model, ReconstructOptions(refine=False, depth_shape=m, scale=hint))
-            for m in ("off", "hint")}  # fmt: skip
+    runs = {m: reconstruct(room3["images"], room3["K"], model, ReconstructOptions(refine=False,
+            depth_shape=m, scale=hint)) for m in ("off", "hint")}  # fmt: skip
     s = build_summary(runs["hint"])
     assert [v.depth_shape.applied for v in s.views] == [True, True, True]
-    for k in (0, 2):  # photo 1, as view 1 (pair 1-2's view a) and as view 3 (pair 2-3's view b)
-        err = [depth_metrics(runs[m].views[k].depth, room["depth"][0]).abs_rel for m in ("off", "hint")]
-        assert err[1] <= err[0]
+    for k in range(3):
+        err = [depth_metrics(runs[m].views[k].depth, room3["depth"][k]).abs_rel for m in ("off", "hint")]
+        assert err[1] < 0.95 * err[0], (k, err)
