@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from export_checks import check_nerfstudio, check_no_file_is_empty, check_point_cloud
 from glb_validation import errors, validate
 
 from plana3r_cli.main import main
@@ -124,5 +125,10 @@ def test_reconstruct_writes_the_tool_exports(real_pair_dir, tmp_path, capsys):
     files = {p.name for p in out.iterdir()}
     assert files == {"result.json", "colmap.zip", "nerfstudio.zip", "pointcloud.ply", "scene.usdz"}
     assert "sparse/0/images.bin" in zipfile.ZipFile(out / "colmap.zip").namelist()
+    blobs = {p.name: p.read_bytes() for p in out.iterdir()}
+    check_no_file_is_empty(blobs)
+    result = json.loads(blobs["result.json"])
+    check_point_cloud(blobs["pointcloud.ply"], result)  # every vertex projects into its own pixel
+    check_nerfstudio(blobs["nerfstudio.zip"], result)  # frames = the convention's literals x T_1_from_k
     assert main(["reconstruct", *args, "--outputs", "json,colmp"]) == 2
     assert "colmap" in capsys.readouterr().err  # the error names the valid outputs

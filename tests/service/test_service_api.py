@@ -70,14 +70,27 @@ def _stored_request(data_dir, job_id: str) -> dict:
     return json.loads((data_dir / "jobs" / job_id / "inputs" / "request.json").read_text())
 
 
-def test_intrinsics_are_optional_for_every_model(client, data_dir):
-    """Without intrinsics (or with null for a view) the worker finds K (EXIF, else the prior)."""
-    r = client.post("/v1/jobs", files=files_of(png_bytes(), png_bytes()), headers=AUTH_A)
-    assert r.status_code == 202, r.text
-    assert r.json()["model"] == "tiny" and _stored_request(data_dir, r.json()["id"])["intrinsics"] is None
-    r = submit(client, intrinsics=[intr(), None])
-    assert r.status_code == 202, r.text
-    assert _stored_request(data_dir, r.json()["id"])["intrinsics"] == [intr(), None]
+def test_intrinsics_are_optional_for_every_model(redis_srv, rconn, data_dir):
+    """Every model the app serves (here all registered ones: plana3r-v1 and tiny without a FoV head,
+    plana3r-v2 with one) takes a job without intrinsics (or with null for a view): the worker finds K (EXIF,
+    else the prior, or the model's FoV)."""
+    from plana3r_core.model.configs import list_models
+
+    models = list_models()
+    assert {"tiny", "plana3r-v1", "plana3r-v2"} <= set(models)
+    rconn.flushdb()
+    with TestClient(create_app(make_settings(redis_srv, data_dir, models=models))) as client:
+        served = [m["name"] for m in client.get("/v1/models", headers=AUTH_A).json()["data"]]
+        assert sorted(served) == sorted(models)
+        for m in served:
+            opts = json.dumps({"model": m})
+            r = client.post("/v1/jobs", files=files_of(png_bytes(), png_bytes()), data={"options": opts},
+                            headers=AUTH_A)  # fmt: skip
+            assert r.status_code == 202, (m, r.text)
+            assert r.json()["model"] == m and _stored_request(data_dir, r.json()["id"])["intrinsics"] is None
+            r = submit(client, intrinsics=[intr(), None], options={"model": m})
+            assert r.status_code == 202, (m, r.text)
+            assert _stored_request(data_dir, r.json()["id"])["intrinsics"] == [intr(), None]
 
 
 def test_sizes_and_intrinsics_refer_to_the_upright_image(client, data_dir):

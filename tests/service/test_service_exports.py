@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import io
 import json
+import sys
 import time
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +18,9 @@ from fastapi.testclient import TestClient
 from svc_helpers import real_pair_upload, service_env, start_worker, stop_procs, wait_workers
 
 from service.app import create_app
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "planes"))  # tests/planes/export_checks.py
+from export_checks import check_nerfstudio, check_no_file_is_empty, check_point_cloud
 
 pytestmark = pytest.mark.slow
 
@@ -82,10 +87,9 @@ def test_job_with_every_export_links_and_serves_them(redis_srv, data_dir, rconn,
         rec.find_image_with_name("view_02.jpg").projection_center(), T2[:3, 3], atol=1e-6
     )
     assert rec.num_points3D() > 0 and rec.compute_mean_reprojection_error() < 2.0
-    ns = zipfile.ZipFile(io.BytesIO(got["nerfstudio.zip"]))
-    meta = json.loads(ns.read("transforms.json"))
-    assert len(meta["frames"]) == 2 and meta["ply_file_path"] in ns.namelist()
-    assert got["pointcloud.ply"].startswith(b"ply\nformat binary_little_endian 1.0\n")
+    check_no_file_is_empty(got)
+    check_point_cloud(got["pointcloud.ply"], result)  # every vertex projects into its own pixel
+    check_nerfstudio(got["nerfstudio.zip"], result)  # frames = the convention's literals x T_1_from_k
     (tmp_path / "scene.usdz").write_bytes(got["scene.usdz"])
     stage = Usd.Stage.Open(str(tmp_path / "scene.usdz"))
     assert stage.GetDefaultPrim().GetPath() == "/Scene"
