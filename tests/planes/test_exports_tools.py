@@ -96,12 +96,13 @@ def test_glb_and_colmap_agree_on_view_2(real_recon, tmp_path):
     scene = trimesh.load(tmp_path / "scene.glb")
     T_world_from_cam2, _ = scene.graph.get("camera_1")
     centre_gltf = np.asarray(T_world_from_cam2)[:3, 3]
-    centre_glb = (glb.GLTF_FROM_OPENCV[:3, :3].T @ centre_gltf).astype(float)  # back to camera 1 OpenCV
+    centre_glb = np.diag([1.0, -1.0, -1.0]) @ centre_gltf  # glTF (y up, z back) -> camera 1 OpenCV
     _unzip(colmap.colmap_zip(real_recon), tmp_path)
     rec = pycolmap.Reconstruction(str(tmp_path / "sparse" / "0"))
     centre_colmap = rec.find_image_with_name("view_02.jpg").projection_center()
     assert np.linalg.norm(centre_colmap) > 0.01  # the camera moved
     np.testing.assert_allclose(centre_glb, centre_colmap, atol=1e-5)
+    np.testing.assert_allclose(centre_glb, real_recon.views[1].T_1_from_k[:3, 3], atol=1e-5)  # the pose
 
 
 def _synthetic_chain() -> tuple[Reconstruction, np.ndarray]:
@@ -229,6 +230,19 @@ def _validation_errors(stage) -> list[str]:
     return [e.GetErrorAsString() for e in errors if not e.HasNoError()]
 
 
+def _corners(prims, i: int) -> np.ndarray:
+    """Primitive i's 4 corners c + (±r_x) x + (±r_y) y from its centre, unit quaternion (w, x, y, z) and
+    half-extents, order (-,-), (+,-), (+,+), (-,+)."""
+    w, x, y, z = prims.quats[i].double().numpy()
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    c, (rx, ry) = prims.centers[i].double().numpy(), prims.radii[i].double().numpy()
+    return np.array(
+        [c + sx * rx * R[:, 0] + sy * ry * R[:, 1] for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    )
+
+
 @pytest.mark.parametrize("textured", [False, True])
 def test_usdz_opens_and_passes_every_validator(real_recon, tmp_path, textured):
     from pxr import Usd, UsdGeom, UsdShade
@@ -244,14 +258,13 @@ def test_usdz_opens_and_passes_every_validator(real_recon, tmp_path, textured):
     assert stage.GetDefaultPrim().GetPath() == "/Scene"
     planes = [p for p in real_recon.planes if len(p.members)]
     prims = real_recon.plane_primitives
-    pv = glb._plane_vertices(prims, planes)
     meshes = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
     assert len(meshes) == len(planes) >= 1
-    for k, plane in enumerate(planes):
+    for plane in planes:
         mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/Scene/Planes/plane_{plane.id:03d}"))
-        P = np.array(mesh.GetPointsAttr().Get(), np.float64)
-        V = pv.V[pv.vstart[k] : pv.vstart[k] + 4 * pv.m[k]]
-        np.testing.assert_allclose(P, V * [1, -1, -1], atol=1e-5)  # the GLB's vertices, Y-up, metres
+        P = np.array(mesh.GetPointsAttr().Get(), np.float64) @ np.diag([1.0, -1.0, -1.0])  # Y-up -> OpenCV
+        V = np.concatenate([_corners(prims, int(i)) for i in plane.members])  # the member rectangles' own
+        np.testing.assert_allclose(P, V, atol=1e-5)  # corners, metres
         material = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
         assert material
         textures = [s for s in Usd.PrimRange(material.GetPrim()) if s.GetName() == "Texture"]
