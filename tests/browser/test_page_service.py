@@ -53,15 +53,34 @@ def _phone_photos(real_pair_dir: Path, out: Path) -> list[str]:
     return paths
 
 
+def _exif_k(path: str) -> list[float]:
+    """fx, fy, cx, cy of a photo from its FocalLengthIn35mmFilm (tag 0xA405 of the EXIF IFD 0x8769) on the
+    diagonal: f = f35 x diagonal / 43.27 mm, the centre of the pixel grid."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        f35 = im.getexif().get_ifd(0x8769)[0xA405]
+        w, h = im.size
+    f = f35 * (w * w + h * h) ** 0.5 / 43.27
+    return [f, f, (w - 1) / 2, (h - 1) / 2]
+
+
 def test_real_pair_end_to_end(
     page, server: LiveServer, real_pair_dir: Path, artifacts_dir: Path, tmp_path: Path
 ) -> None:
     """Two phone photos and no typing: the page prefills K from EXIF, the job succeeds, the result says so."""
     outside = block_outside(page, server.url)
     _open(page, server)
-    page.set_input_files("#file-input", _phone_photos(real_pair_dir, tmp_path))
+    photos = _phone_photos(real_pair_dir, tmp_path)
+    page.set_input_files("#file-input", photos)
     page.wait_for_selector("#k-table tbody tr")
     assert "EXIF" in page.inner_text("#k-table .k-source")
+    js = "rows => rows.map(t => ['fx', 'fy', 'cx', 'cy'].map(n => +t.querySelector(`[name=${n}]`).value))"
+    prefilled = page.eval_on_selector_all("#k-table tbody tr", js)
+    want = [_exif_k(path) for path in photos]  # from each file's own EXIF tag, read back here
+    assert want[0] == want[1] and len(prefilled) >= 1  # one row for photos of one size and camera
+    for got in prefilled:
+        assert got == pytest.approx(want[0], abs=0.01), (got, want[0])
     page.click("#submit")
     page.wait_for_selector("body[data-job-status=running], body[data-job-status=succeeded]", timeout=60_000)
     page.screenshot(path=str(artifacts_dir / "service_progress.png"))
@@ -108,6 +127,8 @@ def test_real_pair_end_to_end(
         [job_id, KEY],
     )
     assert [v["intrinsics_source"] for v in result["views"]] == ["exif", "exif"]
+    for v, k in zip(result["views"], want, strict=True):  # the worker's K is the file's EXIF K too
+        assert [v["K"][0][0], v["K"][1][1], v["K"][0][2], v["K"][1][2]] == pytest.approx(k, abs=0.01)
     assert page.inner_text("#views").count("K from EXIF") == 2  # each view's caption says where K came from
     assert outside == [], f"the page reached outside the server: {outside}"
     assert page.log.unexpected(allowed=("status of 401",)) == []
