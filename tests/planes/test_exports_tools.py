@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
+import subprocess
+import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pycolmap
@@ -212,6 +216,55 @@ def test_nerfstudio_transforms_read_back_by_its_convention(real_recon, tmp_path)
         j = frame["cy"] - frame["fl_y"] * Xc[:, 1] / -Xc[:, 2] - 0.5
         err = np.hypot(i - ply["u"][sel], j - ply["v"][sel])
         assert sel.sum() > 1000 and err.max() < 0.5
+    # and as nerfstudio's own dataparser reads it (orientation, centring, auto-scale off), its Cameras
+    # shooting each sampled point's pixel: the point lies on that ray
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(ply), 200, replace=False)
+    picked = [[int(ply["view"][i]), int(ply["u"][i]), int(ply["v"][i])] for i in pick]
+    (tmp_path / "pixels.json").write_text(json.dumps(picked))
+    got = _nerfstudio_reads(tmp_path, tmp_path / "pixels.json")
+    assert got["image_filenames"] == [f["file_path"] for f in meta["frames"]]
+    # nerfstudio composes our applied_transform into its own: camera 1's OpenCV frame -> its world (+Z up)
+    np.testing.assert_allclose(got["dataparser_transform"], [[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0]])
+    assert got["dataparser_scale"] == 1.0
+    for k, (frame, view) in enumerate(zip(meta["frames"], real_recon.views, strict=True)):
+        np.testing.assert_allclose(
+            got["camera_to_worlds"][k], np.array(frame["transform_matrix"])[:3], atol=1e-5
+        )
+        want = [view.K[0, 0], view.K[1, 1], view.K[0, 2] + 0.5, view.K[1, 2] + 0.5]
+        assert [got[n][k] for n in ("fx", "fy", "cx", "cy")] == pytest.approx(want, rel=1e-6)
+    o, d = np.array(got["origins"]).reshape(-1, 3), np.array(got["directions"]).reshape(-1, 3)
+    X = Xw[pick] - o
+    along = np.einsum("ij,ij->i", X, d)
+    off = np.linalg.norm(X - along[:, None] * d, axis=1)
+    assert (along > 0).all() and (off < 1e-4 * along + 1e-5).all(), off.max()
+
+
+NERFSTUDIO_VENV = Path.home() / ".cache" / "plana3r" / "nerfstudio-1.1.5"
+NERFSTUDIO_REQUIREMENTS = Path(__file__).parents[1] / "data" / "nerfstudio-1.1.5-venv.txt"
+
+
+def _nerfstudio_python() -> Path:
+    """The python of a separate venv with nerfstudio 1.1.5 (tests/data/nerfstudio-1.1.5-venv.txt), made on
+    first use from the package registry (about 4 minutes, 1 GB) and cached; nerfstudio's own pins do not
+    install beside the main venv's torch and OpenCV."""
+    py = NERFSTUDIO_VENV / "bin" / "python"
+    if py.is_file():
+        return py
+    tmp = NERFSTUDIO_VENV.with_name(NERFSTUDIO_VENV.name + ".building")
+    shutil.rmtree(tmp, ignore_errors=True)
+    subprocess.run([sys.executable, "-m", "venv", str(tmp)], check=True)
+    pip = [str(tmp / "bin" / "pip"), "install", "-q", "--no-deps", "-r", str(NERFSTUDIO_REQUIREMENTS)]
+    subprocess.run(pip, check=True, timeout=1800)
+    tmp.rename(NERFSTUDIO_VENV)
+    return py
+
+
+def _nerfstudio_reads(folder: Path, pixels: Path) -> dict:
+    script = Path(__file__).with_name("nerfstudio_read.py")
+    out = subprocess.run([str(_nerfstudio_python()), str(script), str(folder), str(pixels)], check=True,
+                         capture_output=True, text=True, timeout=600, cwd=folder)  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 # ---- USDZ
