@@ -10,11 +10,15 @@ Hints (each gives `factor` = hint / the network's value of the same quantity):
 
 * `baseline_m`: the length of pair 1-2's translation (or of each pair's, given a list);
 * `known_distance`: the distance between the 3D points under two pixels of one view.  Each point is the
-  pixel's ray cut with the plane of a planar primitive drawn there: the median of the cuts with the
-  primitives covering the `WINDOW_PX` x `WINDOW_PX` network pixels around it (robust to a primitive edge or
-  one stray rectangle), its depth then corrected by the `MATCH_NEIGHBOURS` triangulated matches nearest to
-  the pixel (`match_correction`: the photos' depth ratios, which the network compresses).  A pixel on which
-  no primitive is drawn gives no point: the scale stays the network's, with `warning` saying why;
+  pixel's ray cut with the plane of a planar primitive drawn there (the median of the cuts with the
+  primitives covering the `WINDOW_PX` x `WINDOW_PX` network pixels around it), its depth then replaced by
+  that of the surface through the matched points within `MATCH_RADIUS_PX` of the pixel (`match_correction`:
+  an inverse-depth plane fitted to the pair's triangulated inliers, so the point has the photos' depth
+  ratios and the pose's scale, which the network's depth often lacks).  Where fewer than
+  `MIN_MATCH_NEIGHBOURS` matched points are that near, they do not lie on one surface, or the network draws
+  the pixel off their surface, the point keeps the network's depth and `warning` names it (its surface is
+  uncertain; the scale may be off).  A pixel on which no primitive is drawn gives no point: the scale stays
+  the network's, with `warning` saying why;
 * `poses`: camera-to-world matrices (OpenCV or ARKit/OpenGL camera axes) give T_1_from_k directly; each pair's
   primitives are scaled by the device's pair baseline over the pipeline's (matches + network depth).  Where
   the photos gave a pose (`twoview`), it is compared with the device's: a rotation difference above
