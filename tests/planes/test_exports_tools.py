@@ -185,6 +185,7 @@ def test_pointcloud_cap_is_applied_per_view(real_recon):
 # ---- nerfstudio
 
 
+@pytest.mark.slow  # the first run builds nerfstudio's venv (~7 min, cached)
 def test_nerfstudio_transforms_read_back_by_its_convention(real_recon, tmp_path):
     """Read as nerfstudio's data conventions page describes transforms.json: camera-to-world matrices,
     OpenGL camera axes (+Y up, looking along -Z), a ray of pixel (i, j) through (i + 0.5, j + 0.5)."""
