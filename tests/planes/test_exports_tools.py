@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
+import subprocess
+import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pycolmap
@@ -96,12 +100,13 @@ def test_glb_and_colmap_agree_on_view_2(real_recon, tmp_path):
     scene = trimesh.load(tmp_path / "scene.glb")
     T_world_from_cam2, _ = scene.graph.get("camera_1")
     centre_gltf = np.asarray(T_world_from_cam2)[:3, 3]
-    centre_glb = (glb.GLTF_FROM_OPENCV[:3, :3].T @ centre_gltf).astype(float)  # back to camera 1 OpenCV
+    centre_glb = np.diag([1.0, -1.0, -1.0]) @ centre_gltf  # glTF (y up, z back) -> camera 1 OpenCV
     _unzip(colmap.colmap_zip(real_recon), tmp_path)
     rec = pycolmap.Reconstruction(str(tmp_path / "sparse" / "0"))
     centre_colmap = rec.find_image_with_name("view_02.jpg").projection_center()
     assert np.linalg.norm(centre_colmap) > 0.01  # the camera moved
     np.testing.assert_allclose(centre_glb, centre_colmap, atol=1e-5)
+    np.testing.assert_allclose(centre_glb, real_recon.views[1].T_1_from_k[:3, 3], atol=1e-5)  # the pose
 
 
 def _synthetic_chain() -> tuple[Reconstruction, np.ndarray]:
@@ -180,6 +185,7 @@ def test_pointcloud_cap_is_applied_per_view(real_recon):
 # ---- nerfstudio
 
 
+@pytest.mark.slow  # the first run builds nerfstudio's venv (~7 min, cached)
 def test_nerfstudio_transforms_read_back_by_its_convention(real_recon, tmp_path):
     """Read as nerfstudio's data conventions page describes transforms.json: camera-to-world matrices,
     OpenGL camera axes (+Y up, looking along -Z), a ray of pixel (i, j) through (i + 0.5, j + 0.5)."""
@@ -211,6 +217,55 @@ def test_nerfstudio_transforms_read_back_by_its_convention(real_recon, tmp_path)
         j = frame["cy"] - frame["fl_y"] * Xc[:, 1] / -Xc[:, 2] - 0.5
         err = np.hypot(i - ply["u"][sel], j - ply["v"][sel])
         assert sel.sum() > 1000 and err.max() < 0.5
+    # and as nerfstudio's own dataparser reads it (orientation, centring, auto-scale off), its Cameras
+    # shooting each sampled point's pixel: the point lies on that ray
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(ply), 200, replace=False)
+    picked = [[int(ply["view"][i]), int(ply["u"][i]), int(ply["v"][i])] for i in pick]
+    (tmp_path / "pixels.json").write_text(json.dumps(picked))
+    got = _nerfstudio_reads(tmp_path, tmp_path / "pixels.json")
+    assert got["image_filenames"] == [f["file_path"] for f in meta["frames"]]
+    # nerfstudio composes our applied_transform into its own: camera 1's OpenCV frame -> its world (+Z up)
+    np.testing.assert_allclose(got["dataparser_transform"], [[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0]])
+    assert got["dataparser_scale"] == 1.0
+    for k, (frame, view) in enumerate(zip(meta["frames"], real_recon.views, strict=True)):
+        np.testing.assert_allclose(
+            got["camera_to_worlds"][k], np.array(frame["transform_matrix"])[:3], atol=1e-5
+        )
+        want = [view.K[0, 0], view.K[1, 1], view.K[0, 2] + 0.5, view.K[1, 2] + 0.5]
+        assert [got[n][k] for n in ("fx", "fy", "cx", "cy")] == pytest.approx(want, rel=1e-6)
+    o, d = np.array(got["origins"]).reshape(-1, 3), np.array(got["directions"]).reshape(-1, 3)
+    X = Xw[pick] - o
+    along = np.einsum("ij,ij->i", X, d)
+    off = np.linalg.norm(X - along[:, None] * d, axis=1)
+    assert (along > 0).all() and (off < 1e-4 * along + 1e-5).all(), off.max()
+
+
+NERFSTUDIO_VENV = Path.home() / ".cache" / "plana3r" / "nerfstudio-1.1.5"
+NERFSTUDIO_REQUIREMENTS = Path(__file__).parents[1] / "data" / "nerfstudio-1.1.5-venv.txt"
+
+
+def _nerfstudio_python() -> Path:
+    """The python of a separate venv with nerfstudio 1.1.5 (tests/data/nerfstudio-1.1.5-venv.txt), made on
+    first use from the package registry (about 4 minutes, 1 GB) and cached; nerfstudio's own pins do not
+    install beside the main venv's torch and OpenCV."""
+    py = NERFSTUDIO_VENV / "bin" / "python"
+    if py.is_file():
+        return py
+    tmp = NERFSTUDIO_VENV.with_name(NERFSTUDIO_VENV.name + ".building")
+    shutil.rmtree(tmp, ignore_errors=True)
+    subprocess.run([sys.executable, "-m", "venv", str(tmp)], check=True)
+    pip = [str(tmp / "bin" / "pip"), "install", "-q", "--no-deps", "-r", str(NERFSTUDIO_REQUIREMENTS)]
+    subprocess.run(pip, check=True, timeout=1800)
+    tmp.rename(NERFSTUDIO_VENV)
+    return py
+
+
+def _nerfstudio_reads(folder: Path, pixels: Path) -> dict:
+    script = Path(__file__).with_name("nerfstudio_read.py")
+    out = subprocess.run([str(_nerfstudio_python()), str(script), str(folder), str(pixels)], check=True,
+                         capture_output=True, text=True, timeout=600, cwd=folder)  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 # ---- USDZ
@@ -229,6 +284,19 @@ def _validation_errors(stage) -> list[str]:
     return [e.GetErrorAsString() for e in errors if not e.HasNoError()]
 
 
+def _corners(prims, i: int) -> np.ndarray:
+    """Primitive i's 4 corners c + (±r_x) x + (±r_y) y from its centre, unit quaternion (w, x, y, z) and
+    half-extents, order (-,-), (+,-), (+,+), (-,+)."""
+    w, x, y, z = prims.quats[i].double().numpy()
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+    c, (rx, ry) = prims.centers[i].double().numpy(), prims.radii[i].double().numpy()
+    return np.array(
+        [c + sx * rx * R[:, 0] + sy * ry * R[:, 1] for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    )
+
+
 @pytest.mark.parametrize("textured", [False, True])
 def test_usdz_opens_and_passes_every_validator(real_recon, tmp_path, textured):
     from pxr import Usd, UsdGeom, UsdShade
@@ -244,14 +312,13 @@ def test_usdz_opens_and_passes_every_validator(real_recon, tmp_path, textured):
     assert stage.GetDefaultPrim().GetPath() == "/Scene"
     planes = [p for p in real_recon.planes if len(p.members)]
     prims = real_recon.plane_primitives
-    pv = glb._plane_vertices(prims, planes)
     meshes = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
     assert len(meshes) == len(planes) >= 1
-    for k, plane in enumerate(planes):
+    for plane in planes:
         mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/Scene/Planes/plane_{plane.id:03d}"))
-        P = np.array(mesh.GetPointsAttr().Get(), np.float64)
-        V = pv.V[pv.vstart[k] : pv.vstart[k] + 4 * pv.m[k]]
-        np.testing.assert_allclose(P, V * [1, -1, -1], atol=1e-5)  # the GLB's vertices, Y-up, metres
+        P = np.array(mesh.GetPointsAttr().Get(), np.float64) @ np.diag([1.0, -1.0, -1.0])  # Y-up -> OpenCV
+        V = np.concatenate([_corners(prims, int(i)) for i in plane.members])  # the member rectangles' own
+        np.testing.assert_allclose(P, V, atol=1e-5)  # corners, metres
         material = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
         assert material
         textures = [s for s in Usd.PrimRange(material.GetPrim()) if s.GetName() == "Texture"]
