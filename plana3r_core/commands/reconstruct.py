@@ -17,8 +17,8 @@ numpy.loadtxt), or a JSON file holding one 3x3 matrix, a list with one 3x3 matri
 with such a value under "K" or "intrinsics", or the API's form: one {"fx", "fy", "cx", "cy"} object (for
 every view) or a list with one per image, also under "intrinsics".  K is in pixels of the upright images
 (EXIF orientation applied, as the images are used).  Without --intrinsics each view's K comes from the
-photo's EXIF focal length, else the model's field of view (FoV models) or the prior, 1.2 x the long side
-(`plana3r_core.inputs.photo`); the output says which, per view.
+photo's EXIF focal length, else the model's field of view (FoV models) or the prior, a 26 mm-equivalent
+phone camera (fx = 26 x the diagonal / 43.27, `plana3r_core.inputs.photo`); the output says which, per view.
 """
 
 from __future__ import annotations

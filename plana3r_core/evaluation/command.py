@@ -57,9 +57,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a(
         "--intrinsics",
         default=None,
-        help="rows per mode with the pairs' true K, the prior (1.2 x long side, centre) and the prior + the "
-        "focal length from the matches: comma-separated true,prior,matches (docs/twoview.md); phone and "
-        "phone+matches: a 26 mm-equivalent phone camera instead of the prior (a measured alternative)",
+        help="rows per mode with the pairs' true K, the prior (a 26 mm-equivalent camera on the diagonal, "
+        "centre) and the prior + the focal length from the matches: comma-separated true,prior,matches "
+        "(docs/twoview.md); colmap and colmap+matches: COLMAP's 1.2 x the long side instead of the prior "
+        "(the prior until Run 11, a measured alternative)",
     )
     a(
         "--modes",

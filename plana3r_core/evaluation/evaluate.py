@@ -137,12 +137,11 @@ def mode_name(pose: str, refine: bool) -> str:
     return f"{MODEL} (pose={pose}, {'refine' if refine else 'no refine'})"
 
 
-INTRINSICS = ("true", "prior", "matches", "phone", "phone+matches")
-"""--intrinsics: the pair's K / the prior / the prior + focal step / PHONE_F35_MM instead of the prior,
-without and with the focal step (a measured alternative prior, not the product's; docs/quality.md, Run 10)."""
-PHONE_F35_MM = (
-    26.0  # 35 mm-equivalent focal length of a typical phone main camera (fx = f35 x diagonal / 43.27)
-)
+INTRINSICS = ("true", "prior", "matches", "colmap", "colmap+matches")
+"""--intrinsics: the pair's K / the prior (a 26 mm-equivalent camera, `inputs.photo.prior_intrinsics`) / the
+prior + focal step / COLMAP's 1.2 x the long side instead of the prior, without and with the focal step (the
+product's prior until Run 11, kept as a measured alternative; docs/runs/2026-12-25-speed.md)."""
+COLMAP_FOCAL_FACTOR = 1.2  # COLMAP's default focal length, as a multiple of the long side
 
 
 def _intrinsics_variant(name: str, opts, kind: str):
@@ -154,13 +153,13 @@ def _intrinsics_variant(name: str, opts, kind: str):
     )
 
 
-def phone_intrinsics(image: np.ndarray) -> np.ndarray:
-    """K of the `phone` rows: fx = fy = PHONE_F35_MM on the diagonal, the principal point at the centre."""
-    from plana3r_core.inputs.photo import FULL_FRAME_DIAGONAL_MM, centred
+def colmap_intrinsics(image: np.ndarray) -> np.ndarray:
+    """K of the `colmap` rows: fx = fy = COLMAP_FOCAL_FACTOR x the long side, the principal point at the
+    centre."""
+    from plana3r_core.inputs.photo import centred
 
     h, w = image.shape[:2]
-    f = PHONE_F35_MM * math.hypot(w, h) / FULL_FRAME_DIAGONAL_MM
-    c = centred(f, w, h)
+    c = centred(COLMAP_FOCAL_FACTOR * max(w, h), w, h)
     return np.array([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]])
 
 
@@ -364,8 +363,8 @@ def _model_pair(
     K, sources = p.K, None
     if kind in ("prior", "matches"):
         K, sources = None, None  # the pipeline takes the prior (inputs.photo.prior_intrinsics), "prior"
-    elif kind.startswith("phone"):  # the alternative prior, marked "prior" so that the focal step may run
-        K, sources = [phone_intrinsics(im) for im in p.images], ["prior"] * len(p.images)
+    elif kind.startswith("colmap"):  # the alternative prior, marked "prior" so that the focal step may run
+        K, sources = [colmap_intrinsics(im) for im in p.images], ["prior"] * len(p.images)
     t0 = time.perf_counter()
     recon = None
     try:

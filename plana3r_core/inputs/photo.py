@@ -17,7 +17,10 @@ A view's K when none is given (`photo_intrinsics`), in order:
    resized photo it is scaled by (its long side) / (the long side of PixelXDimension x PixelYDimension,
    the original size the camera wrote); without those two tags the photo is taken as the original.
    Square pixels (fy = fx).  A result whose 35 mm equivalent falls outside `F35_RANGE_MM` is skipped;
-3. "prior": fx = fy = 1.2 x the long side (COLMAP's default), the principal point at the image centre.
+3. "prior": a 26 mm-equivalent phone main camera (`PRIOR_F35_MM`) on the diagonal, fx = fy = 26 x (image
+   diagonal in pixels) / 43.27 (about 67 degrees horizontal on 4:3), the principal point at the image centre.
+   This service's users upload phone photos; on the real indoor sets it fits better than COLMAP's
+   1.2 x the long side (about 45 degrees; docs/runs/2026-12-25-speed.md).
 With EXIF, too, the principal point is the centre of the upright image, ((W - 1) / 2, (H - 1) / 2).
 A model that predicts its field of view uses its own prediction ("network") where EXIF has no focal length.
 """
@@ -39,8 +42,8 @@ FULL_FRAME_DIAGONAL_MM = 43.27
 """Diagonal of the 36 x 24 mm frame: what a 35 mm-equivalent focal length is relative to."""
 F35_RANGE_MM = (10.0, 300.0)
 """Accepted 35 mm-equivalent focal lengths (EXIF values outside it fall back to the next source)."""
-PRIOR_FOCAL_FACTOR = 1.2
-"""The prior focal length, as a multiple of the image's long side."""
+PRIOR_F35_MM = 26.0
+"""The prior's 35 mm-equivalent focal length (a typical phone main camera), on the diagonal."""
 IntrinsicsSource = Literal["given", "exif", "prior", "matches", "network"]
 """Where a view's K came from (`intrinsics_source` of `pipeline.reconstruct` and result.json): given by the
 caller, EXIF, the prior, estimated from the matches (focal from the fundamental matrix), the FoV network."""
@@ -137,9 +140,15 @@ def centred(focal_px: float, width: int, height: int) -> Intrinsics:
     return Intrinsics(focal_px, focal_px, (width - 1) / 2, (height - 1) / 2)
 
 
+def prior_focal_px(width: int, height: int) -> float:
+    """The prior's focal length in pixels: PRIOR_F35_MM x the image diagonal / 43.27."""
+    return PRIOR_F35_MM * math.hypot(width, height) / FULL_FRAME_DIAGONAL_MM
+
+
 def prior_intrinsics(width: int, height: int) -> Intrinsics:
-    """The prior: fx = fy = 1.2 x the long side, the principal point at the centre."""
-    return centred(PRIOR_FOCAL_FACTOR * max(width, height), width, height)
+    """The prior: a 26 mm-equivalent camera (`prior_focal_px`), square pixels, the principal point at the
+    centre."""
+    return centred(prior_focal_px(width, height), width, height)
 
 
 def exif_intrinsics(img: Image.Image, size: tuple[int, int] | None = None) -> Intrinsics | None:

@@ -368,11 +368,11 @@ def estimate_focal(matches: Sequence[Matches], size: tuple[int, int], centre: tu
                    prior_focal: float | None = None) -> FocalEstimate:  # fmt: skip
     """The shared focal length (pixels) of views of `size` (W, H) and principal point `centre`, from the
     matches of one or more pairs among them (pixel coordinates of the images as used); `prior_focal` (pixels;
-    None: `inputs.photo.PRIOR_FOCAL_FACTOR` x the long side) is what the views have without it."""
+    None: `inputs.photo.prior_focal_px`, a 26 mm-equivalent camera) is what the views have without it."""
     if prior_focal is None:
-        from plana3r_core.inputs.photo import PRIOR_FOCAL_FACTOR
+        from plana3r_core.inputs.photo import prior_focal_px
 
-        prior_focal = PRIOR_FOCAL_FACTOR * max(size)
+        prior_focal = prior_focal_px(*size)
     est, seed = _direct(matches, size, centre)
     if est.reliable or seed is None:  # determined by the matches, or nothing to combine the prior with
         return est

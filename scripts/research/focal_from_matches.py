@@ -5,12 +5,12 @@ tum_fr3_long_office: SIFT matches (`twoview.match`), then the focal length of ea
 of the matches with it (`twoview.pose.estimate_pose`, auto mode: what the pipeline's two-view stage does):
 
 * `true`: the pair's fx;
-* `prior`: 1.2 x the long side (`inputs.photo.prior_intrinsics`);
+* `prior`: 1.2 x the long side (COLMAP's, the product's prior until Run 11);
 * `direct`: steps 1-3 of `twoview.focal` only (the matches alone; the prior where they do not decide);
 * `rule`: `twoview.focal.estimate_focal` as shipped (step 4 adds the prior where the matches do not decide;
   the probe calls its two parts itself to share steps 1-3 between the two priors);
 * `phone`, `phone+rule`: the same with a 26 mm-equivalent phone camera as the prior
-  (`evaluation.evaluate.PHONE_F35_MM`), a measured alternative.
+  (`inputs.photo.PRIOR_F35_MM`, the product's prior since Run 11).
 
 Prints one line per pair and a summary per set: focal error |f / f_true - 1| (median, mean, share within
 10 %), the rotation error median of the matches' pose over the pairs where every row has one, and how many
@@ -29,9 +29,10 @@ import time
 
 import numpy as np
 
-from plana3r_core.evaluation.evaluate import PHONE_F35_MM
+from plana3r_core.evaluation.evaluate import COLMAP_FOCAL_FACTOR as PRIOR_FOCAL_FACTOR  # the Run 10 prior
 from plana3r_core.evaluation.pairs import resolve
-from plana3r_core.inputs.photo import FULL_FRAME_DIAGONAL_MM, PRIOR_FOCAL_FACTOR
+from plana3r_core.inputs.photo import FULL_FRAME_DIAGONAL_MM
+from plana3r_core.inputs.photo import PRIOR_F35_MM as PHONE_F35_MM  # the product's prior since Run 11
 from plana3r_core.twoview.focal import _direct, _with_prior
 from plana3r_core.twoview.match import match_images
 from plana3r_core.twoview.pose import estimate_pose

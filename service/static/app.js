@@ -183,7 +183,7 @@ function intrinsicsRows() {
 function serverHint() {
   return state.predictsFov
     ? "left to the server: the photo's EXIF, else the model's field of view"
-    : "left to the server: the photo's EXIF, else a prior (1.2 × the long side)";
+    : "left to the server: the photo's EXIF, else a prior (a 26 mm-equivalent phone camera: fx = 26 × the diagonal / 43.27)";
 }
 
 /** A row's prefill: the user's field of view (when set), else the photo's EXIF, else empty. */

@@ -198,12 +198,15 @@ def test_fov_model_without_intrinsics(small_images) -> None:
 
 
 def test_prior_without_intrinsics(model: Plana3R, small_images) -> None:
-    """A model that needs K and got none uses the prior (1.2 x the long side, centred), flagged per view."""
+    """A model that needs K and got none uses the prior (a 26 mm-equivalent camera: 26 x the diagonal /
+    43.27, centred), flagged per view."""
     images, K = small_images
     recon = reconstruct(images, None, model, render_backend=RENDER)
+    h, w = images[0].shape[:2]
+    f = 26.0 * np.hypot(w, h) / 43.27
     for view in recon.views:
         assert view.extras["intrinsics_source"] == "prior"
-        np.testing.assert_allclose(view.K, [[192.0, 0, 79.5], [0, 192.0, 59.5], [0, 0, 1]])
+        np.testing.assert_allclose(view.K, [[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
     given = reconstruct(images, [K, K], model, render_backend=RENDER, intrinsics_source=["exif", "given"])
     assert [v.extras["intrinsics_source"] for v in given.views] == ["exif", "given"]
     with pytest.raises(ValueError, match="intrinsics_source"):

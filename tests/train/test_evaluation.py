@@ -124,7 +124,8 @@ def test_a_failed_reconstruction_is_counted_not_fatal(monkeypatch) -> None:
 
 
 def test_intrinsics_rows_replace_the_true_k_by_the_prior() -> None:
-    """--intrinsics true,prior,matches: the prior rows run with 1.2 x the long side and report its error."""
+    """--intrinsics true,prior,matches: the prior rows run with a 26 mm-equivalent camera (26 x the diagonal /
+    43.27) and report its error."""
     from plana3r_core.evaluation.evaluate import evaluate_set, format_focal_table
     from plana3r_core.inputs.photo import prior_intrinsics
     from plana3r_core.model import build_model
@@ -140,12 +141,13 @@ def test_intrinsics_rows_replace_the_true_k_by_the_prior() -> None:
     assert list(r["methods"]) == names
     assert "focal" not in r["methods"][names[0]]
     h, w = p.images[0].shape[:2]
-    prior_err = abs(1.2 * max(w, h) / p.K[0][0, 0] - 1)
-    assert prior_intrinsics(w, h).fx == 1.2 * max(w, h)
+    f_prior = 26.0 * (w * w + h * h) ** 0.5 / 43.27
+    prior_err = abs(f_prior / p.K[0][0, 0] - 1)
+    assert prior_intrinsics(w, h).fx == pytest.approx(f_prior)
     assert r["methods"][names[1]]["focal"]["error_median"] == pytest.approx(prior_err, rel=1e-3)
     assert r["methods"][names[1]]["focal"]["from_matches"] == 0
     est = r["per_pair"][0][names[2]]["focal"]["estimate"]
-    assert est is not None and est["prior_focal_px"] == pytest.approx(1.2 * max(w, h))
+    assert est is not None and est["prior_focal_px"] == pytest.approx(f_prior)
     assert "focal from the matches" in format_focal_table(r)
 
 
