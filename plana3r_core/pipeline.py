@@ -633,8 +633,8 @@ def reconstruct(
     """Reconstruct the scene seen by `images` (uint8 RGB [H, W, 3], as uploaded; N >= 1).
 
     intrinsics: one 3x3 K per image in uploaded pixels (or one K for all), or None: a FoV model (v2)
-    predicts it, any other model uses the prior (a 26 mm-equivalent camera, `plana3r_core.inputs.photo`); a FoV
-    model also takes None for single views.  Files: `inputs.photo.load_photo` + `photo_intrinsics` give
+    predicts it, any other model uses the prior (a 26 mm-equivalent camera, `plana3r_core.inputs.photo`); a
+    FoV model also takes None for single views.  Files: `inputs.photo.load_photo` + `photo_intrinsics` give
     the upright pixels and the K from EXIF.
     intrinsics_source: per view "given" | "exif" | "prior" | "matches" | "network" (stored as
     `ViewResult.extras["intrinsics_source"]`); None: "given" for a K passed, "prior" / "network" otherwise.
