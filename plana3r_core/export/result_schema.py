@@ -190,8 +190,8 @@ class ViewSummary(_Model):
     intrinsics_source: IntrinsicsSource = Field(
         "given",
         description="where K came from: given (uploaded), exif (the photo's focal length tags), prior "
-        "(a 26 mm-equivalent phone camera: fx = 26 x the diagonal / 43.27), matches"
-        "  (focal estimated from the matches), network (the predicted FoV)",
+        "(a 26 mm-equivalent phone camera: fx = 26 x the diagonal / 43.27), matches "
+        "(focal estimated from the matches), network (the predicted FoV)",
     )
     T_1_from_k: Annotated[list[Row4], Field(min_length=4, max_length=4)] = Field(
         description="4x4 rigid transform camera-k -> camera-1, metres"
