@@ -17,6 +17,11 @@ in the same process so the ratios are comparable:
     pipeline-network  the same with pose=network, refine off (network-only: the baseline of the two-view
                    stage's cost, printed in a second table with the stage's rows and the 1.5 s goal)
 
+`--steps` prints, for each pipeline variant, every step's median over the repeats on the same pair: the
+pipeline's own `timings_ms` (wall ms: match, pose, scale, refine, merge, segment, ...) against the per-step
+budget of the 0.8 s goal (`STEP_BUDGET_MS`), and the process CPU ms of each pipeline step function (all
+threads, OpenCV's too: on a shared machine CPU time moves much less with the load than wall time does).
+
 Every variant's outputs are compared with the eager (fp32) run of the same model and weights in the same
 process: `deviation` = median / p95 relative depth difference (low-level depth maps of both views), median /
 p95 normal angle in degrees, relative-pose rotation angle (degrees) and translation difference (relative
@@ -50,6 +55,18 @@ VARIANTS = (
 TWOVIEW_STAGES = ("match", "pose", "scale", "refine")
 TWOVIEW_GOAL_S = 1.5  # the two-view stage may add at most this per 640x480 pair (tiny, 2 cores)
 STAGES = ("preprocess", "encoder", "decoder", "heads", "hppa", "render")
+PIPELINE_GOAL_MS = 800.0  # the tiny pipeline per 640x480 pair, K given (docs/benchmarks.md, "Run 11")
+# The goal split over the pipeline's steps (timings_ms keys, pipeline order; wall ms on the 2-core AVX2 box).
+# "gravity" and "snap" are reserved for the room stage's steps being added (LSD lines, tens of ms).
+STEP_BUDGET_MS = {
+    "focal": 0.0, "preprocess": 15.0, "encode": 130.0, "decode": 60.0, "heads": 30.0, "match": 170.0,
+    "pose": 20.0, "scale": 15.0, "refine": 200.0, "gravity": 40.0, "snap": 10.0, "render": 30.0,
+    "merge": 50.0, "segment": 30.0,
+}  # fmt: skip
+# The pipeline's step functions whose CPU time --steps reports (those the checkout has), in order.
+STEP_FUNCTIONS = ("_focal", "_preprocess", "_encode", "_decode", "_heads", "_twoview", "_bundle",
+                  "_floor_scale", "_scale", "_shape", "_refine", "_gravity", "_snap", "_render",
+                  "build_planes")  # fmt: skip
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -62,6 +79,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render-backend", default=None, choices=[None, "compiled", "reference"])
     parser.add_argument("--images", type=Path, default=None, help="folder with two images + intrinsics.txt")
     parser.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    parser.add_argument(
+        "--steps",
+        action="store_true",
+        help="pipeline variants: every step's median (wall, against its budget) and CPU ms per step",
+    )
 
 
 SHARED_ENV = "PLANA3R_SHARED"  # where the team's shared data sets are (default: beside the checkout)
@@ -192,6 +214,36 @@ def _deviation(ref: dict, out: dict) -> dict:
     }
 
 
+@contextlib.contextmanager
+def _step_cpu_clock(cpu_ms: dict[str, float]):
+    """The pipeline's step functions wrapped for the duration: process CPU ms per step into `cpu_ms`."""
+    import functools
+
+    from plana3r_core import pipeline
+
+    saved = {n: getattr(pipeline, n) for n in STEP_FUNCTIONS if callable(getattr(pipeline, n, None))}
+
+    def clocked(name: str, fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def call(*a, **kw):
+            c0 = time.process_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                key = name.lstrip("_")
+                cpu_ms[key] = cpu_ms.get(key, 0.0) + (time.process_time() - c0) * 1e3
+
+        return call
+
+    try:
+        for n, fn in saved.items():
+            setattr(pipeline, n, clocked(n, fn))
+        yield
+    finally:
+        for n, fn in saved.items():
+            setattr(pipeline, n, fn)
+
+
 def _pipeline_pair(model, images, K, render_backend, network_only: bool = False) -> dict:
     from plana3r_core.options import ReconstructOptions
     from plana3r_core.pipeline import reconstruct
@@ -199,15 +251,17 @@ def _pipeline_pair(model, images, K, render_backend, network_only: bool = False)
     opts = ReconstructOptions(model=model.config.name)
     if network_only:
         opts = opts.model_copy(update={"pose": "network", "refine": False})
-    t0 = time.perf_counter()
-    recon = reconstruct(images, [K, K], model, opts, render_backend=render_backend)
-    total = (time.perf_counter() - t0) * 1e3
+    cpu_steps: dict[str, float] = {}
+    c0, t0 = time.process_time(), time.perf_counter()
+    with _step_cpu_clock(cpu_steps):
+        recon = reconstruct(images, [K, K], model, opts, render_backend=render_backend)
+    total, cpu = (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3
     stages = dict(recon.timings_ms)
     for k in TWOVIEW_STAGES:
         stages.setdefault(k, 0.0)
     tv = recon.views[1].extras.get("twoview", {})
-    return {"stages_ms": stages, "total_ms": total, "primitives": len(recon.primitives),
-            "pose_source": tv.get("pose_source")}  # fmt: skip
+    return {"stages_ms": stages, "total_ms": total, "cpu_ms": cpu, "step_cpu_ms": cpu_steps,
+            "primitives": len(recon.primitives), "pose_source": tv.get("pose_source")}  # fmt: skip
 
 
 def _measure(model, images, K, variant: str, repeats: int, render_backend, threads: int) -> dict:
@@ -245,8 +299,16 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
         torch.set_num_threads(prev_threads)
         if variant == "channels-last":
             model.to(memory_format=torch.contiguous_format)
-    stages = {k: statistics.median(r["stages_ms"][k] for r in runs) for k in runs[0]["stages_ms"]}
+    stages = _medians([r["stages_ms"] for r in runs])
+    extra = {}
+    if "cpu_ms" in runs[0]:
+        extra = {
+            "cpu_ms": statistics.median(r["cpu_ms"] for r in runs),
+            "step_cpu_ms": _medians([r["step_cpu_ms"] for r in runs]),
+            "runs_ms": [round(r["total_ms"], 1) for r in runs],
+        }
     return {
+        **extra,
         "outputs": runs[-1].get("outputs"),
         "total_ms": statistics.median(r["total_ms"] for r in runs),
         "stages_ms": stages,
@@ -255,6 +317,12 @@ def _measure(model, images, K, variant: str, repeats: int, render_backend, threa
         "pose_source": runs[-1].get("pose_source"),
         "threads": 1 if variant == "threads-1" else threads,
     }
+
+
+def _medians(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Per key, the median over the runs (a key missing from a run counts as 0 there), in first-seen order."""
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    return {k: statistics.median(r.get(k, 0.0) for r in rows) for k in keys}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -296,6 +364,8 @@ def run(args: argparse.Namespace) -> int:
         del model
     _print_table(results)
     _print_twoview(results)
+    if args.steps:
+        _print_steps(results)
     if args.json:
         payload = {
             "machine": machine,
@@ -378,3 +448,40 @@ def _print_twoview(results: list[dict]) -> None:
             print(f"| pipeline, network only | {base:.0f} |")
             print(f"| pipeline, default (two-view) | {full:.0f} |")
             print(f"| added per pair | {added * 1e3:.0f} ({verdict}: goal <= {TWOVIEW_GOAL_S} s) |")
+
+
+def steps_rows(stages_ms: dict[str, float]) -> list[tuple[str, float, float | None]]:
+    """(step, median ms, budget ms or None) in pipeline order: the budgeted steps first (a reserved step
+    absent from this checkout shows 0 ms), then any other step the pipeline timed."""
+    rows = [(k, stages_ms.get(k, 0.0), b) for k, b in STEP_BUDGET_MS.items()]
+    rows += [(k, v, None) for k, v in stages_ms.items() if k not in STEP_BUDGET_MS]
+    return rows
+
+
+def _print_steps(results: list[dict]) -> None:
+    """--steps: each pipeline variant's per-step medians, shares and budgets, then CPU ms per step."""
+    for r in results:
+        if not r["variant"].startswith("pipeline"):
+            continue
+        s, total = r["stages_ms"], r["total_ms"]
+        print()
+        runs, cpu_total = r.get("runs_ms", []), r.get("cpu_ms", float("nan"))
+        print(f"steps, {r['name']} / {r['variant']} (median of {len(runs)} runs; total wall {total:.0f} ms, "
+              f"CPU {cpu_total:.0f} ms; runs {runs}):")  # fmt: skip
+        print("| step | median wall ms | share | budget ms |")
+        print("|---|---:|---:|---:|")
+        for k, v, b in steps_rows(s):
+            budget = "-" if b is None else f"{b:.0f}"
+            print(f"| {k} | {v:.1f} | {100 * v / total:.1f} % | {budget} |")
+        rest = total - sum(s.values())
+        print(f"| (outside the steps) | {rest:.1f} | {100 * rest / total:.1f} % | - |")
+        verdict = "met" if total <= PIPELINE_GOAL_MS else "NOT met"
+        print(f"| **total** | **{total:.0f}** | 100 % | {PIPELINE_GOAL_MS:.0f} ({verdict}) |")
+        cpu = r.get("step_cpu_ms") or {}
+        if cpu:
+            print()
+            print("| step function | median CPU ms |")
+            print("|---|---:|")
+            for k, v in cpu.items():
+                print(f"| {k} | {v:.1f} |")
+            print(f"| **reconstruct (process CPU)** | **{r['cpu_ms']:.0f}** |")
