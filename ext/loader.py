@@ -3,7 +3,11 @@
 Nothing here runs at import.  `load()` compiles `csrc/` with `torch.utils.cpp_extension.load` into
 `<cache>/plana3r_ext_<hash>/` (cache = $PLANA3R_EXT_CACHE, else $XDG_CACHE_HOME/plana3r/ext, else
 ~/.cache/plana3r/ext), loads the shared library (which registers the `torch.ops.plana3r` ops) and attaches
-autograd.  A later process with unchanged sources, flags and torch finds the library and only loads it.
+autograd.  A later process with unchanged sources, flags and torch finds the library and only loads it,
+straight with `torch.ops.load_library` when `<name>.so` is there and no build holds the folder's lock: the
+cache key already covers everything the binary depends on.  Neither that path nor a CPU-only torch imports
+`torch.utils.cpp_extension` (~180 ms of CPU, which a one-shot `plana3r reconstruct` paid inside its first
+render, the `scale` step).
 A failed build raises `ExtensionBuildError` and the failure is cached for the life of the process, so a
 broken toolchain fails fast instead of recompiling on every call.
 
@@ -79,9 +83,12 @@ def wants_cuda() -> bool:
     if os.environ.get("PLANA3R_EXT_CUDA", "").strip() == "0":
         return False
     import torch
+
+    if torch.version.cuda is None:  # a CPU-only torch: no need to import cpp_extension to find a toolkit
+        return False
     from torch.utils.cpp_extension import CUDA_HOME
 
-    return torch.version.cuda is not None and CUDA_HOME is not None
+    return CUDA_HOME is not None
 
 
 def source_hash(with_cuda: bool) -> str:
@@ -165,15 +172,43 @@ def load(verbose: bool = False) -> BuildInfo:
         return _info
 
 
+def _load_cached(directory: Path, name: str, with_cuda: bool, digest: str) -> BuildInfo | None:
+    """Load a finished build of this cache key directly; None when there is none (or it does not load: the
+    caller then builds, as on a first run)."""
+    import torch
+
+    so = directory / f"{name}.so"
+    if not so.is_file() or (directory / "lock").exists():  # no build yet, or one in progress
+        return None
+    start = time.perf_counter()
+    try:
+        torch.ops.load_library(str(so))
+    except OSError as e:
+        logger.warning("the cached build %s did not load (%s); building it again", so, e)
+        return None
+    if not hasattr(torch.ops.plana3r, "rasterize_fwd"):
+        return None
+    from plana3r_ext import ops
+
+    ops.register_autograd()
+    seconds = time.perf_counter() - start
+    logger.info("plana3r native extension loaded (cached build) in %.1f s (%s)", seconds, directory)
+    return BuildInfo(name=name, directory=directory, with_cuda=with_cuda, seconds=seconds, source_hash=digest)
+
+
 def _build_and_load(verbose: bool) -> BuildInfo:
     import torch
-    from torch.utils import cpp_extension
 
     with_cuda = wants_cuda()
     digest = source_hash(with_cuda)
     name = f"plana3r_ext_{digest[:16]}"
     directory = cache_root() / name
     directory.mkdir(parents=True, exist_ok=True)
+    cached = _load_cached(directory, name, with_cuda, digest)
+    if cached is not None:
+        return cached
+    from torch.utils import cpp_extension
+
     sources = [str(CSRC / s) for s in CPU_SOURCES + (CUDA_SOURCES if with_cuda else ())]
     before = _library_stamp(directory, name)
     if before is None:
