@@ -230,7 +230,11 @@ class ReconstructOptions(BaseModel):
         "documented fall-backs to the network), 'matches' (the matched pose whenever one is found), "
         "'network' (the network alone); see docs/twoview.md",
     )
-    refine: bool = Field(True, description="test-time plane refinement against both photos (docs/twoview.md)")
+    refine: bool = Field(
+        False,
+        description="test-time plane refinement against both photos (docs/twoview.md); off by default since "
+        "Run 11: its shape gain does not hold on every real set (docs/api.md gives its gain and cost)",
+    )
     bundle: bool = Field(
         True,
         description="N > 2 views: one bundle adjustment (pycolmap) over the pairs' tracks and one metric "

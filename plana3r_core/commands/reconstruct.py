@@ -90,10 +90,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "the matched pose whenever found (matches), or the network alone (network); see docs/twoview.md",
     )
     parser.add_argument(
-        "--no-refine",
-        dest="refine",
-        action="store_false",
-        help="skip the test-time plane refinement against both photos",
+        "--refine",
+        default=False,
+        action=argparse.BooleanOptionalAction,
+        help="test-time plane refinement against both photos (default off; docs/api.md: its gain and cost)",
     )
     parser.add_argument(
         "--no-bundle",

@@ -41,7 +41,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--render-backend", default=None, choices=["compiled", "reference"], help="renderer (default compiled)")
     a("--no-baselines", action="store_true", help="skip the baselines")
     a("--pose", default="auto", choices=["auto", "network", "matches"], help="pose mode (docs/twoview.md)")
-    a("--refine", default=True, action=argparse.BooleanOptionalAction, help="test-time plane refinement")
+    a("--refine", default=False, action=argparse.BooleanOptionalAction,
+      help="test-time plane refinement (default off, as the product's)")  # fmt: skip
     a(
         "--depth-shape",
         default="hint",

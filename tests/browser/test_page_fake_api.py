@@ -64,7 +64,7 @@ def test_full_flow_with_key(page, real_pair_dir: Path, artifacts_dir: Path) -> N
         job = next(iter(api.jobs.values()))
         assert job.intrinsics == {"fx": 570.0, "fy": 570.0, "cx": 320.0, "cy": 240.0}
         assert job.options["model"] == "tiny" and "glb_textured" in job.options["outputs"]
-        assert job.options["pose"] == "auto" and job.options["refine"] is True  # "More options" defaults
+        assert job.options["pose"] == "auto" and job.options["refine"] is False  # "More options" defaults
 
         stats = canvas_stats(page)
         assert stats["fraction"] > 0.05, stats  # the four planes cover a good part of the view

@@ -50,9 +50,10 @@ def test_refinement_runs_in_the_pipeline_and_is_deterministic(model, synthetic_p
     # on pair 0 it does not under COLMAP's pose, and keeps the network's primitives (refine.py's rule)
     p = synthetic_pairs[1]
     calls: list[tuple[str, float]] = []
-    a = reconstruct(p["images"], p["K"], model, ReconstructOptions(), lambda s, f: calls.append((s, f)))
-    b = reconstruct(p["images"], p["K"], model, ReconstructOptions())
-    off = reconstruct(p["images"], p["K"], model, ReconstructOptions(refine=False))
+    on = ReconstructOptions(refine=True)
+    a = reconstruct(p["images"], p["K"], model, on, lambda s, f: calls.append((s, f)))
+    b = reconstruct(p["images"], p["K"], model, on)
+    off = reconstruct(p["images"], p["K"], model, ReconstructOptions())  # the default: no refinement
     assert a.timings_ms["refine"] > 0 and "refine" not in off.timings_ms
     assert not np.array_equal(a.views[0].depth, off.views[0].depth)  # the planes moved
     np.testing.assert_array_equal(a.views[0].depth, b.views[0].depth)
@@ -85,4 +86,4 @@ def test_featureless_photos_keep_the_network_pose(model) -> None:
 def test_options_are_validated() -> None:
     with pytest.raises(ValueError, match="pose"):
         ReconstructOptions(pose="sift")
-    assert ReconstructOptions().pose == "auto" and ReconstructOptions().refine is True
+    assert ReconstructOptions().pose == "auto" and ReconstructOptions().refine is False

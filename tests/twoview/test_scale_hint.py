@@ -146,7 +146,8 @@ def test_poses_hint_takes_the_device_poses(model, room, plain, convention) -> No
 
 
 def test_poses_hint_refines_the_planes(model, room) -> None:
-    r = reconstruct(room["images"], room["K"], model, ReconstructOptions(scale={"poses": _poses(room)}))
+    on = ReconstructOptions(scale={"poses": _poses(room)}, refine=True)
+    r = reconstruct(room["images"], room["K"], model, on)
     off = reconstruct(room["images"], room["K"], model,
                       ReconstructOptions(scale={"poses": _poses(room)}, refine=False))  # fmt: skip
     assert r.timings_ms["refine"] > 0
@@ -162,9 +163,8 @@ def _rot_x(deg: float) -> np.ndarray:
 
 def test_device_pose_20_degrees_off_is_flagged(model, room) -> None:
     poses = [room["T_world_from_cam"][0], room["T_world_from_cam"][1] @ _rot_x(20.0)]
-    r = reconstruct(
-        room["images"], room["K"], model, ReconstructOptions(scale={"poses": [p.tolist() for p in poses]})
-    )
+    on = ReconstructOptions(scale={"poses": [p.tolist() for p in poses]}, refine=True)
+    r = reconstruct(room["images"], room["K"], model, on)
     s = build_summary(r)
     (check,) = s.scale.pose_checks
     assert check.contradicted and check.rotation_diff_deg == pytest.approx(20.0, abs=2.0)
