@@ -56,12 +56,13 @@ TWOVIEW_STAGES = ("match", "pose", "scale", "refine")
 TWOVIEW_GOAL_S = 1.5  # the two-view stage may add at most this per 640x480 pair (tiny, 2 cores)
 STAGES = ("preprocess", "encoder", "decoder", "heads", "hppa", "render")
 PIPELINE_GOAL_MS = 800.0  # the tiny pipeline per 640x480 pair, K given (docs/benchmarks.md, "Run 11")
-# The goal split over the pipeline's steps (timings_ms keys, pipeline order; wall ms on the 2-core AVX2 box).
-# "gravity" and "snap" are reserved for the room stage's steps being added (LSD lines, tens of ms).
+# The goal split over the pipeline's steps (timings_ms keys, pipeline order; ms per 640x480 pair, K given, on
+# the 2-core box; docs/benchmarks.md "Run 11").  "gravity" and "snap" are reserved for the room stage's steps
+# being added (LSD lines, tens of ms); "refine" is 0 because the refinement is an option (it adds ~280 ms).
 STEP_BUDGET_MS = {
-    "focal": 0.0, "preprocess": 15.0, "encode": 130.0, "decode": 60.0, "heads": 30.0, "match": 170.0,
-    "pose": 20.0, "scale": 15.0, "refine": 200.0, "gravity": 40.0, "snap": 10.0, "render": 30.0,
-    "merge": 50.0, "segment": 30.0,
+    "focal": 0.0, "preprocess": 15.0, "encode": 70.0, "decode": 40.0, "heads": 20.0, "match": 260.0,
+    "pose": 40.0, "scale": 20.0, "refine": 0.0, "gravity": 40.0, "snap": 10.0, "render": 40.0,
+    "merge": 80.0, "segment": 40.0,
 }  # fmt: skip
 # The pipeline's step functions whose CPU time --steps reports (those the checkout has), in order.
 STEP_FUNCTIONS = ("_focal", "_preprocess", "_encode", "_decode", "_heads", "_twoview", "_bundle",
