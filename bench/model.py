@@ -345,6 +345,10 @@ def run(args: argparse.Namespace) -> int:
     machine = machine_info()
     print(header_line(machine))
     print(f"pair: {source} ({w}x{h}); device {device}; torch {torch.__version__}; threads {threads}")
+    if source.startswith("synthetic"):  # the Run 11 trap: a checkout without ../shared timed noise images
+        print(f"WARNING: no real pair (set {SHARED_ENV} or --images): random-noise images, on which matching "
+              "fails, the pose is the network's and the refinement does not run; the pipeline rows are not "
+              "the product's cost")  # fmt: skip
     results = []
     for name in [m.strip() for m in args.models.split(",") if m.strip()]:
         torch.manual_seed(0)

@@ -59,3 +59,12 @@ def test_bench_steps_table(tmp_path: Path, synthetic_pairs, capsys) -> None:
     assert sum(m["step_cpu_ms"].values()) <= m["cpu_ms"] * 1.01  # the steps are inside reconstruct's CPU time
     assert len(m["runs_ms"]) == 2 and "| **total** |" in text
     assert {n: getattr(pipeline, n) for n in originals} == originals
+
+
+def test_bench_without_the_real_pair_says_so(tmp_path: Path, monkeypatch, capsys) -> None:
+    """A checkout with no ../shared (a worktree elsewhere) times noise images: the header says so loudly."""
+    monkeypatch.setenv("PLANA3R_SHARED", str(tmp_path / "nothing"))
+    rc = main(["bench", "model", "--models", "tiny", "--variants", "pipeline-network", "--repeats", "1"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "pair: synthetic 640x480" in text and "WARNING: no real pair" in text
