@@ -85,7 +85,8 @@ def test_no_exif_gives_the_prior():
     data = photo_bytes(np.zeros((300, 400, 3), np.uint8))
     K, source = photo_intrinsics(load_photo(data), None)
     assert source == "prior"
-    np.testing.assert_allclose(K, [[480.0, 0, 199.5], [0, 480.0, 149.5], [0, 0, 1]])
+    f = 26.0 * 500.0 / 43.27  # a 26 mm-equivalent camera on the 500 px diagonal (300.5 px, 67 deg wide)
+    np.testing.assert_allclose(K, [[f, 0, 199.5], [0, f, 149.5], [0, 0, 1]])
     assert photo_intrinsics(load_photo(data), None, predicts_fov=True) == (None, "network")
 
 
@@ -108,7 +109,7 @@ def test_given_intrinsics_win():
 )
 def test_unusable_exif_falls_back_to_the_prior(tags):
     K, source = photo_intrinsics(load_photo(photo_bytes(np.zeros((300, 400, 3), np.uint8), tags=tags)), None)
-    assert source == "prior" and K[0, 0] == 480.0
+    assert source == "prior" and K[0, 0] == pytest.approx(26.0 * 500.0 / 43.27)
 
 
 def test_absurd_35mm_value_falls_back_to_the_focal_plane_resolution():
