@@ -45,7 +45,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a("--render-backend", default=None, choices=["compiled", "reference"], help="renderer (default compiled)")
     a("--no-baselines", action="store_true", help="skip the baselines")
     a("--pose", default="auto", choices=["auto", "network", "matches"], help="pose mode (docs/twoview.md)")
-    a("--refine", default=True, action=argparse.BooleanOptionalAction, help="test-time plane refinement")
+    a("--refine", default=False, action=argparse.BooleanOptionalAction,
+      help="test-time plane refinement (default off, as the product's)")  # fmt: skip
     a(
         "--depth-shape",
         default="hint",
@@ -74,9 +75,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     a(
         "--intrinsics",
         default=None,
-        help="rows per mode with the pairs' true K, the prior (1.2 x long side, centre) and the prior + the "
-        "focal length from the matches: comma-separated true,prior,matches (docs/twoview.md); phone and "
-        "phone+matches: a 26 mm-equivalent phone camera instead of the prior (a measured alternative)",
+        help="rows per mode with the pairs' true K, the prior (a 26 mm-equivalent camera on the diagonal, "
+        "centre) and the prior + the focal length from the matches: comma-separated true,prior,matches "
+        "(docs/twoview.md); colmap and colmap+matches: COLMAP's 1.2 x the long side instead of the prior "
+        "(the prior until Run 11, a measured alternative)",
     )
     a(
         "--modes",
