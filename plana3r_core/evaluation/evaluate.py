@@ -25,6 +25,8 @@ import numpy as np
 
 from plana3r_core.evaluation.baselines import constant_depth, identity_pose, sift_essential_pose
 from plana3r_core.evaluation.pairs import EvalPair, PairSet
+from plana3r_core.evaluation.tables import fmt as _fmt
+from plana3r_core.evaluation.tables import markdown as _markdown
 from plana3r_core.metrics import depth_metrics, relative_pose_error, segmentation_metrics, summarize_pose
 from plana3r_core.metrics.pose import PoseErrors
 
@@ -494,16 +496,6 @@ def _constant_depth_baseline(
         a.constant_depth_m = value
     for g in gt_labels:
         a.seg.append(segmentation_metrics(np.ones_like(g, dtype=np.int64), g))
-
-
-def _fmt(x, nd: int = 3) -> str:
-    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
-
-
-def _markdown(title: str, columns: list[str], rows: list[list]) -> str:
-    """A markdown table: a bold title line, the header, one line per row (cells already formatted)."""
-    lines = [title, "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    return "\n".join(lines + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows])
 
 
 def format_table(result: dict) -> str:

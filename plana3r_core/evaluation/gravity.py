@@ -126,7 +126,8 @@ def gravity_summary(rows: list[dict]) -> dict:
 
 def format_gravity_table(result: dict) -> str:
     """The gravity table (docs/runs/2026-12-25-gravity.md): one line per row of the product's method."""
-    from plana3r_core.evaluation.evaluate import _fmt, _markdown
+    from plana3r_core.evaluation.tables import fmt as _fmt
+    from plana3r_core.evaluation.tables import markdown as _markdown
 
     blocks = []
     for method, m in result["methods"].items():

@@ -277,11 +277,19 @@ class PlaneDimensionsSummary(_Model):
     """A plane's size in the gravity frame (room.layout.plane_dimensions)."""
 
     width_m: float = Field(
-        ge=0, description="horizontal extent: along a wall; a horizontal plane's long side"
+        json_schema_extra=METRES,
+        ge=0,
+        description="horizontal extent: along a wall; a horizontal plane's long side",
     )
-    height_m: float = Field(ge=0, description="vertical extent (about 0 for a horizontal plane)")
-    depth_m: float | None = Field(None, ge=0, description="a horizontal plane's short side (null otherwise)")
-    area_m2: float = Field(ge=0, description="area of the plane (= planes[i].area_m2)")
+    height_m: float = Field(
+        json_schema_extra=METRES, ge=0, description="vertical extent (about 0 for a horizontal plane)"
+    )
+    depth_m: float | None = Field(
+        None, json_schema_extra=METRES, ge=0, description="a horizontal plane's short side (null otherwise)"
+    )
+    area_m2: float = Field(
+        json_schema_extra=SQUARE_METRES, ge=0, description="area of the plane (= planes[i].area_m2)"
+    )
     kind: str = Field(description="floor | ceiling | wall | other (the room stage's label)")
     orientation: Literal["horizontal", "vertical", "slanted"]
     frame: Literal["gravity", "camera-upright"] = Field(
@@ -359,8 +367,8 @@ class FloorSummary(_Model):
 
 class LayoutWallSummary(_Model):
     id: int
-    length_m: float = Field(ge=0)
-    height_m: float = Field(ge=0)
+    length_m: float = Field(json_schema_extra=METRES, ge=0)
+    height_m: float = Field(json_schema_extra=METRES, ge=0)
     closed: bool = Field(description="a corner at both ends: seen end to end, the length is the wall's")
     plane_ids: list[int]
 
@@ -370,10 +378,18 @@ class LayoutSummary(_Model):
 
     walls: list[LayoutWallSummary] = Field(default_factory=list)
     floor_area_m2: float = Field(
-        ge=0, description="inside the walls' outline when they close, else floor seen"
+        json_schema_extra=SQUARE_METRES,
+        ge=0,
+        description="inside the walls' outline when they close, else floor seen",
     )
-    floor_seen_m2: float = Field(ge=0, description="the union of the floor instances on the floor plane")
-    enclosed_area_m2: float | None = Field(None, description="area of the outline of the closed walls")
+    floor_seen_m2: float = Field(
+        json_schema_extra=SQUARE_METRES,
+        ge=0,
+        description="the union of the floor instances on the floor plane",
+    )
+    enclosed_area_m2: float | None = Field(
+        None, json_schema_extra=SQUARE_METRES, description="area of the outline of the closed walls"
+    )
     corners: int = Field(ge=0)
     confidence: Literal["hint", "network"]
     scale_source: str
@@ -402,11 +418,14 @@ class GravitySummary(_Model):
     n_segments: int = Field(ge=0, description="line segments supporting the vertical")
     reason: str = Field(description="why this source (and why not the lines, when they did not decide)")
     floor_height_m: float | None = Field(
-        None, description="camera 1's height above the floor along up (null: no floor known)"
+        None,
+        json_schema_extra=METRES,
+        description="camera 1's height above the floor along up (null: no floor known)",
     )
     T_world_from_1: Annotated[list[Row4], Field(min_length=4, max_length=4)] = Field(
+        json_schema_extra=POSE,
         description="4x4 rigid map camera-1 -> the z-up world: z = up, x = the first axis (else camera 1's x "
-        "made horizontal), the floor at z = 0 where its height is known (else camera 1 at the origin)"
+        "made horizontal), the floor at z = 0 where its height is known (else camera 1 at the origin)",
     )
 
     @field_validator("up", "T_world_from_1")
@@ -429,8 +448,9 @@ class ExportFrameSummary(_Model):
     frame: Literal["camera", "gravity"] = Field(description="options.frame of the job")
     label: str = Field(description="camera1_opencv or gravity_z_up: the `frame` every 3D file records")
     world_from_camera1: list[list[float]] = Field(
+        json_schema_extra=POSE,
         description="4x4: the files' world from camera 1's OpenCV frame (identity for camera); a pose of "
-        "this result.json in the files' world is world_from_camera1 @ T_1_from_k"
+        "this result.json in the files' world is world_from_camera1 @ T_1_from_k",
     )
     gravity_source: Literal["lines", "floor", "network", "none"] = Field(
         description="where the upright came from; none: not decided, the camera taken as held upright"

@@ -68,7 +68,7 @@ def build_summary(recon: Reconstruction, frame=None) -> ResultSummary:
         )
     dims = room_layout.plane_dimensions(recon)
     confidence, scale_source = room_layout.scale_confidence(recon)
-    frame = "gravity" if recon.gravity is not None else "camera-upright"
+    dims_frame = "gravity" if recon.gravity is not None else "camera-upright"
     planes = [
         PlaneSummary(
             id=p.id,
@@ -82,7 +82,7 @@ def build_summary(recon: Reconstruction, frame=None) -> ResultSummary:
             pixel_count={str(v.index): int(p.pixel_counts.get(v.index, 0)) for v in recon.views},
             floor=bool(getattr(p, "floor", False)),
             dimensions=PlaneDimensionsSummary(
-                **vars(dims[p.id]), frame=frame, confidence=confidence, scale_source=scale_source
+                **vars(dims[p.id]), frame=dims_frame, confidence=confidence, scale_source=scale_source
             ),
             kind=getattr(p, "kind", "other"),
         )
