@@ -46,20 +46,24 @@ def test_pose_from_matches_and_reregistration(model, synthetic_pairs) -> None:
 
 
 def test_refinement_runs_in_the_pipeline_and_is_deterministic(model, synthetic_pairs) -> None:
-    # pair 1: with the untrained network's primitives the refinement lowers its loss there (0.54 -> 0.38);
-    # on pair 0 it does not under COLMAP's pose, and keeps the network's primitives (refine.py's rule)
-    p = synthetic_pairs[1]
-    calls: list[tuple[str, float]] = []
+    """With the untrained network's primitives the refinement lowers its loss and moves the planes on one of
+    the two pairs and keeps the network's primitives on the other (refine.py's rule). Which pair it is depends
+    on the machine's floating point (AVX2: pair 1, AVX-512: pair 0, as measured), so both are run; every run
+    is deterministic."""
     on = ReconstructOptions(refine=True)
-    a = reconstruct(p["images"], p["K"], model, on, lambda s, f: calls.append((s, f)))
-    b = reconstruct(p["images"], p["K"], model, on)
-    off = reconstruct(p["images"], p["K"], model, ReconstructOptions())  # the default: no refinement
-    assert a.timings_ms["refine"] > 0 and "refine" not in off.timings_ms
-    assert not np.array_equal(a.views[0].depth, off.views[0].depth)  # the planes moved
-    np.testing.assert_array_equal(a.views[0].depth, b.views[0].depth)
-    np.testing.assert_array_equal(a.views[1].T_1_from_k, b.views[1].T_1_from_k)
-    fr = [f for s, f in calls if s == "twoview"]
-    assert fr == sorted(fr) and fr[-1] == 1.0
+    moved = []
+    for p in synthetic_pairs[:2]:
+        calls: list[tuple[str, float]] = []
+        a = reconstruct(p["images"], p["K"], model, on, lambda s, f, calls=calls: calls.append((s, f)))
+        b = reconstruct(p["images"], p["K"], model, on)
+        off = reconstruct(p["images"], p["K"], model, ReconstructOptions())  # the default: no refinement
+        assert a.timings_ms["refine"] > 0 and "refine" not in off.timings_ms
+        moved.append(not np.array_equal(a.views[0].depth, off.views[0].depth))  # the planes moved
+        np.testing.assert_array_equal(a.views[0].depth, b.views[0].depth)
+        np.testing.assert_array_equal(a.views[1].T_1_from_k, b.views[1].T_1_from_k)
+        fr = [f for s, f in calls if s == "twoview"]
+        assert fr == sorted(fr) and fr[-1] == 1.0
+    assert any(moved), moved
 
 
 def test_three_views_chain_the_pair_poses(model, synthetic_pairs) -> None:
