@@ -62,8 +62,11 @@ def test_bench_steps_table(tmp_path: Path, synthetic_pairs, capsys) -> None:
 
 
 def test_bench_without_the_real_pair_says_so(tmp_path: Path, monkeypatch, capsys) -> None:
-    """A checkout with no ../shared (a worktree elsewhere) times noise images: the header says so loudly."""
-    monkeypatch.setenv("PLANA3R_SHARED", str(tmp_path / "nothing"))
+    """A checkout with no shared data sets beside it (a worktree elsewhere) times noise images: the header
+    says so loudly."""
+    from bench.model import SHARED_ENV
+
+    monkeypatch.setenv(SHARED_ENV, str(tmp_path / "nothing"))
     rc = main(["bench", "model", "--models", "tiny", "--variants", "pipeline-network", "--repeats", "1"])
     assert rc == 0
     text = capsys.readouterr().out
