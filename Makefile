@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install system-deps test lint serve build-ext bench clean
+.PHONY: install system-deps test lint serve build-ext bench clean docker-deps docker-lint docker-test
 
 $(STAMP): pyproject.toml setup.py $(wildcard tools/package-lock.json)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -35,6 +35,26 @@ serve: install
 	$(BIN)/plana3r serve $(ARGS)
 
 build-ext: install
+
+# Docker (docs/deployment.md). docker-deps: Debian's engine, compose and debootstrap, with apt where missing.
+DOCKER_TOOLS_OK := command -v dockerd && command -v debootstrap && command -v docker-compose
+docker-deps:
+	@($(DOCKER_TOOLS_OK)) > /dev/null || (apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -q docker.io docker-compose debootstrap)
+
+# hadolint on every Dockerfile, and compose's own check of the compose files as deployed (base; one host;
+# one host with the CPU worker). Needs no engine.
+COMPOSE_CHECK_ENV := PLANA3R_API_KEYS=0123456789abcdef PLANA3R_REDIS_PASSWORD=check
+docker-lint: install docker-deps
+	$(BIN)/hadolint docker/Dockerfile.api docker/Dockerfile.worker docker/local/Dockerfile.*
+	$(COMPOSE_CHECK_ENV) docker-compose -f docker-compose.yml config -q
+	$(COMPOSE_CHECK_ENV) docker-compose -f docker-compose.yml -f docker-compose.host.yml config -q
+	$(COMPOSE_CHECK_ENV) docker-compose -f docker-compose.yml -f docker-compose.host.yml \
+	  -f docker-compose.cpu.yml config -q
+
+# The stack built and run for real, end to end (docker/stack_test.py says every step); root, one command.
+docker-test: docker-lint
+	$(BIN)/python docker/stack_test.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -1,26 +1,33 @@
 # Plana3R on one host:   PLANA3R_API_KEYS=... PLANA3R_REDIS_PASSWORD=... docker compose up -d --build --scale worker=2
+# Overrides (docs/deployment.md): docker-compose.host.yml (host networking, every service on 127.0.0.1 only),
+# docker-compose.cpu.yml (the CPU worker image in place of the GPU one). Works with Compose v2 (`docker compose`)
+# and Debian 12's docker-compose 1.29 (hence no top-level `name:`: the project name is `-p NAME`, else the
+# folder's name).
 # Redis is the trust boundary: whoever can write to it can make a worker run any importable function (RQ
 # job records name a function), so it has a password and no published port (docs/deployment.md).
 # (every replica reserves the first GPU; to pin one worker per GPU on a multi-GPU host, see docs/deployment.md)
-name: plana3r
-
 services:
   redis:
-    image: redis:7.2
+    # PLANA3R_REDIS_IMAGE=plana3r-local/redis:7 where Docker Hub cannot be reached (docker/local-bases.sh)
+    image: ${PLANA3R_REDIS_IMAGE:-redis:7.2}
+    user: redis  # both images have the user, owning /data; not root
     environment:
       REDIS_PASSWORD: ${PLANA3R_REDIS_PASSWORD:?set PLANA3R_REDIS_PASSWORD (a long random string)}
+      REDIS_PORT: "6379"
+      REDIS_CONF: ""  # extra redis.conf lines (the host override: `bind 127.0.0.1`)
     # the password goes in through stdin (`redis-server -`), not argv, which `ps` shows on the host
     command:
       - sh
       - -c
       - |
-        exec redis-server - --appendonly yes --appendfsync everysec --save "" --maxmemory-policy noeviction <<EOF
+        exec redis-server - --port "$$REDIS_PORT" --appendonly yes --appendfsync everysec --save "" --maxmemory-policy noeviction <<EOF
         requirepass $$REDIS_PASSWORD
+        $$REDIS_CONF
         EOF
     volumes:
       - redis-data:/data
     healthcheck:
-      test: ["CMD-SHELL", "REDISCLI_AUTH=\"$$REDIS_PASSWORD\" redis-cli ping | grep -q PONG"]
+      test: ["CMD-SHELL", "REDISCLI_AUTH=\"$$REDIS_PASSWORD\" redis-cli -p \"$$REDIS_PORT\" ping | grep -q PONG"]
       interval: 5s
       timeout: 3s
       retries: 10
@@ -30,6 +37,8 @@ services:
     build:
       context: .
       dockerfile: docker/Dockerfile.api
+      args:  # the base image; PLANA3R_PYTHON_IMAGE=plana3r-local/python:3.11 without Docker Hub
+        PYTHON_IMAGE: ${PLANA3R_PYTHON_IMAGE:-python:3.11-slim}
     image: plana3r-api:latest
     environment:
       PLANA3R_API_KEYS: ${PLANA3R_API_KEYS:?set PLANA3R_API_KEYS (comma-separated, 16+ characters each)}

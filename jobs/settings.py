@@ -120,6 +120,9 @@ class Settings(BaseSettings):
     idempotency_ttl_s: int = Field(24 * 3600, ge=60, description="how long an Idempotency-Key is remembered")
     worker_heartbeat_s: float = Field(2.0, gt=0, description="worker heartbeat period")
     worker_ttl_s: float = Field(10.0, gt=0, description="a worker silent this long is dead")
+    worker_alive_file: str = Field(
+        "", description="touched after every heartbeat written to Redis (a container's health check reads it)"
+    )
     reaper_interval_s: float = Field(2.0, gt=0, description="how often dead workers' jobs are looked for")
     cleaner_interval_s: float = Field(300.0, gt=0, description="how often expired artifacts are removed")
     abandoned_retries: int = Field(1, ge=0, le=5, description="re-runs of a job whose worker died")

@@ -10,6 +10,7 @@ import socket
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import redis
@@ -70,6 +71,8 @@ class Heartbeat:
         info = dict(rt.info)
         info.update(current_job=rt.current_job, jobs_done=rt.jobs_done, seen_at=time.time())
         rt.store.heartbeat(rt.name, info, rt.settings.worker_ttl_s)
+        if rt.settings.worker_alive_file:  # the image's HEALTHCHECK: alive = a recent beat reached Redis
+            Path(rt.settings.worker_alive_file).touch()
 
     def start(self) -> None:
         self.beat()
