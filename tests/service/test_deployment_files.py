@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -162,6 +163,30 @@ def test_api_image_pins_match_pyproject():
     assert {name: pins.get(name) for name in listed} == listed
 
 
+def test_api_image_installs_every_dependency_the_api_imports():
+    """Every pyproject dependency that importing the service's modules loads is in the API image's list (the
+    image once lacked numpy: `service.routes_jobs` -> `plana3r_core.options`), and torch is not loaded."""
+    import tomllib
+
+    deps = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
+    pinned = {d.split("==", 1)[0].lower() for d in deps}
+    probe = (
+        "import importlib, importlib.metadata as md, json, pkgutil, sys, service\n"
+        "for m in pkgutil.walk_packages(service.__path__, 'service.'):\n"
+        "    if not m.name.startswith('service.static'): importlib.import_module(m.name)\n"
+        "dist = md.packages_distributions()\n"
+        "print(json.dumps(sorted({d.lower() for t in {n.split('.')[0] for n in sys.modules} "
+        "for d in dist.get(t, [])} | ({'torch'} if 'torch' in sys.modules else set()))))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, check=True)
+    imported = set(json.loads(out.stdout)) & pinned
+    api = (REPO / "docker" / "Dockerfile.api").read_text()
+    block = api.split("RUN pip install", 1)[1].split("COPY")[0]
+    listed = {tok.split("==", 1)[0].lower() for tok in block.replace("\\", " ").split() if "==" in tok}
+    assert "torch" not in imported and "numpy" in imported
+    assert imported <= listed, imported - listed
+
+
 def test_worker_runtime_loads_the_prebuilt_extension_without_nvcc():
     wk = (REPO / "docker" / "Dockerfile.worker").read_text()
     builder, runtime = wk.split("AS builder", 1)[1].split("AS worker", 1)
@@ -237,3 +262,45 @@ def test_worker_alive_file_follows_heartbeats_that_reach_redis(tmp_path):
     rt.store = _Store(False)
     Heartbeat(rt).beat()
     assert alive.exists() and rt.store.beats == 1
+
+
+def test_readme_deployment_section_runs_what_the_stack_test_runs():
+    """The README's deployment block lists the commands `make docker-test` runs (docker/stack_test.py), in the
+    order it runs them."""
+    readme = (REPO / "README.md").read_text()
+    block = readme.split("## Deploy with Docker", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+    driver = re.sub(r",\s+", ", ", (REPO / "docker" / "stack_test.py").read_text())  # ruff's line breaks
+    makefile = (REPO / "Makefile").read_text()
+    assert "docker-test: docker-lint" in makefile and "docker/stack_test.py" in makefile
+    # (README text, the same step in the driver's source)
+    steps = [
+        ("make docker-lint", "docker-lint"),
+        ("dockerd --bridge=none --iptables=false", '"dockerd", "--bridge=none", "--iptables=false"'),
+        ("docker/local-bases.sh", '"bash", "docker/local-bases.sh"'),
+        (
+            "PLANA3R_PYTHON_IMAGE=plana3r-local/python:3.11",
+            '"PLANA3R_PYTHON_IMAGE": "plana3r-local/python:3.11"',
+        ),
+        ("PLANA3R_REDIS_IMAGE=plana3r-local/redis:7", '"PLANA3R_REDIS_IMAGE": "plana3r-local/redis:7"'),
+        (
+            "pip download -q --no-deps -d docker/wheels torch==2.13.0+cpu",
+            '"download", "-q", "--no-deps", "-d"',
+        ),
+        ("--target cpu-builder", '"--target", "cpu-builder"'),
+        ("-t plana3r-worker-cpu:builder", '"plana3r-worker-cpu:builder"'),
+        ("--build-arg TORCH_INDEX=", '"TORCH_INDEX="'),
+        ("PLANA3R_TORCH_INDEX=", '"PLANA3R_TORCH_INDEX": ""'),
+        ("-f docker-compose.yml -f docker-compose.host.yml -f docker-compose.cpu.yml", "COMPOSE_FILES = ("),
+        ("$C build api worker-cpu", 'compose("build", "api", "worker-cpu")'),
+        ("$C up -d", 'compose("up", "-d")'),
+        ("/readyz", '"/readyz"'),
+        ("plana3r submit --server", '"submit", "--server"'),
+        ("$C restart redis", 'compose("restart", "redis")'),
+        ("$C down --volumes", 'compose("down", "--volumes"'),
+    ]
+    at = -1
+    for text, code in steps:
+        assert text in block, text
+        assert code in (makefile if code == "docker-lint" else driver), code
+        assert block.index(text) > at, f"README order: {text}"
+        at = block.index(text)
