@@ -89,6 +89,9 @@ services:
     # reaper re-queues or fails the job (worker-lost)
     mem_limit: ${PLANA3R_WORKER_MEM_LIMIT:-16g}
     restart: unless-stopped
+    # an init process as PID 1 passes SIGTERM on: a PID 1 ignores a signal it has no handler for yet, so a
+    # stop during the worker's start-up would otherwise wait out the whole grace period
+    init: true
     stop_grace_period: 10m  # SIGTERM = warm shutdown: the running job finishes first
 
 volumes:

@@ -306,7 +306,7 @@ def build(stack: Stack) -> None:
         ".",
     )
     log("the API and CPU worker images: compose build")
-    stack.compose("build", "api", "worker-cpu")
+    stack.compose("build", "api-host", "worker-cpu")
 
 
 def fault_worker_killed(stack: Stack, host_result: Path) -> str:

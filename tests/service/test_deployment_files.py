@@ -114,22 +114,33 @@ def test_host_override_loopback_only():
     for name in ("docker-compose.yml", "docker-compose.host.yml", "docker-compose.cpu.yml"):
         text = yaml.safe_dump(_compose(name))  # the settings, not the comments
         assert not _PRIVATE.search(text) and "networks" not in text and "bridge" not in text, name
-    assert set(host["services"]) == set(base["services"])
-    for name, svc in host["services"].items():
-        assert svc["network_mode"] == "host", name
+    services = host["services"]
+    assert set(services) == set(base["services"]) | {"api-host"}
+    assert services["api"] == {"profiles": ["published-port"]}  # host networking refuses a published port
+    for name, svc in services.items():
+        if name == "api":
+            continue
+        assert svc["network_mode"] == "host" and "ports" not in svc, name
         if "build" in svc or "build" in base["services"][name]:
             assert svc["build"]["network"] == "host", name  # the engine has no bridge to build on
         url = svc.get("environment", {}).get("PLANA3R_REDIS_URL")
         if name != "redis":
             assert url == "redis://:${PLANA3R_REDIS_PASSWORD:?}@127.0.0.1:${PLANA3R_REDIS_PORT:-6379}/0", name
-    redis_env = host["services"]["redis"]["environment"]
-    assert (
-        redis_env["REDIS_CONF"] == "bind 127.0.0.1"
-        and redis_env["REDIS_PORT"] == "${PLANA3R_REDIS_PORT:-6379}"
-    )
-    api = host["services"]["api"]["environment"]
-    assert api["UVICORN_HOST"] == api["PLANA3R_BIND_HOST"] == "127.0.0.1"
-    assert api["UVICORN_PORT"] == "${PLANA3R_PORT:-8000}"
+    redis_env = services["redis"]["environment"]
+    assert redis_env["REDIS_CONF"] == "bind 127.0.0.1"
+    assert redis_env["REDIS_PORT"] == "${PLANA3R_REDIS_PORT:-6379}"
+    # api-host is the base's api, bound to 127.0.0.1 on host networking
+    api, api_host = base["services"]["api"], services["api-host"]
+    loopback = {
+        "PLANA3R_REDIS_URL": services["worker"]["environment"]["PLANA3R_REDIS_URL"],
+        "PLANA3R_BIND_HOST": "127.0.0.1",
+        "UVICORN_HOST": "127.0.0.1",
+        "UVICORN_PORT": "${PLANA3R_PORT:-8000}",
+    }
+    assert api_host["environment"] == {**api["environment"], **loopback}
+    assert api_host["build"] == {**api["build"], "network": "host"}
+    for key in ("image", "volumes", "depends_on", "restart"):
+        assert api_host[key] == api[key], key
     # the base keeps the AOF volume and takes the API keys from the environment (required)
     assert "redis-data:/data" in base["services"]["redis"]["volumes"]
     assert base["services"]["api"]["environment"]["PLANA3R_API_KEYS"].startswith("${PLANA3R_API_KEYS:?")
@@ -145,8 +156,9 @@ def test_cpu_override_is_the_gpu_worker_without_the_gpu():
     assert w["build"]["target"] == "worker-cpu" and "deploy" not in w and w["network_mode"] == "host"
     expected = {**gpu["environment"], **host["services"]["worker"]["environment"], "PLANA3R_DEVICE": "cpu"}
     assert {k: v for k, v in w["environment"].items() if k != "PLANA3R_JOB_MEMORY_MB"} == expected
-    for key in ("volumes", "depends_on", "mem_limit", "restart", "stop_grace_period"):
+    for key in ("volumes", "depends_on", "mem_limit", "restart", "init", "stop_grace_period"):
         assert w[key] == gpu[key], key
+    assert gpu["init"] is True  # SIGTERM reaches the worker even before it has installed its handler
 
 
 def test_api_image_pins_match_pyproject():
@@ -291,7 +303,7 @@ def test_readme_deployment_section_runs_what_the_stack_test_runs():
         ("--build-arg TORCH_INDEX=", '"TORCH_INDEX="'),
         ("PLANA3R_TORCH_INDEX=", '"PLANA3R_TORCH_INDEX": ""'),
         ("-f docker-compose.yml -f docker-compose.host.yml -f docker-compose.cpu.yml", "COMPOSE_FILES = ("),
-        ("$C build api worker-cpu", 'compose("build", "api", "worker-cpu")'),
+        ("$C build api-host worker-cpu", 'compose("build", "api-host", "worker-cpu")'),
         ("$C up -d", 'compose("up", "-d")'),
         ("/readyz", '"/readyz"'),
         ("plana3r submit --server", '"submit", "--server"'),
