@@ -17,6 +17,7 @@ services:
   # (tests/service/test_deployment_files.py holds them equal) bound to 127.0.0.1
   api:
     profiles: ["published-port"]
+    network_mode: host  # or Compose would still create the project's default (bridge) network for it
 
   api-host:
     build:

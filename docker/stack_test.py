@@ -394,6 +394,8 @@ def main() -> int:
         log(f"compose up: API on 127.0.0.1:{stack.port}, Redis on 127.0.0.1:{stack.redis_port}")
         up = True
         stack.compose("up", "-d")
+        nets = set(run("docker", "network", "ls", "-q", capture=True).split())
+        expect(nets == networks_before, "compose up created no network (no bridge: host networking only)")
         stack.wait_healthy()
         for cid in stack.containers():
             service = stack.inspect(cid, '{{index .Config.Labels "com.docker.compose.service"}}')

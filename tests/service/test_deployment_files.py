@@ -116,11 +116,14 @@ def test_host_override_loopback_only():
         assert not _PRIVATE.search(text) and "networks" not in text and "bridge" not in text, name
     services = host["services"]
     assert set(services) == set(base["services"]) | {"api-host"}
-    assert services["api"] == {"profiles": ["published-port"]}  # host networking refuses a published port
+    # host networking refuses a published port: `api` is not started, and on host networking all the same (a
+    # service without network_mode makes Compose create the project's default bridge network)
+    assert services["api"] == {"profiles": ["published-port"], "network_mode": "host"}
     for name, svc in services.items():
+        assert svc["network_mode"] == "host", name
         if name == "api":
             continue
-        assert svc["network_mode"] == "host" and "ports" not in svc, name
+        assert "ports" not in svc, name
         if "build" in svc or "build" in base["services"][name]:
             assert svc["build"]["network"] == "host", name  # the engine has no bridge to build on
         url = svc.get("environment", {}).get("PLANA3R_REDIS_URL")
