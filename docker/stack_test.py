@@ -192,15 +192,17 @@ class Stack:
             time.sleep(1)
         raise StackTestError(f"GET {path}: no answer but 503 / connection errors for {tries} s")
 
-    def submit(self) -> str:
+    def submit(self, options: dict | None = None) -> str:
         files = [("images", (p.name, p.read_bytes(), "image/jpeg")) for p in IMAGES]
         k = np.loadtxt(PAIR / "intrinsics.txt")
         data = {"intrinsics": json.dumps({"fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2]})}
+        if options:
+            data["options"] = json.dumps(options)
         r = self.http.post("/v1/jobs", files=files, data=data)
         expect(r.status_code == 202, f"POST /v1/jobs with the key: {r.status_code} {r.text[:300]}")
         return r.json()["id"]
 
-    def wait_job(self, job_id: str, until: tuple[str, ...], timeout: float = 1200) -> dict:
+    def wait_job(self, job_id: str, until: tuple[str, ...], timeout: float = 1200, poll_s: float = 2) -> dict:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             job = self.get(f"/v1/jobs/{job_id}").json()
@@ -208,7 +210,9 @@ class Stack:
                 return job
             if job["status"] in ("failed", "canceled"):
                 raise StackTestError(f"job {job_id} {job['status']}: {job.get('error')}")
-            time.sleep(2)
+            if job["status"] == "succeeded":
+                raise StackTestError(f"job {job_id} succeeded, not {until}")
+            time.sleep(poll_s)
         raise StackTestError(f"job {job_id} not {until} within {timeout:.0f} s")
 
     def download(self, job: dict, out: Path) -> tuple[Path, Path]:
@@ -310,26 +314,44 @@ def build(stack: Stack) -> None:
 
 
 def fault_worker_killed(stack: Stack, host_result: Path) -> str:
-    job_id = stack.submit()
-    stack.wait_job(job_id, ("running",))
-    time.sleep(5)  # well inside the pipeline (a job takes minutes here)
-    (cid,) = stack.containers("worker-cpu")
-    restarts = int(stack.inspect(cid, "{{.RestartCount}}"))
-    pid = int(stack.inspect(cid, "{{.State.Pid}}"))
-    expect(stack.get(f"/v1/jobs/{job_id}").json()["status"] == "running", f"job {job_id} is running")
-    os.kill(pid, signal.SIGKILL)
-    log(f"killed the worker's process (host pid {pid}, SIGKILL) mid-job")
-    deadline = time.monotonic() + 120
-    while int(stack.inspect(cid, "{{.RestartCount}}")) == restarts:
-        if time.monotonic() > deadline:
-            raise StackTestError("Docker did not restart the killed worker within 120 s")
-        time.sleep(1)
-    log("Docker restarted the worker container (restart: unless-stopped)")
-    job = stack.wait_job(job_id, ("succeeded",))
-    expect(job["attempts"] == 2, f"the job finished on its second attempt (attempts = {job['attempts']})")
-    result, glb = stack.download(job, stack.work / "job2")
-    check_job_output(result, glb, host_result, "job run through a worker kill")
-    return job_id
+    """Kill the worker's process while a job runs; the job must finish on its second attempt. A job can be
+    quick here (seconds on an idle machine): one that finished before the kill landed is tried again."""
+    every_output = [
+        "glb",
+        "glb_textured",
+        "ply",
+        "views",
+        "json",
+        "colmap",
+        "nerfstudio",
+        "pointcloud",
+        "usdz",
+    ]
+    for _ in range(3):
+        job_id = stack.submit({"outputs": every_output})  # the longest job this pair makes
+        job = stack.wait_job(job_id, ("running", "succeeded"), poll_s=0.1)
+        if job["status"] != "running":
+            log(f"job {job_id} finished before it was seen running; another one")
+            continue
+        (cid,) = stack.containers("worker-cpu")
+        restarts = int(stack.inspect(cid, "{{.RestartCount}}"))
+        os.kill(int(stack.inspect(cid, "{{.State.Pid}}")), signal.SIGKILL)
+        log(f"killed the worker's process (its container's init, SIGKILL from the host) mid-job {job_id}")
+        deadline = time.monotonic() + 120
+        while int(stack.inspect(cid, "{{.RestartCount}}")) == restarts:
+            if time.monotonic() > deadline:
+                raise StackTestError("Docker did not restart the killed worker within 120 s")
+            time.sleep(1)
+        log("Docker restarted the worker container (restart: unless-stopped)")
+        job = stack.wait_job(job_id, ("succeeded",))
+        if job["attempts"] == 1:
+            log(f"job {job_id} had finished before the kill landed; another one")
+            continue
+        expect(job["attempts"] == 2, f"the job finished on its second attempt (attempts = {job['attempts']})")
+        result, glb = stack.download(job, stack.work / "job2")
+        check_job_output(result, glb, host_result, "job run through a worker kill")
+        return job_id
+    raise StackTestError("three jobs finished before the worker could be killed in the middle of one")
 
 
 def fault_redis_restart(stack: Stack, job_ids: list[str]) -> None:
