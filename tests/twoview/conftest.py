@@ -76,3 +76,21 @@ def _views(seed: int, n: int) -> dict:
 def synthetic_views() -> dict:
     """Four views of one room (known poses) for the N-view tests."""
     return _views(SEEDS[0], 4)
+
+
+HINT_ROOM_SEED = HELDOUT_SEED_BASE + 104  # textured enough for SIFT at 320x240
+
+
+@pytest.fixture(scope="session")
+def hint_room() -> dict:
+    """The synthetic room of test_scale_hint.py and test_scale_lengths.py, with its truth."""
+    p = generate_pair(HINT_ROOM_SEED, SyntheticConfig(camera=CameraConfig(width=320, height=240)))
+    return {
+        "images": [(p["rgb"][v].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for v in range(2)],
+        "K": [p["K"][v].double().numpy() for v in range(2)],
+        "depth": [p["depth"][v].numpy().astype(np.float64) for v in range(2)],
+        "normal": [p["normal"][v].permute(1, 2, 0).numpy().astype(np.float64) for v in range(2)],
+        "plane_id": [p["plane_id"][v].numpy() for v in range(2)],
+        "T_world_from_cam": [p["T_world_from_cam"][v].double().numpy() for v in range(2)],
+        "T_1_from_2": p["T_1_from_2"].double().numpy(),
+    }

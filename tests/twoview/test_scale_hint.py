@@ -9,15 +9,11 @@ import pytest
 from pydantic import ValidationError
 
 from plana3r_core import scaling
-from plana3r_core.data.cameras import CameraConfig
-from plana3r_core.data.synthetic import HELDOUT_SEED_BASE, SyntheticConfig, generate_pair
 from plana3r_core.export.summary import build_summary
 from plana3r_core.metrics import relative_pose_error
 from plana3r_core.model import load_model
 from plana3r_core.options import ReconstructOptions, ScaleHint, ScaleHintError
 from plana3r_core.pipeline import reconstruct
-
-SEED = HELDOUT_SEED_BASE + 104  # textured enough for SIFT at 320x240 (tests/twoview/conftest.py)
 
 
 @pytest.fixture(scope="module")
@@ -26,15 +22,8 @@ def model():
 
 
 @pytest.fixture(scope="module")
-def room() -> dict:
-    p = generate_pair(SEED, SyntheticConfig(camera=CameraConfig(width=320, height=240)))
-    return {
-        "images": [(p["rgb"][v].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for v in range(2)],
-        "K": [p["K"][v].double().numpy() for v in range(2)],
-        "depth": [p["depth"][v].numpy().astype(np.float64) for v in range(2)],
-        "T_world_from_cam": [p["T_world_from_cam"][v].double().numpy() for v in range(2)],
-        "T_1_from_2": p["T_1_from_2"].double().numpy(),
-    }
+def room(hint_room) -> dict:
+    return hint_room
 
 
 @pytest.fixture(scope="module")
@@ -103,8 +92,9 @@ def test_known_distance_hint(model, room) -> None:
     """The true distance between two points with matched points around them gives the room's scale: the
     points within 2 % of their true 3-D position, the translation within 4 % of the true baseline (measured
     0.982: the matched pose's direction is 0.6 deg off, which puts the triangulated depth, and so the
-    points, 1.8 % off that baseline; docs/api.md "Known scale"), the depth (defaults: depth shape +
-    refinement) within 1.5 % (measured 0.999 / 1.009)."""
+    points, 1.8 % off that baseline; docs/api.md "Known scale"); the median depth with the defaults (depth
+    shape, no refinement since Run 11) within 3 % (measured 1.026), with the refinement on within 1.5 %
+    (measured 0.999 / 1.009)."""
     d = float(np.linalg.norm(_gt_point(room, 0, *KD_P) - _gt_point(room, 0, *KD_Q)))
     hint = {"known_distance": {"p": KD_P, "q": KD_Q, "distance_m": d}}
     r = reconstruct(room["images"], room["K"], model, _opts(**hint))
@@ -117,7 +107,9 @@ def test_known_distance_hint(model, room) -> None:
     assert np.linalg.norm(r.views[1].T_1_from_k[:3, 3]) == pytest.approx(b, rel=0.04)
     full = reconstruct(room["images"], room["K"], model, ReconstructOptions(scale=hint))
     assert np.linalg.norm(full.views[1].T_1_from_k[:3, 3]) == pytest.approx(b, rel=0.04)
-    _assert_true_depth(full, room, rel=0.015)
+    _assert_true_depth(full, room, rel=0.03)
+    refined = reconstruct(room["images"], room["K"], model, ReconstructOptions(scale=hint, refine=True))
+    _assert_true_depth(refined, room, rel=0.015)
 
 
 def test_known_distance_on_an_uncertain_surface_says_so(model, room) -> None:

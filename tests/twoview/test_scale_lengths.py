@@ -14,8 +14,6 @@ import re
 import numpy as np
 import pytest
 
-from plana3r_core.data.cameras import CameraConfig
-from plana3r_core.data.synthetic import HELDOUT_SEED_BASE, SyntheticConfig, generate_pair
 from plana3r_core.export.result_schema import length_fields, schema_fields
 from plana3r_core.export.summary import build_summary
 from plana3r_core.model import load_model
@@ -23,7 +21,6 @@ from plana3r_core.options import MergeOptions, ReconstructOptions
 from plana3r_core.pipeline import reconstruct
 from plana3r_core.planes import merge as merge_mod
 
-SEED = HELDOUT_SEED_BASE + 104  # the room of tests/twoview/test_scale_hint.py
 LENGTH_NAME = re.compile(r"(_m|_m2)$|^T_|^(offset|centroid|boundary|height|width|length|area)$")
 KD_P, KD_Q = (120, 220), (40, 100)  # pixels of view 0 on textured surfaces both photos see (matched)
 
@@ -34,17 +31,8 @@ def model():
 
 
 @pytest.fixture(scope="module")
-def room() -> dict:
-    p = generate_pair(SEED, SyntheticConfig(camera=CameraConfig(width=320, height=240)))
-    return {
-        "images": [(p["rgb"][v].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for v in range(2)],
-        "K": [p["K"][v].double().numpy() for v in range(2)],
-        "depth": [p["depth"][v].numpy().astype(np.float64) for v in range(2)],
-        "normal": [p["normal"][v].permute(1, 2, 0).numpy().astype(np.float64) for v in range(2)],
-        "plane_id": [p["plane_id"][v].numpy() for v in range(2)],
-        "T_world_from_cam": [p["T_world_from_cam"][v].double().numpy() for v in range(2)],
-        "T_1_from_2": p["T_1_from_2"].double().numpy(),
-    }
+def room(hint_room) -> dict:
+    return hint_room
 
 
 def _gt_point(room, x: int, y: int) -> np.ndarray:
