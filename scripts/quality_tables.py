@@ -25,7 +25,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 RUNS = REPO / "docs" / "runs"
 SHIPPED = RUNS / "data" / "2026-12-25-shipped.json"  # the eval JSON of the product as shipped
-SHIPPED_RUN = ("Run 11, 2026-12-25: the house", "docs/runs/2026-12-25-house.md")
+SHIPPED_RUN = ("Run 11, 2026-12-25: the product as shipped", "docs/quality.md")
 QUALITY = REPO / "docs" / "quality.md"
 README = REPO / "README.md"
 
