@@ -295,4 +295,5 @@ def test_heic_and_portrait_jpeg_without_intrinsics_succeed(env, procs, rconn, tm
     assert (views[0]["width"], views[0]["height"]) == (128, 96)
     assert (views[1]["width"], views[1]["height"]) == (96, 128)  # upright: portrait
     assert views[0]["K"][0][0] == pytest.approx(26 * 160 / 43.27, rel=0.01)  # diagonal of 128 x 96: 160
-    assert views[1]["K"] == [[153.6, 0.0, 47.5], [0.0, 153.6, 63.5], [0.0, 0.0, 1.0]]  # 1.2 x 128
+    f = 26 * 160 / 43.27  # the prior: a 26 mm-equivalent camera on the diagonal (160 px), either way up
+    np.testing.assert_allclose(views[1]["K"], [[f, 0.0, 47.5], [0.0, f, 63.5], [0.0, 0.0, 1.0]], rtol=1e-9)
